@@ -82,19 +82,12 @@ def run(args: argparse.Namespace) -> int:
     summary = result_summary(result)
     if args.json:
         write_json_atomic(args.json, summary)
-    print(f"{config.controller.name} on {args.mission} ({summary['model']} model, "
-          f"{summary['gains']} gains, observer {summary['observer_kind']})")
-    print(format_axes_table(result.axes))
+    title = (f"{config.controller.name} on {args.mission} ({summary['model']} model, "
+             f"{summary['gains']} gains, observer {summary['observer_kind']})")
     pk = result.peaks
-    print(f"peak tilt {pk['tilt_deg']:.1f} deg, thrust {pk['thrust_min_hover']:.2f}.."
-          f"{pk['thrust_max_hover']:.2f} x hover, torque {pk['torque_max_nm']:.3g} N m; "
-          f"wall {result.wall_s:.3f} s")
-    print(f"run directory: {out}")
-    if result.diverged:
-        sys.stderr.write(f"quadsil: run diverged at t = {result.t_end_s:.3f} s (state not finite "
-                         f"or beyond limits); wrote what it had to {out}\n")
-        return 1
-    return 0
+    return _report(title, result, f"torque {pk['torque_max_nm']:.3g} N m", out,
+                   f"run diverged at t = {result.t_end_s:.3f} s (state not finite or beyond "
+                   "limits)")
 
 
 def run_flight_model(args: argparse.Namespace) -> int:
@@ -131,16 +124,21 @@ def run_flight_model(args: argparse.Namespace) -> int:
     run_dir.finish(result.status, t_end_s=result.t_end_s, wall_s=result.wall_s)
     if args.json:
         write_json_atomic(args.json, info)
-    print(f"{config.controller.name} on {args.mission} (flight model, {args.airframe}, "
-          f"{info['gains']} gains, observer {info['observer_kind']}, PX4-like inner loop)")
+    title = (f"{config.controller.name} on {args.mission} (flight model, {args.airframe}, "
+             f"{info['gains']} gains, observer {info['observer_kind']}, PX4-like inner loop)")
+    return _report(title, result, f"hover thrust {result.hover_thrust:.3f}", out,
+                   f"run {result.status}: {result.reason}")
+
+
+def _report(title: str, result, extra: str, out: Path, failure: str) -> int:
+    """Print the indices table, the peaks and the run directory; exit 1 when the run diverged."""
+    print(title)
     print(format_axes_table(result.axes))
     pk = result.peaks
     print(f"peak tilt {pk['tilt_deg']:.1f} deg, thrust {pk['thrust_min_hover']:.2f}.."
-          f"{pk['thrust_max_hover']:.2f} x hover; hover thrust {result.hover_thrust:.3f}; "
-          f"wall {result.wall_s:.3f} s")
+          f"{pk['thrust_max_hover']:.2f} x hover; {extra}; wall {result.wall_s:.3f} s")
     print(f"run directory: {out}")
     if result.diverged:
-        sys.stderr.write(f"quadsil: run {result.status}: {result.reason}; "
-                         f"wrote what it had to {out}\n")
+        sys.stderr.write(f"quadsil: {failure}; wrote what it had to {out}\n")
         return 1
     return 0
