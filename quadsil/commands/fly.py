@@ -39,6 +39,7 @@ import sys
 import time
 from pathlib import Path
 
+from quadsil import fly_telemetry
 from quadsil.commands.signing_args import add_signing_argument, signing_key_from
 from quadsil.control.laws import CONTROLLER_NAMES
 from quadsil.errors import UsageError
@@ -84,6 +85,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--connect-timeout", type=float, default=60.0, metavar="S",
                    help="wall seconds to wait for the autopilot and a valid position")
     add_signing_argument(p)
+    fly_telemetry.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -225,7 +227,7 @@ def _plots(csv_path: Path, offline, out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from quadsil.bridge.offboard_node import FlightStatus, NodeConfig, OffboardNode
+    from quadsil.bridge.offboard_node import FlightStatus, NodeConfig
     from quadsil.commands.up import stop_all
     from quadsil.missions.flight_runner import run_flight
     from quadsil.missions.runner import run_offline
@@ -285,7 +287,8 @@ def run(args: argparse.Namespace) -> int:
         "seed": args.seed, "instance": args.instance, "observer_model": node_cfg.reading,
         "mission_start_autopilot_s": start_at_s, "vehicle_disturbance": vehicle_disturbance,
     })  # fmt: skip
-    node = OffboardNode(node_cfg, signing_key=signing_key)
+    tel = fly_telemetry.FlyTelemetry(args)  # Zenoh telemetry (quadsil/fly_telemetry.py)
+    node = tel.node(node_cfg, signing_key=signing_key)
     try:
         node.open()  # bind the API port first: a busy port fails before anything starts
     except OSError as exc:
@@ -315,7 +318,9 @@ def run(args: argparse.Namespace) -> int:
     result = None
     failure = ""
     try:
-        for name, cmd in _process_commands(args, out, speed, vehicle_disturbance):
+        tel.open()
+        for name, cmd in tel.commands(_process_commands(args, out, speed,
+                                                        vehicle_disturbance)):
             fh = open(out / f"{name}.log", "w")  # noqa: SIM115 - closed below
             logs.append(fh)
             procs.append((name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=fh,
@@ -338,6 +343,7 @@ def run(args: argparse.Namespace) -> int:
         failure = "interrupted"
     finally:
         node.close()
+        tel.close()
         if px4 is not None:
             with contextlib.suppress(Exception):
                 px4.stop()
