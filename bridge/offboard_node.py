@@ -47,6 +47,7 @@ the format MAVProxy, QGroundControl and pymavlink read).
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import logging
 import math
@@ -208,25 +209,64 @@ def state_from_odometry(msg) -> StateSample | None:
 # ============================================================================ logs
 
 
-class Tlog:
-    """A MAVLink telemetry log: every frame prefixed by its Unix time (us, big-endian u64)."""
+#: Log buffers: large enough that the file is only written at the explicit flushes (whole
+#: rows and frames, never half of one), which come every ``flush_every`` rows or frames.
+_LOG_BUFFER_BYTES = 1 << 20
 
-    def __init__(self, path: Path) -> None:
+
+class _LogFile:
+    """A log file that survives a failing disk: the first write error (e.g. ENOSPC) is
+    logged once and named in :attr:`error`, and everything after it is dropped, so that
+    the flight goes on. Written only at :meth:`_flush` (see ``_LOG_BUFFER_BYTES``)."""
+
+    def __init__(self, path: Path, mode: str) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._n = 0
+        self._fh = open(self.path, mode, buffering=_LOG_BUFFER_BYTES)  # noqa: SIM115
+        self.error: str | None = None
 
-    def write(self, frame: bytes) -> None:
-        self._fh.write(struct.pack(">Q", int(time.time() * 1e6)) + frame)
-        self._n += 1
-        if self._n % 500 == 0:
-            self._fh.flush()
+    def _failed(self, exc: OSError) -> None:
+        self.error = f"{self.path.name}: {exc.strerror or exc}"
+        log.error("cannot write %s (%s): it stops here, the flight goes on", self.path,
+                  exc.strerror or exc)
+        # close now; the buffered rest is dropped (the flush inside close fails again)
+        with contextlib.suppress(OSError):
+            self._fh.close()
+
+    def _put(self, data) -> None:
+        if self.error is None and not self._fh.closed:
+            try:
+                self._fh.write(data)
+            except OSError as exc:
+                self._failed(exc)
+
+    def _flush(self) -> None:
+        if self.error is None and not self._fh.closed:
+            try:
+                self._fh.flush()
+            except OSError as exc:
+                self._failed(exc)
 
     def close(self) -> None:
+        self._flush()
         if not self._fh.closed:
-            self._fh.flush()
             self._fh.close()
+
+
+class Tlog(_LogFile):
+    """A MAVLink telemetry log: every frame prefixed by its Unix time (us, big-endian u64),
+    flushed every ``flush_every`` frames (about 0.1 s of a 250 Hz flight)."""
+
+    def __init__(self, path: Path, flush_every: int = 64) -> None:
+        super().__init__(path, "wb")
+        self._n = 0
+        self._flush_every = flush_every
+
+    def write(self, frame: bytes) -> None:
+        self._put(struct.pack(">Q", int(time.time() * 1e6)) + frame)
+        self._n += 1
+        if self._n % self._flush_every == 0:
+            self._flush()
 
 
 STATE_NAMES = ("z", "zdot", "phi", "phidot", "theta", "thetadot", "psi", "psidot",
@@ -251,29 +291,25 @@ def log_columns() -> tuple[str, ...]:
     return tuple(cols)
 
 
-class CsvLog:
-    """Rows of floats to a CSV file, flushed every ``flush_every`` rows and at close."""
+class CsvLog(_LogFile):
+    """Rows of floats to a CSV file, flushed (whole rows only) every ``flush_every`` rows
+    (0.1 s of a 250 Hz flight) and at close."""
 
-    def __init__(self, path: Path, columns: tuple[str, ...], flush_every: int = 250) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+    def __init__(self, path: Path, columns: tuple[str, ...], flush_every: int = 25) -> None:
+        super().__init__(path, "w")
         self.columns = columns
-        self._fh = open(self.path, "w")  # noqa: SIM115 - closed in close()
-        self._fh.write(",".join(columns) + "\n")
-        self._fh.flush()
+        self._put(",".join(columns) + "\n")
+        self._flush()
         self._flush_every = flush_every
         self.rows = 0
 
     def add(self, values) -> None:
-        self._fh.write(",".join(f"{float(v):.9g}" for v in values) + "\n")
+        if self.error is not None:
+            return
+        self._put(",".join(f"{float(v):.9g}" for v in values) + "\n")
         self.rows += 1
         if self.rows % self._flush_every == 0:
-            self._fh.flush()
-
-    def close(self) -> None:
-        if not self._fh.closed:
-            self._fh.flush()
-            self._fh.close()
+            self._flush()
 
 
 # ============================================================================ the node

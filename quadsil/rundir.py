@@ -2,12 +2,18 @@
 
 Every file is written through a temporary file and an atomic rename; the manifest is written
 first (``"ended": "running"``) and rewritten with how the run ended.
+
+A full disk must not cost the run its manifest: next to it lies a reserve file
+(``.manifest-reserve``, :data:`RESERVE_BYTES`), written when the run starts. If a manifest
+write fails for want of space the reserve is given back and the write tried again, so that how
+the run ended is still recorded; the reserve is removed when the run finishes.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import errno
 import json
 import os
 import platform
@@ -22,6 +28,11 @@ from typing import IO
 import numpy as np
 
 from quadsil import __version__
+
+#: Bytes kept free for the manifest's last writes on a full disk (module doc).
+RESERVE_BYTES = 256 * 1024
+RESERVE_NAME = ".manifest-reserve"
+_NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
 
 
 def _jsonable(obj: object) -> object:
@@ -89,6 +100,12 @@ class RunDirectory:
     def __init__(self, path: Path, kind: str, config: object) -> None:
         self.path = Path(path)
         self.path.mkdir(parents=True, exist_ok=True)
+        self._reserve = self.path / RESERVE_NAME
+        try:
+            with open(self._reserve, "wb") as fh:
+                fh.write(b"\0" * RESERVE_BYTES)
+        except OSError:  # no space even now: the manifest below says so by failing
+            self._reserve.unlink(missing_ok=True)
         self.manifest: dict = {
             "kind": kind,
             "command": sys.argv,
@@ -100,14 +117,33 @@ class RunDirectory:
         self.write_manifest()
 
     def write_manifest(self) -> None:
-        write_json_atomic(self.path / "manifest.json", self.manifest)
+        """Write the manifest atomically; on a full disk give back the reserve and retry."""
+        try:
+            write_json_atomic(self.path / "manifest.json", self.manifest)
+        except OSError as exc:
+            if exc.errno not in _NO_SPACE or not self._reserve.exists():
+                raise
+            self._reserve.unlink(missing_ok=True)
+            write_json_atomic(self.path / "manifest.json", self.manifest)
 
-    def finish(self, ended: str, **extra: object) -> None:
-        """Record how the run ended (completed, diverged, crashed, sigint, ...)."""
+    def note_write_error(self, error: str) -> None:
+        """Record a file of the run that could not be (fully) written, e.g. ``"timeseries.csv:
+        No space left on device"`` (goes into the manifest with the next write)."""
+        errors = self.manifest.setdefault("write_errors", [])
+        if error not in errors:
+            errors.append(error)
+
+    def finish(self, ended: str, provisional: bool = False, **extra: object) -> None:
+        """Record how the run ended (completed, diverged, crashed, sigint, ...).
+        ``provisional``: more is written after this (the reserve stays; a later
+        :meth:`finish` completes the manifest), so an interruption in between still leaves
+        the right ``"ended"``."""
         self.manifest["ended"] = ended
         self.manifest["ended_utc"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
         self.manifest.update({k: _jsonable(v) for k, v in extra.items()})
         self.write_manifest()
+        if not provisional:
+            self._reserve.unlink(missing_ok=True)
 
     def write_json(self, name: str, obj: object) -> Path:
         path = self.path / name

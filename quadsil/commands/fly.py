@@ -307,11 +307,16 @@ def run(args: argparse.Namespace) -> int:
             return "PX4 SITL exited"
         return None
 
-    def _on_term(_signum, _frame) -> None:
-        raise KeyboardInterrupt
+    signals: list[int] = []  # the signals that ended the run (the first one counts)
+
+    def _on_term(signum, _frame) -> None:
+        signals.append(signum)
+        if len(signals) == 1 and not stopping:
+            raise KeyboardInterrupt  # once: a second signal must not cut the clean-up short
 
     # Ctrl-C and SIGTERM end the flight the same way: stop everything, write the run directory
     # (SIGINT explicitly, since a shell may start background jobs with SIGINT ignored).
+    stopping = False
     old_handlers = {s: signal.signal(s, _on_term) for s in (signal.SIGTERM, signal.SIGINT)}
     node.abort_check = _abort_check
     wall0 = time.perf_counter()
@@ -342,6 +347,8 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         failure = "interrupted"
     finally:
+        stopping = True
+        lost = {name for name, p in procs if p.poll() is not None}  # exited before we stopped
         node.close()
         tel.close()
         if px4 is not None:
@@ -361,34 +368,59 @@ def run(args: argparse.Namespace) -> int:
         crash = final.get("crash_reason", "crashed")
         failure = f"the vehicle crashed ({crash})" + (f"; {failure}" if failure else "")
         status = "crashed"
-    offline = run_flight(flight_cfg)
-    paper = run_offline(offline_cfg)
+    ended = _ended(signals, result, lost, final)
+    if signals:
+        failure = f"stopped by {signal.Signals(signals[0]).name}"
+    write_errors = [f.error for f in (node.csv, node.tlog) if f is not None and f.error]
+    write_errors += final.get("log_errors") or []
+    for err in write_errors:
+        run_dir.note_write_error(err)
+    if write_errors:
+        status_of_data = f"run directory incomplete ({'; '.join(write_errors)})"
+        failure = f"{failure}; {status_of_data}" if failure else status_of_data
+        if ended == "completed":
+            ended = "write error"
+    # how the run ended is on disk before the offline comparison runs (which takes a while)
+    run_dir.finish(ended, provisional=True, reason=failure, flight=status,
+                   total_wall_s=total_wall, vehicle_final=final)
+    # stopped by a signal: out promptly, without the offline comparison (seconds of work)
+    offline = None if signals else run_flight(flight_cfg)
+    paper = None if signals else run_offline(offline_cfg)
     summary = {
         "mission": args.mission,
         "controller": args.controller,
         "status": status,
+        "ended": ended,
         "reason": failure,
         "sim_s": result.sim_s if result else 0.0,
         "wall_s": result.wall_s if result else 0.0,
         "total_wall_s": total_wall,
         "hover_thrust": node.thrust_model.hover,
         "sil": result.axes if result else node.indices(),
-        "offline": offline.axes,
+        "offline": offline.axes if offline else None,
         "offline_model": "flight",
-        "offline_status": offline.status,
-        "paper": paper.axes,
+        "offline_status": offline.status if offline else "not run (stopped by a signal)",
+        "paper": paper.axes if paper else None,
     }
-    run_dir.write_json("indices.json", summary)
+    try:
+        run_dir.write_json("indices.json", summary)
+    except OSError as exc:
+        write_errors.append(f"indices.json: {exc.strerror or exc}")
+        run_dir.note_write_error(write_errors[-1])
+        print(f"quadsil fly: indices.json not written: {exc.strerror or exc}", file=sys.stderr)
     if args.json:
         write_json_atomic(args.json, summary)
-    if not args.no_plot and (out / "timeseries.csv").exists():
+    if not args.no_plot and not write_errors and (out / "timeseries.csv").exists():
         try:
             _plots(out / "timeseries.csv", offline, out)
         except (OSError, ValueError) as exc:
             print(f"quadsil fly: plots not written: {exc}", file=sys.stderr)
-    run_dir.finish(status, reason=failure, sim_s=summary["sim_s"], wall_s=summary["wall_s"],
-                   total_wall_s=total_wall, vehicle_final=final)
-    if result is not None and result.samples:
+    try:
+        run_dir.finish(ended, reason=failure, flight=status, sim_s=summary["sim_s"],
+                       wall_s=summary["wall_s"], total_wall_s=total_wall, vehicle_final=final)
+    except OSError as exc:  # the provisional manifest above stays (how the run ended)
+        print(f"quadsil fly: manifest not completed: {exc.strerror or exc}", file=sys.stderr)
+    if result is not None and result.samples and offline is not None:
         rate = summary["sim_s"] / summary["wall_s"] if summary["wall_s"] > 0 else math.inf
         print(_table(summary["sil"], summary["offline"], summary["paper"]))
         print(f"SIL: {summary['sim_s']:.2f} s flown in {summary['wall_s']:.2f} s wall "
@@ -396,7 +428,34 @@ def run(args: argparse.Namespace) -> int:
               f"offline: flight model ({args.airframe}, ideal state, no link), paper: paper "
               f"model; hover thrust {node.thrust_model.hover:.3f}")
     print(f"run directory: {out}")
+    if signals:
+        sys.stderr.write(f"quadsil: fly {failure}; run directory {out} ({ended})\n")
+        return 128 + signals[0]
     if failure or (result is not None and result.status != FlightStatus.COMPLETED):
         sys.stderr.write(f"quadsil: fly failed: {failure}\n")
         return 1
     return 0
+
+
+def _ended(signals: list[int], result, lost: set[str], final: dict) -> str:
+    """The manifest's ``"ended"``: sigint / sigterm, diverged / crashed (the vehicle's
+    state), autopilot lost (its process died, PX4 exited or its link went silent), vehicle
+    lost, completed, else the flight's status (failed when it never started)."""
+    from quadsil.bridge.offboard_node import FlightStatus
+
+    if signals:
+        return "sigint" if signals[0] == signal.SIGINT else "sigterm"
+    if final.get("crash_reason") == "diverged":
+        return "diverged"
+    if final.get("contact") == "crashed":
+        return "crashed"
+    if result is None:
+        return "failed"
+    if result.status in (FlightStatus.DIVERGED, FlightStatus.CRASHED, FlightStatus.COMPLETED):
+        return result.status.value
+    if ("autopilot" in lost or result.status is FlightStatus.LINK_LOST
+            or "PX4 SITL exited" in result.reason):
+        return "autopilot lost"
+    if "vehicle" in lost:
+        return "vehicle lost"
+    return result.status.value

@@ -1,9 +1,18 @@
-"""``quadsil sim <mission>``: fly a paper mission offline and report the indices."""
+"""``quadsil sim <mission>``: fly a paper mission offline and report the indices.
+
+Ctrl-C and SIGTERM: the manifest records ``"ended": "sigint"`` / ``"sigterm"`` and the command
+exits with 128 + the signal number. The offline run is one compiled call (missions/runner.py),
+which a signal cannot cut short: the signal takes effect when it returns, and an interrupted
+run keeps no samples (the time series is written after the run, atomically).
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 from quadsil.control.laws import CONTROLLER_NAMES
@@ -71,14 +80,46 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+class _InterruptedError(Exception):
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _signals_end_run() -> Iterator[None]:
+    """SIGINT and SIGTERM raise :class:`_InterruptedError` (once) inside the block."""
+    def _on_signal(signum, _frame) -> None:
+        raise _InterruptedError(signum)
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _interrupted(run_dir: RunDirectory, exc: _InterruptedError) -> int:
+    ended = "sigint" if exc.signum == signal.SIGINT else "sigterm"
+    run_dir.finish(ended, reason=f"stopped by {exc}; an interrupted offline run keeps no "
+                                 "samples (one compiled call)")
+    sys.stderr.write(f"quadsil: sim stopped by {exc}; run directory {run_dir.path} ({ended})\n")
+    return 128 + exc.signum
+
+
 def run(args: argparse.Namespace) -> int:
     if args.model == "flight":
         return run_flight_model(args)
     config = config_from_args(args, args.mission)
     out = args.out or default_out_dir(f"sim-{args.mission}-{args.controller}")
     run_dir = RunDirectory(out, "sim", config)
-    result = run_offline(config)
-    write_run(run_dir, result, args.plot)
+    try:
+        with _signals_end_run():
+            result = run_offline(config)
+            write_run(run_dir, result, args.plot)
+    except _InterruptedError as exc:
+        return _interrupted(run_dir, exc)
     summary = result_summary(result)
     if args.json:
         write_json_atomic(args.json, summary)
@@ -106,6 +147,14 @@ def run_flight_model(args: argparse.Namespace) -> int:
     )  # fmt: skip
     out = args.out or default_out_dir(f"sim-{args.mission}-{args.controller}-flight")
     run_dir = RunDirectory(out, "sim", config)
+    try:
+        with _signals_end_run():
+            return _flight_model_run(args, config, out, run_dir, run_flight, summary)
+    except _InterruptedError as exc:
+        return _interrupted(run_dir, exc)
+
+
+def _flight_model_run(args, config, out, run_dir, run_flight, summary) -> int:
     result = run_flight(config)
     info = summary(result)
     if result.t is not None and len(result.t):

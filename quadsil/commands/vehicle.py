@@ -10,27 +10,41 @@ TCP 127.0.0.1:4560, which PX4's ``simulator_mavlink`` (airframe 10016 none_iris,
 * ``mag_NNNNN.npz``, ``baro_NNNNN.npz``, ``gps_NNNNN.npz``: one row per new sample.
 
 Each chunk (2500 steps = 10 s) is written atomically when full and at exit, so a killed run
-keeps all but the last 10 s of simulated time. SIGINT/SIGTERM stop the server cleanly.
+keeps all but the last 10 s of simulated time. SIGINT/SIGTERM stop the server cleanly. A chunk
+that cannot be written (a full disk) is reported once and recording stops; the flight goes on.
+The manifest's ``"ended"`` says why the vehicle stopped (``stopped``, ``max_steps`` or
+``diverged``).
+
+A state that stops being finite (or leaves the ground's limits, vehicle/ground.py
+``CrashReason.DIVERGED``) ends the run: the simulation means nothing from then on, so the
+server stops and the manifest records ``"ended": "diverged"``.
+
+Fault injection (tests): ``--inject-nan-at S`` sets the whole rigid-body state to NaN at the
+first step at or after S seconds of simulated time (the divergence path above, end to end).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import datetime as _dt
 import enum
 import json
 import logging
+import math
 import os
 import platform
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from quadsil import __version__
 from quadsil.errors import UsageError
+from quadsil.vehicle.ground import CrashReason
 
 log = logging.getLogger(__name__)
 
@@ -58,21 +72,33 @@ class _Table:
         self.buf = np.zeros((rows, len(columns)))
         self.n = 0
         self.chunk = 0
+        self.error: str | None = None  # set once a chunk could not be written
 
     def add(self, row) -> None:
+        if self.error is not None:
+            return
         self.buf[self.n] = row
         self.n += 1
         if self.n == len(self.buf):
             self.flush()
 
     def flush(self) -> None:
-        if self.n == 0:
+        if self.n == 0 or self.error is not None:
             return
         path = self.out_dir / f"{self.name}_{self.chunk:05d}.npz"
         tmp = path.with_name("." + path.name + ".tmp")
-        with open(tmp, "wb") as fh:  # complete file or none (rename); no fsync in the loop
-            np.savez(fh, data=self.buf[: self.n], columns=np.array(self.columns))
-        os.replace(tmp, path)
+        try:
+            with open(tmp, "wb") as fh:  # complete file or none (rename); no fsync in the loop
+                np.savez(fh, data=self.buf[: self.n], columns=np.array(self.columns))
+            os.replace(tmp, path)
+        except OSError as exc:  # e.g. ENOSPC: the flight must go on without the log
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+            self.error = f"{path.name}: {exc.strerror or exc}"
+            log.error("vehicle log: cannot write %s (%s); %s recording stops here, the flight "
+                      "goes on", path, exc.strerror or exc, self.name)
+            self.n = 0
+            return
         self.chunk += 1
         self.n = 0
 
@@ -110,6 +136,45 @@ class RunRecorder:
     def flush(self) -> None:
         for t in (self.steps, self.mag, self.baro, self.gps):
             t.flush()
+
+    def errors(self) -> list[str]:
+        """The write errors that stopped recording (one per table at most)."""
+        return [t.error for t in (self.steps, self.mag, self.baro, self.gps) if t.error]
+
+
+_DIVERGED = CrashReason.DIVERGED
+
+
+class FaultWatch:
+    """The step hook around the recorder: ends the run on a diverged state, and the
+    ``--inject-nan-at`` fault injection (module doc)."""
+
+    def __init__(self, vehicle, stop: Callable[[], None], inner=None,
+                 inject_nan_at_s: float | None = None) -> None:
+        self.vehicle = vehicle
+        self.stop = stop
+        self.inner = inner
+        self.inject_usec = None if inject_nan_at_s is None else int(round(inject_nan_at_s * 1e6))
+        self.injected = False
+        self.diverged = False
+
+    def __call__(self, time_usec: int, frame, commands, armed: bool) -> None:
+        if self.inner is not None:
+            self.inner(time_usec, frame, commands, armed)
+        v = self.vehicle
+        if v.crash_reason is _DIVERGED:
+            if not self.diverged:
+                self.diverged = True
+                log.error("vehicle state diverged (not finite or beyond limits) at t=%.3f s: "
+                          "the run stops", v.time_s)
+                self.stop()
+            return
+        if self.inject_usec is not None and not self.injected and time_usec >= self.inject_usec:
+            self.injected = True
+            log.warning("fault injection: vehicle state set to NaN at t=%.3f s", v.time_s)
+            x = v.body.x
+            for k in range(len(x)):
+                x[k] = math.nan
 
 
 def _jsonable(obj):
@@ -191,6 +256,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="seconds without an actuator answer before a lockstep stall report")
     p.add_argument("--max-steps", type=int, default=None, help="stop after N physics steps")
     p.add_argument("--no-log", action="store_true", help="do not record time series")
+    p.add_argument("--inject-nan-at", type=float, default=None, metavar="S",
+                   help="fault injection (tests): set the vehicle's state to NaN at S s of "
+                        "simulated time; the run then stops as diverged")
     add_zenoh_argument(p)
     p.set_defaults(func=run)
 
@@ -231,6 +299,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--speed must be positive")
     if args.max_steps is not None and args.max_steps < 1:
         raise UsageError("--max-steps must be at least 1")
+    if args.inject_nan_at is not None and not (args.inject_nan_at >= 0
+                                               and math.isfinite(args.inject_nan_at)):
+        raise UsageError("--inject-nan-at wants a time >= 0 in seconds")
     home = _parse_home(args.home) if args.home else Home()
     disturbance = None
     if args.disturbance:
@@ -268,7 +339,9 @@ def run(args: argparse.Namespace) -> int:
         # the vehicle knows truth and the commands it applies; the rest is the autopilot's
         zp = TelemetryPublisher(zs, vehicle_name(args.instance), VEHICLE_ONLY_RATES)
         hook = chain(recorder, vehicle_step_hook(zp, vehicle))
-    server = HilServer(vehicle, hcfg, on_step=hook)
+    server = HilServer(vehicle, hcfg)
+    watch = FaultWatch(vehicle, server.stop, hook, args.inject_nan_at)
+    server.on_step = watch
     manifest = {
         "schema": "quadsil.vehicle.manifest/1",
         "command": ["quadsil", *sys.argv[1:]],
@@ -281,6 +354,8 @@ def run(args: argparse.Namespace) -> int:
         "port": hcfg.tcp_port,
         "home": home,
         "disturbance": args.disturbance,
+        "inject_nan_at_s": args.inject_nan_at,
+        "ended": "running",
         "utc_start_usec": server.utc_start_usec,
         "hil_step_us": server.step_us,
         "versions": _versions(),
@@ -304,6 +379,7 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     print(f"quadsil vehicle: {airframe.name} on 127.0.0.1:{server.port} ({args.mode}), "
           f"run directory {out}", flush=True)
+    result = None
     try:
         result = server.run()
     finally:
@@ -311,23 +387,30 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(s, h)
         if recorder is not None:
             recorder.flush()
+        manifest["ended"] = ("diverged" if watch.diverged
+                             else result.value if result is not None else "crashed")
         manifest["ended_utc"] = _dt.datetime.now(_dt.UTC).isoformat()
         manifest["stats"] = server.stats
         manifest["final"] = {
             "time_s": vehicle.time_s,
             "contact": vehicle.contact.value,
             "crash_reason": vehicle.crash_reason.value,
+            "log_errors": recorder.errors() if recorder is not None else [],
         }
-        _write_json(out / "manifest.json", manifest)
+        try:
+            _write_json(out / "manifest.json", manifest)
+        except OSError as exc:  # a full disk: the manifest of the start stays
+            log.error("cannot write %s: %s", out / "manifest.json", exc.strerror or exc)
         if zp is not None:
             zp.close()
         if zs is not None:
             zs.close()
     st = server.stats
-    print(f"quadsil vehicle: {result.value} after {st.steps} steps ({vehicle.time_s:.3f} s), "
-          f"{st.connections} connection(s), {st.answers} answers, {st.stalls} stalls, "
-          f"{st.bad_frames} bad frames", flush=True)
-    return 0
+    with contextlib.suppress(OSError):  # stdout may be a file on a full disk
+        print(f"quadsil vehicle: {manifest['ended']} after {st.steps} steps "
+              f"({vehicle.time_s:.3f} s), {st.connections} connection(s), {st.answers} answers, "
+              f"{st.stalls} stalls, {st.bad_frames} bad frames", flush=True)
+    return 1 if watch.diverged else 0
 
 
 def _versions() -> dict:
