@@ -61,8 +61,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 0 <= args.instance <= 9:
-        raise UsageError("--instance must be between 0 and 9")
+    if not 0 <= args.instance <= 99:  # beyond 9 the API link sends to 14549, as PX4's does
+        raise UsageError("--instance must be between 0 and 99")
     if args.pace is not None and not args.pace > 0:
         raise UsageError("--pace must be positive")
     if args.hil_port is not None and not 1 <= args.hil_port <= 65535:
