@@ -219,8 +219,16 @@ PAYLOAD_TYPES: dict[Topic, type] = {
 
 
 # --------------------------------------------------------------------------- JSON
+_isfinite = math.isfinite
+
+
 def to_plain(v: Any) -> Any:
     """A JSON-ready copy of v: lists of floats, None for non-finite floats, enum names."""
+    t = type(v)  # fast paths first: most of a payload is floats and tuples of floats
+    if t is float:
+        return v if _isfinite(v) else None
+    if t is tuple or t is list:
+        return [x if type(x) is float and _isfinite(x) else to_plain(x) for x in v]
     if v is None or isinstance(v, (bool, str, int)):
         return v
     if isinstance(v, float):
