@@ -54,6 +54,7 @@ import math
 import socket
 import struct
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -472,6 +473,7 @@ class OffboardNode:
         self.prearm_ok = False
         self.acks: dict[int, int] = {}
         self.outbox: list = []  # commands waiting for the next state sample
+        self._inbox: deque = deque()  # (message, address) received, not yet handled
         self.statustexts: list[str] = []
         # flight state
         self.phase = Phase.CONNECT
@@ -531,28 +533,40 @@ class OffboardNode:
             self.tlog.write(buf)
 
     def _pump(self) -> None:
-        """Receive what is there (waits at most the socket timeout) and handle it."""
-        assert self.sock is not None
-        try:
-            data, addr = self.sock.recvfrom(65535)
-        except (TimeoutError, BlockingIOError, InterruptedError):
-            return
-        except OSError as exc:
-            log.warning("receive failed: %s", exc)
-            return
-        self._handle_datagram(data, addr)
-        self.sock.setblocking(False)
-        try:
-            for _ in range(256):
-                try:
-                    data, addr = self.sock.recvfrom(65535)
-                except (BlockingIOError, InterruptedError):
-                    break
-                self._handle_datagram(data, addr)
-        finally:
-            self.sock.settimeout(0.05)
+        """Handle one message: the next one already received, else the first of the next
+        datagram (waiting at most the socket timeout for it).
 
-    def _handle_datagram(self, data: bytes, addr) -> None:
+        One message per call, so that :meth:`_wait_for` checks its condition between any two
+        messages: what the node does next (OFFBOARD, arming, landing, the phase it answers a
+        sample in) then depends only on the messages before it, never on how many happened to
+        be queued when the node looked. With several per call, whether the ODOMETRY right after
+        the OFFBOARD ack was answered before or after the arm command was queued depended on
+        timing, and arming landed one 4 ms step apart between runs of the same seed.
+        """
+        assert self.sock is not None
+        if not self._inbox:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (TimeoutError, BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                log.warning("receive failed: %s", exc)
+                return
+            self._receive_datagram(data, addr)
+            if not self._inbox:
+                return
+        msg, addr = self._inbox.popleft()
+        if self.tlog is not None:
+            self.tlog.write(bytes(msg.get_msgbuf()))
+        try:
+            self._handle(msg, addr)
+        except FlightAbortError as exc:
+            self.failure = self.failure or exc
+        except (TypeError, ValueError, AttributeError, OverflowError) as exc:
+            log.warning("malformed %s ignored: %r", msg.get_type(), exc)
+
+    def _receive_datagram(self, data: bytes, addr) -> None:
+        """Parse one datagram into the inbox (its valid messages, in order)."""
         if not str(addr[0]).startswith("127."):
             log.warning("datagram from non-loopback %s ignored", addr[0])
             return
@@ -562,16 +576,8 @@ class OffboardNode:
             log.warning("unparsable datagram from %s:%d: %r", addr[0], addr[1], exc)
             return
         for msg in msgs:
-            if isinstance(msg, (M.MAVLink_bad_data, M.MAVLink_unknown)):
-                continue
-            if self.tlog is not None:
-                self.tlog.write(bytes(msg.get_msgbuf()))
-            try:
-                self._handle(msg, addr)
-            except FlightAbortError as exc:
-                self.failure = self.failure or exc
-            except (TypeError, ValueError, AttributeError, OverflowError) as exc:
-                log.warning("malformed %s ignored: %r", msg.get_type(), exc)
+            if not isinstance(msg, (M.MAVLink_bad_data, M.MAVLink_unknown)):
+                self._inbox.append((msg, addr))
 
     # ------------------------------------------------------------------ messages
     def _handle(self, msg, addr) -> None:

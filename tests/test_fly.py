@@ -225,27 +225,29 @@ def test_fly_circle_short_completes(tmp_path):
 
 @pytest.mark.e2e
 def test_fly_max_speed_is_repeatable(tmp_path):
-    """Issue 5 point 2 (not yet met in full): with the offboard lockstep the same seed flies
-    the same flight at --speed max — bit for bit in most runs, ODOMETRY at 250 Hz. Arming can
-    still land one 4 ms step apart (the node drains several datagrams per pump, so whether the
-    ODOMETRY after the OFFBOARD ack is answered before ARM is queued depends on timing), which
-    moves the indices by about 1e-6 relative; before the lockstep runs differed by ~1e-3.
-    This test holds the achieved 1e-5; the 1e-9 of the issue waits for that fix."""
+    """Issue 5 point 2: with the offboard lockstep the same seed flies the same flight at any
+    lockstep speed: two runs at --speed max and one paced at --speed 4 give the same indices
+    to 1e-9 (bit for bit in practice), ODOMETRY at 250 Hz. This needs the node to handle one
+    message at a time (bridge/offboard_node.py ``_pump``) and the autopilot to apply each
+    answer at the step after its sample, whatever the timing (bridge/autopilot/endpoint.py
+    ``_receive_lockstep``)."""
     i = _free_instance()
     runs = []
-    for k in range(2):
+    for k, speed in enumerate(("max", "max", "4")):
         d = tmp_path / f"r{k}"
-        proc = _start_fly(d, i, "circle", "--duration", "4", "--speed", "max", "--seed", "3")
+        proc = _start_fly(d, i, "circle", "--duration", "4", "--speed", speed, "--seed", "3")
         out, err = _finish(proc, 180)
         assert proc.returncode == 0, f"{out}\n{err}"
         _wait_ports_released(i)
         runs.append(json.loads((d / "fly.json").read_text()))
         log = (d / "run" / "autopilot.log").read_text()
         assert "offboard lockstep: no answer" not in log, log
-    a, b = runs
-    for axis in ("x", "y", "z", "yaw"):
-        for name in ("iae", "ise", "itae", "rms", "max"):
-            assert b["sil"][axis][name] == pytest.approx(a["sil"][axis][name], rel=1e-5)
+    a = runs[0]
+    for k, b in enumerate(runs[1:], 1):
+        for axis in ("x", "y", "z", "yaw"):
+            for name in ("iae", "ise", "itae", "rms", "max"):
+                assert b["sil"][axis][name] == pytest.approx(a["sil"][axis][name], rel=1e-9,
+                                                             abs=1e-12), (k, axis, name)
     data = np.genfromtxt(tmp_path / "r0" / "run" / "timeseries.csv", delimiter=",", names=True)
     mission = data[data["phase"] == 2]
     assert np.all(np.diff(mission["time_usec"]) == 4000)

@@ -79,7 +79,8 @@ def test_lockstep_waits_for_the_answer_and_gives_up_bounded(rig):
     assert _poll(ep, core, t + STEP_USEC) < WAIT_S / 2
     assert ep.lockstep_waits == 0 and core.offboard[-1][1] == t + STEP_USEC
     _odometry(client, t + STEP_USEC)
-    # the answer comes late (a stale setpoint first): the poll waits for it, applies both
+    # the answer comes late, a stale setpoint (the answer to an earlier sample) first: the
+    # poll waits for the answer and applies only it (a late answer never steers a later step)
     n = len(core.offboard)
     timer = threading.Timer(0.15, _setpoint, (client, (t + STEP_USEC) // 1000, sysid))
     _setpoint(client, t // 1000, sysid)
@@ -90,7 +91,7 @@ def test_lockstep_waits_for_the_answer_and_gives_up_bounded(rig):
         timer.join()
     assert 0.12 < dt < WAIT_S, dt
     assert ep.lockstep_waits == 1 and ep.lockstep_timeouts == 0
-    assert len(core.offboard) == n + 2
+    assert len(core.offboard) == n + 1 and ep.lockstep_late == 1
     _odometry(client, t + 2 * STEP_USEC)
     # no answer: the wait ends after lockstep_wait_s, once; then no waits while quiet
     dt = _poll(ep, core, t + 3 * STEP_USEC)
@@ -106,6 +107,43 @@ def test_lockstep_waits_for_the_answer_and_gives_up_bounded(rig):
     _odometry(client, t + 30 * STEP_USEC)
     dt = _poll(ep, core, t + 31 * STEP_USEC)  # unanswered again: waits again
     assert dt > WAIT_S * 0.9 and ep.lockstep_timeouts == 2
+
+
+def test_stalled_clock_leaves_the_answer_for_the_next_step(rig):
+    """A poll whose clock has not moved since the ODOMETRY went out (a slow simulator: the
+    process loop polls the endpoint while no sensor data comes) leaves the answer, and the
+    command sent before it, on the socket: the next step's poll applies both, as when the
+    simulator is quick. A stall longer than lockstep_wait_s lapses and serves the link."""
+    make, client = rig
+    ep, core = make(lockstep=True)
+    sysid = ep.system_id
+    t = 4_000_000
+    _setpoint(client, 0, sysid)
+    _poll(ep, core, t)
+    odo = _odometry(client, t)
+    n = len(core.offboard)
+    client.mav.command_long_send(sysid, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                 float(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION), 0, 0, 0, 0, 0, 0)
+    _setpoint(client, odo.time_usec // 1000, sysid)
+    for _ in range(3):  # stall polls: quick, nothing read
+        assert _poll(ep, core, t) < WAIT_S / 2
+    assert len(core.offboard) == n and ep.lockstep_timeouts == 0
+    assert client.recv("AUTOPILOT_VERSION", timeout=0.2) is None
+    assert _poll(ep, core, t + STEP_USEC) < WAIT_S / 2  # the next step: both dispatched
+    assert len(core.offboard) == n + 1 and core.offboard[-1][1] == t + STEP_USEC
+    assert client.recv("AUTOPILOT_VERSION", timeout=3.0) is not None
+    assert ep.lockstep_waits == 0
+    # a stall longer than lockstep_wait_s: one lapse, then the link is served again
+    odo = _odometry(client, t + STEP_USEC)
+    deadline = time.monotonic() + WAIT_S + 2.0
+    while ep.lockstep_timeouts == 0 and time.monotonic() < deadline:
+        _poll(ep, core, t + STEP_USEC)
+    assert ep.lockstep_timeouts == 1
+    _setpoint(client, odo.time_usec // 1000, sysid)
+    end = time.monotonic() + 3.0
+    while len(core.offboard) == n + 1 and time.monotonic() < end:
+        _poll(ep, core, t + STEP_USEC)
+    assert len(core.offboard) == n + 2
 
 
 def test_lockstep_does_not_wait_when_armed_outside_offboard(rig):

@@ -276,9 +276,12 @@ class MavlinkEndpoint:
         self.lockstep_wait_s = float(lockstep_wait_s)
         #: time_boot_ms of the last ODOMETRY sent on the API link, awaiting its answer
         self._await_ms: int | None = None
+        self._await_sent_usec = 0  # autopilot time when that ODOMETRY was sent
+        self._stall_deadline: float | None = None  # wall deadline of a stalled-clock hold
         self._last_setpoint_usec: int | None = None  # last offboard setpoint on the API link
         self.lockstep_waits = 0  # polls that had to wait for the answer
         self.lockstep_timeouts = 0  # waits given up after lockstep_wait_s
+        self.lockstep_late = 0  # setpoints older than the awaited sample, not applied
         self._handlers = {
             "HEARTBEAT": self._on_ignore,
             "COMMAND_LONG": self._on_command_long,
@@ -336,16 +339,43 @@ class MavlinkEndpoint:
     def _receive_lockstep(self, ls: _Link, now_usec: int) -> None:
         """The API link's receive with the offboard lockstep (module doc): dispatch what has
         come and, while a client streams setpoints, wait (bounded) for the answer to the last
-        ODOMETRY sent."""
+        ODOMETRY sent.
+
+        Two rules keep the step at which an answer takes effect independent of timing:
+
+        * a poll whose clock has not moved since that ODOMETRY went out (the simulator is
+          slow: the process loop polls the endpoint while no sensor data comes) leaves the
+          API link unread, so the answer and the commands sent with it are dispatched by the
+          poll of the next step, as when the simulator is quick; for at most
+          ``lockstep_wait_s`` of wall time, then the link is served again (a lapse, logged);
+        * a setpoint older than the sample awaited (time_boot_ms before it: the answer to an
+          earlier sample, come after its wait was given up) is not applied, so that a late
+          answer never steers a later step than the one it was computed for; it still counts
+          as a streaming client.
+        """
         await_ms = self._await_ms
+        last = self._last_setpoint_usec
+        active = last is not None and now_usec - last <= LOCKSTEP_ACTIVE_USEC
+        if await_ms is not None and active and now_usec <= self._await_sent_usec:
+            now = time.monotonic()
+            if self._stall_deadline is None:
+                self._stall_deadline = now + self.lockstep_wait_s
+            if now < self._stall_deadline:
+                return  # the clock stands still: the answer belongs to the next step
+            self._lapse(await_ms)
+        self._stall_deadline = None
         answered = await_ms is None
         deadline: float | None = None
         while True:
             for msg, addr in ls.link.poll(now_usec):
                 if msg.get_type() in _OFFBOARD_SETPOINTS:
                     self._last_setpoint_usec = now_usec
-                    if not answered and (int(msg.time_boot_ms) - await_ms) % 2**32 < 2**31:
-                        answered = True  # time_boot_ms >= await_ms (modulo the uint32 wrap)
+                    if await_ms is not None:
+                        late = (int(msg.time_boot_ms) - await_ms) % 2**32 >= 2**31
+                        if late:  # time_boot_ms < await_ms (modulo the uint32 wrap)
+                            self.lockstep_late += 1
+                            continue
+                        answered = True
                 self._dispatch(ls, addr, msg)
             last = self._last_setpoint_usec
             if answered or last is None or now_usec - last > LOCKSTEP_ACTIVE_USEC:
@@ -355,17 +385,23 @@ class MavlinkEndpoint:
                 deadline = now + self.lockstep_wait_s
                 self.lockstep_waits += 1
             elif now >= deadline:
-                self.lockstep_timeouts += 1
-                n = self.lockstep_timeouts
-                if n <= 5 or n % 100 == 0:
-                    log.warning("offboard lockstep: no answer to the sample at %d ms within %.1f s;"
-                                " stepping on without the client until it streams again (%d"
-                                " time(s))", await_ms, self.lockstep_wait_s, n)  # fmt: skip
-                self._last_setpoint_usec = None  # not waited for until setpoints come again
+                self._lapse(await_ms)
                 break
             if not ls.link.wait_readable(min(deadline - now, 0.05)):
                 break  # the socket is closed
         self._await_ms = None
+
+    def _lapse(self, await_ms: int) -> None:
+        """Offboard lockstep: the answer to the sample at ``await_ms`` did not come within
+        ``lockstep_wait_s``; step on without the client until it streams again."""
+        self.lockstep_timeouts += 1
+        n = self.lockstep_timeouts
+        if n <= 5 or n % 100 == 0:
+            log.warning("offboard lockstep: no answer to the sample at %d ms within %.1f s;"
+                        " stepping on without the client until it streams again (%d"
+                        " time(s))", await_ms, self.lockstep_wait_s, n)  # fmt: skip
+        self._last_setpoint_usec = None  # not waited for until setpoints come again
+        self._stall_deadline = None
 
     def setup_signing(self, key: bytes) -> None:
         """Sign both links with ``key`` (32 bytes) and require signed input from then on."""
@@ -453,6 +489,7 @@ class MavlinkEndpoint:
             self._await_ms = None
         else:
             self._await_ms = (int(odometry.time_usec) // 1000) & 0xFFFFFFFF
+            self._await_sent_usec = self._now_usec
 
     def _build(self, msg_id: int) -> Any:
         snap = self.snapshot()
