@@ -46,6 +46,7 @@ import logging
 import math
 import select
 import socket
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -53,6 +54,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from quadsil.bridge.deadlines import DeadlineMonitor
 from quadsil.bridge.hil_messages import (
     MAV_MODE_FLAG_SAFETY_ARMED,
     HilEncoder,
@@ -65,6 +67,11 @@ log = logging.getLogger(__name__)
 
 HIL_BASE_PORT = 4560
 SEND_TIMEOUT_S = 5.0
+#: Realtime: a loop this far behind its clock re-anchors it (the skipped periods count missed).
+REANCHOR_S = 0.5
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; Python does not export it
+_TIMESPEC = struct.Struct("qq")
+_CMSG_SPACE_TIMESPEC = socket.CMSG_SPACE(_TIMESPEC.size)
 #: UTC used for HIL_GPS in lockstep unless given: 2026-01-01T00:00:00Z (deterministic streams).
 DEFAULT_LOCKSTEP_UTC_START_USEC = 1_767_225_600_000_000
 
@@ -109,6 +116,7 @@ class HilConfig:
     component_id: int = 200
     max_steps: int | None = None  # stop after this many physics steps (tests, benchmarks)
     log_interval_s: float = 5.0  # minimum wall time between repeated warnings of one kind
+    report_interval_s: float = 1.0  # realtime: wall time between deadline reports (on_report)
 
     @property
     def tcp_port(self) -> int:
@@ -195,6 +203,9 @@ class HilServer:
         self._next_heartbeat_us = 0
         self._crash_reported = False
         self.connected_at = 0.0  # perf_counter() at the latest accept (for benchmarks)
+        #: Realtime deadline accounting (all connections), and its periodic report hook.
+        self.deadlines = DeadlineMonitor(self.step_s / config.speed if config.speed > 0 else 0.0)
+        self.on_deadline_report: Callable[[dict], None] | None = None
 
     # ------------------------------------------------------------------ control
     @property
@@ -321,16 +332,20 @@ class HilServer:
             raise _LinkClosedError() from exc
         if not data:
             raise _LinkClosedError()
+        self._consume(data)
+        return True
+
+    def _consume(self, data: bytes) -> None:
+        """Handle every complete message in ``data`` (bytes read from the autopilot)."""
         if not self._rx.buf_len():  # no partial frame pending in pymavlink's parser
             fast = decode_actuator_frame(data)  # the usual case: exactly one answer
             if fast is not None:
                 self._on_actuators(*fast)
-                return True
+                return
         msgs = self._rx.parse_buffer(data)
         if msgs:
             for m in msgs:
                 self._handle(m)
-        return True
 
     def _handle(self, m) -> None:
         mid = m.get_msgId()
@@ -382,10 +397,10 @@ class HilServer:
     # ------------------------------------------------------------------ stepping
     def _serve(self, conn: socket.socket) -> ServerStop | None:
         c = self.config
-        lockstep = c.mode is ClockMode.LOCKSTEP
+        if c.mode is ClockMode.REALTIME:
+            return self._serve_realtime(conn)
         period = self.step_s / c.speed if c.speed > 0 else 0.0
         wall_next = time.monotonic()
-        enc = self.encoder
         vehicle = self.vehicle
         hb_period_us = int(round(c.heartbeat_period_s * 1e6))
         stop = self._stop
@@ -394,46 +409,50 @@ class HilServer:
         while not stop.is_set():
             t_us = vehicle.time_us + self.step_us
             frame = vehicle.frame
-            # One write per step (one wake-up of the autopilot): sensors first, then GPS,
-            # truth and the heartbeat.
-            enc.sensor(t_us, frame)
-            if frame.gps is not None:
-                enc.gps(self.utc_start_usec + vehicle.time_us, frame)
-            if c.groundtruth:
-                enc.groundtruth(t_us)
-            if vehicle.time_us >= self._next_heartbeat_us:
-                enc.heartbeat()
-                self._next_heartbeat_us = vehicle.time_us + hb_period_us
-            self._send(conn, enc.take())
+            self._send_step(conn, t_us, frame, hb_period_us)
             if self.on_step is not None:
                 self.on_step(t_us, frame, self.commands, self.armed)
-            if lockstep:
-                if not self.engaged and c.boot_pacing:
-                    if self.armed and first_step:
-                        self._rejoin_wait(conn, c.rejoin_wait_s)
-                        wall_next = time.monotonic()
-                    wall_next += period
-                    self._boot_wait(conn, wall_next)
-                    if not self.engaged and self.armed:
-                        self.stats.held_boot_steps += 1
-                first_step = False
-                if self.engaged and not self._wait_answer(conn, t_us):
-                    return None
-            else:
+            if not self.engaged and c.boot_pacing:
+                if self.armed and first_step:
+                    self._rejoin_wait(conn, c.rejoin_wait_s)
+                    wall_next = time.monotonic()
                 wall_next += period
-                self._realtime_wait(conn, wall_next)
-                if time.monotonic() - wall_next > 0.5:
-                    wall_next = time.monotonic()  # far behind: do not burst to catch up
+                self._boot_wait(conn, wall_next)
+                if not self.engaged and self.armed:
+                    self.stats.held_boot_steps += 1
+            first_step = False
+            if self.engaged and not self._wait_answer(conn, t_us):
+                return None
             vehicle.step(self.step_s, self.commands, self.armed)
             self.stats.steps += 1
-            if vehicle.ground.crash_reason is not CrashReason.NONE and not self._crash_reported:
-                self._crash_reported = True
-                self.stats.crashes += 1
-                log.warning("vehicle crashed (%s) at t=%.3f s",
-                            vehicle.ground.crash_reason.value, vehicle.time_s)
+            self._after_step()
             if max_steps is not None and self.stats.steps >= max_steps:
                 return ServerStop.MAX_STEPS
         return None
+
+    def _send_step(self, conn: socket.socket, t_us: int, frame, hb_period_us: int,
+                   send: Callable[[socket.socket, bytes], None] | None = None) -> None:
+        """One write per step (one wake-up of the autopilot): sensors first, then GPS, truth
+        and the heartbeat; ``send``: default :meth:`_send`."""
+        enc = self.encoder
+        vehicle = self.vehicle
+        enc.sensor(t_us, frame)
+        if frame.gps is not None:
+            enc.gps(self.utc_start_usec + vehicle.time_us, frame)
+        if self.config.groundtruth:
+            enc.groundtruth(t_us)
+        if vehicle.time_us >= self._next_heartbeat_us:
+            enc.heartbeat()
+            self._next_heartbeat_us = vehicle.time_us + hb_period_us
+        (send or self._send)(conn, enc.take())
+
+    def _after_step(self) -> None:
+        vehicle = self.vehicle
+        if vehicle.ground.crash_reason is not CrashReason.NONE and not self._crash_reported:
+            self._crash_reported = True
+            self.stats.crashes += 1
+            log.warning("vehicle crashed (%s) at t=%.3f s",
+                        vehicle.ground.crash_reason.value, vehicle.time_s)
 
     def _boot_wait(self, conn: socket.socket, wall_deadline: float) -> None:
         """Before the first answer: wait until the wall deadline or the first answer."""
@@ -487,13 +506,103 @@ class HilServer:
             log.warning("lockstep resumed at t=%d us", t_us)
         return True
 
-    def _realtime_wait(self, conn: socket.socket, wall_deadline: float) -> None:
-        """Realtime: take answers until the wall deadline; report a lost actuator stream."""
-        while not self._stop.is_set():  # at least one (non-blocking) read, even when late
-            timeout = wall_deadline - time.monotonic()
-            got = self._receive(conn, max(0.0, min(timeout, 0.1)))
-            if not got and timeout <= 0:
-                break
+    # ------------------------------------------------------------------ real time
+    def _serve_realtime(self, conn: socket.socket) -> ServerStop | None:
+        """REALTIME: one step per period on absolute monotonic deadlines, one wake-up each.
+
+        Step k is released at r_k = r_0 + k P (P = step / speed) and due at r_k + P. At its
+        release the loop integrates the previous step with the latest command, sends the
+        sensors, then sleeps until the deadline (clock_nanosleep on an absolute time: no
+        drift, no busy wait) and takes every answer waiting in the socket (non-blocking; the
+        kernel's receive timestamp, SO_TIMESTAMPNS, says when each arrived). Deadlines are
+        accounted in :attr:`deadlines` (:mod:`quadsil.bridge.deadlines`): a step whose answer
+        is not in by its deadline is counted missed; a loop ``REANCHOR_S`` behind re-anchors
+        its clock and counts the skipped periods missed.
+        """
+        c = self.config
+        period = self.step_s / c.speed
+        mon = self.deadlines
+        mon.reset_link()
+        conn.setblocking(False)
+        stamped = _enable_rx_timestamps(conn)
+        vehicle = self.vehicle
+        hb_period_us = int(round(c.heartbeat_period_s * 1e6))
+        stop = self._stop
+        max_steps = c.max_steps
+        monotonic = time.monotonic
+        report = self.on_deadline_report
+        next_report = monotonic() + c.report_interval_s
+        release = monotonic()
+        while not stop.is_set():
+            t_us = vehicle.time_us + self.step_us
+            frame = vehicle.frame
+            self._send_step(conn, t_us, frame, hb_period_us, self._send_nowait)
+            if self.engaged:
+                mon.sent(t_us, release)
+            if self.on_step is not None:
+                self.on_step(t_us, frame, self.commands, self.armed)
+            deadline = release + period
+            now = monotonic()
+            if deadline > now:
+                time.sleep(deadline - now)
+                now = monotonic()
+            self._take_answers(conn, stamped)
+            late = now - deadline
+            mon.woke(late)
+            if late > REANCHOR_S:
+                skipped = int(late / period)
+                mon.skipped(skipped)
+                self._warn.warn("rt_late", "real-time loop %.2f s behind: %d periods skipped "
+                                "(counted missed), clock re-anchored", late, skipped)
+                deadline += skipped * period
+            self._check_actuator_age()
+            vehicle.step(self.step_s, self.commands, self.armed)
+            self.stats.steps += 1
+            self._after_step()
+            if max_steps is not None and self.stats.steps >= max_steps:
+                return ServerStop.MAX_STEPS
+            if report is not None and now >= next_report:
+                next_report = now + c.report_interval_s
+                report(mon.to_json())
+            release = deadline
+        return None
+
+    def _take_answers(self, conn: socket.socket, stamped: bool) -> None:
+        """Read (without waiting) and handle everything the autopilot sent; account answers."""
+        while True:
+            try:
+                data, anc, _flags, _addr = conn.recvmsg(65536, _CMSG_SPACE_TIMESPEC)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                raise _LinkClosedError() from exc
+            if not data:
+                raise _LinkClosedError()
+            arrival = time.monotonic()
+            if stamped and anc:
+                sec, nsec = _TIMESPEC.unpack_from(anc[0][2])
+                # CLOCK_REALTIME of the kernel's receive -> monotonic, via the current offset
+                arrival = min(arrival, sec + nsec * 1e-9 - (time.time() - arrival))
+            before = self.last_answer_usec
+            self._consume(data)
+            if self.last_answer_usec > before and self.engaged:
+                self.deadlines.answered(self.last_answer_usec, arrival)
+
+    def _send_nowait(self, conn: socket.socket, data: bytes) -> None:
+        """Realtime send on the non-blocking socket; a full buffer falls back to :meth:`_send`."""
+        try:
+            n = conn.send(data)
+        except BlockingIOError:
+            n = 0
+        except OSError as exc:
+            raise _LinkClosedError() from exc
+        if n < len(data):
+            try:
+                self._send(conn, data[n:])
+            finally:
+                conn.setblocking(False)
+
+    def _check_actuator_age(self) -> None:
         if self._answers_this_link:
             age = time.monotonic() - self._last_answer_wall
             if age > self.config.actuator_timeout_s:
@@ -503,6 +612,12 @@ class HilServer:
                     "no actuator answer for %.2f s: holding the last command %s (armed=%s)",
                     age, [round(v, 3) for v in self.commands], self.armed,
                 )
-        late = time.monotonic() - wall_deadline
-        if late > 0.5:
-            self._warn.warn("rt_late", "real-time loop is running late by %.2f s", late)
+
+
+def _enable_rx_timestamps(conn: socket.socket) -> bool:
+    """Kernel receive timestamps on the connection (Linux SO_TIMESTAMPNS); False if refused."""
+    try:
+        conn.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
+    return True
