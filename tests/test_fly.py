@@ -326,3 +326,110 @@ def test_fly_pdfl_matches_offline(tmp_path):
     for axis in ("x", "y", "z"):
         ratio = summary["sil"][axis]["iae"] / summary["offline"][axis]["iae"]
         assert 1 / 1.5 < ratio < 1.5, (axis, ratio, out)
+
+
+# ----------------------------------------------------------------------------- failures, rfbl
+
+
+def test_parse_params_checks_the_embedded_table():
+    from quadsil.commands.fly import parse_params
+
+    assert parse_params(["COM_ARMABLE=0", "mpc_xy_vel_max=5.5"], "embedded", 0) == {
+        "COM_ARMABLE": 0, "MPC_XY_VEL_MAX": 5.5}
+    assert parse_params(["EKF2_PREDICT_US=4000"], "px4", 0) == {"EKF2_PREDICT_US": 4000}
+    for bad in (["COM_ARMABLE"], ["COM_ARMABLE=x"], ["=1"], ["NO_SUCH_PARAM=1"],
+                ["COM_ARMABLE=7"]):
+        with pytest.raises(UsageError):
+            parse_params(bad, "embedded", 0)
+
+
+def test_rfbl_attitude_observer_uses_the_applied_torque():
+    """With no authority (all motors at 0, e.g. zero collective thrust, airmode off) a large
+    attitude error must not wind up the NHDO's d_hat or the super-twisting integral."""
+    from types import SimpleNamespace
+
+    from quadsil.bridge.autopilot.rfbl_attitude import RfblAttitude
+
+    r = RfblAttitude("iris")
+    est = SimpleNamespace(q=(1.0, 0.0, 0.0, 0.0), rate_frd=(0.0, 0.0, 0.0))
+    q_sp = tuple(frames.quat_from_euler_zyx(0.0, math.radians(45.0), 0.0))  # NED/FRD
+    for _ in range(250):  # 1 s at 250 Hz, the state does not move
+        cmd = r.torque(est, q_sp, (0.0, 0.0, 0.0), 0.004, False)
+        r.applied((0.0, 0.0, 0.0, 0.0))
+    assert max(abs(v) for v in cmd) > 0.5  # it asks for a large torque all along
+    assert np.max(np.abs(r.dhat)) < 0.1  # nothing moved, no torque given: no disturbance
+    assert np.max(np.abs(r.cs)) <= 0.004 + 1e-12  # held from the first report on (1 step)
+    # with authority the torque is given and the loop runs as before
+    r.reset()
+    cmd = r.torque(est, q_sp, (0.0, 0.0, 0.0), 0.004, False)
+    r.applied((0.7, 0.7, 0.7, 0.7))  # hover, no torque: the pitch command fell short
+    assert r._saturated[1]
+
+
+def _expect_failure(tmp_path: Path, proc: subprocess.Popen, timeout_s: float, words: tuple):
+    out, err = _finish(proc, timeout_s)
+    assert proc.returncode == 1, f"{out}\n{err}"
+    lines = [ln for ln in err.strip().splitlines() if ln.startswith("quadsil:")]
+    assert len(lines) == 1, err  # one line says what happened
+    assert all(w in lines[0] for w in words), lines[0]
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert (tmp_path / "run" / "indices.json").exists()
+    return manifest, out, err
+
+
+@pytest.mark.e2e
+def test_fly_rfbl_inner_loop_completes(tmp_path):
+    """``--attitude-controller rfbl`` (the autopilot's RFBL+NHDO inner loop) flies the first
+    seconds of the circle, where the climb saturates the rotors (it tilted past 80 deg at
+    t = 1 s before the observer saw the applied torque)."""
+    i = _free_instance()
+    proc = _start_fly(tmp_path, i, "circle", "--attitude-controller", "rfbl",
+                      "--duration", "3")
+    out, err = _finish(proc, 180)
+    assert proc.returncode == 0, f"{out}\n{err}"
+    _wait_ports_released(i)
+    summary = json.loads((tmp_path / "fly.json").read_text())
+    assert summary["status"] == "completed"
+    assert summary["sim_s"] == pytest.approx(3.0, abs=0.01)
+    data = np.genfromtxt(tmp_path / "run" / "timeseries.csv", delimiter=",", names=True)
+    mission = data[data["phase"] == 2]
+    tilt = np.arccos(np.cos(mission["state_phi"]) * np.cos(mission["state_theta"]))
+    assert np.max(tilt) < math.radians(60.0)
+    assert summary["sil"]["z"]["max"] < 1.5
+
+
+@pytest.mark.e2e
+def test_fly_vehicle_crash_stops_everything(tmp_path):
+    """A disturbance far beyond the rotors (60 m/s^2 down from t = 1.5 s) drives the vehicle
+    into the ground: quadsil fly stops at the vehicle's crash report, says so in one line,
+    exits 1 and writes the run directory up to the crash."""
+    i = _free_instance()
+    proc = _start_fly(tmp_path, i, "circle", "--duration", "6",
+                      "--disturbance", "z=step:-60@1.5")
+    manifest, _, _ = _expect_failure(tmp_path, proc, 180, ("vehicle crashed", "hard_impact"))
+    _wait_ports_released(i)
+    assert manifest["ended"] == "crashed"
+    assert manifest["vehicle_final"]["contact"] == "crashed"
+    data = np.genfromtxt(tmp_path / "run" / "timeseries.csv", delimiter=",", names=True)
+    mission = data[data["phase"] == 2]
+    assert 1.5 < mission["t_s"][-1] < 3.0  # stopped at the crash, not at t = 6 s
+
+
+@pytest.mark.e2e
+def test_fly_arming_denied_stops_everything(tmp_path):
+    """COM_ARMABLE = 0 (PX4's "safety configuration", armPermissionCheck): the pre-arm check
+    fails, the mission cannot start; one line names the reason, exit 1, run directory."""
+    i = _free_instance()
+    proc = _start_fly(tmp_path, i, "circle", "--duration", "2", "--param", "COM_ARMABLE=0",
+                      "--connect-timeout", "6")
+    manifest, _, _ = _expect_failure(tmp_path, proc, 120, ("pre-arm", "COM_ARMABLE"))
+    _wait_ports_released(i)
+    assert manifest["ended"] == "not_ready"
+    assert manifest["config"]["autopilot_params"] == {"COM_ARMABLE": 0}
+    assert (tmp_path / "run" / "timeseries.csv").exists()
+    tlog = mavutil.mavlink_connection(str(tmp_path / "run" / "link.tlog"), dialect="common")
+    armed = False
+    while (m := tlog.recv_match(type="HEARTBEAT")) is not None:
+        armed |= bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+    tlog.close()
+    assert not armed

@@ -2,8 +2,10 @@
 src/modules/land_detector). Everything is timed in autopilot time (microseconds of
 simulated time), never wall time.
 
-* Arming: pre-arm checks (attitude estimate valid; for modes that need it, local position;
-  battery above the critical level; no arming while a failsafe is active); param2 = 21196
+* Arming: pre-arm checks (arming allowed by COM_ARMABLE, PX4's armPermissionCheck: 0 puts
+  the vehicle in "safety configuration" and denies every arming; attitude estimate valid;
+  for modes that need it, local position; battery above the critical level; no arming while
+  a failsafe is active); a failing check also clears the SYS_STATUS pre-arm bit; param2 = 21196
   forces arming/disarming. Disarming in the air needs the force flag. Arming sets home.
 * Auto-disarm: COM_DISARM_PRFLT seconds after arming without taking off, COM_DISARM_LAND
   seconds after landing.
@@ -86,6 +88,7 @@ class CommanderParams:
     land_xy_vel_max: float = 1.5  # LNDMC_XY_VEL_MAX
     land_trig_s: float = 1.0  # LNDMC_TRIG_TIME
     offboard_min_rate_hz: float = 2.0
+    armable: bool = True  # COM_ARMABLE
 
 
 class Commander:
@@ -106,6 +109,7 @@ class Commander:
         self.last_offboard_usec: int | None = None
         self._offboard_loss_hold_usec: int | None = None
         self._bat_state = 0  # 0 ok, 1 low, 2 critical, 3 emergency
+        self._safety_report_usec: int | None = None
         # set by the core
         self.attitude_valid = False
         self.local_valid = False
@@ -126,6 +130,9 @@ class Commander:
 
     # ------------------------------------------------------------------ arming
     def _prearm_failure(self) -> str:
+        if not self.p.armable:
+            # PX4 commander HealthAndArmingChecks/checks/armPermissionCheck.cpp
+            return "Arming denied: safety configuration (COM_ARMABLE)"
         if not self.attitude_valid:
             return "Arming denied: attitude estimate not valid"
         if self.mode in POSITION_MODES and not self.local_valid:
@@ -139,6 +146,18 @@ class Commander:
         if self.failsafe:
             return "Arming denied: failsafe active"
         return ""
+
+    def _report_safety_configuration(self, now_usec: int) -> None:
+        """COM_ARMABLE 0: say so when it starts and every 5 s after, as PX4 repeats its
+        "Preflight Fail: Vehicle is in safety configuration" while it holds."""
+        if self.p.armable:
+            self._safety_report_usec = None
+            return
+        last = self._safety_report_usec
+        if last is None or now_usec - last >= 5_000_000 or now_usec < last:
+            self._safety_report_usec = now_usec
+            self.announce(Severity.CRITICAL,
+                          "Preflight Fail: safety configuration (COM_ARMABLE)")
 
     def arm(self, arm: bool, force: bool) -> tuple[MavResult, str]:
         if arm:
@@ -251,6 +270,7 @@ class Commander:
         self.now = now_usec
         p = self.p
         if not self.armed:
+            self._report_safety_configuration(now_usec)
             self.landed = True
             self._air_candidate_usec = self._land_candidate_usec = None
             return

@@ -188,6 +188,7 @@ class FlightCore:
         cp.bat_low = p("BAT_LOW_THR", 0.15)
         cp.bat_crit = p("BAT_CRIT_THR", 0.07)
         cp.bat_emergency = p("BAT_EMERGEN_THR", 0.05)
+        cp.armable = int(p("COM_ARMABLE", 1)) != 0
         npar: NavParams = self.nav.p
         npar.takeoff_alt_m = p("MIS_TAKEOFF_ALT", 2.5)
         npar.takeoff_speed = p("MPC_TKO_SPEED", 1.5)
@@ -437,7 +438,10 @@ class FlightCore:
             torque = self.ratectl.update(
                 est.rate_frd, self.rate_sp, dt, landed, self.alloc.sat_pos, self.alloc.sat_neg
             )
-        return self.alloc.allocate(torque, self.thrust_sp)
+        motors = self.alloc.allocate(torque, self.thrust_sp)
+        if self.rfbl is not None and kind != SetpointKind.RATES:  # RFBL: torque given (anti-windup)
+            self.rfbl.applied(motors)
+        return motors
 
     # ------------------------------------------------------------------ AutopilotCore
     def snapshot(self) -> Snapshot:

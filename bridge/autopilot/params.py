@@ -72,6 +72,7 @@ def default_definitions(instance: int) -> list[ParamDef]:
         _f("COM_DISARM_LAND", 2.0, -1.0, 20.0),
         _f("COM_DISARM_PRFLT", 10.0, -1.0, 30.0),
         _i("COM_ARM_WO_GPS", 1, 0, 2),
+        _i("COM_ARMABLE", 1, 0, 1),  # 0: arming denied (armPermissionCheck)
         _i("COM_LOW_BAT_ACT", 0, 0, 3),  # 0 warning, 1 return, 2 land, 3 return then land
         _f("COM_FAIL_ACT_T", 5.0, 0.0, 25.0),
         _i("COM_RC_IN_MODE", 1, 0, 4),  # SITL value observed (px4-mavlink.md section 8)

@@ -17,6 +17,16 @@ allocation knows from its CA_* parameters). Gains: the paper's Table 18 k1, k2 a
 attitude axes; the PD part is raised to a 10 rad/s (roll, pitch) / 5 rad/s (yaw) critically
 damped loop, because here it is the inner loop of PX4's position controller, which expects
 an attitude loop well faster than itself (the paper's Kp = 3, Kd = 6 would be ~1.7 rad/s).
+
+Saturation (anti-windup). The NHDO's model acceleration uses the torque the motors were
+actually given, not the one asked for: the core reports the allocator's motor commands
+(:meth:`RfblAttitude.applied`), whose torque is the inverse of the normalised mix applied to
+them. Without that, a torque the rotors cannot give (the clamp at +-1, or no authority at
+all when the collective thrust is near zero and MC_AIRMODE is off) reads as a huge
+disturbance, d_hat winds up, and when authority returns it drives the attitude far past its
+setpoint (``quadsil fly circle --attitude-controller rfbl`` tilted beyond 80 deg one second
+into the climb). On an axis that saturated in the last step the super-twisting integral is
+held, as PX4's rate controller holds its integrator on saturated axes (mc_rate_control).
 """
 
 from __future__ import annotations
@@ -89,6 +99,8 @@ class RfblAttitude:
             tuple(0.05 * int(r.spin) for r in af.rotors),
         )
         mix = mix_matrix(geom)
+        # motors = mix @ (roll, pitch, yaw, thrust): its inverse gives the torque of motor commands
+        self._unmix = np.linalg.pinv(mix)
         scale = []
         for axis in range(3):
             d_t = mix[:, axis] * dthrust_du  # thrust change per rotor for a unit command
@@ -108,13 +120,35 @@ class RfblAttitude:
         self.obdot = np.zeros(2 * N_AXES)
         self.dhat = np.zeros(N_AXES)
         self.acc_model = np.zeros(N_AXES)
-        self._tau_flu = (0.0, 0.0, 0.0)
+        self._tau_flu = (0.0, 0.0, 0.0)  # torque applied in the last step (N m, FLU)
+        self._request_frd = (0.0, 0.0, 0.0)  # normalised torque asked for in the last step
+        self._saturated = [False, False, False]  # per attitude axis, in the last step
 
     def reset(self) -> None:
         self.cs[:] = 0.0
         self.ob[:] = 0.0
         self.dhat[:] = 0.0
         self._tau_flu = (0.0, 0.0, 0.0)
+        self._request_frd = (0.0, 0.0, 0.0)
+        self._saturated = [False, False, False]
+
+    def _set_applied(self, norm_frd) -> None:
+        s = self.torque_per_unit
+        t_frd = np.array([float(norm_frd[k]) * s[k] for k in range(3)])
+        self._tau_flu = tuple(float(v) for v in frames.frd_to_flu(t_frd))
+
+    def applied(self, motors) -> None:
+        """The allocator's motor commands for the torque of the last :meth:`torque` call:
+        the NHDO's next model acceleration uses the torque they give, and an axis whose torque
+        fell short is marked saturated (its super-twisting integral is held next step)."""
+        u = np.asarray(motors, dtype=float)
+        if u.shape != (self._unmix.shape[1],) or not np.all(np.isfinite(u)):
+            return
+        got = self._unmix @ u
+        norm = [float(got[k]) for k in range(3)]
+        req = self._request_frd
+        self._saturated = [abs(norm[k] - req[k]) > 1e-3 for k in range(3)]
+        self._set_applied(norm)
 
     def torque(self, est, q_sp_ned_frd, rate_sp_frd, dt: float, landed: bool):
         """Normalised FRD torques for the allocator."""
@@ -157,13 +191,16 @@ class RfblAttitude:
             v = rfbl_axis_law(axis, errs[k], rates[k], 0.0, self.gains, self.cs, self.csdot)
             out.append(v - self.dhat[axis])
         if not landed:
-            self.cs += self.csdot * dt
+            for k, axis in enumerate(ATT_AXES):
+                if not self._saturated[k]:  # anti-windup: hold on a saturated axis
+                    self.cs[axis] += self.csdot[axis] * dt
         tau_flu = (ix * (out[0] - f[0]), iy * (out[1] - f[1]), iz * (out[2] - f[2]))
-        self._tau_flu = tau_flu
         t_frd = frames.flu_to_frd(np.asarray(tau_flu))
         s = self.torque_per_unit
-        return (
-            max(-1.0, min(1.0, float(t_frd[0]) / s[0])),
-            max(-1.0, min(1.0, float(t_frd[1]) / s[1])),
-            max(-1.0, min(1.0, float(t_frd[2]) / s[2])),
-        )
+        demand = [float(t_frd[k]) / s[k] for k in range(3)]
+        cmd = tuple(max(-1.0, min(1.0, v)) if math.isfinite(v) else 0.0 for v in demand)
+        self._request_frd = cmd
+        # until the allocator reports (applied), the model assumes the clamped torque
+        self._saturated = [cmd[k] != demand[k] for k in range(3)]
+        self._set_applied(cmd)
+        return cmd

@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -82,6 +83,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="write mission, controller, sim_s, wall_s and the SIL and offline "
                         "indices as one JSON object")
     p.add_argument("--no-plot", action="store_true", help="do not write PNG figures")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="an autopilot parameter set before it boots (repeatable): the "
+                        "embedded autopilot reads it from the run's params/ directory, PX4 "
+                        "SITL gets it as PX4_PARAM_NAME (e.g. COM_ARMABLE=0 denies arming)")
     p.add_argument("--connect-timeout", type=float, default=60.0, metavar="S",
                    help="wall seconds to wait for the autopilot and a valid position")
     add_signing_argument(p)
@@ -141,6 +146,9 @@ def _process_commands(args: argparse.Namespace, out: Path, speed: float | None,
            "--seed", str(args.seed), "--out", str(out / "vehicle")]
     if speed == 0.0:
         veh += ["--realtime"]
+    elif speed is not None and args.autopilot == "px4":
+        # PX4 cannot pace lockstep: the vehicle steps on the wall clock at N x, PX4 follows
+        veh += ["--realtime", "--speed", f"{speed:g}"]
     else:
         veh += ["--lockstep"]
     if vehicle_disturbance != "none":
@@ -155,8 +163,76 @@ def _process_commands(args: argparse.Namespace, out: Path, speed: float | None,
             ap += ["--offboard-lockstep"]
         if getattr(args, "signing_key", None) is not None:
             ap += ["--signing-key", str(args.signing_key)]
+        params = getattr(args, "params", None)
+        if params:
+            directory = _write_embedded_params(params, out / "params", args.instance)
+            ap += ["--params-dir", str(directory)]
         cmds.append(("autopilot", ap))
     return cmds
+
+
+def parse_params(items: list[str], autopilot: str, instance: int) -> dict[str, float]:
+    """``--param NAME=VALUE`` items -> {NAME: value}; for the embedded autopilot the names and
+    ranges are checked against its parameter table (UsageError), PX4 checks its own."""
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, text = str(item).partition("=")
+        name = name.strip().upper()
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not sep or not name or not math.isfinite(value):
+            raise UsageError(f"--param wants NAME=VALUE with a finite number, got {item!r}")
+        out[name] = int(value) if value.is_integer() else value
+    if autopilot == "embedded" and out:
+        from quadsil.bridge.autopilot.params import ParamStore
+
+        store = ParamStore(instance, None)
+        for name, value in out.items():
+            reason = store.check(name, value) if name in store.names() else "unknown parameter"
+            if reason:
+                raise UsageError(f"--param {name}={value}: {reason} (embedded autopilot)")
+    return out
+
+
+def _write_embedded_params(params: dict[str, float], directory: Path, instance: int) -> Path:
+    """The embedded autopilot's persisted-parameter file (bridge/autopilot/params.py format)."""
+    import json
+
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / f"params_{instance}.json").write_text(json.dumps(params, indent=1,
+                                                                   sort_keys=True))
+    return directory
+
+
+class _CrashWatch:
+    """Follows the vehicle's log for its crash report (bridge/hil_server.py logs
+    ``vehicle crashed (<reason>) at t=<s> s`` when the body hits the ground too hard, flips or
+    diverges; the vehicle process goes on with a motionless body), so that quadsil fly stops
+    at the crash instead of flying the rest of the mission into the ground."""
+
+    PATTERN = re.compile(r"vehicle crashed \(([a-z_]+)\) at t=([0-9.]+) s")
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._pos = 0
+        self._tail = ""
+        self.seen: str | None = None  # "<reason> at t = <s> s (vehicle time)"
+
+    def poll(self) -> str | None:
+        if self.seen is None:
+            with contextlib.suppress(OSError):
+                with open(self.path, "rb") as fh:
+                    fh.seek(self._pos)
+                    chunk = fh.read()
+                self._pos += len(chunk)
+                text = self._tail + chunk.decode("utf-8", errors="replace")
+                self._tail = text[-200:]
+                m = self.PATTERN.search(text)
+                if m:
+                    self.seen = f"{m.group(1)} at t = {float(m.group(2)):.3f} s vehicle time"
+        return self.seen
 
 
 def _vehicle_final(out: Path) -> dict:
@@ -243,6 +319,7 @@ def run(args: argparse.Namespace) -> int:
                          "its key provisioned with SETUP_SIGNING)")
     if not 0 <= args.instance <= MAX_INSTANCE:
         raise UsageError(f"--instance must be between 0 and {MAX_INSTANCE}")
+    args.params = parse_params(getattr(args, "param", None) or [], args.autopilot, args.instance)
     if args.airframe not in FLIGHT_AIRFRAMES:
         raise UsageError(f"unknown airframe {args.airframe!r} "
                          f"(choose from {', '.join(FLIGHT_AIRFRAMES)})")
@@ -277,6 +354,7 @@ def run(args: argparse.Namespace) -> int:
         log_path=out / "timeseries.csv",
         tlog_path=out / "link.tlog",
         connect_timeout_s=args.connect_timeout,
+        ready_timeout_s=args.connect_timeout,
     )
     run_dir = RunDirectory(out, "fly", {
         "mission": args.mission, "controller": args.controller, "observer": node_cfg.observer,
@@ -286,6 +364,7 @@ def run(args: argparse.Namespace) -> int:
         "feedforward": args.feedforward, "duration_s": offline_cfg.duration,
         "seed": args.seed, "instance": args.instance, "observer_model": node_cfg.reading,
         "mission_start_autopilot_s": start_at_s, "vehicle_disturbance": vehicle_disturbance,
+        "autopilot_params": args.params,
     })  # fmt: skip
     tel = fly_telemetry.FlyTelemetry(args)  # Zenoh telemetry (quadsil/fly_telemetry.py)
     node = tel.node(node_cfg, signing_key=signing_key)
@@ -298,13 +377,18 @@ def run(args: argparse.Namespace) -> int:
     px4 = None
     logs = []
 
+    crash_watch = _CrashWatch(out / "vehicle.log")
+
     def _abort_check() -> str | None:
+        crash = crash_watch.poll()
+        if crash:
+            return f"the vehicle crashed ({crash})"
         for name, p in procs:
             rc = p.poll()
             if rc is not None:
                 return f"the {name} process exited with code {rc}"
-        if px4 is not None and not px4.running:
-            return "PX4 SITL exited"
+        if px4 is not None and not px4.running():
+            return f"PX4 SITL exited with code {px4.process.returncode}"
         return None
 
     signals: list[int] = []  # the signals that ended the run (the first one counts)
@@ -335,7 +419,7 @@ def run(args: argparse.Namespace) -> int:
 
             try:
                 px4 = start_px4_sitl(instance=args.instance, airframe=args.airframe,
-                                     run_dir=out)
+                                     run_dir=out, params=args.params)
                 px4.wait_ready(timeout_s=args.connect_timeout)
             except (Px4SitlError, OSError) as exc:
                 failure = f"PX4 SITL: {exc}"
@@ -366,7 +450,10 @@ def run(args: argparse.Namespace) -> int:
     final = _vehicle_final(out)
     if final.get("contact") == "crashed":
         crash = final.get("crash_reason", "crashed")
-        failure = f"the vehicle crashed ({crash})" + (f"; {failure}" if failure else "")
+        if crash_watch.seen:  # the flight stopped at the crash: say it once
+            failure = f"the vehicle crashed ({crash_watch.seen}); everything stopped"
+        else:
+            failure = f"the vehicle crashed ({crash})" + (f"; {failure}" if failure else "")
         status = "crashed"
     ended = _ended(signals, result, lost, final)
     if signals:
