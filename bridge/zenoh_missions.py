@@ -17,7 +17,12 @@ Replies are JSON objects with ``"schema": "quadsil.mission/1"``. Bad input — m
 not an object, no or a non-string mission, parameters of a wrong type or not finite, or a
 ``ValueError`` from the handler (unknown mission, vehicle not ready, already running) — gets
 ``reply_err`` with ``{"schema", "request", "error": reason}`` and does not reach (or change)
-the handler's state. Malformed reference samples are counted, logged and dropped.
+the handler's state; so do JSON nested too deeply, integers beyond the float range and
+parameters nesting lists deeper than :data:`MAX_PARAM_DEPTH`. ``start`` and ``stop`` answer
+only a query for their own key: a wildcard query (``quadsil/v0/**``, ``.../mission/*``) gets
+``reply_err`` from both and a status from ``status``. Replies carry the queryable's own key
+(so zenoh does not consolidate the three replies to a wildcard into one). Malformed
+reference samples are counted, logged and dropped.
 
 The :class:`MissionHandler` (the offboard node) is called either from zenoh's threads, one
 call at a time under the server's lock (default), or, with ``poll_mode=True``, only from the
@@ -94,22 +99,36 @@ class RequestError(ValueError):
     """A request is malformed; the message is the reason sent back."""
 
 
+#: Deepest list nesting a start parameter may have (a list of lists is two).
+MAX_PARAM_DEPTH = 4
+#: Longest reason sent back in an error reply (a reason may quote the request).
+MAX_REASON_CHARS = 500
+
+
 def _finite_number(name: str, v: Any) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise RequestError(f"{name} must be a number (got {type(v).__name__})")
-    if not math.isfinite(v):
-        raise RequestError(f"{name} must be finite (got {v})")
-    return float(v)
+    try:
+        x = float(v)  # an integer beyond the float range (JSON allows any) overflows
+    except OverflowError:
+        raise RequestError(
+            f"{name} must be finite (got an integer beyond the float range)"
+        ) from None
+    if not math.isfinite(x):
+        raise RequestError(f"{name} must be finite (got {x})")
+    return x
 
 
-def _check_param(name: str, v: Any) -> Any:
+def _check_param(name: str, v: Any, depth: int = 0) -> Any:
     if isinstance(v, (bool, str)):
         return v
     if isinstance(v, (int, float)):
         _finite_number(f"parameter {name!r}", v)
         return v
     if isinstance(v, list):
-        return [_check_param(f"{name}[{i}]", x) for i, x in enumerate(v)]
+        if depth >= MAX_PARAM_DEPTH:
+            raise RequestError(f"parameter {name!r} nests lists deeper than {MAX_PARAM_DEPTH}")
+        return [_check_param(f"{name}[{i}]", x, depth + 1) for i, x in enumerate(v)]
     raise RequestError(
         f"parameter {name!r} must be a number, boolean, string or list (got {type(v).__name__})"
     )
@@ -122,7 +141,9 @@ def _json_object(data: bytes | None, what: str, required: bool) -> dict:
         return {}
     try:
         obj = json.loads(data)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except RecursionError:  # not a ValueError: deep nesting would read as a server fault
+        raise RequestError("malformed JSON: nested too deeply") from None
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError, integers too long
         raise RequestError(f"malformed JSON: {exc}") from None
     if not isinstance(obj, dict):
         raise RequestError(f"{what} payload must be a JSON object (got {type(obj).__name__})")
@@ -257,7 +278,14 @@ class MissionServer:
 
     def _serve(self, request: Request, query: zenoh.Query) -> None:
         data = query.payload.to_bytes() if query.payload is not None else None
+        key = mission_key(self.vehicle, request)
         with self._lock:
+            if request is not Request.STATUS and str(query.key_expr) != key:
+                # A wildcard (quadsil/v0/**, .../mission/*) reaches every queryable: browsing
+                # or polling status that way must not start or stop a mission.
+                self._reply_err(query, request, f"{request.value} must be addressed to {key} "
+                                f"exactly (got {query.key_expr})")  # fmt: skip
+                return
             try:
                 reply = _encode(self._answer(request, data))
             except ValueError as exc:  # RequestError or the handler's refusal
@@ -267,9 +295,11 @@ class MissionServer:
                 log.exception("mission %s failed", request.value)
                 self._reply_err(query, request, f"internal error: {exc}")
                 return
-        self.served[request.value] += 1
+            self.served[request.value] += 1
         try:
-            query.reply(query.key_expr, reply, encoding=JSON_ENCODING)
+            # the queryable's own key: replies to a wildcard query stay apart (zenoh
+            # consolidates replies by key)
+            query.reply(key, reply, encoding=JSON_ENCODING)
         except (zenoh.ZError, ValueError, TypeError) as exc:
             log.warning("mission %s reply failed: %s", request.value, exc)
 
@@ -288,6 +318,8 @@ class MissionServer:
 
     def _reply_err(self, query: zenoh.Query, request: Request, reason: str) -> None:
         self.errors += 1
+        if len(reason) > MAX_REASON_CHARS:
+            reason = reason[: MAX_REASON_CHARS - 3] + "..."
         log.info("%s: mission %s refused: %s", self.vehicle, request.value, reason)
         body = {"schema": MISSION_SCHEMA_VERSION, "request": request.value, "error": reason}
         try:
