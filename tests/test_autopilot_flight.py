@@ -199,7 +199,10 @@ def test_square_mission_every_item_reached_then_return():
     for seq, pos, yaw in rec["corners"]:
         if seq in expect:
             assert math.dist(pos[:2], expect[seq]) < 1.5, (seq, pos)
-            assert abs(math.remainder(yaw - heading[seq], 2 * math.pi)) < 0.3, (seq, yaw)
+            # the heading when the acceptance radius is entered, still turning towards the
+            # leg (MPC_YAWRAUTO_MAX): 0.30 rad at corner 4 with the ideal state (--estimator
+            # truth), so the bound leaves 0.05 rad for the estimate
+            assert abs(math.remainder(yaw - heading[seq], 2 * math.pi)) < 0.35, (seq, yaw)
     assert math.hypot(*rec["final"][:2]) < 1.0  # returned home and landed
 
 

@@ -7,13 +7,24 @@ Two estimators share one output, :class:`Estimate`:
 
   - Attitude: a quaternion complementary filter with gyro-bias estimation (Mahony, Hamel and
     Pflimlin, "Nonlinear complementary filters on the special orthogonal group", IEEE TAC
-    53(5), 2008, eqs. (13)/(32)); the accelerometer corrects roll/pitch (gated by how close
-    the specific force is to 1 g) and the magnetometer corrects heading only (its
-    horizontal projection against the declination), as EKF2's heading fusion does.
+    53(5), 2008, eqs. (13)/(32)); the magnetometer corrects heading only (its horizontal
+    projection against the declination), as EKF2's heading fusion does. Roll/pitch:
+    with GPS, *velocity aiding*: over each GPS interval the specific force integrated in NED
+    with the estimated attitude must equal the GPS velocity change minus gravity; the angle
+    between the two is the tilt error (the comparison covers the same interval on both
+    sides, so it carries no lag however the vehicle accelerates; the aiding EKF2 gets from
+    its tilt-velocity covariance, and ArduPilot's DCM from the same integral). Without GPS
+    the accelerometer alone (gated by how close the specific force is to 1 g, zero linear
+    acceleration assumed).
   - Position/velocity: a linear Kalman filter per axis with the accelerometer, rotated to
     NED, as input: states position, velocity and accelerometer bias, plus a barometer offset
     on the vertical axis; GPS position/velocity and barometric height as measurements.
     North and east see identical measurement sequences, so they share one covariance.
+  - Output predictor (EKF2 ``output_predictor.cpp``): the published position and velocity are
+    the accelerometer integrated at the IMU rate and pulled towards the filter's states with
+    the complementary gains dt/``EKF2_TAU_VEL`` and dt/``EKF2_TAU_POS`` (0.25 s), so the
+    step a GPS or barometer update makes in the filter state reaches the controllers
+    smoothed, not as a 250 Hz jump.
   - Readiness like EKF2: the GPS must pass the quality checks (fix 3D, satellites,
     eph/epv) continuously for ``EKF2_REQ_GPS_H`` seconds before the local and global
     position are declared valid; the EKF origin is the first good GPS position.
@@ -72,7 +83,11 @@ class EstimatorConfig:
     baro_drift_m_s: float = 0.01
     gps_pos_noise_min_m: float = 0.3  # lower bound on the reported eph/epv
     gps_vel_noise_m_s: float = 0.1  # (PX4 assumes 0.25 m/s for HIL; ours is far better)
-    gps_acc_tau_s: float = 0.5
+    kp_vel_aid: float = 0.4  # rad/s per rad of tilt error seen by GPS velocity aiding
+    ki_vel_aid: float = 0.02
+    vel_aid_timeout_s: float = 0.5  # no GPS velocity for this long: accelerometer tilt
+    tau_vel_s: float = 0.25  # EKF2_TAU_VEL (output predictor)
+    tau_pos_s: float = 0.25  # EKF2_TAU_POS
     req_nsats: int = 6  # EKF2_REQ_NSATS
     req_eph_m: float = 3.0  # EKF2_REQ_EPH
     req_epv_m: float = 5.0  # EKF2_REQ_EPV
@@ -238,8 +253,14 @@ class SensorEstimator:
         self._gps_ok_since: int | None = None
         self._last_gps_usec = 0
         self._baro_h: float | None = None
-        self._gps_acc: Vec3 = (0.0, 0.0, 0.0)
+        # velocity aiding: NED specific force integrated since the last GPS velocity, the
+        # previous GPS velocity, the tilt error (NED rotation vector) it gave and when
+        self._sf_int = [0.0, 0.0, 0.0]
         self._gps_prev: tuple[int, Vec3] | None = None
+        self._tilt_err_ned: Vec3 = (0.0, 0.0, 0.0)
+        self._aid_usec: int | None = None
+        # output predictor: position, velocity and their tracking-error sums (NED)
+        self._out: tuple[list, list, list, list] | None = None
 
     # ------------------------------------------------------------------ attitude
     def _set_declination(self, decl: float) -> None:
@@ -295,21 +316,26 @@ class SensorEstimator:
         q = est.q
         b = self._bias
         wx, wy, wz = gyro[0] - b[0], gyro[1] - b[1], gyro[2] - b[2]
-        # --- accelerometer: tilt correction against the expected specific force
+        # --- tilt correction (body-frame rotation vector ex, ey, ez)
         ex = ey = ez = 0.0
-        an = math.sqrt(acc[0] ** 2 + acc[1] ** 2 + acc[2] ** 2)
-        if abs(an - GRAVITY_M_S2) < cfg.acc_gate_m_s2 and an > 1e-3:
-            # expected specific force in body: R^T (a_lin - g), a_lin from GPS velocity
-            # (not from the accelerometer itself, which would make the correction circular)
-            a_lin = self._gps_acc
-            fp = qrotate_inv(q, (a_lin[0], a_lin[1], a_lin[2] - GRAVITY_M_S2))
-            fpn = math.sqrt(fp[0] ** 2 + fp[1] ** 2 + fp[2] ** 2)
-            if fpn > 1e-3:
+        kp, ki = cfg.kp_acc, cfg.ki_gyro_bias
+        aided = (
+            self._aid_usec is not None
+            and time_usec - self._aid_usec < cfg.vel_aid_timeout_s * 1e6
+        )
+        if aided:
+            # GPS velocity aiding: the last interval's tilt error (see _velocity_aiding)
+            ex, ey, ez = qrotate_inv(q, self._tilt_err_ned)
+            kp, ki = cfg.kp_vel_aid, cfg.ki_vel_aid
+        else:
+            # accelerometer alone: the specific force should point along -g (body R^T (-g))
+            an = math.sqrt(acc[0] ** 2 + acc[1] ** 2 + acc[2] ** 2)
+            if abs(an - GRAVITY_M_S2) < cfg.acc_gate_m_s2:
+                fp = qrotate_inv(q, (0.0, 0.0, -1.0))
                 mx, my, mz = acc[0] / an, acc[1] / an, acc[2] / an
-                px, py, pz = fp[0] / fpn, fp[1] / fpn, fp[2] / fpn
-                ex = my * pz - mz * py
-                ey = mz * px - mx * pz
-                ez = mx * py - my * px
+                ex = my * fp[2] - mz * fp[1]
+                ey = mz * fp[0] - mx * fp[2]
+                ez = mx * fp[1] - my * fp[0]
         # --- magnetometer: heading only
         if mag is not None:
             m = qrotate(q, mag)
@@ -320,7 +346,6 @@ class SensorEstimator:
                 wx += cb[0]
                 wy += cb[1]
                 wz += cb[2]
-        kp, ki = cfg.kp_acc, cfg.ki_gyro_bias
         if not est.attitude_valid:
             # fast alignment while settling (the first samples are noisy single readings)
             kp *= 10.0
@@ -346,6 +371,10 @@ class SensorEstimator:
 
         # --- position: predict with the accelerometer in NED
         f_ned = qrotate(est.q, acc)
+        sf = self._sf_int
+        sf[0] += f_ned[0] * dt
+        sf[1] += f_ned[1] * dt
+        sf[2] += f_ned[2] * dt
         a_ned = (f_ned[0], f_ned[1], f_ned[2] + GRAVITY_M_S2)
         if baro_hpa is not None and baro_hpa > 0.0 and math.isfinite(baro_hpa):
             self._baro_h = pressure_altitude_m(baro_hpa)
@@ -355,9 +384,11 @@ class SensorEstimator:
             if baro_hpa is not None and self._baro_h is not None:
                 self._v.update(_H_BARO, np.array((self._baro_h,)), cfg.baro_noise_m**2)
             xh, xv = self._h.x, self._v.x
-            est.pos_ned = (xh[0][0], xh[0][1], xv[0][0])
-            est.vel_ned = (xh[1][0], xh[1][1], xv[1][0])
-            est.acc_ned = (a_ned[0] - xh[2][0], a_ned[1] - xh[2][1], a_ned[2] - xv[2][0])
+            acc_lin = (a_ned[0] - xh[2][0], a_ned[1] - xh[2][1], a_ned[2] - xv[2][0])
+            est.acc_ned = acc_lin
+            est.pos_ned, est.vel_ned = self._output_predictor(
+                dt, acc_lin, (xh[0][0], xh[0][1], xv[0][0]), (xh[1][0], xh[1][1], xv[1][0])
+            )
             est.update_global()
             # GPS lost for too long: position no longer valid (EKF2 dead-reckoning limit).
             if est.local_valid and time_usec - self._last_gps_usec > 5e6:
@@ -375,19 +406,57 @@ class SensorEstimator:
             and g.epv_m <= c.req_epv_m
         )
 
-    def _gps_acceleration(self, now_usec: int, vel: Vec3) -> None:
-        """Low-passed derivative of the GPS velocity: the linear acceleration the
-        accelerometer's tilt correction must allow for (time constant ``gps_acc_tau_s``)."""
+    def _output_predictor(
+        self, dt: float, acc_lin: Vec3, kf_pos: Vec3, kf_vel: Vec3
+    ) -> tuple[Vec3, Vec3]:
+        """EKF2's output predictor (``output_predictor.cpp`` ``calculateOutputStates`` /
+        ``correctOutputStates``): integrate the linear acceleration (trapezoidal position),
+        then pull towards the filter's position and velocity with the gains dt/tau plus a
+        0.1 gain^2 term on the summed tracking error. The filter runs at the current time
+        here (no fusion delay), so the correction needs no state history."""
+        cfg = self.cfg
+        if self._out is None:
+            self._out = (list(kf_pos), list(kf_vel), [0.0] * 3, [0.0] * 3)
+            return kf_pos, kf_vel
+        po, vo, pe_sum, ve_sum = self._out
+        gv = min(1.0, dt / cfg.tau_vel_s)
+        gp = min(1.0, dt / cfg.tau_pos_s)
+        for i in range(3):
+            v0 = vo[i]
+            vo[i] += acc_lin[i] * dt
+            po[i] += 0.5 * (vo[i] + v0) * dt
+            ev = kf_vel[i] - vo[i]
+            ep = kf_pos[i] - po[i]
+            ve_sum[i] += ev
+            pe_sum[i] += ep
+            vo[i] += ev * gv + ve_sum[i] * gv * gv * 0.1
+            po[i] += ep * gp + pe_sum[i] * gp * gp * 0.1
+        return (po[0], po[1], po[2]), (vo[0], vo[1], vo[2])
+
+    def _velocity_aiding(self, now_usec: int, vel: Vec3) -> None:
+        """Tilt error from one GPS interval: ``S_est``, the NED specific force integrated
+        with the estimated attitude, against ``S_gps = dv_gps - g dt``. Their cross product
+        over the product of their norms is the NED rotation that turns the estimate onto
+        the truth (small-angle); its horizontal part is the tilt error, the vertical part
+        (heading, weakly seen when S leans) is left to the magnetometer."""
         prev = self._gps_prev
         self._gps_prev = (now_usec, vel)
-        if prev is None:
+        ax, ay, az = self._sf_int
+        self._sf_int = [0.0, 0.0, 0.0]
+        if prev is None or not self.est.attitude_valid:
             return
         dt = (now_usec - prev[0]) * 1e-6
-        if not 0.0 < dt < 1.0:
+        if not 0.0 < dt <= self.cfg.vel_aid_timeout_s:
             return
-        a = dt / (dt + self.cfg.gps_acc_tau_s)
-        ga = self._gps_acc
-        self._gps_acc = tuple(ga[i] + a * ((vel[i] - prev[1][i]) / dt - ga[i]) for i in range(3))  # type: ignore[assignment]
+        bx = vel[0] - prev[1][0]
+        by = vel[1] - prev[1][1]
+        bz = vel[2] - prev[1][2] - GRAVITY_M_S2 * dt
+        n = math.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz))
+        if n < 1e-9:
+            return
+        # roll/pitch only: the vertical component (heading) stays the magnetometer's
+        self._tilt_err_ned = ((ay * bz - az * by) / n, (az * bx - ax * bz) / n, 0.0)
+        self._aid_usec = now_usec
 
     def on_gps(self, now_usec: int, g: GpsSample) -> None:
         est = self.est
@@ -396,7 +465,7 @@ class SensorEstimator:
             self._gps_ok_since = None
             self._gps_prev = None
             return
-        self._gps_acceleration(now_usec, g.vel_ned)
+        self._velocity_aiding(now_usec, g.vel_ned)
         if self._gps_ok_since is None:
             self._gps_ok_since = now_usec
         self._last_gps_usec = now_usec
@@ -459,20 +528,6 @@ class TruthEstimator:
 
     def on_sensor(self, time_usec, acc, gyro, mag, baro_hpa) -> None:
         self.est.time_usec = time_usec
-
-    def _gps_acceleration(self, now_usec: int, vel: Vec3) -> None:
-        """Low-passed derivative of the GPS velocity: the linear acceleration the
-        accelerometer's tilt correction must allow for (time constant ``gps_acc_tau_s``)."""
-        prev = self._gps_prev
-        self._gps_prev = (now_usec, vel)
-        if prev is None:
-            return
-        dt = (now_usec - prev[0]) * 1e-6
-        if not 0.0 < dt < 1.0:
-            return
-        a = dt / (dt + self.cfg.gps_acc_tau_s)
-        ga = self._gps_acc
-        self._gps_acc = tuple(ga[i] + a * ((vel[i] - prev[1][i]) / dt - ga[i]) for i in range(3))  # type: ignore[assignment]
 
     def on_gps(self, now_usec: int, g: GpsSample) -> None:
         return
