@@ -19,9 +19,28 @@ import collections
 import math
 
 SCHEMA = "quadsil.deadlines/1"
-#: Histogram bin width (seconds) and number of bins (the last bin holds everything beyond).
+#: Histogram bins: FINE_BINS of BIN_S (to 100 ms), then COARSE_BINS of COARSE_S (to 10 s);
+#: the last bin holds everything beyond.
 BIN_S = 50e-6
-BINS = 2000  # 100 ms
+FINE_BINS = 2000
+COARSE_S = 10e-3
+COARSE_BINS = 990
+BINS = FINE_BINS + COARSE_BINS
+_FINE_END_S = FINE_BINS * BIN_S
+
+
+def _bin(x_s: float) -> int:
+    if x_s <= 0.0:
+        return 0
+    if x_s < _FINE_END_S:
+        return int(x_s / BIN_S)
+    return min(BINS - 1, FINE_BINS + int((x_s - _FINE_END_S) / COARSE_S))
+
+
+def _upper_edge_s(i: int) -> float:
+    if i < FINE_BINS:
+        return (i + 1) * BIN_S
+    return _FINE_END_S + (i - FINE_BINS + 1) * COARSE_S
 #: Steps still waiting for an answer beyond this many are given up (counted missed).
 MAX_PENDING = 250
 
@@ -37,8 +56,7 @@ class Histogram:
         self.max_s = 0.0
 
     def add(self, x_s: float) -> None:
-        i = int(x_s / BIN_S) if x_s > 0.0 else 0
-        self.counts[i if i < BINS else BINS - 1] += 1
+        self.counts[_bin(x_s)] += 1
         self.n += 1
         if x_s > self.max_s:
             self.max_s = x_s
@@ -51,7 +69,7 @@ class Histogram:
 
 def _hist_sub(a: dict, b: dict | None) -> dict:
     """Histogram of the interval between two snapshots; its max is the upper edge of its
-    highest bin (within BIN_S), or the overall max when that bin is the last one."""
+    highest bin (within a bin width), or the overall max when that bin is the last one."""
     if not b:
         return a
     bins = {k: c - b["bins"].get(k, 0) for k, c in a["bins"].items()}
@@ -60,7 +78,7 @@ def _hist_sub(a: dict, b: dict | None) -> dict:
     if top < 0:
         max_s = 0.0
     else:
-        max_s = a["max_s"] if top >= BINS - 1 else min(a["max_s"], (top + 1) * BIN_S)
+        max_s = a["max_s"] if top >= BINS - 1 else min(a["max_s"], _upper_edge_s(top))
     return {"n": a["n"] - b["n"], "max_s": max_s, "bins": bins}
 
 
@@ -74,7 +92,7 @@ def quantile_s(hist: dict, q: float) -> float:
     for k in sorted(hist["bins"], key=int):
         seen += hist["bins"][k]
         if seen >= want:
-            return min((int(k) + 1) * BIN_S, hist["max_s"]) if int(k) < BINS - 1 else hist["max_s"]
+            return min(_upper_edge_s(int(k)), hist["max_s"]) if int(k) < BINS - 1 else hist["max_s"]
     return hist["max_s"]
 
 

@@ -26,15 +26,19 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from quadsil.commands.signing_args import add_signing_argument, signing_key_from
 from quadsil.errors import UsageError
+from quadsil.realtime_report import DeadlineReports, format_lines, report_path
 
 log = logging.getLogger(__name__)
 
-MAX_VEHICLES = 10
+MAX_VEHICLES = 32
+#: Instances 0..MAX_INSTANCE (ports +i); from 10 on the API link sends to 14549, as PX4's.
+MAX_INSTANCE = 99
 
 
 def default_params_dir() -> Path:
@@ -52,6 +56,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="lockstep at N x real time (default: real time, wall-clock paced)",
     )
+    p.add_argument(
+        "--realtime", action="store_true",
+        help="real time on the wall clock (the default without --speed), said explicitly",
+    )  # fmt: skip
+    p.add_argument(
+        "--report-interval", type=float, default=10.0, metavar="S",
+        help="real time: print every vehicle's missed deadlines every S seconds (0: only at "
+             "exit; default 10)",
+    )  # fmt: skip
+    p.add_argument(
+        "--deadline-dir", type=Path, default=None, metavar="DIR",
+        help="real time: where each vehicle writes its deadline statistics every second "
+             "(DIR/vehicle-<i>.json; default: a temporary directory removed at exit)",
+    )  # fmt: skip
     p.add_argument(
         "--first-instance", type=int, default=0, help="instance of the first vehicle (ports +I)"
     )
@@ -87,6 +105,8 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         veh += ["--seed", str(args.seed + i - first)]
         if args.speed is None:
             veh += ["--realtime"]
+            if getattr(args, "deadline_dir", None) is not None:
+                veh += ["--deadline-report", str(report_path(args.deadline_dir, i))]
         else:
             veh += ["--lockstep", "--speed", f"{args.speed:g}"]
         veh += ["--out", str(args.out / f"vehicle-{i}")] if args.out else ["--no-log"]
@@ -182,10 +202,14 @@ def stop_all(procs: list[tuple[str, subprocess.Popen]], timeout_s: float = 5.0) 
 def run(args: argparse.Namespace) -> int:
     if not 1 <= args.vehicles <= MAX_VEHICLES:
         raise UsageError(f"--vehicles must be between 1 and {MAX_VEHICLES}")
-    if not 0 <= args.first_instance <= MAX_VEHICLES - args.vehicles:
-        raise UsageError(f"instances must stay within 0..{MAX_VEHICLES - 1}")
+    if not 0 <= args.first_instance <= MAX_INSTANCE + 1 - args.vehicles:
+        raise UsageError(f"instances must stay within 0..{MAX_INSTANCE}")
     if args.speed is not None and not args.speed > 0:
         raise UsageError("--speed must be positive")
+    if args.realtime and args.speed is not None:
+        raise UsageError("--realtime and --speed contradict each other (--speed is lockstep)")
+    if not args.report_interval >= 0:
+        raise UsageError("--report-interval must be >= 0 seconds")
     signing_key_from(args)  # a bad key file: a one-line error before anything starts
     if args.signing_key is not None and args.missions == "zenoh":
         raise UsageError("--signing-key does not work with --missions zenoh yet (its offboard "
@@ -200,6 +224,8 @@ def run(args: argparse.Namespace) -> int:
     procs: list[tuple[str, subprocess.Popen]] = []
     missions = None
     code = 0
+    reports, tmp = _deadline_reports(args)
+    next_report = time.monotonic() + args.report_interval
     try:
         for name, cmd in _commands(args):
             procs.append((name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL)))
@@ -227,6 +253,11 @@ def run(args: argparse.Namespace) -> int:
                     stop["flag"] = True
                     code = 1
                     break
+            due = args.report_interval > 0 and time.monotonic() >= next_report
+            if reports is not None and due:
+                next_report += args.report_interval
+                _print_report(f"deadlines over the last {args.report_interval:g} s",
+                              reports.interval())
             time.sleep(0.2)
     finally:
         if missions is not None:
@@ -234,5 +265,30 @@ def run(args: argparse.Namespace) -> int:
         stop_all(procs)
         for s, h in old.items():
             signal.signal(s, h)
+        if reports is not None:  # the vehicles wrote their final figures when they stopped
+            _print_report("deadlines since start", reports.totals())
+        if tmp is not None:
+            tmp.cleanup()
     print("quadsil up: stopped", flush=True)
     return code
+
+
+def _deadline_reports(args: argparse.Namespace):
+    """Real time: (the reader of the vehicles' deadline files, the temporary directory or
+    None); lockstep: (None, None). Sets ``args.deadline_dir`` for :func:`_commands`."""
+    if args.speed is not None:
+        return None, None
+    tmp = None
+    if args.deadline_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="quadsil-up-deadlines-")
+        args.deadline_dir = Path(tmp.name)
+    args.deadline_dir.mkdir(parents=True, exist_ok=True)
+    first = args.first_instance
+    return DeadlineReports(args.deadline_dir, range(first, first + args.vehicles)), tmp
+
+
+def _print_report(title: str, summaries: dict) -> None:
+    print(f"quadsil up: {title} (a step misses when the autopilot's answer is not in by the "
+          f"next step):", flush=True)
+    for line in format_lines(summaries):
+        print(f"  {line}", flush=True)

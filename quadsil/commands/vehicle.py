@@ -259,6 +259,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--inject-nan-at", type=float, default=None, metavar="S",
                    help="fault injection (tests): set the vehicle's state to NaN at S s of "
                         "simulated time; the run then stops as diverged")
+    p.add_argument("--deadline-report", metavar="FILE", type=Path, default=None,
+                   help="--realtime: write the deadline statistics (JSON, schema "
+                        "quadsil.deadlines/1) to FILE every second and at exit")
     add_zenoh_argument(p)
     p.set_defaults(func=run)
 
@@ -285,6 +288,7 @@ def open_zenoh(endpoint: str | None):
 
 
 def run(args: argparse.Namespace) -> int:
+    from quadsil.bridge.deadlines import format_summary, summary
     from quadsil.bridge.hil_server import ClockMode, HilConfig, HilServer
     from quadsil.vehicle.flight_vehicle import (
         FlightVehicle,
@@ -342,6 +346,9 @@ def run(args: argparse.Namespace) -> int:
     server = HilServer(vehicle, hcfg)
     watch = FaultWatch(vehicle, server.stop, hook, args.inject_nan_at)
     server.on_step = watch
+    realtime = hcfg.mode is ClockMode.REALTIME
+    if realtime and args.deadline_report is not None:
+        server.on_deadline_report = lambda stats: _write_json(args.deadline_report, stats)
     manifest = {
         "schema": "quadsil.vehicle.manifest/1",
         "command": ["quadsil", *sys.argv[1:]],
@@ -391,6 +398,12 @@ def run(args: argparse.Namespace) -> int:
                              else result.value if result is not None else "crashed")
         manifest["ended_utc"] = _dt.datetime.now(_dt.UTC).isoformat()
         manifest["stats"] = server.stats
+        if realtime:  # missed deadlines (bridge/deadlines.py)
+            deadlines = server.deadlines.to_json()
+            manifest["deadlines"] = summary(deadlines)
+            if args.deadline_report is not None:
+                with contextlib.suppress(OSError):
+                    _write_json(args.deadline_report, deadlines)
         manifest["final"] = {
             "time_s": vehicle.time_s,
             "contact": vehicle.contact.value,
@@ -410,6 +423,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"quadsil vehicle: {manifest['ended']} after {st.steps} steps "
               f"({vehicle.time_s:.3f} s), {st.connections} connection(s), {st.answers} answers, "
               f"{st.stalls} stalls, {st.bad_frames} bad frames", flush=True)
+        if realtime:
+            print("quadsil " + format_summary("vehicle", manifest["deadlines"]), flush=True)
     return 1 if watch.diverged else 0
 
 
