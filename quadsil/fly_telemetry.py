@@ -40,7 +40,7 @@ NODE_RATES_PX4 = {"truth": 0.0, "actuators": 0.0}
 CHILDREN = ("vehicle", "autopilot")
 
 
-def _endpoint(text: str) -> str:
+def endpoint_arg(text: str) -> str:
     """argparse type: a loopback tcp endpoint (bridge/zenoh_session.py's rules)."""
     from quadsil.bridge.zenoh_session import EndpointError, validate_endpoint
 
@@ -57,10 +57,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--no-zenoh", dest="zenoh", action="store_false",
         help="no Zenoh telemetry (default: on, quadsil/v<i>/** on tcp/127.0.0.1:7447)",
     )  # fmt: skip
-    g.add_argument("--zenoh-listen", type=_endpoint, default=None, metavar="ENDPOINT",
+    g.add_argument("--zenoh-listen", type=endpoint_arg, default=None, metavar="ENDPOINT",
                    help="listen for Zenoh sessions on ENDPOINT (tcp/127.0.0.1:PORT) "
                         "instead of 7447")
-    g.add_argument("--zenoh-connect", type=_endpoint, default=None, metavar="ENDPOINT",
+    g.add_argument("--zenoh-connect", type=endpoint_arg, default=None, metavar="ENDPOINT",
                    help="join the Zenoh session (router, quadsil up, ...) at ENDPOINT "
                         "(tcp/127.0.0.1:PORT) instead of listening on 7447")
 

@@ -1,6 +1,8 @@
 """End to end over Zenoh: vehicle, embedded autopilot and offboard node (real processes,
 lockstep on loopback) with telemetry; missions flown only through the mission queryable, by
-the example scripts; a subscriber in another process sees every topic at its rate."""
+the example scripts; bad requests change nothing; a custom trajectory through reference/in.
+(Every topic at its rate during the real ``quadsil fly``, and ``quadsil up --vehicles 4``
+with four circles at once: tests/test_zenoh_fly_command.py.)"""
 
 from __future__ import annotations
 
@@ -9,17 +11,13 @@ import json
 import numpy as np
 import pytest
 from autopilot_harness import free_instance
-from zenoh_harness import started, subscriber_cmd, wait_until
 from zenoh_sil_harness import PortTakenError, sil_processes
 
-from quadsil.bridge import telemetry_schema as ts
 from quadsil.bridge.zenoh_client import MissionError, Vehicle
 from quadsil.bridge.zenoh_session import free_tcp_port, loopback_endpoint, open_session
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
-RATES = {"truth": 50.0, "actuators": 50.0, "state": 50.0, "status": 10.0,
-         "reference": 50.0, "setpoint": 50.0, "tracking": 50.0}  # fmt: skip
 MISSION_S = 4.0
 
 
@@ -43,42 +41,6 @@ def sil(tmp_path_factory):
         session.close()
 
 
-def test_circle_through_the_queryable_with_every_topic_at_its_rate(sil, tmp_path):
-    from quadsil.missions.scripts import zenoh_circle
-
-    endpoint, session, name, _ = sil
-    out = tmp_path / "samples.json"
-    with started(subscriber_cmd(endpoint, f"quadsil/{name}/**", out)) as sub:
-        probe = session.declare_publisher(f"quadsil/{name}/status")
-        wait_until(lambda: probe.matching_status.matching, 30.0, "the subscriber process")
-        probe.undeclare()
-        final = zenoh_circle.run(vehicle=name, connect=endpoint, duration_s=MISSION_S)
-        session.put(f"quadsil/{name}/events", json.dumps({"t": 0, "kind": "end"}))
-        sub.wait(30.0)
-    assert final["state"] == "completed" and final["mission"] == "circle"
-    assert final["mission_t"] >= MISSION_S - 0.01
-    samples = json.loads(out.read_text())["samples"]
-    by_topic: dict[str, list[float]] = {}
-    for key, t, schema in samples:
-        topic = key.split("/", 2)[2]
-        if topic != "events":
-            assert schema == ts.SCHEMA_VERSION
-            by_topic.setdefault(topic, []).append(t)
-    assert set(RATES) <= set(by_topic), sorted(by_topic)
-    for topic, hz in RATES.items():
-        t = np.array(by_topic[topic])
-        assert np.all(np.diff(t) > 0), f"{topic}: time not increasing"
-        gaps = np.diff(t)
-        assert gaps.max() <= 1.0 / hz + 0.0041, f"{topic}: gap of {gaps.max():.3f} s"
-        rate = (len(t) - 1) / (t[-1] - t[0])
-        print(f"{topic}: {len(t)} samples over {t[-1] - t[0]:.2f} s, {rate:.2f} Hz")
-        assert rate == pytest.approx(hz, rel=0.05), f"{topic}: {rate:.2f} Hz"
-        if topic in ("reference", "tracking"):
-            assert t[-1] - t[0] >= MISSION_S - 2.0 / hz
-    kinds = [s for s in samples if s[0].endswith("/events")]
-    assert len(kinds) >= 3  # mission starting, armed, mode, mission completed
-
-
 def test_bad_requests_during_a_flight_change_nothing(sil):
     endpoint, session, name, _ = sil
     with Vehicle(name, session=session) as v:
@@ -100,7 +62,7 @@ def test_bad_requests_during_a_flight_change_nothing(sil):
         assert final["state"] == "completed" and final["mission"] == "eight"
 
 
-@pytest.mark.parametrize("mission", ["step", "eight", "square", "spiral"])
+@pytest.mark.parametrize("mission", ["circle", "step", "eight", "square", "spiral"])
 def test_example_scripts_fly_to_completion(sil, mission):
     import importlib
 

@@ -32,6 +32,7 @@ from pathlib import Path
 
 from quadsil.commands.signing_args import add_signing_argument, signing_key_from
 from quadsil.errors import UsageError
+from quadsil.fly_telemetry import endpoint_arg
 from quadsil.realtime_report import DeadlineReports, format_lines, report_path
 
 log = logging.getLogger(__name__)
@@ -39,6 +40,7 @@ log = logging.getLogger(__name__)
 MAX_VEHICLES = 32
 #: Instances 0..MAX_INSTANCE (ports +i); from 10 on the API link sends to 14549, as PX4's.
 MAX_INSTANCE = 99
+DEFAULT_EP = "tcp/127.0.0.1:7447"
 
 
 def default_params_dir() -> Path:
@@ -86,6 +88,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="no Zenoh telemetry (default: on, loopback mesh at tcp/127.0.0.1:7447)",
     )  # fmt: skip
     p.add_argument(
+        "--zenoh-connect", type=endpoint_arg, default=None, metavar="ENDPOINT",
+        help="join the Zenoh session at ENDPOINT (tcp/127.0.0.1:PORT: a router, a script's "
+             "peer session) instead of meshing at 7447",
+    )  # fmt: skip
+    p.add_argument(
         "--missions", choices=("none", "zenoh"), default="none",
         help="zenoh: serve quadsil/v<i>/mission/* here (binds UDP 14540+i while a mission "
              "flies); none (default): leave 14540+i to MAVSDK scripts",
@@ -110,7 +117,7 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         else:
             veh += ["--lockstep", "--speed", f"{args.speed:g}"]
         veh += ["--out", str(args.out / f"vehicle-{i}")] if args.out else ["--no-log"]
-        veh += ["--zenoh"] if getattr(args, "zenoh", False) else []
+        veh += _zenoh_args(args)
         out.append((f"vehicle {i}", veh))
     for i in range(first, first + args.vehicles):
         ap = [*py, *verbosity, "autopilot", "--instance", str(i), "--airframe", args.airframe]
@@ -120,11 +127,19 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
             # The vehicle steps in lockstep as fast as answers come; the autopilot holds its
             # answers to keep simulated time at N x real time.
             ap += ["--pace", f"{args.speed:g}"]
-        ap += ["--zenoh"] if getattr(args, "zenoh", False) else []
+        ap += _zenoh_args(args)
         if getattr(args, "signing_key", None) is not None:
             ap += ["--signing-key", str(args.signing_key)]
         out.append((f"autopilot {i}", ap))
     return out
+
+
+def _zenoh_args(args: argparse.Namespace) -> list[str]:
+    """``--zenoh [ENDPOINT]`` for a child (none with ``--no-zenoh``)."""
+    if not getattr(args, "zenoh", False):
+        return []
+    ep = getattr(args, "zenoh_connect", None)
+    return ["--zenoh", ep] if ep else ["--zenoh"]
 
 
 def _check_ports(first: int, n: int) -> None:
@@ -147,7 +162,7 @@ def _check_ports(first: int, n: int) -> None:
 class _Missions:
     """The Zenoh mission interface of every vehicle, served from this process."""
 
-    def __init__(self, instances: range, airframe: str) -> None:
+    def __init__(self, instances: range, airframe: str, connect: str | None = None) -> None:
         from quadsil.bridge.offboard_node import NodeConfig
         from quadsil.bridge.telemetry_schema import vehicle_name
         from quadsil.bridge.zenoh_missions import MissionServer
@@ -156,7 +171,7 @@ class _Missions:
         from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
         from quadsil.vehicle.flight_vehicle import flight_airframe
 
-        self.session = open_process_session()
+        self.session = open_process_session(connect=connect)
         self.parts: list = []
         frame = flight_airframe(airframe)
         for i in instances:
@@ -214,6 +229,8 @@ def run(args: argparse.Namespace) -> int:
     if args.signing_key is not None and args.missions == "zenoh":
         raise UsageError("--signing-key does not work with --missions zenoh yet (its offboard "
                          "node does not sign)")
+    if args.zenoh_connect and not args.zenoh:
+        raise UsageError("--zenoh-connect and --no-zenoh contradict each other")
     _check_ports(args.first_instance, args.vehicles)
     stop = {"flag": False}
 
@@ -231,7 +248,8 @@ def run(args: argparse.Namespace) -> int:
             procs.append((name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL)))
         if args.missions == "zenoh":
             first = args.first_instance
-            missions = _Missions(range(first, first + args.vehicles), args.airframe)
+            missions = _Missions(range(first, first + args.vehicles), args.airframe,
+                                 args.zenoh_connect)
         clock = "real time" if args.speed is None else f"lockstep at {args.speed:g}x"
         print(f"quadsil up: {args.vehicles} x {args.airframe}, {clock}", flush=True)
         for i in range(args.first_instance, args.first_instance + args.vehicles):
@@ -242,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
                 flush=True,
             )
         if args.zenoh:
-            print("  Zenoh telemetry: quadsil/v<i>/** on tcp/127.0.0.1:7447"
+            print(f"  Zenoh telemetry: quadsil/v<i>/** on {args.zenoh_connect or DEFAULT_EP}"
                   + (", missions quadsil/v<i>/mission/*" if missions else ""), flush=True)
         print("  Ctrl-C to stop", flush=True)
         while not stop["flag"]:

@@ -1,0 +1,178 @@
+"""Zenoh telemetry from the real commands (issue 6 points 1 and 4).
+
+* ``quadsil fly circle`` (vehicle, embedded autopilot and offboard node as the command starts
+  them) publishes every topic of ``quadsil/v<i>/**``; a subscriber in the test process (not
+  the publishers') receives each at its configured rate (+-5 %), with strictly increasing
+  simulated time and no gaps, and the events of the flight.
+* ``quadsil up --vehicles 4 --missions zenoh`` and one script
+  (missions/scripts/zenoh_circles.py) flying four circles concurrently: all complete.
+
+Both join a peer session of the test listening on a free loopback port
+(``--zenoh-connect``), so that no other Zenoh mesh on the machine (7447) is involved.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from autopilot_harness import free_instance
+from up_harness import instances_free, running_up
+from zenoh_harness import started, wait_until
+
+from quadsil.bridge import telemetry_schema as ts
+from quadsil.bridge.zenoh_session import free_tcp_port, loopback_endpoint, open_session
+
+pytestmark = [pytest.mark.e2e]
+
+#: Mission seconds: 250 samples of each 50 Hz mission topic, enough for a +-5 % rate check
+#: (one sample too few or too many is 0.4 %; one gap fails the gap check).
+MISSION_S = 5.0
+#: One simulation step (250 Hz): the jitter the rate limiter allows (docs/telemetry.md).
+STEP_S = 0.004
+#: The topics of the mission only (the offboard node publishes them while it flies it).
+MISSION_TOPICS = {ts.Topic.REFERENCE, ts.Topic.SETPOINT, ts.Topic.TRACKING}
+
+
+class Recorder:
+    """A subscriber on ``key`` in the test's own session: (key, payload bytes) as they come
+    (decoded afterwards, so the callback keeps up at any speed)."""
+
+    def __init__(self, session, key: str) -> None:
+        self.raw: list[tuple[str, bytes]] = []
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample) -> None:
+        item = (str(sample.key_expr), sample.payload.to_bytes())
+        with self._lock:
+            self.raw.append(item)
+
+    def close(self) -> dict[str, list[dict]]:
+        self._sub.undeclare()
+        by_topic: dict[str, list[dict]] = {}
+        with self._lock:
+            for key, payload in self.raw:
+                by_topic.setdefault(key.split("/", 2)[2], []).append(json.loads(payload))
+        return by_topic
+
+
+def _fly(tmp_path, instance: int, endpoint: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "quadsil", "fly", "circle", "--duration", f"{MISSION_S:g}",
+           "--speed", "max", "--instance", str(instance), "--no-plot",
+           "--out", str(tmp_path / f"run-{instance}"), "--json", str(tmp_path / "fly.json"),
+           "--zenoh-connect", endpoint]  # fmt: skip
+    with started(cmd, cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                 stderr=subprocess.PIPE, text=True) as p:  # fmt: skip
+        out, err = p.communicate(timeout=180)
+    return subprocess.CompletedProcess(cmd, p.returncode, out, err)
+
+
+def test_fly_circle_publishes_every_topic_at_its_rate(tmp_path):
+    endpoint = loopback_endpoint(free_tcp_port())
+    session = open_session(listen=[endpoint])
+    try:
+        for attempt in range(2):
+            instance = free_instance(6 + attempt)
+            name = ts.vehicle_name(instance)
+            rec = Recorder(session, f"quadsil/{name}/**")
+            try:
+                proc = _fly(tmp_path, instance, endpoint)
+            finally:
+                got = rec.close()
+            # another run on the machine may take a port between the check and the bind
+            said = proc.stderr + proc.stdout
+            if proc.returncode == 0 or not ("in use" in said or "process exited" in said):
+                break
+    finally:
+        session.close()
+    assert proc.returncode == 0, f"{proc.stdout}\n{proc.stderr}"
+    summary = json.loads((tmp_path / "fly.json").read_text())
+    assert summary["status"] == "completed" and summary["sim_s"] == pytest.approx(MISSION_S)
+    rates = {t.value: hz for t, hz in ts.DEFAULT_RATES_HZ.items()}
+    assert set(got) == {*rates, "events"}, sorted(got)
+    for topic, hz in rates.items():
+        msgs = got[topic]
+        for m in msgs:
+            ts.check_schema(m)
+        t = np.array([m["t"] for m in msgs])
+        dt = np.diff(t)
+        rate = (len(t) - 1) / (t[-1] - t[0])
+        print(f"{topic}: {len(t)} messages over {t[-1] - t[0]:.2f} s simulated, {rate:.3f} Hz "
+              f"(configured {hz:g}), gaps {dt.min() * 1e3:.1f}..{dt.max() * 1e3:.1f} ms")
+        assert np.all(dt > 0), f"{topic}: simulated time not strictly increasing"
+        assert dt.max() <= 1.0 / hz + STEP_S + 1e-6, f"{topic}: a gap of {dt.max():.3f} s"
+        assert rate == pytest.approx(hz, rel=0.05), f"{topic}: {rate:.2f} Hz, want {hz:g}"
+        if ts.Topic(topic) in MISSION_TOPICS:  # the whole mission, 5 s
+            assert t[-1] - t[0] >= MISSION_S - 2.0 / hz, topic
+        else:  # the whole flight: 15 s of preflight, the mission, the landing
+            assert t[-1] - t[0] >= 15.0 + MISSION_S, topic
+    # the payloads are the run's: tracking carries d (the paper's disturbance) and d_hat
+    track = got["tracking"][-1]
+    assert len(track["d"]) == len(track["d_hat"]) == len(track["channels"]) == 6
+    assert np.all(np.isfinite(track["d_hat"]))
+    assert got["reference"][-1]["mission"] == "circle"
+    assert got["setpoint"][-1]["source"] == "offboard"
+    assert got["truth"][-1]["contact"] == "landed"
+    events = [(e["kind"], e.get("text", "")) for e in got["events"]]
+    for want in (("mode", "OFFBOARD"), ("armed", ""), ("mission", "circle running"),
+                 ("disarmed", ""), ("mission", "circle completed")):  # fmt: skip
+        assert want in events, events
+    te = [e["t"] for e in got["events"]]
+    assert te == sorted(te)
+
+
+def _wait_idle(session, name: str, proc: subprocess.Popen, timeout_s: float = 90.0) -> None:
+    from quadsil.bridge.zenoh_client import NoServerError, Vehicle
+
+    v = Vehicle(name, session=session)
+
+    def idle() -> bool:
+        assert proc.poll() is None, "quadsil up exited"
+        try:
+            return v.status()["state"] == "idle"
+        except NoServerError:
+            return False
+
+    wait_until(idle, timeout_s, f"{name}'s mission server", period_s=0.2)
+
+
+N_UP = 4
+UP_MISSION_S = 4.0
+#: Simulated time held at 1.5x real time: 8 processes and 4 offboard nodes on 2 cores.
+UP_SPEED = 2.0
+
+
+def test_up_four_vehicles_and_one_script_fly_four_circles(tmp_path):
+    from quadsil.missions.scripts import zenoh_circles
+
+    # other runs on the machine come and go: wait (bounded) for 4 instances in a row to be free
+    wait_until(lambda: any(instances_free(i, N_UP) for i in range(10 - N_UP + 1)), 120.0,
+               f"{N_UP} free vehicle instances in a row", period_s=0.5)  # fmt: skip
+    endpoint = loopback_endpoint(free_tcp_port())
+    session = open_session(listen=[endpoint])
+    t0 = time.monotonic()
+    try:
+        extra = ("--missions", "zenoh", "--zenoh-connect", endpoint)
+        with running_up(tmp_path, N_UP, UP_SPEED, extra=extra) as (first, _proc, _children):
+            names = [ts.vehicle_name(i) for i in range(first, first + N_UP)]
+            t_up = time.monotonic()
+            for name in names:  # up's mission servers load their controllers first
+                _wait_idle(session, name, _proc)
+            t_idle = time.monotonic()
+            finals = zenoh_circles.run(connect=endpoint, duration_s=UP_MISSION_S, names=names)
+            print(f"up: serving after {t_up - t0:.1f} s, mission servers idle after "
+                  f"{t_idle - t_up:.1f} s more, four circles flown in "
+                  f"{time.monotonic() - t_idle:.1f} s")
+    finally:
+        session.close()
+    assert [f["vehicle"] for f in finals] == names
+    for f in finals:
+        print(f"{f['vehicle']}: {f['state']} at t = {f['t']:.2f} s")
+        assert f["state"] == "completed" and f["mission"] == "circle", f
+        assert f["mission_t"] >= UP_MISSION_S - 0.01
