@@ -317,8 +317,8 @@ def test_fly_pdfl_matches_offline(tmp_path):
     linearisation flies the circle within 1.5x of its offline IAE on every position axis
     (measured here: 0.97-1.01). RFBL's super-twisting terms are not (see the report)."""
     i = _free_instance()
-    proc = _start_fly(tmp_path, i, "circle", "--controller", "pdfl", "--duration", "6",
-                      "--speed", "2")
+    proc = _start_fly(tmp_path, i, "circle", "--controller", "pdfl", "--gains", "paper",
+                      "--duration", "6", "--speed", "2")
     out, err = _finish(proc, 180)
     assert proc.returncode == 0, f"{out}\n{err}"
     _wait_ports_released(i)
@@ -384,7 +384,7 @@ def test_fly_rfbl_inner_loop_completes(tmp_path):
     t = 1 s before the observer saw the applied torque)."""
     i = _free_instance()
     proc = _start_fly(tmp_path, i, "circle", "--attitude-controller", "rfbl",
-                      "--duration", "3")
+                      "--gains", "paper", "--duration", "3")  # Table 18: the case that flipped
     out, err = _finish(proc, 180)
     assert proc.returncode == 0, f"{out}\n{err}"
     _wait_ports_released(i)
@@ -404,7 +404,7 @@ def test_fly_vehicle_crash_stops_everything(tmp_path):
     into the ground: quadsil fly stops at the vehicle's crash report, says so in one line,
     exits 1 and writes the run directory up to the crash."""
     i = _free_instance()
-    proc = _start_fly(tmp_path, i, "circle", "--duration", "6",
+    proc = _start_fly(tmp_path, i, "circle", "--duration", "4",
                       "--disturbance", "z=step:-60@1.5")
     manifest, _, _ = _expect_failure(tmp_path, proc, 180, ("vehicle crashed", "hard_impact"))
     _wait_ports_released(i)
@@ -412,7 +412,7 @@ def test_fly_vehicle_crash_stops_everything(tmp_path):
     assert manifest["vehicle_final"]["contact"] == "crashed"
     data = np.genfromtxt(tmp_path / "run" / "timeseries.csv", delimiter=",", names=True)
     mission = data[data["phase"] == 2]
-    assert 1.5 < mission["t_s"][-1] < 3.0  # stopped at the crash, not at t = 6 s
+    assert 1.5 < mission["t_s"][-1] < 3.0  # stopped at the crash, not at t = 4 s
 
 
 @pytest.mark.e2e
