@@ -18,6 +18,49 @@ lockstep (``quadsil autopilot --offboard-lockstep``, bridge/autopilot/endpoint.p
 vehicle <-> autopilot loop and the same seed gives the same flight at any speed; ODOMETRY then
 comes at 250 Hz. Real PX4 has no such wait (its setpoints land at whichever step they reach).
 
+With real PX4 SITL (``--autopilot px4``; read from PX4 main / v1.17 sources, measured against
+the build of /work/notes/px4-build.md) the node and the commands are the same; what differs:
+
+* **No offboard lockstep.** PX4's lockstep is vehicle <-> PX4 only (simulator_mavlink); its
+  MAVLink threads and the node are outside it, so a setpoint reaches PX4's
+  ``vehicle_attitude_setpoint`` whenever the node's answer and PX4's receiver thread get the
+  CPU. At ``--speed 2`` the delay from a state sample to PX4 publishing the answer (matched in
+  PX4's own ulog) was 4 ms median, 12-16 ms p90 on a loaded 2-core machine; unpaced (6-10x)
+  PX4 and the vehicle fill both cores, the delay grows to hundreds of ms and the flights
+  crash. So with PX4 ``--speed`` defaults to ``2``, and ``N`` means the vehicle steps on the
+  wall clock at N x (``quadsil vehicle --realtime --speed N``) with PX4 following its clock;
+  ``max`` (lockstep, unpaced) is allowed but only sensible on an idle machine. Runs with PX4
+  do not repeat bit for bit.
+* **State rate.** ODOMETRY (331) is asked for at 250 Hz (SET_MESSAGE_INTERVAL 4000 us; PX4's
+  stream honours it, mavlink_stream.cpp), but EKF2 publishes ``vehicle_odometry`` once per
+  filter update: EKF2_PREDICT_US 10 ms on the 4 ms SITL IMU gives 8 ms, so the node runs at
+  125 Hz (``--param EKF2_PREDICT_US=4000`` gives 250 Hz, but EKF2 then costs so much more
+  that PX4 could not hold 2x on the loaded test machine). ODOMETRY carries the velocity in
+  LOCAL_NED (child_frame_id), which the node accepts.
+* **Setpoint and thrust.** SET_ATTITUDE_TARGET with type_mask 7 (body rates ignored, so PX4
+  publishes an attitude setpoint and ``offboard_control_mode.attitude``;
+  mavlink_receiver.cpp handle_message_set_attitude_target), published by PX4 only while in
+  OFFBOARD; ``thrust`` becomes ``thrust_body[2] = -thrust`` for a multicopter. The newton ->
+  normalised map is the node's thrust model of the airframe's rotors (iris: hover 0.705):
+  PX4's control allocator (THR_MDL_FAC 0, the normalised mix puts every motor at the collective
+  thrust when no torque is asked) and pwm_out_sim pass it to HIL_ACTUATOR_CONTROLS, which the
+  vehicle's ESC map turns into rotor speed, the same chain as the embedded autopilot.
+  MPC_THR_HOVER (and PX4's hover-thrust estimator) belong to PX4's position controller and play
+  no part in offboard attitude control; they are not used.
+* **Inner loop.** PX4's mc_att_control (MC_ROLL_P/MC_PITCH_P 6.5, MC_YAW_P 2.8 with
+  MC_YAW_WEIGHT 0.4), mc_rate_control and control_allocator with MC_AIRMODE 0: at low
+  collective thrust roll/pitch authority shrinks to nothing (the desaturation lowers torque,
+  never raises thrust), as in the offline flight model's PX4-like loop; PX4 turns a yaw step
+  faster than the embedded loop, which briefly takes thrust from two motors.
+* **Modes, arming, landing.** OFFBOARD (DO_SET_MODE, main mode 6) after 0.5 s of setpoints
+  (PX4 needs >= 2 Hz and COM_OF_LOSS_T 1 s); SITL's rcS sets COM_RC_IN_MODE 1, so no RC is
+  needed to arm or fly offboard; arming by COMPONENT_ARM_DISARM; after the mission NAV_LAND
+  ("Landing at current position") and PX4's land detector disarms ("Disarmed by landing").
+  PX4's failure detector (FD_FAIL_P/R 60 deg) disarms on an attitude failure; the node then
+  reports "disarmed during the mission".
+* ``--param NAME=VALUE`` goes to PX4 as ``PX4_PARAM_NAME``; ``--attitude-controller``,
+  ``--estimator`` and ``--signing-key`` are the embedded autopilot's and refused with PX4.
+
 The mission's t = 0 is a fixed autopilot time (15 s), and the disturbance given to the vehicle
 is the spec shifted to vehicle time (:func:`shifted_spec`), so the SIL run and the offline run
 meet the same d(t) and the logged true d lines up with d_hat.
@@ -68,8 +111,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--estimator", choices=("ekf", "truth"), default="ekf",
                    help="the embedded autopilot's estimator")
     p.add_argument("--airframe", default="iris", help="flight airframe (iris, x500, mambo)")
-    p.add_argument("--speed", default="max", help="max (lockstep, as fast as possible), N "
-                   "(lockstep at N x real time) or realtime")
+    p.add_argument("--speed", default=None, help="max (lockstep, as fast as possible), N "
+                   "(lockstep at N x real time; with PX4 the vehicle's wall clock at N x) or "
+                   "realtime; default max, with PX4 2 (see the module doc)")
     p.add_argument("--disturbance", default="paper", metavar="SPEC",
                    help="disturbance on the vehicle and in the offline run (default paper)")
     p.add_argument("--feedforward", action="store_true",
@@ -312,7 +356,13 @@ def run(args: argparse.Namespace) -> int:
     from quadsil.vehicle.disturbances import parse_disturbance_spec
     from quadsil.vehicle.flight_vehicle import FLIGHT_AIRFRAMES, flight_airframe
 
+    if args.speed is None:
+        args.speed = "2" if args.autopilot == "px4" else "max"
     speed = parse_speed(args.speed)
+    if args.autopilot == "px4" and (args.attitude_controller != "px4"
+                                    or args.estimator != "ekf"):
+        raise UsageError("--attitude-controller and --estimator choose the embedded "
+                         "autopilot's loops; PX4 SITL flies its own (mc_att_control, EKF2)")
     signing_key = signing_key_from(args)
     if signing_key is not None and args.autopilot != "embedded":
         raise UsageError("--signing-key works with the embedded autopilot only (PX4 SITL needs "
