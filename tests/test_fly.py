@@ -421,7 +421,7 @@ def test_fly_arming_denied_stops_everything(tmp_path):
     fails, the mission cannot start; one line names the reason, exit 1, run directory."""
     i = _free_instance()
     proc = _start_fly(tmp_path, i, "circle", "--duration", "2", "--param", "COM_ARMABLE=0",
-                      "--connect-timeout", "6")
+                      "--ready-timeout", "3")
     manifest, _, _ = _expect_failure(tmp_path, proc, 120, ("pre-arm", "COM_ARMABLE"))
     _wait_ports_released(i)
     assert manifest["ended"] == "not_ready"

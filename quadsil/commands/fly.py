@@ -131,6 +131,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="an autopilot parameter set before it boots (repeatable): the "
                         "embedded autopilot reads it from the run's params/ directory, PX4 "
                         "SITL gets it as PX4_PARAM_NAME (e.g. COM_ARMABLE=0 denies arming)")
+    p.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
+                   help="wall seconds to wait, once the autopilot sends its state, for its "
+                        "pre-arm checks to pass (SYS_STATUS pre-arm bit)")
     p.add_argument("--connect-timeout", type=float, default=60.0, metavar="S",
                    help="wall seconds to wait for the autopilot and a valid position")
     add_signing_argument(p)
@@ -404,7 +407,7 @@ def run(args: argparse.Namespace) -> int:
         log_path=out / "timeseries.csv",
         tlog_path=out / "link.tlog",
         connect_timeout_s=args.connect_timeout,
-        ready_timeout_s=args.connect_timeout,
+        ready_timeout_s=args.ready_timeout,
     )
     run_dir = RunDirectory(out, "fly", {
         "mission": args.mission, "controller": args.controller, "observer": node_cfg.observer,
