@@ -23,7 +23,7 @@ import math
 import numba
 import numpy as np
 
-from quadsil.control.attitude_setpoint import desired_roll_pitch
+from quadsil.control.attitude_setpoint import roll_pitch_of
 from quadsil.control.laws import N_LAW_STATES, axis_law
 from quadsil.control.options import (
     O_ACC_H_MAX,
@@ -33,6 +33,7 @@ from quadsil.control.options import (
     O_THRUST_MIN,
     O_TILT_MAX,
 )
+from quadsil.control.vector_math import vwrap_pi
 from quadsil.missions.references import (
     R_AX,
     R_AY,
@@ -98,7 +99,54 @@ def wrap_pi(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def thrust_of(
+    m: float, g: float, xi_z: float, zd: float, v_z: float, cos_phi_cos_theta: float,
+    thrust_min: float, thrust_max: float,
+) -> float:
+    """Fz of eq. (11), clipped to the thrust limits (step 2 of the module docstring)."""
+    cos_tilt = max(cos_phi_cos_theta, _MIN_COS_TILT)
+    fz = m / cos_tilt * (g + xi_z * zd / m + v_z)
+    return min(max(fz, thrust_min), thrust_max)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def virtual_inputs_of(
+    m: float, fz: float, xi_x: float, xd: float, v_x: float, xi_y: float, yd: float,
+    v_y: float, acc_h_max: float,
+) -> tuple[float, float]:
+    """(Fx, Fy) of eq. (22) with the optional horizontal-acceleration limit (step 3, 4)."""
+    fz_div = fz if abs(fz) > _MIN_THRUST_N else math.copysign(_MIN_THRUST_N, fz)
+    fx = m / fz_div * (xi_x * xd / m + v_x)
+    fy = m / fz_div * (xi_y * yd / m + v_y)
+    acc_h = abs(fz) / m * math.sqrt(fx * fx + fy * fy)
+    if acc_h > acc_h_max:
+        scale = acc_h_max / acc_h
+        fx *= scale
+        fy *= scale
+    return fx, fy
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def angle_filter_of(wn: float, desired: float, ref: float, rate_ref: float) -> float:
+    """Acceleration of the critically damped attitude-reference filter (step 4)."""
+    return wn * wn * (desired - ref) - 2.0 * wn * rate_ref
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def torques_of(
+    ix: float, iy: float, iz: float, xi_phi: float, xi_theta: float, xi_psi: float,
+    phid: float, thetad: float, psid: float, v_phi: float, v_theta: float, v_psi: float,
+) -> tuple[float, float, float]:
+    """Torques by feedback linearisation of eq. (11) (step 5)."""
+    return (
+        ix * (-thetad * psid * (iy - iz) / ix + xi_phi / ix * phid + v_phi),
+        iy * (-phid * psid * (iz - ix) / iy + xi_theta / iy * thetad + v_theta),
+        iz * (-phid * thetad * (ix - iy) / iz + xi_psi / iz * psid + v_psi),
+    )
+
+
+@numba.njit(cache=True, error_model="numpy")
 def cascade_eval(
     kind: int,
     x: np.ndarray,
@@ -113,7 +161,9 @@ def cascade_eval(
     csdot: np.ndarray,
 ) -> None:
     """Thrust, torques and virtual inputs (``u``, U_* slots) and the controller-state
-    derivative (``csdot``) for state ``x`` and reference ``r``."""
+    derivative (``csdot``) for state ``x`` and reference ``r``; ``angles_scratch`` receives
+    (phi_des, theta_des). The steps are the scalar functions above, which the batched
+    offline loop (missions/offline_kernel.py) calls in the same order."""
     ff = opts[O_FEEDFORWARD] > 0.5
     m = p[P_M]
     for k in range(csdot.shape[0]):
@@ -133,32 +183,23 @@ def cascade_eval(
     v_x -= dhat[D_X]
     v_y -= dhat[D_Y]
 
-    # 2. thrust, eq. (11)
+    # 2. thrust, eq. (11); 3. virtual inputs, eq. (22)
     phi, theta, psi = x[S_PHI], x[S_THETA], x[S_PSI]
-    cos_tilt = max(math.cos(phi) * math.cos(theta), _MIN_COS_TILT)
-    fz = m / cos_tilt * (p[P_G] + p[P_XI_Z] * x[S_ZD] / m + v_z)
-    fz = min(max(fz, opts[O_THRUST_MIN]), opts[O_THRUST_MAX])
+    fz = thrust_of(m, p[P_G], p[P_XI_Z], x[S_ZD], v_z, math.cos(phi) * math.cos(theta),
+                   opts[O_THRUST_MIN], opts[O_THRUST_MAX])
+    fx, fy = virtual_inputs_of(m, fz, p[P_XI_X], x[S_XD], v_x, p[P_XI_Y], x[S_YD], v_y,
+                               opts[O_ACC_H_MAX])
 
-    # 3. virtual inputs, eq. (22)
-    fz_div = fz if abs(fz) > _MIN_THRUST_N else math.copysign(_MIN_THRUST_N, fz)
-    fx = m / fz_div * (p[P_XI_X] * x[S_XD] / m + v_x)
-    fy = m / fz_div * (p[P_XI_Y] * x[S_YD] / m + v_y)
-
-    # 4. desired roll/pitch (eq. 3 corrected) and their rates; optional limit of the
-    # horizontal thrust acceleration (options.py), direction kept
-    acc_h = abs(fz) / m * math.hypot(fx, fy)
-    if acc_h > opts[O_ACC_H_MAX]:
-        scale = opts[O_ACC_H_MAX] / acc_h
-        fx *= scale
-        fy *= scale
-    desired_roll_pitch(fx, fy, psi, opts[O_TILT_MAX], angles_scratch)
-    phi_des, theta_des = angles_scratch[0], angles_scratch[1]
+    # 4. desired roll/pitch (eq. 3 corrected) and their rates
+    phi_des, theta_des = roll_pitch_of(fx, fy, math.sin(psi), math.cos(psi),
+                                       math.sin(opts[O_TILT_MAX]))
+    angles_scratch[0], angles_scratch[1] = phi_des, theta_des
     if ff:
         wn = opts[O_ANGLE_FILTER]
         phi_ref, phid_ref = cs[C_PHI_F], cs[C_PHID_F]
         theta_ref, thetad_ref = cs[C_THETA_F], cs[C_THETAD_F]
-        phidd_ref = wn * wn * (phi_des - phi_ref) - 2.0 * wn * phid_ref
-        thetadd_ref = wn * wn * (theta_des - theta_ref) - 2.0 * wn * thetad_ref
+        phidd_ref = angle_filter_of(wn, phi_des, phi_ref, phid_ref)
+        thetadd_ref = angle_filter_of(wn, theta_des, theta_ref, thetad_ref)
         csdot[C_PHI_F], csdot[C_PHID_F] = phid_ref, phidd_ref
         csdot[C_THETA_F], csdot[C_THETAD_F] = thetad_ref, thetadd_ref
     else:
@@ -174,15 +215,15 @@ def cascade_eval(
         kind, D_THETA, theta - theta_ref, thetad - thetad_ref, thetadd_ref, gains, cs, csdot
     )
     v_psi = axis_law(
-        kind, D_PSI, wrap_pi(psi - r[R_YAW]), psid - yaw_rate_ref, yaw_acc_ref, gains, cs, csdot
+        kind, D_PSI, vwrap_pi(psi - r[R_YAW]), psid - yaw_rate_ref, yaw_acc_ref, gains, cs, csdot
     )
     v_phi -= dhat[D_PHI]
     v_theta -= dhat[D_THETA]
     v_psi -= dhat[D_PSI]
-    ix, iy, iz = p[P_IX], p[P_IY], p[P_IZ]
     u[U_FZ] = fz
-    u[U_TPHI] = ix * (-thetad * psid * (iy - iz) / ix + p[P_XI_PHI] / ix * phid + v_phi)
-    u[U_TTHETA] = iy * (-phid * psid * (iz - ix) / iy + p[P_XI_THETA] / iy * thetad + v_theta)
-    u[U_TPSI] = iz * (-phid * thetad * (ix - iy) / iz + p[P_XI_PSI] / iz * psid + v_psi)
+    u[U_TPHI], u[U_TTHETA], u[U_TPSI] = torques_of(
+        p[P_IX], p[P_IY], p[P_IZ], p[P_XI_PHI], p[P_XI_THETA], p[P_XI_PSI], phid, thetad, psid,
+        v_phi, v_theta, v_psi,
+    )
     u[U_FX] = fx
     u[U_FY] = fy

@@ -68,29 +68,34 @@ class FtdoGains:
         return g
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def ftdo_estimate(x: np.ndarray, ob: np.ndarray, gains: np.ndarray, dhat: np.ndarray) -> None:
     """d_hat = z1 for every axis."""
     for axis in range(N_AXES):
         dhat[axis] = ob[3 * axis + 1]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def ftdo_axis_derivative(
+    lam0: float, lam1: float, lam2: float, lip: float, z0: float, z1: float, z2: float,
+    w: float, a: float,
+) -> tuple[float, float, float]:
+    """(z0, z1, z2)' for one axis from scalars: velocity w, model acceleration a."""
+    e0 = z0 - w
+    nu0 = -lam0 * lip ** (1.0 / 3.0) * abs(e0) ** (2.0 / 3.0) * sign(e0) + z1
+    e1 = z1 - nu0
+    nu1 = -lam1 * math.sqrt(lip) * math.sqrt(abs(e1)) * sign(e1) + z2
+    return nu0 + a, nu1, -lam2 * lip * sign(z2 - nu1)
+
+
+@numba.njit(cache=True, error_model="numpy")
 def ftdo_derivative(
     x: np.ndarray, ob: np.ndarray, acc_model: np.ndarray, gains: np.ndarray, obdot: np.ndarray
 ) -> None:
     """(z0, z1, z2)' for every axis, given the model accelerations a(x, u) (D_* order)."""
-    lam0 = gains[F_LAMBDA]
-    lam1 = gains[F_LAMBDA + 1]
-    lam2 = gains[F_LAMBDA + 2]
     for axis in range(N_AXES):
-        lip = gains[F_L + axis]
         i = 3 * axis
-        z0, z1, z2 = ob[i], ob[i + 1], ob[i + 2]
-        e0 = z0 - x[AXIS_VEL_SLOT[axis]]
-        nu0 = -lam0 * lip ** (1.0 / 3.0) * abs(e0) ** (2.0 / 3.0) * sign(e0) + z1
-        e1 = z1 - nu0
-        nu1 = -lam1 * math.sqrt(lip) * math.sqrt(abs(e1)) * sign(e1) + z2
-        obdot[i] = nu0 + acc_model[axis]
-        obdot[i + 1] = nu1
-        obdot[i + 2] = -lam2 * lip * sign(z2 - nu1)
+        obdot[i], obdot[i + 1], obdot[i + 2] = ftdo_axis_derivative(
+            gains[F_LAMBDA], gains[F_LAMBDA + 1], gains[F_LAMBDA + 2], gains[F_L + axis],
+            ob[i], ob[i + 1], ob[i + 2], x[AXIS_VEL_SLOT[axis]], acc_model[axis],
+        )

@@ -67,7 +67,19 @@ class FtstcGains:
         return gains_as_dict(self)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def ftstc_core(
+    e: float, edot: float, acc_ref: float, beta: float, gamma: float, k1: float, k2: float,
+    integral_of_sign: float,
+) -> tuple[float, float]:
+    """(v, d/dt int sign(s)) for one axis from scalars."""
+    rate = abs(edot)
+    s = e + math.copysign(rate**gamma, edot) / beta
+    v_eq = acc_ref - beta / gamma * math.copysign(rate ** (2.0 - gamma), edot)
+    return v_eq + super_twisting(s, k1, k2, integral_of_sign), sign(s)
+
+
+@numba.njit(cache=True, error_model="numpy")
 def ftstc_axis_law(
     axis: int, e: float, edot: float, acc_ref: float, gains: np.ndarray,
     cs: np.ndarray, csdot: np.ndarray,
@@ -76,11 +88,7 @@ def ftstc_axis_law(
 
     Controller state: ``cs[3*axis]`` = int sign(s) dt.
     """
-    beta = gains[G_BETA + axis]
-    gamma = gains[G_GAMMA + axis]
-    rate = abs(edot)
-    s = e + math.copysign(rate**gamma, edot) / beta
     i = 3 * axis
-    csdot[i] = sign(s)
-    v_eq = acc_ref - beta / gamma * math.copysign(rate ** (2.0 - gamma), edot)
-    return v_eq + super_twisting(s, gains[G_K1 + axis], gains[G_K2 + axis], cs[i])
+    v, csdot[i] = ftstc_core(e, edot, acc_ref, gains[G_BETA + axis], gains[G_GAMMA + axis],
+                             gains[G_K1 + axis], gains[G_K2 + axis], cs[i])
+    return v

@@ -31,25 +31,36 @@ def indices_start(acc: np.ndarray, band: float) -> None:
     acc[A_BAND] = band
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def indices_step(
+    iae: float, itae: float, ise: float, itse: float, max_abs: float, ts: float,
+    prev_t: float, prev_abs: float, band: float, n: float, t: float, e: float,
+) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+    """One sample (t, e) added to an accumulator held in scalars; returns (iae, itae, ise,
+    itse, max, ts, prev_t, prev_abs, outside, n): the body of :func:`indices_add`, usable
+    in loops over vehicles."""
+    a = abs(e)
+    if n > 0:
+        dt = t - prev_t
+        pa, pt = prev_abs, prev_t
+        iae += 0.5 * dt * (pa + a)
+        itae += 0.5 * dt * (pt * pa + t * a)
+        ise += 0.5 * dt * (pa * pa + a * a)
+        itse += 0.5 * dt * (pt * pa * pa + t * a * a)
+        if pa > band >= a:  # came back into the band between the two samples
+            ts = pt + dt * (pa - band) / (pa - a)
+    outside = 1.0 if a > band else 0.0
+    return iae, itae, ise, itse, max(max_abs, a), ts, t, a, outside, n + 1.0
+
+
+@numba.njit(cache=True, error_model="numpy")
 def indices_add(acc: np.ndarray, t: float, e: float) -> None:
     """Add the sample (t, e); samples must come in increasing t."""
-    a = abs(e)
-    if acc[A_N] > 0:
-        dt = t - acc[A_PREV_T]
-        pa, pt = acc[A_PREV_ABS], acc[A_PREV_T]
-        acc[A_IAE] += 0.5 * dt * (pa + a)
-        acc[A_ITAE] += 0.5 * dt * (pt * pa + t * a)
-        acc[A_ISE] += 0.5 * dt * (pa * pa + a * a)
-        acc[A_ITSE] += 0.5 * dt * (pt * pa * pa + t * a * a)
-        band = acc[A_BAND]
-        if pa > band >= a:  # came back into the band between the two samples
-            acc[A_TS] = pt + dt * (pa - band) / (pa - a)
-    acc[A_MAX] = max(acc[A_MAX], a)
-    acc[A_OUTSIDE] = 1.0 if a > acc[A_BAND] else 0.0
-    acc[A_PREV_T] = t
-    acc[A_PREV_ABS] = a
-    acc[A_N] += 1.0
+    (acc[A_IAE], acc[A_ITAE], acc[A_ISE], acc[A_ITSE], acc[A_MAX], acc[A_TS], acc[A_PREV_T],
+     acc[A_PREV_ABS], acc[A_OUTSIDE], acc[A_N]) = indices_step(
+        acc[A_IAE], acc[A_ITAE], acc[A_ISE], acc[A_ITSE], acc[A_MAX], acc[A_TS],
+        acc[A_PREV_T], acc[A_PREV_ABS], acc[A_BAND], acc[A_N], t, e,
+    )
 
 
 def indices_result(acc: np.ndarray, duration_s: float, with_settling: bool) -> dict:

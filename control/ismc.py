@@ -59,7 +59,16 @@ class IsmcGains:
         return gains_as_dict(self)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def ismc_core(
+    e: float, edot: float, acc_ref: float, k: float, c1: float, c2: float, e3: float, e4: float
+) -> float:
+    """v of eq. (35)/(36) for one axis from scalars (the integrals' derivatives are e, edot)."""
+    s = c1 * e + edot + c2 * e3 + e4
+    return acc_ref - k * math.sqrt(abs(s)) * sign(s) - c1 * edot - c2 * e - edot
+
+
+@numba.njit(cache=True, error_model="numpy")
 def ismc_axis_law(
     axis: int, e: float, edot: float, acc_ref: float, gains: np.ndarray,
     cs: np.ndarray, csdot: np.ndarray,
@@ -68,13 +77,11 @@ def ismc_axis_law(
 
     Controller state: ``cs[3*axis]`` = e3 = int e1 dt, ``cs[3*axis + 1]`` = e4 = int e2 dt.
     """
-    c1 = gains[G_C1 + axis]
-    c2 = gains[G_C2 + axis]
     i1 = 3 * axis
-    s = c1 * e + edot + c2 * cs[i1] + cs[i1 + 1]
     csdot[i1] = e
     csdot[i1 + 1] = edot
-    return acc_ref - gains[G_K + axis] * math.sqrt(abs(s)) * sign(s) - c1 * edot - c2 * e - edot
+    return ismc_core(e, edot, acc_ref, gains[G_K + axis], gains[G_C1 + axis],
+                     gains[G_C2 + axis], cs[i1], cs[i1 + 1])
 
 
 #: Table 19 exactly as printed (k_px = k_py = 2), with the errata's reading of its duplicated

@@ -55,7 +55,7 @@ def controller_from_name(name: str) -> ControllerKind:
         ) from None
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def axis_law(
     kind: int, axis: int, e: float, edot: float, acc_ref: float, gains: np.ndarray,
     cs: np.ndarray, csdot: np.ndarray,
@@ -71,7 +71,7 @@ def axis_law(
     return rfbl_axis_law(axis, e, edot, acc_ref, gains, cs, csdot)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def observer_estimate(
     kind: int, x: np.ndarray, ob: np.ndarray, gains: np.ndarray, dhat: np.ndarray
 ) -> None:
@@ -85,7 +85,7 @@ def observer_estimate(
             dhat[k] = 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def observer_derivative(
     kind: int, x: np.ndarray, ob: np.ndarray, acc_model: np.ndarray, gains: np.ndarray,
     obdot: np.ndarray,

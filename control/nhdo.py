@@ -50,7 +50,16 @@ class NhdoGains:
         return g
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def nhdo_axis_derivative(
+    w: float, l1: float, l2: float, v: float, z0: float, z1: float, a: float
+) -> tuple[float, float]:
+    """z' of eq. (24) for one axis from scalars: velocity v, model acceleration a."""
+    inner = l1 * v + a  # C L v + a
+    return -l1 * z0 + w * z1 + w * l2 * v - l1 * inner, -(w + l2) * z0 - w * l1 * v - l2 * inner
+
+
+@numba.njit(cache=True, error_model="numpy")
 def nhdo_estimate(x: np.ndarray, ob: np.ndarray, gains: np.ndarray, dhat: np.ndarray) -> None:
     """d_hat = C (z + L v) for every axis (observer state: z at ob[2*axis], ob[2*axis+1])."""
     for axis in range(N_AXES):
@@ -58,18 +67,13 @@ def nhdo_estimate(x: np.ndarray, ob: np.ndarray, gains: np.ndarray, dhat: np.nda
         dhat[axis] = ob[2 * axis] + gains[3 * axis + 1] * v
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def nhdo_derivative(
     x: np.ndarray, ob: np.ndarray, acc_model: np.ndarray, gains: np.ndarray, obdot: np.ndarray
 ) -> None:
     """z' of eq. (24) for every axis, given the model accelerations a(x, u) (D_* order)."""
     for axis in range(N_AXES):
-        w = gains[3 * axis]
-        l1 = gains[3 * axis + 1]
-        l2 = gains[3 * axis + 2]
-        v = x[AXIS_VEL_SLOT[axis]]
-        z0 = ob[2 * axis]
-        z1 = ob[2 * axis + 1]
-        inner = l1 * v + acc_model[axis]  # C L v + a
-        obdot[2 * axis] = -l1 * z0 + w * z1 + w * l2 * v - l1 * inner
-        obdot[2 * axis + 1] = -(w + l2) * z0 - w * l1 * v - l2 * inner
+        obdot[2 * axis], obdot[2 * axis + 1] = nhdo_axis_derivative(
+            gains[3 * axis], gains[3 * axis + 1], gains[3 * axis + 2], x[AXIS_VEL_SLOT[axis]],
+            ob[2 * axis], ob[2 * axis + 1], acc_model[axis],
+        )

@@ -89,7 +89,7 @@ def pdfl_gains(gains: RfblGains | None = None) -> RfblGains:
     return replace(gains or RfblGains(), k1=_six(0.0), k2=_six(0.0))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _stop_distance(u: float, a: float, kb: float) -> float:
     """D(u): distance covered while braking from speed u at deceleration a + kb u."""
     if kb <= 0.0:
@@ -97,7 +97,7 @@ def _stop_distance(u: float, a: float, kb: float) -> float:
     return u / kb - a / (kb * kb) * math.log1p(kb * u / a)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def braking_velocity(e: float, c: float, a: float, kb: float) -> tuple[float, float]:
     """(w, dw/de): the velocity command of the time-optimal-like position term.
 
@@ -119,7 +119,33 @@ def braking_velocity(e: float, c: float, a: float, kb: float) -> tuple[float, fl
     return -sign(e) * u, -(a + kb * u) / u
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def rfbl_core(
+    e: float, edot: float, acc_ref: float, kp: float, kd: float, k1: float, k2: float,
+    c: float, integral_of_sign: float,
+) -> tuple[float, float]:
+    """(v, d/dt int sign(s)) of eq. (13)/(22) for one axis, the paper's law (no braking
+    term); scalars only, so loops over vehicles vectorise."""
+    s = c * e + edot
+    return acc_ref - kp * e - kd * edot + super_twisting(s, k1, k2, integral_of_sign), sign(s)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def rfbl_of(
+    e: float, edot: float, acc_ref: float, kp: float, kd: float, k1: float, k2: float,
+    c: float, a_brake: float, brake_drag: float, integral_of_sign: float,
+) -> tuple[float, float]:
+    """(v, d/dt int sign(s)) for one axis from scalars, with the time-optimal-like position
+    term of the module docstring where ``a_brake > 0``."""
+    if a_brake > 0.0:
+        w, dw_de = braking_velocity(e, c, a_brake, brake_drag)
+        s = edot - w
+        return (acc_ref + dw_de * edot - kp * e - kd * s
+                + super_twisting(s, k1, k2, integral_of_sign)), sign(s)
+    return rfbl_core(e, edot, acc_ref, kp, kd, k1, k2, c, integral_of_sign)
+
+
+@numba.njit(cache=True, error_model="numpy")
 def rfbl_axis_law(
     axis: int, e: float, edot: float, acc_ref: float, gains: np.ndarray,
     cs: np.ndarray, csdot: np.ndarray,
@@ -130,23 +156,9 @@ def rfbl_axis_law(
     With ``a_brake > 0`` on the axis, the time-optimal-like position term of the module
     docstring.
     """
-    a_brake = gains[G_AB + axis]
-    if a_brake > 0.0:
-        w, dw_de = braking_velocity(e, gains[G_C + axis], a_brake, gains[G_KB + axis])
-        s = edot - w
-        csdot[axis] = sign(s)
-        return (
-            acc_ref
-            + dw_de * edot
-            - gains[G_KP + axis] * e
-            - gains[G_KD + axis] * s
-            + super_twisting(s, gains[G_K1 + axis], gains[G_K2 + axis], cs[axis])
-        )
-    s = gains[G_C + axis] * e + edot
-    csdot[axis] = sign(s)
-    return (
-        acc_ref
-        - gains[G_KP + axis] * e
-        - gains[G_KD + axis] * edot
-        + super_twisting(s, gains[G_K1 + axis], gains[G_K2 + axis], cs[axis])
+    v, csdot[axis] = rfbl_of(
+        e, edot, acc_ref, gains[G_KP + axis], gains[G_KD + axis], gains[G_K1 + axis],
+        gains[G_K2 + axis], gains[G_C + axis], gains[G_AB + axis], gains[G_KB + axis],
+        cs[axis],
     )
+    return v

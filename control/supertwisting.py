@@ -7,7 +7,7 @@ import math
 import numba
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def sign(s: float) -> float:
     """sign(s) with sign(0) = 0."""
     if s > 0.0:
@@ -17,7 +17,7 @@ def sign(s: float) -> float:
     return 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def super_twisting(s: float, k1: float, k2: float, integral_of_sign: float) -> float:
     """-k1 |s|^0.5 sign(s) - k2 int sign(s) dt, the robust term of eq. (13).
 

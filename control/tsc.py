@@ -60,13 +60,30 @@ class TscGains:
         return gains_as_dict(self)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def odd_power(value: float, exponent: float) -> float:
     """value^exponent with the real odd root for negative values: sign(v) |v|^exponent."""
     return math.copysign(abs(value) ** exponent, value)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def tsc_core(
+    e: float, edot: float, acc_ref: float, w1: float, w2: float, t: float, r1: float,
+    r2: float, int1: float, int2: float,
+) -> float:
+    """v of eqs. (44)-(47) for one axis from scalars (the integrals' derivatives are e, edot);
+    r1 = p1/q1, r2 = p2/q2."""
+    zeta = e + w1 * odd_power(int1, r1) + edot + w2 * odd_power(int2, r2)
+    return (
+        acc_ref
+        - zeta / t
+        - edot
+        - w1 * r1 * e * abs(int1) ** (r1 - 1.0)
+        - w2 * r2 * edot * abs(int2) ** (r2 - 1.0)
+    )
+
+
+@numba.njit(cache=True, error_model="numpy")
 def tsc_axis_law(
     axis: int, e: float, edot: float, acc_ref: float, gains: np.ndarray,
     cs: np.ndarray, csdot: np.ndarray,
@@ -76,19 +93,10 @@ def tsc_axis_law(
     Controller state: ``cs[3*axis]`` = I1 = int e1 dt, ``cs[3*axis + 1]`` = I2 = int e2 dt.
     """
     i = 3 * axis
-    w1 = gains[G_W1 + axis]
-    w2 = gains[G_W2 + axis]
-    r1 = gains[G_P1 + axis] / gains[G_Q1 + axis]
-    r2 = gains[G_P2 + axis] / gains[G_Q2 + axis]
-    int1 = cs[i]
-    int2 = cs[i + 1]
     csdot[i] = e
     csdot[i + 1] = edot
-    zeta = e + w1 * odd_power(int1, r1) + edot + w2 * odd_power(int2, r2)
-    return (
-        acc_ref
-        - zeta / gains[G_T + axis]
-        - edot
-        - w1 * r1 * e * abs(int1) ** (r1 - 1.0)
-        - w2 * r2 * edot * abs(int2) ** (r2 - 1.0)
+    return tsc_core(
+        e, edot, acc_ref, gains[G_W1 + axis], gains[G_W2 + axis], gains[G_T + axis],
+        gains[G_P1 + axis] / gains[G_Q1 + axis], gains[G_P2 + axis] / gains[G_Q2 + axis],
+        cs[i], cs[i + 1],
     )

@@ -25,6 +25,7 @@ from quadsil.missions.offline_kernel import (
     K_THRUST_MAX,
     K_THRUST_MIN,
     K_TILT,
+    N_NOISE,
     OUTPUT_FIELDS,
     STATUS_COMPLETED,
     TRACKED_AXES,
@@ -78,6 +79,11 @@ class RunConfig:
     x0: tuple[float, ...] = (0.0,) * N_STATE
     printed_circle: bool = False
     log_every: int = 1  # 0 = no time series
+    # Measurement noise on the controller's and observer's state feedback: std per group
+    # (offline_kernel.NOISE_GROUPS: position m, velocity m/s, attitude rad, rate rad/s),
+    # white, drawn once per step from the stream seeded by noise_seed, held over the step.
+    noise_std: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    noise_seed: int = 0
 
     @property
     def duration(self) -> float:
@@ -97,6 +103,13 @@ class RunConfig:
             raise ValueError(f"duration must be positive, got {self.duration!r}")
         if len(self.x0) != N_STATE:
             raise ValueError(f"x0 needs {N_STATE} values, got {len(self.x0)}")
+        if len(self.noise_std) != N_NOISE or not all(
+            math.isfinite(v) and v >= 0.0 for v in self.noise_std
+        ):
+            raise ValueError(f"noise_std needs {N_NOISE} finite values >= 0, "
+                             f"got {self.noise_std!r}")
+        if not 0 <= self.noise_seed < 2**64:
+            raise ValueError(f"noise_seed must be in [0, 2^64), got {self.noise_seed!r}")
 
     def observer_gains_array(self) -> np.ndarray:
         out = np.zeros(max(N_NHDO_GAINS, 18))
@@ -174,12 +187,14 @@ def run_batch(configs: list[RunConfig]) -> list[RunResult]:
     )
     obs_gains = np.array([c.observer_gains_array() for c in configs])
     dist = np.array([s.table for s in specs])
+    noise_std = np.array([c.noise_std for c in configs], dtype=float)
+    noise_seed = np.array([c.noise_seed for c in configs], dtype=np.uint64)
     n_steps = first.n_steps
     out = allocate_outputs(n, n_steps, first.log_every)
     start = time.perf_counter()
     setup = (int(first.controller), int(first.observer), int(first.reading), int(first.mission),
              bool(first.printed_circle), float(first.dt_s), n_steps, int(first.log_every))
-    simulate_batch(setup, (x0, p, p_model, gains, opts, obs_gains, dist),
+    simulate_batch(setup, (x0, p, p_model, gains, opts, obs_gains, dist, noise_std, noise_seed),
                    tuple(out[name] for name in OUTPUT_FIELDS))
     wall = time.perf_counter() - start
     results = []

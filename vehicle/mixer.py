@@ -37,20 +37,28 @@ def mixer_matrix(p: np.ndarray) -> np.ndarray:
     return scale[:, None] * SIGNS
 
 
-@numba.njit(cache=True)
-def rotor_speeds_squared(
-    fz: float, tau_phi: float, tau_theta: float, tau_psi: float, p: np.ndarray, out: np.ndarray
-) -> None:
-    """Omega_i^2 (rad/s)^2 of rotors 1..4 that produce the given thrust and torques."""
-    kf, km, a = p[P_KF], p[P_KM], p[P_L] / math.sqrt(2.0)
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def rotor_speeds_squared_of(
+    fz: float, tau_phi: float, tau_theta: float, tau_psi: float, kf: float, km: float,
+    arm_m: float,
+) -> tuple[float, float, float, float]:
+    """Omega_i^2 (rad/s)^2 of rotors 1..4 from scalars (see :func:`rotor_speeds_squared`)."""
+    a = arm_m / math.sqrt(2.0)
     f = fz / (4.0 * kf)
     r = tau_phi / (4.0 * a * kf)
     q = tau_theta / (4.0 * a * kf)
     y = tau_psi / (4.0 * km)
-    out[0] = f - r + q + y
-    out[1] = f - r - q - y
-    out[2] = f + r - q + y
-    out[3] = f + r + q - y
+    return f - r + q + y, f - r - q - y, f + r - q + y, f + r + q - y
+
+
+@numba.njit(cache=True, error_model="numpy")
+def rotor_speeds_squared(
+    fz: float, tau_phi: float, tau_theta: float, tau_psi: float, p: np.ndarray, out: np.ndarray
+) -> None:
+    """Omega_i^2 (rad/s)^2 of rotors 1..4 that produce the given thrust and torques."""
+    out[0], out[1], out[2], out[3] = rotor_speeds_squared_of(
+        fz, tau_phi, tau_theta, tau_psi, p[P_KF], p[P_KM], p[P_L]
+    )
 
 
 def rotor_speeds(u4: np.ndarray, p: np.ndarray) -> np.ndarray:

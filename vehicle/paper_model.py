@@ -31,6 +31,9 @@ from quadsil.vehicle.airframe import (
     P_IX,
     P_IY,
     P_IZ,
+    P_KF,
+    P_KM,
+    P_L,
     P_M,
     P_XI_PHI,
     P_XI_PSI,
@@ -39,7 +42,7 @@ from quadsil.vehicle.airframe import (
     P_XI_Y,
     P_XI_Z,
 )
-from quadsil.vehicle.mixer import rotor_speeds_squared
+from quadsil.vehicle.mixer import rotor_speeds_squared_of
 
 S_Z, S_ZD, S_PHI, S_PHID, S_THETA, S_THETAD, S_PSI, S_PSID, S_X, S_XD, S_Y, S_YD = range(12)
 N_STATE = 12
@@ -61,7 +64,19 @@ class ModelReading(enum.IntEnum):
     PHYSICAL = 1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def residual_rotor_speed_of(
+    fz: float, tau_phi: float, tau_theta: float, tau_psi: float, kf: float, km: float,
+    arm_m: float,
+) -> float:
+    """omega_bar of eq. (1) from scalars (see :func:`residual_rotor_speed`)."""
+    w0, w1, w2, w3 = rotor_speeds_squared_of(fz, tau_phi, tau_theta, tau_psi, kf, km, arm_m)
+    w0, w1 = math.sqrt(max(w0, 0.0)), math.sqrt(max(w1, 0.0))
+    w2, w3 = math.sqrt(max(w2, 0.0)), math.sqrt(max(w3, 0.0))
+    return w0 - w1 + w2 - w3
+
+
+@numba.njit(cache=True, error_model="numpy")
 def residual_rotor_speed(u: np.ndarray, p: np.ndarray) -> float:
     """omega_bar of eq. (1) from the rotor speeds that produce ``u`` (proper mixer inverse).
 
@@ -69,13 +84,43 @@ def residual_rotor_speed(u: np.ndarray, p: np.ndarray) -> float:
     its own k_M row (errata); the spin pattern of mixer.SPIN is used. Rotor speeds are
     clamped at zero where the demand is not reachable.
     """
-    w2 = np.empty(4)
-    rotor_speeds_squared(u[U_FZ], u[U_TPHI], u[U_TTHETA], u[U_TPSI], p, w2)
-    w = np.sqrt(np.maximum(w2, 0.0))
-    return w[0] - w[1] + w[2] - w[3]
+    return residual_rotor_speed_of(u[U_FZ], u[U_TPHI], u[U_TTHETA], u[U_TPSI], p[P_KF],
+                                   p[P_KM], p[P_L])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def rotational_accelerations_of(
+    phid: float, thetad: float, psid: float, tau_phi: float, tau_theta: float, tau_psi: float,
+    ix: float, iy: float, iz: float, ir: float, xi_phi: float, xi_theta: float, xi_psi: float,
+    wbar: float,
+) -> tuple[float, float, float]:
+    """f + g u of the phi, theta, psi rows from scalars (see translational_accel_model)."""
+    a_phi = (thetad * psid * (iy - iz) / ix - ir / ix * thetad * wbar - xi_phi / ix * phid
+             + tau_phi / ix)
+    a_theta = (phid * psid * (iz - ix) / iy - ir / iy * psid * wbar - xi_theta / iy * thetad
+               + tau_theta / iy)
+    a_psi = phid * thetad * (ix - iy) / iz - xi_psi / iz * psid + tau_psi / iz
+    return a_phi, a_theta, a_psi
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def translational_accelerations_of(
+    cphi: float, sphi: float, cth: float, sth: float, cpsi: float, spsi: float, zd: float,
+    xd: float, yd: float, fz: float, fx: float, fy: float, m: float, g: float, xi_x: float,
+    xi_y: float, xi_z: float, reading: int,
+) -> tuple[float, float, float]:
+    """f + g u of the z, x, y rows from scalars (see translational_accel_model)."""
+    a_z = cphi * cth * fz / m - g - xi_z * zd / m
+    if reading == 0:  # ModelReading.PAPER: eq. (2)
+        a_x = fz * fx / m - xi_x * xd / m
+        a_y = fz * fy / m - xi_y * yd / m
+    else:  # ModelReading.PHYSICAL: eq. (1)
+        a_x = (cphi * sth * cpsi + sphi * spsi) * fz / m - xi_x * xd / m
+        a_y = (cphi * sth * spsi - sphi * cpsi) * fz / m - xi_y * yd / m
+    return a_z, a_x, a_y
+
+
+@numba.njit(cache=True, error_model="numpy")
 def translational_accel_model(
     x: np.ndarray, u: np.ndarray, p: np.ndarray, reading: int, out: np.ndarray
 ) -> None:
@@ -84,35 +129,18 @@ def translational_accel_model(
     This is ``f(x) + g(x) u`` of eqs. (6)-(9) and (21) — what the plant does when d = 0, and
     what the disturbance observer subtracts (eq. 24).
     """
-    m = p[P_M]
     phi, theta, psi = x[S_PHI], x[S_THETA], x[S_PSI]
-    phid, thetad, psid = x[S_PHID], x[S_THETAD], x[S_PSID]
-    ix, iy, iz, ir = p[P_IX], p[P_IY], p[P_IZ], p[P_IR]
-    fz = u[U_FZ]
-    cphi, sphi = math.cos(phi), math.sin(phi)
-    cth, sth = math.cos(theta), math.sin(theta)
-    cpsi, spsi = math.cos(psi), math.sin(psi)
+    ir = p[P_IR]
     wbar = residual_rotor_speed(u, p) if ir != 0.0 else 0.0
-    out[D_Z] = cphi * cth * fz / m - p[P_G] - p[P_XI_Z] * x[S_ZD] / m
-    out[D_PHI] = (
-        thetad * psid * (iy - iz) / ix
-        - ir / ix * thetad * wbar
-        - p[P_XI_PHI] / ix * phid
-        + u[U_TPHI] / ix
+    out[D_PHI], out[D_THETA], out[D_PSI] = rotational_accelerations_of(
+        x[S_PHID], x[S_THETAD], x[S_PSID], u[U_TPHI], u[U_TTHETA], u[U_TPSI], p[P_IX], p[P_IY],
+        p[P_IZ], ir, p[P_XI_PHI], p[P_XI_THETA], p[P_XI_PSI], wbar,
     )
-    out[D_THETA] = (
-        phid * psid * (iz - ix) / iy
-        - ir / iy * psid * wbar
-        - p[P_XI_THETA] / iy * thetad
-        + u[U_TTHETA] / iy
+    out[D_Z], out[D_X], out[D_Y] = translational_accelerations_of(
+        math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi),
+        math.sin(psi), x[S_ZD], x[S_XD], x[S_YD], u[U_FZ], u[U_FX], u[U_FY], p[P_M], p[P_G],
+        p[P_XI_X], p[P_XI_Y], p[P_XI_Z], reading,
     )
-    out[D_PSI] = phid * thetad * (ix - iy) / iz - p[P_XI_PSI] / iz * psid + u[U_TPSI] / iz
-    if reading == 0:  # ModelReading.PAPER: eq. (2)
-        out[D_X] = fz * u[U_FX] / m - p[P_XI_X] * x[S_XD] / m
-        out[D_Y] = fz * u[U_FY] / m - p[P_XI_Y] * x[S_YD] / m
-    else:  # ModelReading.PHYSICAL: eq. (1)
-        out[D_X] = (cphi * sth * cpsi + sphi * spsi) * fz / m - p[P_XI_X] * x[S_XD] / m
-        out[D_Y] = (cphi * sth * spsi - sphi * cpsi) * fz / m - p[P_XI_Y] * x[S_YD] / m
 
 
 @numba.njit(cache=True)
