@@ -206,6 +206,9 @@ class HilServer:
         #: Realtime deadline accounting (all connections), and its periodic report hook.
         self.deadlines = DeadlineMonitor(self.step_s / config.speed if config.speed > 0 else 0.0)
         self.on_deadline_report: Callable[[dict], None] | None = None
+        self._stamped = False
+        self._hb_period_us = int(round(config.heartbeat_period_s * 1e6))
+        self._next_report = 0.0
 
     # ------------------------------------------------------------------ control
     @property
@@ -268,9 +271,9 @@ class HilServer:
             self.close()
 
     # ------------------------------------------------------------------ connection
-    def _accept(self) -> socket.socket | None:
+    def _accept(self, timeout_s: float = 0.2) -> socket.socket | None:
         assert self._listen is not None
-        r, _, _ = select.select([self._listen], [], [], 0.2)
+        r, _, _ = select.select([self._listen], [], [], timeout_s)
         if not r:
             return None
         try:
@@ -511,61 +514,77 @@ class HilServer:
         """REALTIME: one step per period on absolute monotonic deadlines, one wake-up each.
 
         Step k is released at r_k = r_0 + k P (P = step / speed) and due at r_k + P. At its
-        release the loop integrates the previous step with the latest command, sends the
-        sensors, then sleeps until the deadline (clock_nanosleep on an absolute time: no
-        drift, no busy wait) and takes every answer waiting in the socket (non-blocking; the
-        kernel's receive timestamp, SO_TIMESTAMPNS, says when each arrived). Deadlines are
-        accounted in :attr:`deadlines` (:mod:`quadsil.bridge.deadlines`): a step whose answer
-        is not in by its deadline is counted missed; a loop ``REANCHOR_S`` behind re-anchors
-        its clock and counts the skipped periods missed.
+        release the loop sends the sensors (:meth:`rt_release`), then sleeps until the
+        deadline (clock_nanosleep on an absolute time: no drift, no busy wait), takes every
+        answer waiting in the socket (non-blocking; the kernel's receive timestamp,
+        SO_TIMESTAMPNS, says when each arrived) and integrates the step with the latest
+        command (:meth:`rt_due`). Deadlines are accounted in :attr:`deadlines`
+        (:mod:`quadsil.bridge.deadlines`): a step whose answer is not in by its deadline is
+        counted missed; a loop ``REANCHOR_S`` behind re-anchors its clock and counts the
+        skipped periods missed. :class:`quadsil.bridge.realtime_host.RealtimeHost` runs the
+        same two calls for several vehicles on one clock.
         """
         c = self.config
         period = self.step_s / c.speed
-        mon = self.deadlines
-        mon.reset_link()
-        conn.setblocking(False)
-        stamped = _enable_rx_timestamps(conn)
-        vehicle = self.vehicle
-        hb_period_us = int(round(c.heartbeat_period_s * 1e6))
+        self.rt_attach(conn)
         stop = self._stop
-        max_steps = c.max_steps
         monotonic = time.monotonic
-        report = self.on_deadline_report
-        next_report = monotonic() + c.report_interval_s
         release = monotonic()
         while not stop.is_set():
-            t_us = vehicle.time_us + self.step_us
-            frame = vehicle.frame
-            self._send_step(conn, t_us, frame, hb_period_us, self._send_nowait)
-            if self.engaged:
-                mon.sent(t_us, release)
-            if self.on_step is not None:
-                self.on_step(t_us, frame, self.commands, self.armed)
+            self.rt_release(conn, release)
             deadline = release + period
             now = monotonic()
             if deadline > now:
                 time.sleep(deadline - now)
                 now = monotonic()
-            self._take_answers(conn, stamped)
             late = now - deadline
-            mon.woke(late)
             if late > REANCHOR_S:
-                skipped = int(late / period)
-                mon.skipped(skipped)
-                self._warn.warn("rt_late", "real-time loop %.2f s behind: %d periods skipped "
-                                "(counted missed), clock re-anchored", late, skipped)
-                deadline += skipped * period
-            self._check_actuator_age()
-            vehicle.step(self.step_s, self.commands, self.armed)
-            self.stats.steps += 1
-            self._after_step()
-            if max_steps is not None and self.stats.steps >= max_steps:
+                deadline += self.rt_skip(late, period)
+            if self.rt_due(conn, now, deadline):
                 return ServerStop.MAX_STEPS
-            if report is not None and now >= next_report:
-                next_report = now + c.report_interval_s
-                report(mon.to_json())
             release = deadline
         return None
+
+    def rt_attach(self, conn: socket.socket) -> None:
+        """Realtime: a new connection (non-blocking, receive timestamps, fresh accounting)."""
+        self.deadlines.reset_link()
+        conn.setblocking(False)
+        self._stamped = _enable_rx_timestamps(conn)
+        self._hb_period_us = int(round(self.config.heartbeat_period_s * 1e6))
+        self._next_report = time.monotonic() + self.config.report_interval_s
+
+    def rt_release(self, conn: socket.socket, release: float) -> None:
+        """Realtime, at the release of a step: send its sensors (and run the step hook)."""
+        vehicle = self.vehicle
+        t_us = vehicle.time_us + self.step_us
+        frame = vehicle.frame
+        self._send_step(conn, t_us, frame, self._hb_period_us, self._send_nowait)
+        if self.engaged:
+            self.deadlines.sent(t_us, release)
+        if self.on_step is not None:
+            self.on_step(t_us, frame, self.commands, self.armed)
+
+    def rt_due(self, conn: socket.socket, now: float, deadline: float) -> bool:
+        """Realtime, at the deadline (woken at ``now``): take the answers, integrate the step
+        with the latest command. True when ``max_steps`` is reached."""
+        self._take_answers(conn, self._stamped)
+        self.deadlines.woke(now - deadline)
+        self._check_actuator_age()
+        self.vehicle.step(self.step_s, self.commands, self.armed)
+        self.stats.steps += 1
+        self._after_step()
+        if self.on_deadline_report is not None and now >= self._next_report:
+            self._next_report = now + self.config.report_interval_s
+            self.on_deadline_report(self.deadlines.to_json())
+        return self.config.max_steps is not None and self.stats.steps >= self.config.max_steps
+
+    def rt_skip(self, late_s: float, period_s: float) -> float:
+        """Realtime, ``late_s`` behind: the periods skipped (counted missed) as seconds."""
+        skipped = int(late_s / period_s)
+        self.deadlines.skipped(skipped)
+        self._warn.warn("rt_late", "real-time loop %.2f s behind: %d periods skipped (counted "
+                        "missed), clock re-anchored", late_s, skipped)
+        return skipped * period_s
 
     def _take_answers(self, conn: socket.socket, stamped: bool) -> None:
         """Read (without waiting) and handle everything the autopilot sent; account answers."""

@@ -73,6 +73,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
              "(DIR/vehicle-<i>.json; default: a temporary directory removed at exit)",
     )  # fmt: skip
     p.add_argument(
+        "--per-process", type=int, default=1, metavar="K",
+        help="real time: host K vehicles in one process and their K autopilots in another "
+             "(one wake-up per step for K; python -m quadsil.swarm_host; no logs, Zenoh or "
+             "signing there yet); default 1: two processes per vehicle",
+    )  # fmt: skip
+    p.add_argument(
         "--first-instance", type=int, default=0, help="instance of the first vehicle (ports +I)"
     )
     p.add_argument("--airframe", default="iris", help="airframe of every vehicle (iris, x500, ...)")
@@ -107,6 +113,8 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     params_dir = args.params_dir or default_params_dir()
     out = []
     first = args.first_instance
+    if getattr(args, "per_process", 1) > 1:
+        return _host_commands(args, params_dir)
     for i in range(first, first + args.vehicles):
         veh = [*py, *verbosity, "vehicle", "--airframe", args.airframe, "--instance", str(i)]
         veh += ["--seed", str(args.seed + i - first)]
@@ -140,6 +148,26 @@ def _zenoh_args(args: argparse.Namespace) -> list[str]:
         return []
     ep = getattr(args, "zenoh_connect", None)
     return ["--zenoh", ep] if ep else ["--zenoh"]
+
+
+def _host_commands(args: argparse.Namespace, params_dir: Path) -> list[tuple[str, list[str]]]:
+    """``--per-process K``: groups of K vehicles / K autopilots per process."""
+    first, k = args.first_instance, args.per_process
+    end = first + args.vehicles
+    groups = [(i, min(k, end - i)) for i in range(first, end, k)]
+    out = []
+    for i, n in groups:
+        cmd = [sys.executable, "-m", "quadsil.swarm_host", "vehicles", "--first", str(i),
+               "--count", str(n), "--airframe", args.airframe, "--seed", str(args.seed + i - first)]
+        if args.deadline_dir is not None:
+            cmd += ["--deadline-dir", str(args.deadline_dir)]
+        out.append((f"vehicles {i}..{i + n - 1}", cmd))
+    for i, n in groups:
+        cmd = [sys.executable, "-m", "quadsil.swarm_host", "autopilots", "--first", str(i),
+               "--count", str(n), "--airframe", args.airframe, "--estimator", args.estimator,
+               "--attitude-controller", args.attitude_controller, "--params-dir", str(params_dir)]
+        out.append((f"autopilots {i}..{i + n - 1}", cmd))
+    return out
 
 
 def _check_ports(first: int, n: int) -> None:
@@ -225,6 +253,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--realtime and --speed contradict each other (--speed is lockstep)")
     if not args.report_interval >= 0:
         raise UsageError("--report-interval must be >= 0 seconds")
+    if args.per_process < 1:
+        raise UsageError("--per-process must be at least 1")
+    if args.per_process > 1 and (args.speed is not None or args.zenoh or args.out
+                                 or args.signing_key is not None or args.missions != "none"):
+        raise UsageError("--per-process K > 1 is real time only, and without Zenoh (add "
+                         "--no-zenoh), --out, --signing-key and --missions for now")
     signing_key_from(args)  # a bad key file: a one-line error before anything starts
     if args.signing_key is not None and args.missions == "zenoh":
         raise UsageError("--signing-key does not work with --missions zenoh yet (its offboard "

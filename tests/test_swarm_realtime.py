@@ -1,0 +1,156 @@
+"""Real-time swarm: missed-deadline accounting (bridge/deadlines.py), the shared-process
+real-time host (bridge/realtime_host.py) and ``quadsil up --vehicles 2 --realtime``'s
+per-vehicle deadline report.
+
+Nothing here asserts that no deadline was missed (that depends on the machine's load, and is
+what ``quadsil bench swarm`` measures); the tests check that steps are paced on the wall
+clock, accounted, and reported in a well-formed way.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import psutil
+import pytest
+from autopilot_harness import stop_process
+
+from quadsil.bridge.autopilot.process import port_free
+from quadsil.bridge.deadlines import DeadlineMonitor, format_summary, summary, window
+from quadsil.bridge.hil_peer import HilPeer, constant_policy
+from quadsil.bridge.hil_server import ClockMode, HilConfig, HilServer
+from quadsil.bridge.realtime_host import RealtimeHost
+from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
+
+P = 0.004
+
+
+def test_monitor_counts_late_and_unanswered_steps():
+    m = DeadlineMonitor(P)
+    t0 = 100.0
+    m.sent(4000, t0)
+    m.answered(4000, t0 + 0.001)  # on time
+    m.sent(8000, t0 + P)
+    m.answered(8000, t0 + P + 0.006)  # 2 ms after its deadline
+    m.sent(12000, t0 + 2 * P)
+    m.sent(16000, t0 + 3 * P)
+    m.answered(16000, t0 + 3 * P + 0.002)  # completes 12000 too (late) and 16000 (on time)
+    m.skipped(5)
+    s = summary(m.to_json())
+    assert (s["steps"], s["missed"], s["dropped"], s["unanswered"]) == (9, 7, 5, 0)
+    assert s["late_max_ms"] == pytest.approx(2.0)
+    assert 1.0 <= s["response_p50_ms"] <= 2.05
+    for k in range(300):  # never answered: given up after MAX_PENDING steps, counted missed
+        m.sent(20000 + 4000 * k, t0 + (4 + k) * P)
+    s2 = summary(m.to_json())
+    assert s2["unanswered"] == s2["missed"] - 7 == 300 - 250
+    w = summary(window(m.to_json(), m.to_json()))
+    assert w["steps"] == 0 and "no steps" in format_summary("v", w)
+
+
+def _answering_peer(port: int) -> None:
+    peer = HilPeer(port, constant_policy([0.0] * 4, False))
+    try:
+        peer.connect(timeout_s=10.0)
+        peer.run_lean(max_answers=10**9, timeout_s=5.0)  # until the host closes the link
+    except OSError:
+        pass
+    finally:
+        peer.close()
+
+
+def test_realtime_host_paces_two_vehicles_on_the_wall_clock():
+    af = flight_airframe("iris")
+    servers = [HilServer(FlightVehicle(FlightVehicleConfig(airframe=af, seed=i)),
+                         HilConfig(port=0, mode=ClockMode.REALTIME)) for i in range(2)]  # fmt: skip
+    for s in servers:
+        s.bind()
+    host = RealtimeHost(servers)
+    th = threading.Thread(target=host.run, daemon=True)
+    peers = [threading.Thread(target=_answering_peer, args=(s.port,), daemon=True)
+             for s in servers]  # fmt: skip
+    t0 = time.monotonic()
+    th.start()
+    for p in peers:
+        p.start()
+    try:
+        deadline = time.monotonic() + 30.0
+        while min(s.stats.steps for s in servers) < 250 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        host.stop()
+        th.join(10)
+        elapsed = time.monotonic() - t0
+        for p in peers:
+            p.join(10)
+    assert not th.is_alive()
+    assert min(s.stats.steps for s in servers) >= 250
+    for s in servers:  # absolute deadlines: never ahead of the wall clock (a loaded machine
+        assert s.stats.steps <= elapsed / P + 2  # may fall behind; the deadlines say so)
+    for s in servers:
+        st = s.deadlines.to_json()
+        assert st["steps"] > 0 and 0 <= st["missed"] <= st["steps"]
+        assert s.stats.answers > 0
+
+
+def _free_first(n: int, start: int = 40) -> int:
+    for first in range(start, 100 - n):
+        if all(port_free(4560 + i, socket.SOCK_STREAM) and port_free(18570 + i, socket.SOCK_DGRAM)
+               and port_free(14580 + i, socket.SOCK_DGRAM) for i in range(first, first + n)):
+            return first
+    raise RuntimeError("no free instances")
+
+
+LINE = re.compile(r"vehicle (\d+): (\d+) steps, (\d+) missed \(([\d.]+) %\), response p50 "
+                  r"([\d.]+) / p99 ([\d.]+) / max ([\d.]+) ms")
+
+
+def test_up_two_vehicles_realtime_reports_deadlines(tmp_path):
+    first = _free_first(2)
+    ddir = tmp_path / "deadlines"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "quadsil", "up", "--vehicles", "2", "--realtime", "--no-zenoh",
+         "--first-instance", str(first), "--report-interval", "2", "--deadline-dir", str(ddir),
+         "--params-dir", str(tmp_path / "params")],
+        cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    children: list[psutil.Process] = []
+    try:
+        files = [ddir / f"vehicle-{i}.json" for i in (first, first + 1)]
+        deadline = time.monotonic() + 90.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            stats = [json.loads(f.read_text()) if f.exists() else None for f in files]
+            if all(s is not None and s["steps"] >= 500 for s in stats):
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, "quadsil up stopped early"
+        children = psutil.Process(proc.pid).children()
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        stop_process(proc)
+        _, alive = psutil.wait_procs(children, timeout=10.0)
+        for p in alive:
+            p.kill()
+    assert not alive, f"quadsil up left processes behind: {alive}"
+    assert "real time" in out
+    final = out.split("deadlines since start", 1)[1]
+    lines = {int(m.group(1)): m for m in LINE.finditer(final)}
+    assert set(lines) == {first, first + 1}, final
+    for i, f in zip((first, first + 1), files):
+        st = json.loads(f.read_text())
+        assert st["schema"] == "quadsil.deadlines/1" and st["period_s"] == pytest.approx(P)
+        assert st["steps"] >= 500 and 0 <= st["missed"] <= st["steps"]
+        assert st["response"]["n"] <= st["steps"]
+        m = lines[i]
+        assert int(m.group(2)) == st["steps"] and int(m.group(3)) == st["missed"]
+        assert 0.0 <= float(m.group(4)) <= 100.0
+        assert float(m.group(5)) <= float(m.group(6)) <= float(m.group(7)) + 0.05
+    assert "deadlines over the last 2 s" in out  # the periodic report came at least once
