@@ -17,10 +17,20 @@ Vary spec (terms separated by ``,``; each ``FIELD=DIST``)::
     x0=normal:0:0.2               initial position offset, m (x, y, z drawn separately;
                                   z is kept >= 0)
     yaw0=uniform:-0.5:0.5         initial yaw, rad
+    noise.pos_m=uniform:0:0.02    measurement-noise std of x, y, z, m
+    noise.vel_m_s=const:0.05      ... of their rates, m/s
+    noise.att_rad=const:0.002     ... of phi, theta, psi, rad
+    noise.rate_rad_s=const:0.01   ... of their rates, rad/s
 
 DIST is ``uniform:LOW:HIGH``, ``normal:MEAN:STD`` or ``const:VALUE``. Fields not given keep
-the paper's values (0.1 sin 2t, nominal Mambo, at rest at the origin). Sensor noise needs the
-sensor models of the flight vehicle and is not a field of the offline (paper-model) campaign.
+the paper's values (0.1 sin 2t, nominal Mambo, at rest at the origin, no noise).
+
+Sensor noise: the controller and the observer see the state plus white Gaussian noise of
+the drawn std per group (missions/offline_kernel.py: one draw per state and step, held over
+the step); the plant and the indices use the true state. Each run's noise comes from its own
+stream (``noise.seed``, derived from the campaign seed and the run index like the other
+draws), so a run is reproducible and every controller meets the same noise. A std cannot be
+negative: noise fields take ``uniform`` with LOW >= 0 or ``const`` >= 0.
 """
 
 from __future__ import annotations
@@ -30,16 +40,20 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from quadsil.control.laws import ControllerKind
+from quadsil.missions.offline_kernel import NOISE_GROUPS
 from quadsil.missions.references import Mission
 from quadsil.missions.runner import RunConfig
 from quadsil.vehicle.airframe import PaperParams
 from quadsil.vehicle.disturbances import parse_finite
 from quadsil.vehicle.paper_model import N_STATE, S_PSI, S_X, S_Y, S_Z
 
-FIELDS = ("dist.amp", "dist.freq", "dist.phase", "mass", "inertia", "x0", "yaw0")
+NOISE_FIELDS = tuple(f"noise.{group}" for group in NOISE_GROUPS)
+FIELDS = ("dist.amp", "dist.freq", "dist.phase", "mass", "inertia", "x0", "yaw0") + NOISE_FIELDS
 DISTRIBUTIONS = ("uniform", "normal", "const")
 _DEFAULTS = {"dist.amp": 0.1, "dist.freq": 2.0, "dist.phase": 0.0, "mass": 0.0,
-             "inertia": 0.0, "x0": 0.0, "yaw0": 0.0}
+             "inertia": 0.0, "x0": 0.0, "yaw0": 0.0, **{f: 0.0 for f in NOISE_FIELDS}}
+#: Stream of a run's noise seed: SeedSequence([seed, run index, _NOISE_STREAM]).
+_NOISE_STREAM = 1
 
 
 class VarySpecError(ValueError):
@@ -103,6 +117,9 @@ def parse_vary_spec(text: str | None) -> VarySpec:
             raise VarySpecError(f"vary field {field!r}: uniform needs LOW <= HIGH")
         if dist == "normal" and args[1] < 0:
             raise VarySpecError(f"vary field {field!r}: normal needs STD >= 0")
+        if field in NOISE_FIELDS and (dist == "normal" or args[0] < 0):
+            raise VarySpecError(f"vary field {field!r}: a noise std takes uniform with "
+                                "LOW >= 0 or const >= 0")
         draws.append(Draw(field, dist, *args))
     return VarySpec(text=text or "", draws=tuple(draws))
 
@@ -119,6 +136,10 @@ def draw_values(spec: VarySpec, seed: int, run_index: int) -> dict[str, float]:
         else:
             values[draw.field] = float(draw.sample(rng))
     values.pop("x0")
+    if any(d.field in NOISE_FIELDS for d in spec.draws):
+        # its own stream, so adding noise leaves a campaign's other draws as they were
+        noise = np.random.SeedSequence([seed, run_index, _NOISE_STREAM])
+        values["noise.seed"] = int(noise.generate_state(1, np.uint64)[0] >> np.uint64(1))
     return values
 
 
@@ -145,8 +166,10 @@ def run_config(base: RunConfig, values: dict[str, float]) -> RunConfig:
     x0[S_PSI] = values["yaw0"]
     disturbance = (f"all=harmonic:{values['dist.amp']!r}:{values['dist.freq']!r}:"
                    f"{values['dist.phase']!r}")
+    noise_std = tuple(float(values.get(f, 0.0)) for f in NOISE_FIELDS)
     return replace(base, disturbance=disturbance, plant=_plant(base.airframe, values),
-                   x0=tuple(float(v) for v in x0), log_every=0)
+                   x0=tuple(float(v) for v in x0), log_every=0, noise_std=noise_std,
+                   noise_seed=int(values.get("noise.seed", 0)))
 
 
 @dataclass(frozen=True)

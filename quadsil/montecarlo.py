@@ -22,14 +22,20 @@ from pathlib import Path
 
 import numpy as np
 
-from quadsil.missions.campaign import CampaignRun, VarySpec, campaign_runs, run_config
+from quadsil.missions.campaign import (
+    NOISE_FIELDS,
+    CampaignRun,
+    VarySpec,
+    campaign_runs,
+    run_config,
+)
 from quadsil.missions.offline_kernel import TRACKED_AXES
 
 log = logging.getLogger(__name__)
 
 INDEX_COLUMNS = ("iae", "itae", "ise", "itse", "rms", "max", "ts")
 VALUE_COLUMNS = ("dist.amp", "dist.freq", "dist.phase", "mass", "inertia", "x0.x", "x0.y",
-                 "x0.z", "yaw0")
+                 "x0.z", "yaw0") + NOISE_FIELDS + ("noise.seed",)
 COLUMNS = (
     ("run_id", "controller", "index", "status")
     + VALUE_COLUMNS

@@ -31,7 +31,10 @@ def test_draws_depend_only_on_seed_and_run_index():
     "text, word",
     [("mass=normal:0", "'mass'"), ("wind=uniform:0:1", "'wind'"), ("mass=beta:1:2", "'beta'"),
      ("dist.amp=uniform:1:0", "LOW <= HIGH"), ("x0=normal:0:-1", "STD"),
-     ("mass=const:abc", "'abc'"), ("mass=const:1,mass=const:2", "twice")],
+     ("mass=const:abc", "'abc'"), ("mass=const:1,mass=const:2", "twice"),
+     ("noise.pos=const:0.1", "'noise.pos'"), ("noise.pos_m=normal:0:0.1", "'noise.pos_m'"),
+     ("noise.att_rad=uniform:-0.1:0.1", "'noise.att_rad'"),
+     ("noise.rate_rad_s=const:-1", "'noise.rate_rad_s'")],
 )
 def test_invalid_vary_specs_name_the_field(text, word):
     with pytest.raises(VarySpecError, match=word):
@@ -103,3 +106,33 @@ def test_a_dying_worker_costs_only_its_own_runs(tmp_path, monkeypatch):
     failed = sorted(k for k, r in rows.items() if r["status"].startswith("failed"))
     assert failed == ["rfbl-000002", "rfbl-000003"]  # the chunk that held run 3, after a retry
     assert all(rows[k]["status"] == "completed" for k in rows if k not in failed)
+
+
+NOISE_SPEC = "noise.pos_m=uniform:0:0.02,noise.vel_m_s=const:0.05,noise.att_rad=const:0.002"
+
+
+def test_sensor_noise_reproduces_from_the_seed_and_differs_between_seeds(tmp_path):
+    spec = parse_vary_spec(NOISE_SPEC)
+    values = draw_values(spec, 5, 0)
+    assert 0.0 <= values["noise.pos_m"] <= 0.02 and values["noise.rate_rad_s"] == 0.0
+    assert values["noise.seed"] == draw_values(spec, 5, 0)["noise.seed"]
+    assert values["noise.seed"] != draw_values(spec, 5, 1)["noise.seed"]
+    # adding noise fields leaves the other draws of a campaign as they were
+    both = draw_values(parse_vary_spec(f"{SPEC},{NOISE_SPEC}"), 5, 2)
+    without = draw_values(parse_vary_spec(SPEC), 5, 2)
+    assert all(both[k] == v for k, v in without.items() if not k.startswith("noise."))
+
+    def campaign(name, seed):
+        path = run_campaign(tmp_path / name, "circle", [ControllerKind.RFBL], 2, spec, seed,
+                            workers=1, progress=False)
+        return _by_id(read_rows(path))
+
+    first, again, other = campaign("a", 5), campaign("b", 5), campaign("c", 6)
+    quiet = _by_id(read_rows(run_campaign(tmp_path / "q", "circle", [ControllerKind.RFBL], 2,
+                                          parse_vary_spec(""), 5, workers=1, progress=False)))
+    for run_id, row in first.items():
+        assert row["status"] == "completed"
+        for key in INDEX_KEYS:
+            assert float(again[run_id][key]) == float(row[key])  # same seed: same noise
+        assert float(other[run_id]["x_iae"]) != float(row["x_iae"])  # other seed: other noise
+        assert float(quiet[run_id]["x_iae"]) != float(row["x_iae"])  # the noise acts
