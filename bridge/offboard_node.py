@@ -51,6 +51,7 @@ import contextlib
 import enum
 import logging
 import math
+import os
 import socket
 import struct
 import time
@@ -217,27 +218,35 @@ _LOG_BUFFER_BYTES = 1 << 20
 
 class _LogFile:
     """A log file that survives a failing disk: the first write error (e.g. ENOSPC) is
-    logged once and named in :attr:`error`, and everything after it is dropped, so that
-    the flight goes on. Written only at :meth:`_flush` (see ``_LOG_BUFFER_BYTES``)."""
+    logged once and named in :attr:`error`, the file is cut back to the end of the last
+    whole flush (a failing write may have stored part of one) and everything after it is
+    dropped, so that the flight goes on. Written only at :meth:`_flush` (see
+    ``_LOG_BUFFER_BYTES``); what is put must be ASCII text or bytes."""
 
     def __init__(self, path: Path, mode: str) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, mode, buffering=_LOG_BUFFER_BYTES)  # noqa: SIM115
         self.error: str | None = None
+        self._flushed = 0  # bytes on disk after the last successful flush
+        self._pending = 0  # bytes put since
 
     def _failed(self, exc: OSError) -> None:
         self.error = f"{self.path.name}: {exc.strerror or exc}"
         log.error("cannot write %s (%s): it stops here, the flight goes on", self.path,
                   exc.strerror or exc)
-        # close now; the buffered rest is dropped (the flush inside close fails again)
+        # close now (the flush inside close fails again, or stores some of the rest), then
+        # cut the file back to its last whole flush (shrinking needs no space)
         with contextlib.suppress(OSError):
             self._fh.close()
+        with contextlib.suppress(OSError):
+            os.truncate(self.path, self._flushed)
 
     def _put(self, data) -> None:
         if self.error is None and not self._fh.closed:
             try:
                 self._fh.write(data)
+                self._pending += len(data)
             except OSError as exc:
                 self._failed(exc)
 
@@ -245,6 +254,8 @@ class _LogFile:
         if self.error is None and not self._fh.closed:
             try:
                 self._fh.flush()
+                self._flushed += self._pending
+                self._pending = 0
             except OSError as exc:
                 self._failed(exc)
 

@@ -7,6 +7,11 @@ lockstep, so that ODOMETRY reaches 250 Hz) after the answer, so that the vehicle
 its step while we serve the ground links. While no sensors come (before the simulator
 connects, or when it stalls) the endpoint is still polled so clients get answers; its clock
 then stands still, as PX4's does in lockstep.
+
+A lost simulator link (the vehicle closed it or died) is announced on the ground links
+(STATUSTEXT "Simulator link lost, reconnecting", critical) and the process reconnects; in
+lockstep the vehicle's time stands still meanwhile, so nothing of the flight happens without
+the autopilot. Once connected again: "Simulator link restored" and the flight goes on.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from quadsil.bridge.autopilot.commander import Severity
 from quadsil.bridge.autopilot.core import FlightCore
 from quadsil.bridge.autopilot.estimator import GpsSample
 from quadsil.bridge.autopilot.hil_client import HilClient
@@ -134,6 +140,12 @@ class Autopilot:
     @property
     def stopped(self) -> bool:
         return self._stop.is_set()
+
+    def _say(self, severity: int, text: str) -> None:
+        """A STATUSTEXT from the process itself (the simulator link), on every ground link."""
+        log.info("STATUSTEXT %d: %s", severity, text)
+        if self.endpoint is not None:
+            self.endpoint.statustext(severity, text)
 
     def _poll_endpoint(self) -> None:
         if self.endpoint is not None:
@@ -258,10 +270,14 @@ class Autopilot:
         def going() -> bool:
             return not self._stop.is_set() and (keep_going is None or keep_going())
 
+        lost = False
         try:
             while going():
                 if not self.hil.connected and not self.hil.connect(going, self._poll_endpoint):
                     break
+                if lost:
+                    lost = False
+                    self._say(Severity.NOTICE, "Simulator link restored")
                 last_poll = time.monotonic()
                 while going() and self.hil.connected:
                     msgs = self.hil.poll(0.01)
@@ -277,6 +293,8 @@ class Autopilot:
                         last_poll = now
                 if going():
                     log.warning("reconnecting to the simulator")
+                    lost = True
+                    self._say(Severity.CRITICAL, "Simulator link lost, reconnecting")
         finally:
             self.close()
 

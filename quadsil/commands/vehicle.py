@@ -21,6 +21,8 @@ server stops and the manifest records ``"ended": "diverged"``.
 
 Fault injection (tests): ``--inject-nan-at S`` sets the whole rigid-body state to NaN at the
 first step at or after S seconds of simulated time (the divergence path above, end to end).
+Its default comes from the environment variable ``QUADSIL_INJECT_NAN_AT``, so that a vehicle
+started by another command (``quadsil fly``, ``quadsil up``) can be given the fault too.
 """
 
 from __future__ import annotations
@@ -258,12 +260,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-log", action="store_true", help="do not record time series")
     p.add_argument("--inject-nan-at", type=float, default=None, metavar="S",
                    help="fault injection (tests): set the vehicle's state to NaN at S s of "
-                        "simulated time; the run then stops as diverged")
+                        f"simulated time; the run then stops as diverged (default: "
+                        f"${INJECT_NAN_ENV} if set)")
     p.add_argument("--deadline-report", metavar="FILE", type=Path, default=None,
                    help="--realtime: write the deadline statistics (JSON, schema "
                         "quadsil.deadlines/1) to FILE every second and at exit")
     add_zenoh_argument(p)
     p.set_defaults(func=run)
+
+
+#: Environment variable giving ``--inject-nan-at`` its default (module doc).
+INJECT_NAN_ENV = "QUADSIL_INJECT_NAN_AT"
+
+
+def _env_float(name: str) -> float | None:
+    text = os.environ.get(name)
+    if not text:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise UsageError(f"${name} wants a number of seconds, got {text!r}") from None
 
 
 def add_zenoh_argument(p: argparse.ArgumentParser) -> None:
@@ -303,6 +320,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--speed must be positive")
     if args.max_steps is not None and args.max_steps < 1:
         raise UsageError("--max-steps must be at least 1")
+    if args.inject_nan_at is None:
+        args.inject_nan_at = _env_float(INJECT_NAN_ENV)
     if args.inject_nan_at is not None and not (args.inject_nan_at >= 0
                                                and math.isfinite(args.inject_nan_at)):
         raise UsageError("--inject-nan-at wants a time >= 0 in seconds")
