@@ -123,6 +123,21 @@ class RfblAttitude:
         self._tau_flu = (0.0, 0.0, 0.0)  # torque applied in the last step (N m, FLU)
         self._request_frd = (0.0, 0.0, 0.0)  # normalised torque asked for in the last step
         self._saturated = [False, False, False]  # per attitude axis, in the last step
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (or load) the numba kernels now: the first call takes seconds (more on a
+        loaded machine or with a cold cache), which in the first control step stalled the
+        lockstep so long that the offboard node declared the autopilot lost."""
+
+        class _Level:
+            q = (1.0, 0.0, 0.0, 0.0)
+            rate_frd = (0.0, 0.0, 0.0)
+
+        self.torque(_Level, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.004, False)
+        self.applied((0.5, 0.5, 0.5, 0.5))
+        self.reset()
+        self.x[:] = 0.0
 
     def reset(self) -> None:
         self.cs[:] = 0.0
