@@ -3,8 +3,10 @@
 The processes of ``quadsil up --missions zenoh`` (vehicle, embedded autopilot, and the mission
 server with its offboard node and telemetry publisher), run as ``quadsil fly --speed max``
 runs them: the vehicle in unpaced lockstep (``quadsil vehicle --lockstep``), the autopilot
-with the offboard lockstep (``quadsil autopilot --offboard-lockstep``), every process
-publishing its telemetry on a private loopback Zenoh mesh held by this process. This process
+with the offboard lockstep (``quadsil autopilot --offboard-lockstep``; ``up`` has no
+``--speed max``), every process publishing its telemetry on a private loopback Zenoh mesh
+held by this process. Unlike ``up``, the mission service holds the API link's port (UDP
+14540+i) between flights, so that no other program on the machine takes it. This process
 is the client: it flies ``--mission`` (the circle) again and again through the mission
 queryable (:class:`quadsil.bridge.zenoh_client.Vehicle`), each flight with a fresh offboard
 node (connect, OFFBOARD, arm, mission, land), until ``--sim-minutes`` of the vehicle's
@@ -26,7 +28,11 @@ open file descriptors and the threads, beside the vehicle's simulated time. Figu
   (an ODOMETRY sample the node did not answer within 1 s wall).
 
 Pass: RSS growth < 10 % for every product process, no FD growth, 0 missed steps, every
-flight completed.
+flight completed, the whole simulated time flown. A crash (the vehicle's truth says
+"crashed", which the mission service itself does not check) ends the soak: the vehicle
+cannot take off again. The telemetry of every failed flight is kept in ``--out`` as
+``flight-NNN.jsonl``, and each flight's start/end yaw and the estimator's yaw error at its
+start are printed (``--estimator truth`` takes the EKF out of the loop).
 """
 
 from __future__ import annotations
@@ -108,7 +114,10 @@ def _node_main(instance: int, endpoint: str, airframe: str) -> None:
     try:
         pub = TelemetryPublisher(session, name, MISSION_RATES)
         cfg = NodeConfig(instance=instance, airframe=flight_airframe(airframe))
-        svc = OffboardMissionService(cfg, pub, hold_port=False)
+        # Holding the API link's port between flights (``up`` frees it for MAVSDK scripts):
+        # on a shared machine another program's offboard node may bind 14540+i between two
+        # flights and fly this autopilot (seen with concurrent test runs).
+        svc = OffboardMissionService(cfg, pub, hold_port=True)
         server = MissionServer(session, name, svc)
         print(f"soak node: mission server for {name} up", flush=True)
         stop.wait()
@@ -327,6 +336,16 @@ def _wait_server(vehicle, procs: dict, timeout_s: float) -> None:
         time.sleep(0.2)
 
 
+def _settle(vehicle) -> None:
+    """After a failed flight: stop a mission still running and wait until it has ended."""
+    from quadsil.bridge.zenoh_client import MissionError
+
+    with contextlib.suppress(MissionError):
+        vehicle.stop()
+    with contextlib.suppress(MissionError, TimeoutError):
+        vehicle.wait(timeout_sim_s=120.0, stall_s=60.0)
+
+
 def soak(sim_minutes: float, mission: str, out: Path, instance: int, airframe: str = "iris",
          warmup_s: float = 120.0, window_s: float = 120.0, sample_s: float = 1.0,
          estimator: str = "ekf") -> dict:
@@ -391,6 +410,8 @@ def soak(sim_minutes: float, mission: str, out: Path, instance: int, airframe: s
                           flush=True)
                     break
                 failures = 0 if ok else failures + 1
+                if not ok:  # end what may still run before the next start
+                    _settle(v)
                 if failures >= 3:
                     print("soak: 3 flights failed in a row: stopping", flush=True)
                     break
