@@ -67,6 +67,8 @@ log = logging.getLogger(__name__)
 
 HIL_BASE_PORT = 4560
 SEND_TIMEOUT_S = 5.0
+#: Lockstep: the longest single wait for the answer before the loop looks at stop/stall.
+ANSWER_WAIT_S = 0.1
 #: Realtime: a loop this far behind its clock re-anchors it (the skipped periods count missed).
 REANCHOR_S = 0.5
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; Python does not export it
@@ -80,6 +82,12 @@ MSG_COMMAND_LONG = mavlink2.MAVLINK_MSG_ID_COMMAND_LONG
 MSG_HIL_ACTUATOR_CONTROLS = mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 MSG_BAD_DATA = mavlink2.MAVLINK_MSG_ID_BAD_DATA
 MSG_UNKNOWN = mavlink2.MAVLINK_MSG_ID_UNKNOWN
+
+
+def _timeval(seconds: float) -> bytes:
+    """A struct timeval for SO_RCVTIMEO / SO_SNDTIMEO."""
+    sec = int(seconds)
+    return struct.pack("@ll", sec, int(round((seconds - sec) * 1e6)))
 
 
 class ClockMode(enum.Enum):
@@ -307,30 +315,55 @@ class HilServer:
         self._rx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=c.component_id)
         self._rx.robust_parsing = True
         self.engaged = False  # lockstep handshake seen (first actuator answer)
+        self._kernel_timeouts = False  # see _use_kernel_timeouts
         self.last_answer_usec = -1
         self._last_answer_wall = 0.0
         self._answers_this_link = 0
         self._next_heartbeat_us = 0
 
+    def _use_kernel_timeouts(self, conn: socket.socket) -> None:
+        """Lockstep: a blocking socket whose timeouts the kernel keeps (SO_SNDTIMEO
+        SEND_TIMEOUT_S, SO_RCVTIMEO ANSWER_WAIT_S), so that a send or the wait for the answer
+        is one system call. With CPython's own timeouts every send and receive is a poll()
+        and the call, and each settimeout() between them an ioctl(): 6 calls per step."""
+        try:
+            conn.settimeout(None)
+            conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, _timeval(SEND_TIMEOUT_S))
+            conn.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(ANSWER_WAIT_S))
+        except OSError as exc:
+            log.debug("kernel socket timeouts not available (%s)", exc)
+            return
+        self._kernel_timeouts = True
+
     def _send(self, conn: socket.socket, data: bytes) -> None:
         # A peer that stops reading for SEND_TIMEOUT_S (full socket buffers) counts as gone.
-        conn.settimeout(SEND_TIMEOUT_S)
+        if not self._kernel_timeouts:
+            conn.settimeout(SEND_TIMEOUT_S)
         try:
             conn.sendall(data)
-        except OSError as exc:  # includes TimeoutError
+        except OSError as exc:  # includes TimeoutError, and EAGAIN after SO_SNDTIMEO
             raise _LinkClosedError() from exc
 
     def _receive(self, conn: socket.socket, timeout_s: float) -> bool:
         """Wait up to timeout_s for data, then handle every complete message in it.
 
-        One blocking recv with a timeout (a poll and a read inside CPython) is the cheapest
-        way to wait for the answer in the lockstep hot path. Returns False on timeout.
+        One blocking recv with a timeout is the cheapest way to wait for the answer in the
+        lockstep hot path (with kernel timeouts: one system call for the usual wait of
+        ANSWER_WAIT_S; shorter waits poll first). Returns False on timeout.
         """
-        conn.settimeout(timeout_s if timeout_s > 0.0 else 0.0)
         try:
+            if self._kernel_timeouts:
+                if timeout_s < ANSWER_WAIT_S and not select.select(
+                    [conn], [], [], max(timeout_s, 0.0)
+                )[0]:
+                    return False
+            else:
+                conn.settimeout(timeout_s if timeout_s > 0.0 else 0.0)
             data = conn.recv(65536)
-        except (TimeoutError, BlockingIOError):
+        except (TimeoutError, BlockingIOError, InterruptedError):
             return False
+        except ValueError as exc:  # select on a closed socket
+            raise _LinkClosedError() from exc
         except OSError as exc:
             raise _LinkClosedError() from exc
         if not data:
@@ -409,6 +442,7 @@ class HilServer:
         stop = self._stop
         max_steps = c.max_steps
         first_step = True
+        self._use_kernel_timeouts(conn)
         while not stop.is_set():
             t_us = vehicle.time_us + self.step_us
             frame = vehicle.frame
@@ -486,14 +520,14 @@ class HilServer:
         next_report = None
         stalled = False
         while True:
-            got = self._receive(conn, 0.1)
+            got = self._receive(conn, ANSWER_WAIT_S)
             if self.last_answer_usec >= t_us:
                 break
             if self._stop.is_set():
                 return False
             now = time.monotonic()
             if next_report is None:  # the wait began one receive timeout ago (or just now)
-                next_report = now - (0.0 if got else 0.1) + self.config.stall_timeout_s
+                next_report = now - (0.0 if got else ANSWER_WAIT_S) + self.config.stall_timeout_s
             if now >= next_report:
                 if not stalled:
                     self.stats.stalls += 1

@@ -64,6 +64,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
+from quadsil.bridge.autopilot.hil_codec import _crc as _frame_crc
+from quadsil.bridge.autopilot.udp_link import frame_v2
 from quadsil.bridge.signing import enable_signing
 from quadsil.control.discrete import DiscreteController, DiscreteOutput
 from quadsil.control.flight_setpoint import FLIGHT_TILT_MAX_RAD as FLIGHT_TILT_MAX_RAD
@@ -208,6 +210,71 @@ def state_from_odometry(msg) -> StateSample | None:
     return StateSample(int(msg.time_usec), x, q_enu_flu)
 
 
+class _FastOdometry:
+    """An ODOMETRY decoded without pymavlink's parser (see :func:`fast_odometry`): the fields
+    the node reads, and the few message methods it calls."""
+
+    __slots__ = ("time_usec", "x", "y", "z", "q", "vx", "vy", "vz", "rollspeed",
+                 "pitchspeed", "yawspeed", "child_frame_id", "_src", "_frame")  # fmt: skip
+
+    def get_type(self) -> str:
+        return "ODOMETRY"
+
+    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._src[0]
+
+    def get_srcComponent(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._src[1]
+
+    def get_msgbuf(self) -> bytes:
+        return self._frame
+
+
+def _field_index(cls, names: tuple[str, ...]) -> tuple[tuple[str, int, int], ...]:
+    """(name, first index, array length or 0) of ``names`` in ``cls``'s unpacked tuple."""
+    where, i = {}, 0
+    for name, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
+        where[name] = (i, n)
+        i += n or 1
+    return tuple((name, *where[name]) for name in names)
+
+
+_ODOMETRY = M.MAVLink_odometry_message
+_ODOMETRY_ID = M.MAVLINK_MSG_ID_ODOMETRY
+_ODOMETRY_FIELDS = _field_index(_ODOMETRY, _FastOdometry.__slots__[:12])
+_ODOMETRY_SIZE = _ODOMETRY.unpacker.size
+
+
+def fast_odometry(data: bytes) -> _FastOdometry | None:
+    """``data`` as one ODOMETRY when it is exactly one unsigned MAVLink 2 ODOMETRY frame with a
+    good CRC, else None (then pymavlink parses it).
+
+    pymavlink parses byte by byte and builds a message object with both 21-float covariance
+    lists; ODOMETRY comes at 250 Hz of simulated time, several times faster than real time,
+    and every other message is rare. The CRC is X.25 with the message's CRC_EXTRA, as in
+    :mod:`quadsil.bridge.autopilot.hil_codec`; MAVLink 2 drops trailing zero bytes of the
+    payload, so it is padded back before unpacking.
+    """
+    n = len(data)
+    if n < 12 or data[0] != 0xFD or data[2] != 0 or n != data[1] + 12:
+        return None
+    if (data[7] | (data[8] << 8) | (data[9] << 16)) != _ODOMETRY_ID:
+        return None
+    end = n - 2
+    if _frame_crc(data[1:end], _ODOMETRY.crc_extra) != (data[end] | (data[end + 1] << 8)):
+        return None
+    payload = data[10:end]
+    if len(payload) < _ODOMETRY_SIZE:
+        payload = payload + bytes(_ODOMETRY_SIZE - len(payload))
+    vals = _ODOMETRY.unpacker.unpack_from(payload)
+    msg = _FastOdometry()
+    for name, i, length in _ODOMETRY_FIELDS:
+        setattr(msg, name, vals[i : i + length] if length else vals[i])
+    msg._src = (data[5], data[6])
+    msg._frame = bytes(data)
+    return msg
+
+
 # ============================================================================ logs
 
 
@@ -313,12 +380,17 @@ class CsvLog(_LogFile):
         self._put(",".join(columns) + "\n")
         self._flush()
         self._flush_every = flush_every
+        self._row_format = ",".join(["%.9g"] * len(columns)) + "\n"
         self.rows = 0
 
     def add(self, values) -> None:
         if self.error is not None:
             return
-        self._put(",".join(f"{float(v):.9g}" for v in values) + "\n")
+        try:  # one %-format of the whole row: about a third cheaper than a join of f-strings
+            text = self._row_format % tuple(values)
+        except TypeError:  # a row of another length or non-numbers: the general path
+            text = ",".join(f"{float(v):.9g}" for v in values) + "\n"
+        self._put(text)
         self.rows += 1
         if self.rows % self._flush_every == 0:
             self._flush()
@@ -470,6 +542,9 @@ class OffboardNode:
         if signing_key is not None:
             enable_signing(self.mav, signing_key)
             enable_signing(self.parser, signing_key, sign_outgoing=False)
+        #: Unsigned links: ODOMETRY decoded and SET_ATTITUDE_TARGET framed without pymavlink's
+        #: parser and packer (the same bytes; signing needs pymavlink's).
+        self._fast_path = signing_key is None
         self.tlog: Tlog | None = None
         self.csv: CsvLog | None = None
         # link state
@@ -581,6 +656,11 @@ class OffboardNode:
         if not str(addr[0]).startswith("127."):
             log.warning("datagram from non-loopback %s ignored", addr[0])
             return
+        if self._fast_path and not self.parser.buf_len():
+            odo = fast_odometry(data)
+            if odo is not None:
+                self._inbox.append((odo, addr))
+                return
         try:
             msgs = self.parser.parse_buffer(data) or []
         except Exception as exc:  # malformed input must not stop the flight
@@ -666,10 +746,14 @@ class OffboardNode:
 
     # ------------------------------------------------------------------ setpoints
     def _send_attitude(self, time_usec: int, q_ned_frd, thrust: float) -> None:
-        self.mav.set_attitude_target_send(
+        msg = M.MAVLink_set_attitude_target_message(
             (time_usec // 1000) & 0xFFFFFFFF, self.target_system, AUTOPILOT_COMPONENT,
             ATTITUDE_AND_THRUST, [float(v) for v in q_ned_frd], 0.0, 0.0, 0.0, float(thrust),
         )  # fmt: skip
+        if self._fast_path:  # the bytes of mav.send, framed at a third of its cost
+            self._send_raw(frame_v2(self.mav, msg))
+        else:
+            self.mav.send(msg)
 
     def _send_idle(self, sample: StateSample) -> None:
         """Level at the current heading, zero thrust: proof of life before the mission."""

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import errno
 import logging
-import select
 import socket
+import struct
 import time
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -30,6 +30,13 @@ MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP = 1
 HIL_STATE_QUATERNION_INTERVAL_US = 5000
+SEND_TIMEOUT_S = 1.0  # a simulator that takes nothing for this long counts as gone
+
+
+def _timeval(seconds: float) -> bytes:
+    """A struct timeval for SO_RCVTIMEO / SO_SNDTIMEO (at least 1 us: 0 means forever)."""
+    usec = max(1, int(round(seconds * 1e6)))
+    return struct.pack("@ll", usec // 1_000_000, usec % 1_000_000)
 
 
 class HilClient:
@@ -78,7 +85,11 @@ class HilClient:
         except OSError:
             s.close()
             return False
-        s.setblocking(False)
+        # Blocking, with the receive timeout kept by the kernel (SO_RCVTIMEO, see poll) and a
+        # send timeout of 1 s: a receive or a send is then one system call per step.
+        s.settimeout(None)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, _timeval(SEND_TIMEOUT_S))
+        self._rcvtimeo = None
         self.sock = s
         self._mav = self._new_mav()
         self._parser = HilParser(self._wanted)
@@ -137,37 +148,31 @@ class HilClient:
         if self.sock is None:
             return
         try:
+            # Blocks at most SEND_TIMEOUT_S while the kernel buffer is full (the simulator
+            # not reading), then raises EAGAIN: the link counts as lost.
             self.sock.sendall(data)
-        except BlockingIOError:
-            # Kernel buffer full (peer not reading): wait briefly for room, then give up.
-            try:
-                self.sock.setblocking(True)
-                self.sock.settimeout(1.0)
-                self.sock.sendall(data)
-            except OSError as exc:
-                self._lost(str(exc))
-                return
-            finally:
-                if self.sock is not None:
-                    self.sock.setblocking(False)
         except OSError as exc:
             self._lost(str(exc))
 
     def poll(self, timeout_s: float) -> list:
-        """Messages received within ``timeout_s`` (empty on timeout or when disconnected)."""
+        """Messages received within ``timeout_s`` (empty on timeout or when disconnected).
+
+        One recv() on the blocking socket with the kernel's receive timeout set to
+        ``timeout_s`` (changed only when the caller's timeout changes; 0 reads without
+        waiting): the same wait as select() and a read, in one system call per step.
+        """
         s = self.sock
         if s is None:
             return []
         try:
-            r, _, _ = select.select((s,), (), (), timeout_s)
-        except (OSError, ValueError) as exc:
-            self._lost(str(exc))
-            return []
-        if not r:
-            return []
-        try:
-            data = s.recv(65536)
-        except BlockingIOError:
+            if timeout_s > 0.0:
+                if timeout_s != self._rcvtimeo:
+                    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(timeout_s))
+                    self._rcvtimeo = timeout_s
+                data = s.recv(65536)
+            else:
+                data = s.recv(65536, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError, TimeoutError):
             return []
         except OSError as exc:
             if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):

@@ -1,0 +1,298 @@
+"""``quadsil bench fly``: the wall time of ``quadsil fly <mission> --speed max`` (issue 5.5).
+
+Runs the real command (``python -m quadsil fly <mission> --speed max --no-plot``: vehicle,
+embedded autopilot with the offboard lockstep and the offboard node, three processes)
+``--repeat`` times and reports, per run and as best and median:
+
+* ``wall_s``: wall time of the flight phase, mission t = 0 to the end of the mission, as the
+  offboard node measures it (the ``wall_s`` of ``quadsil fly --json``), and ``sim_s`` flown
+  in it; ``rtf`` = sim_s / wall_s. Target for the 20 s circle: <= 2 s (>= 10x real time).
+* ``startup_s``: from launching ``quadsil fly`` to the mission's t = 0, split into
+  ``connect_s`` (interpreters, imports, compiled kernels, processes up, up to the first
+  ODOMETRY the node logs) and ``premission_s`` (from there to t = 0: the fixed 15 s of
+  autopilot time before the mission, flown in lockstep), both from the stamps of the run's
+  link.tlog (each frame's Unix time); ``after_s``: landing, the offline comparison runs and
+  exit.
+* CPU seconds of each process (fly = the node's process, autopilot, vehicle) during the
+  flight phase and per 4 ms step, from psutil samples every 20 ms interpolated at the
+  flight's ends: what the machine's other load changes least.
+
+Extra ``quadsil fly`` options go in ``--fly-args`` (e.g. ``"--no-zenoh"``). Prints the
+figures; ``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import statistics
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from quadsil.benchmarks.common import add_json_option, write_json_atomic
+from quadsil.errors import UsageError
+
+TARGET_WALL_S = 2.0  # issue 5.5: the 20 s circle in at most 2 s of wall time
+STEP_S = 0.004  # one lockstep step (250 Hz)
+SAMPLE_S = 0.02  # psutil sampling period
+_ODOMETRY_ID = 331
+_PROCESSES = ("fly", "autopilot", "vehicle")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("fly", help="wall time of quadsil fly --speed max (flight phase, start-up)")
+    p.add_argument("--mission", default="circle")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="fly only the first S seconds (default: the whole mission)")
+    p.add_argument("--repeat", type=int, default=3, help="runs (best and median reported)")
+    p.add_argument("--instance", type=int, default=None, help="default: the first free one")
+    p.add_argument("--fly-args", default="", metavar="ARGS",
+                   help="more quadsil fly options, one string (e.g. \"--no-zenoh\")")
+    p.add_argument("--keep", type=Path, default=None, metavar="DIR",
+                   help="keep the run directories under DIR")
+    add_json_option(p)
+    p.set_defaults(func=run)
+
+
+def tlog_odometry(path: Path) -> list[tuple[int, int]]:
+    """(Unix time of the frame in us, ODOMETRY time_usec) of every ODOMETRY in a .tlog.
+
+    A .tlog is a sequence of [u64 big-endian Unix us][MAVLink frame]; ODOMETRY's time_usec is
+    its first payload field (uint64, little-endian; MAVLink orders fields by size).
+    """
+    data = path.read_bytes()
+    out: list[tuple[int, int]] = []
+    i, n = 0, len(data)
+    while i + 8 < n:
+        stamp = struct.unpack_from(">Q", data, i)[0]
+        j = i + 8
+        stx = data[j]
+        if stx == 0xFD and j + 10 <= n:
+            plen = data[j + 1]
+            signed = data[j + 2] & 0x01
+            msgid = data[j + 7] | (data[j + 8] << 8) | (data[j + 9] << 16)
+            total = 10 + plen + 2 + (13 if signed else 0)
+            payload = data[j + 10 : j + 10 + plen]
+        elif stx == 0xFE and j + 6 <= n:
+            plen = data[j + 1]
+            msgid = data[j + 5]
+            total = 6 + plen + 2
+            payload = data[j + 6 : j + 6 + plen]
+        else:
+            break  # not a frame boundary: stop rather than guess
+        if msgid == _ODOMETRY_ID:
+            t = int.from_bytes(payload[:8].ljust(8, b"\0"), "little")
+            out.append((stamp, t))
+        i = j + total
+    return out
+
+
+class _CpuSampler(threading.Thread):
+    """Samples user+system CPU of the fly process and its children every SAMPLE_S."""
+
+    def __init__(self, pid: int) -> None:
+        super().__init__(daemon=True)
+        import psutil
+
+        self.root = psutil.Process(pid)
+        self.samples: list[tuple[float, dict[str, float]]] = []
+        self._halt = threading.Event()
+
+    @staticmethod
+    def _kind(proc) -> str | None:
+        try:
+            cmd = proc.cmdline()
+        except Exception:
+            return None
+        for name in ("autopilot", "vehicle"):
+            if name in cmd:
+                return name
+        return None
+
+    def run(self) -> None:
+        import psutil
+
+        while not self._halt.is_set():
+            now = time.time()
+            cpu: dict[str, float] = {}
+            try:
+                t = self.root.cpu_times()
+                cpu["fly"] = t.user + t.system
+                for child in self.root.children(recursive=True):
+                    name = self._kind(child)
+                    if name is not None:
+                        ct = child.cpu_times()
+                        cpu[name] = ct.user + ct.system
+            except psutil.Error:
+                pass
+            if cpu:
+                self.samples.append((now, cpu))
+            self._halt.wait(SAMPLE_S)
+
+    def stop(self) -> None:
+        self._halt.set()
+        self.join(5.0)
+
+    def cpu_at(self, name: str, when: float) -> float | None:
+        """The process's CPU seconds at Unix time ``when`` (linear between samples)."""
+        pts = [(t, c[name]) for t, c in self.samples if name in c]
+        if len(pts) < 2 or when < pts[0][0] or when > pts[-1][0]:
+            return None
+        for (t0, c0), (t1, c1) in zip(pts, pts[1:], strict=False):
+            if t0 <= when <= t1:
+                return c0 if t1 == t0 else c0 + (c1 - c0) * (when - t0) / (t1 - t0)
+        return None
+
+
+def _free_instance() -> int | None:
+    import socket
+
+    from quadsil.bridge.autopilot.process import free_instance, port_free
+
+    first = 0
+    while first <= 9:
+        i = free_instance(first)
+        if i is None:
+            return None
+        if port_free(14540 + i, socket.SOCK_DGRAM):
+            return i
+        first = i + 1
+    return None
+
+
+def measure_once(args: argparse.Namespace, work: Path, k: int) -> dict:
+    """One ``quadsil fly`` run; its figures (see the module doc)."""
+    out = work / f"run{k}"
+    summary = work / f"run{k}.json"
+    cmd = [sys.executable, "-m", "quadsil", "fly", args.mission, "--speed", "max", "--no-plot",
+           "--instance", str(args.instance), "--out", str(out), "--json", str(summary)]
+    if args.duration is not None:
+        cmd += ["--duration", f"{args.duration:g}"]
+    cmd += shlex.split(args.fly_args)
+    launch = time.time()
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    sampler = _CpuSampler(proc.pid)
+    sampler.start()
+    try:
+        _, err = proc.communicate(timeout=600)
+    except subprocess.TimeoutExpired:
+        proc.terminate()
+        proc.communicate(timeout=30)
+        raise
+    finally:
+        sampler.stop()
+    exited = time.time()
+    if proc.returncode != 0 or not summary.exists():
+        tail = (err or "").strip().splitlines()[-1:] or ["no output"]
+        raise RuntimeError(f"quadsil fly exited with code {proc.returncode}: {tail[0]}")
+    res = json.loads(summary.read_text())
+    manifest = json.loads((out / "manifest.json").read_text())
+    t0_usec = int(round(float(manifest["config"]["mission_start_autopilot_s"]) * 1e6))
+    end_usec = t0_usec + int(round(float(res["sim_s"]) * 1e6))
+    odo = tlog_odometry(out / "link.tlog")
+    first = odo[0][0] * 1e-6 if odo else None
+    start = next((s * 1e-6 for s, t in odo if t >= t0_usec), None)
+    end = next((s * 1e-6 for s, t in odo if t >= end_usec), None)
+    fig: dict = {
+        "sim_s": res["sim_s"],
+        "wall_s": res["wall_s"],
+        "rtf": res["sim_s"] / res["wall_s"] if res["wall_s"] > 0 else None,
+        "total_wall_s": exited - launch,
+        "status": res.get("status"),
+    }
+    if first is not None and start is not None:
+        fig["startup_s"] = start - launch
+        fig["connect_s"] = first - launch
+        fig["premission_s"] = start - first
+    if end is not None:
+        fig["tlog_flight_wall_s"] = end - start if start is not None else None
+        fig["after_s"] = exited - end
+    steps = res["sim_s"] / STEP_S
+    if start is not None and end is not None:
+        for name in _PROCESSES:
+            c0, c1 = sampler.cpu_at(name, start), sampler.cpu_at(name, end)
+            if c0 is not None and c1 is not None:
+                fig[f"{name}_cpu_s"] = c1 - c0
+                fig[f"{name}_cpu_us_per_step"] = (c1 - c0) / steps * 1e6
+    return fig
+
+
+def _stats(runs: list[dict], fn) -> dict:
+    keys = sorted({k for r in runs for k, v in r.items() if isinstance(v, (int, float))})
+    out = {}
+    for key in keys:
+        vals = [r[key] for r in runs if isinstance(r.get(key), (int, float))]
+        if vals:
+            out[key] = fn(key, vals)
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.repeat < 1:
+        raise UsageError("--repeat must be at least 1")
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError("--duration must be positive")
+    if args.instance is None:
+        args.instance = _free_instance()
+        if args.instance is None:
+            raise UsageError("no free vehicle instance (ports 4560+i, 18570+i, 14580+i, "
+                             "14540+i in use)")
+    tmp = None
+    if args.keep is not None:
+        work = args.keep
+        work.mkdir(parents=True, exist_ok=True)
+    else:
+        tmp = tempfile.TemporaryDirectory(prefix="quadsil-bench-fly-")
+        work = Path(tmp.name)
+    runs = []
+    try:
+        for k in range(args.repeat):
+            try:
+                fig = measure_once(args, work, k)
+            except RuntimeError as exc:
+                print(f"bench fly: run {k + 1}: {exc}", file=sys.stderr)
+                return 1
+            runs.append(fig)
+            print(_line(f"run {k + 1}", fig), flush=True)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    # best: the lowest of each time (the highest rtf); median of each figure
+    best = _stats(runs, lambda key, v: max(v) if key == "rtf" else min(v))
+    median = _stats(runs, lambda key, v: statistics.median(v))
+    print(_line("best", best))
+    print(_line("median", median))
+    cpu = [f"{n} {median[f'{n}_cpu_us_per_step']:.0f}" for n in _PROCESSES
+           if f"{n}_cpu_us_per_step" in median]
+    if cpu:
+        print("cpu per 4 ms step in flight (median, us): " + ", ".join(cpu))
+    verdict = "meets" if best.get("wall_s", 1e9) <= TARGET_WALL_S else "misses"
+    load = os.getloadavg()[0]
+    print(f"target: the 20 s circle in <= {TARGET_WALL_S:g} s wall; best run {verdict} it "
+          f"(load average {load:.1f} on {os.cpu_count()} cpus)")
+    if args.json:
+        write_json_atomic(args.json, {
+            "mission": args.mission, "duration_s": args.duration, "fly_args": args.fly_args,
+            "runs": runs, "best": best, "median": median, "target_wall_s": TARGET_WALL_S,
+            "load_average_1min": load, "cpus": os.cpu_count(),
+        })  # fmt: skip
+    return 0
+
+
+def _line(label: str, f: dict) -> str:
+    def g(key: str, fmt: str) -> str:
+        v = f.get(key)
+        return format(v, fmt) if isinstance(v, (int, float)) else "-"
+
+    return (f"{label}: {g('sim_s', '.2f')} s flown in {g('wall_s', '.3f')} s wall "
+            f"({g('rtf', '.1f')}x real time); start-up {g('startup_s', '.2f')} s (connect "
+            f"{g('connect_s', '.2f')} s + pre-mission {g('premission_s', '.2f')} s), landing "
+            f"and offline runs {g('after_s', '.2f')} s")
