@@ -26,7 +26,7 @@ from quadsil.bridge.zenoh_missions import (
     parse_start,
     reference_in_key,
 )
-from quadsil.bridge.zenoh_session import loopback_endpoint, open_session
+from quadsil.bridge.zenoh_session import free_tcp_port, loopback_endpoint, open_session
 from quadsil.missions.references import MISSION_NAMES
 
 pytestmark = [pytest.mark.e2e]
@@ -36,7 +36,6 @@ N_QUERIES = 10_000
 N_REFERENCES = 2_000
 IN_FLIGHT = 128  # queries outstanding at once
 QUERY_TIMEOUT_S = 30.0
-ZENOH_PORT = 7447
 KNOWN = (*MISSION_NAMES, "external")
 
 
@@ -276,9 +275,20 @@ def _snapshot(latest: Latest, v: Vehicle) -> dict:
 
 # --------------------------------------------------------------------------- test
 def test_ten_thousand_malformed_requests_change_nothing(tmp_path, capfd):
-    with running_up(tmp_path, 1, 2.0, extra=("--missions", "zenoh")) as (i, proc, _children):
+    # a private mesh held by this test (``up --zenoh-connect``): the shared 7447 mesh of the
+    # machine's other runs is not involved (its holder may exit during the test)
+    endpoint = loopback_endpoint(free_tcp_port())
+    session = open_session(listen=[endpoint])
+    extra = ("--missions", "zenoh", "--zenoh-connect", endpoint)
+    try:
+        _fuzz(tmp_path, capfd, session, extra)
+    finally:
+        session.close()
+
+
+def _fuzz(tmp_path, capfd, session, extra) -> None:
+    with running_up(tmp_path, 1, 2.0, extra=extra) as (i, proc, _children):
         name = vehicle_name(i)
-        session = open_session(mode="client", connect=[loopback_endpoint(ZENOH_PORT)])
         latest = Latest(session, name, (Topic.STATUS, Topic.STATE))
         v = Vehicle(name, session=session, timeout_s=10.0)
         try:
@@ -342,7 +352,6 @@ def test_ten_thousand_malformed_requests_change_nothing(tmp_path, capfd):
         finally:
             v.close()
             latest.close()
-            session.close()
     err = capfd.readouterr().err
     assert "Traceback" not in err and "internal error" not in err, err[-3000:]
     with capfd.disabled():
