@@ -357,3 +357,84 @@ def _fuzz(tmp_path, capfd, session, extra) -> None:
     with capfd.disabled():
         print(f"\nfuzz: {len(requests)} queries and {N_REFERENCES} reference samples answered "
               f"in {wall:.1f} s ({len(requests) / wall:.0f} queries/s)")
+
+
+# --------------------------------------------------------------------------- parser cases
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"[" * 100_000 + b"]" * 100_000, "nested too deeply"),
+        (b'{"mission": "circle", "a": ' + b'{"a":' * 5000 + b"1" + b"}" * 5000 + b"}",
+         "nested too deeply"),
+        (b'{"mission": "circle", "a": ' + b"[" * 600 + b"]" * 600 + b"}", "deeper than"),
+        (b'{"mission": "circle", "duration_s": ' + b"9" * 400 + b"}", "beyond the float range"),
+        (b'{"mission": "circle", "duration_s": ' + b"9" * 5000 + b"}", "malformed JSON"),
+        (b'{"mission": "circle", "duration_s": -1e999}', "finite"),
+    ],
+    ids=["deep-array", "deep-object", "deep-param-list", "huge-int", "too-long-int", "-inf"],
+)
+def test_parser_refuses_with_a_reason(payload, reason):
+    """The defects the fuzz found, without processes: each is a RequestError (an error
+    reply), not a RecursionError/OverflowError (an "internal error" and a traceback)."""
+    from quadsil.bridge.zenoh_missions import RequestError, parse_reference
+
+    with pytest.raises(RequestError, match=reason):
+        parse_start(payload)
+    if reason != "deeper than":  # reference samples have no list parameters
+        ref = payload.replace(b'"mission": "circle", "duration_s"', b'"pos_enu_m": [0, 0, 1], "t"')
+        with pytest.raises(RequestError):
+            parse_reference(ref)
+
+
+class _CountingHandler:
+    """A MissionHandler that accepts everything and counts what reached it."""
+
+    def __init__(self) -> None:
+        self.calls: list[str] = []
+
+    def start(self, name, params) -> None:
+        self.calls.append("start")
+
+    def stop(self) -> None:
+        self.calls.append("stop")
+
+    def status(self) -> dict:
+        return {"state": "idle", "mission": None, "t": 0.0}
+
+    def external_reference(self, sample) -> None:
+        self.calls.append("reference")
+
+
+@pytest.mark.parametrize(
+    "selector", ["quadsil/v0/mission/*", "quadsil/v0/**", "quadsil/*/mission/*"]
+)
+def test_wildcard_queries_neither_start_nor_stop(selector):
+    """A wildcard reaches start, stop and status: only status answers (with its own key, so
+    zenoh keeps the three replies apart); the handler never sees a start or stop."""
+    from quadsil.bridge.zenoh_missions import MissionServer
+    from quadsil.bridge.zenoh_session import SessionMode
+
+    endpoint = loopback_endpoint(free_tcp_port())
+    session = open_session(listen=[endpoint])
+    handler = _CountingHandler()
+    server = MissionServer(session, "v0", handler)
+    client = open_session(mode=SessionMode.CLIENT, connect=[endpoint])
+    try:
+        def status_answers() -> bool:
+            return bool(list(client.get(mission_key("v0", "status"), timeout=1.0)))
+
+        wait_until(status_answers, 10.0, "the mission server")
+        replies = list(client.get(selector, payload=b'{"mission": "circle"}', timeout=5.0))
+        got = [("ok", str(r.ok.key_expr)) if r.ok is not None
+               else ("err", json.loads(r.err.payload.to_bytes())["request"]) for r in replies]
+        assert sorted(got) == [("err", "start"), ("err", "stop"),
+                               ("ok", "quadsil/v0/mission/status")], got
+        assert handler.calls == []
+        # addressed exactly, start still works
+        replies = list(client.get(mission_key("v0", "start"), payload=b'{"mission": "circle"}',
+                                  timeout=5.0))
+        assert len(replies) == 1 and replies[0].ok is not None and handler.calls == ["start"]
+    finally:
+        client.close()
+        server.close()
+        session.close()
