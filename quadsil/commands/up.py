@@ -79,6 +79,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
              "signing there yet); default 1: two processes per vehicle",
     )  # fmt: skip
     p.add_argument(
+        "--priority", type=_priority, default=None, metavar="fifo:N|nice:N",
+        help="real time: once a vehicle and its autopilot are in their loops, run them with "
+             "SCHED_FIFO priority N (1..99) or nice N (-20..19), so that other work on the "
+             "machine delays their steps less (needs root or CAP_SYS_NICE; default: unchanged)",
+    )  # fmt: skip
+    p.add_argument(
         "--first-instance", type=int, default=0, help="instance of the first vehicle (ports +I)"
     )
     p.add_argument("--airframe", default="iris", help="airframe of every vehicle (iris, x500, ...)")
@@ -148,6 +154,33 @@ def _zenoh_args(args: argparse.Namespace) -> list[str]:
         return []
     ep = getattr(args, "zenoh_connect", None)
     return ["--zenoh", ep] if ep else ["--zenoh"]
+
+
+def _priority(text: str) -> tuple[str, int]:
+    """``fifo:N`` or ``nice:N`` (argparse type)."""
+    kind, _, value = text.partition(":")
+    try:
+        n = int(value)
+    except ValueError:
+        n = None
+    if kind == "fifo" and n is not None and 1 <= n <= 99:
+        return kind, n
+    if kind == "nice" and n is not None and -20 <= n <= 19:
+        return kind, n
+    raise argparse.ArgumentTypeError(f"want fifo:1..99 or nice:-20..19, got {text!r}")
+
+
+def _raise_priority(procs: list[tuple[str, subprocess.Popen]], priority: tuple[str, int]) -> None:
+    """Give ``procs`` the ``--priority`` (logs once if the system refuses)."""
+    kind, n = priority
+    for name, p in procs:
+        try:
+            if kind == "fifo":
+                os.sched_setscheduler(p.pid, os.SCHED_FIFO, os.sched_param(n))
+            else:
+                os.setpriority(os.PRIO_PROCESS, p.pid, n)
+        except (OSError, AttributeError) as exc:
+            log.warning("cannot set %s %s priority %d: %s", name, kind, n, exc)
 
 
 def _host_commands(args: argparse.Namespace, params_dir: Path) -> list[tuple[str, list[str]]]:
@@ -277,6 +310,7 @@ def run(args: argparse.Namespace) -> int:
     code = 0
     reports, tmp = _deadline_reports(args)
     next_report = time.monotonic() + args.report_interval
+    prioritised: set[int] = set()
     try:
         for name, cmd in _commands(args):
             procs.append((name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL)))
@@ -305,6 +339,8 @@ def run(args: argparse.Namespace) -> int:
                     stop["flag"] = True
                     code = 1
                     break
+            if reports is not None and args.priority and len(prioritised) < len(procs) // 2:
+                _prioritise_running(procs, reports, prioritised, args)
             due = args.report_interval > 0 and time.monotonic() >= next_report
             if reports is not None and due:
                 next_report += args.report_interval
@@ -337,6 +373,20 @@ def _deadline_reports(args: argparse.Namespace):
     args.deadline_dir.mkdir(parents=True, exist_ok=True)
     first = args.first_instance
     return DeadlineReports(args.deadline_dir, range(first, first + args.vehicles)), tmp
+
+
+def _prioritise_running(procs, reports: DeadlineReports, done: set[int], args) -> None:
+    """``--priority`` for the processes whose vehicles report (in their loops by then: a
+    vehicle reports a second after its autopilot connected), each once."""
+    k = max(1, args.per_process)
+    first = args.first_instance
+    n_groups = len(procs) // 2
+    for g in range(n_groups):
+        instances = range(first + g * k, min(first + (g + 1) * k, first + args.vehicles))
+        if g in done or any(reports.read(i) is None for i in instances):
+            continue
+        done.add(g)
+        _raise_priority([procs[g], procs[n_groups + g]], args.priority)
 
 
 def _print_report(title: str, summaries: dict) -> None:
