@@ -8,9 +8,17 @@ period (a pause, a restart) or back in time restarts the schedule at ``t``.
 
 It is cheap when nobody listens: every publisher has a matching listener, and a sample of a
 topic no subscriber matches is not built (payloads may be given as zero-argument callables)
-and not serialised. High-rate topics use congestion control DROP (the simulation never
-waits for a slow subscriber); status and events use BLOCK. ``events`` are sent on every
-call, not rate limited.
+and not serialised. ``events`` are sent on every call, not rate limited.
+
+The simulation never waits for a subscriber. A sample is built and encoded in the caller's
+step (it must read the state of that step), then handed to a sender thread that puts it:
+a put can wait (zenoh waits up to 1 ms before dropping a DROP sample on a congested link,
+up to 5 s on a BLOCK one; measured with a subscriber that reads slowly, the step loop's
+puts stretched a 5 s mission from 1 s to 11-20 s of wall time), the hand-over never does.
+When more than :data:`MAX_PENDING` messages wait for the sender (a subscriber that does
+not keep up), new ones are dropped and counted (``dropped``), whatever their topic.
+High-rate topics use congestion control DROP (a slow subscriber loses samples); status and
+events use BLOCK (delivered to a subscriber that is merely slow).
 
 Called from one thread (the process's step loop); the matching flags are updated from
 zenoh's threads, which only ever store a bool.
@@ -18,8 +26,12 @@ zenoh's threads, which only ever store a bool.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import queue
+import threading
+import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -43,6 +55,11 @@ log = logging.getLogger(__name__)
 _EPS_S = 1e-6
 
 JSON_ENCODING = zenoh.Encoding.APPLICATION_JSON.with_schema(SCHEMA_VERSION)
+#: Messages waiting for the sender thread before new ones are dropped (about 1 s of every
+#: topic at the default rates at 1x; seconds of backlog are of no use to anyone).
+MAX_PENDING = 512
+#: Wall seconds :meth:`TelemetryPublisher.close` waits for the sender to put what is queued.
+CLOSE_WAIT_S = 2.0
 
 
 def parse_rates(rates: Mapping[Topic | str, float] | None) -> dict[Topic, float]:
@@ -108,6 +125,13 @@ class TelemetryPublisher:
         self._listeners: list[Any] = []
         self._matching: dict[Topic, bool] = {}
         self.sent: dict[Topic, int] = dict.fromkeys(Topic, 0)
+        #: Messages dropped because the sender thread was MAX_PENDING behind.
+        self.dropped = 0
+        #: Wall seconds the caller spent building, encoding and queueing messages (the cost of
+        #: being listened to; a sample not due or not listened to is only a rate check).
+        self.busy_s = 0.0
+        self._queue: queue.Queue = queue.Queue(MAX_PENDING)
+        self._sender: threading.Thread | None = None
         for topic in Topic:
             if topic is not Topic.EVENTS and self.rates.get(topic, 0.0) <= 0.0:
                 continue
@@ -166,6 +190,7 @@ class TelemetryPublisher:
         return self.publish(Topic.EVENTS, t, Event(kind, text, severity, data))
 
     def _put(self, topic: Topic, t: float, payload: Any) -> bool:
+        start = time.perf_counter()
         try:
             if callable(payload):
                 payload = payload()
@@ -174,18 +199,54 @@ class TelemetryPublisher:
             log.warning("%s sample at t=%.3f not published: %s", topic.value, t, exc)
             return False
         try:
-            self._pubs[topic].put(data)
-        except zenoh.ZError as exc:
-            log.warning("%s put failed: %s", topic.value, exc)
+            if self._sender is None:
+                self._sender = threading.Thread(
+                    target=self._send_loop, name=f"telemetry-{self.vehicle}", daemon=True
+                )
+                self._sender.start()
+            self._queue.put_nowait((topic, data))
+        except queue.Full:
+            self.dropped += 1
+            if self.dropped == 1 or self.dropped % 1000 == 0:
+                log.warning("%s: a subscriber does not keep up: %d telemetry messages dropped",
+                            self.vehicle, self.dropped)  # fmt: skip
             return False
+        finally:
+            self.busy_s += time.perf_counter() - start
         self.sent[topic] += 1
         return True
+
+    def _send_loop(self) -> None:
+        """The sender thread: put every queued message, in order, until the None sentinel."""
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            topic, data = item
+            pub = self._pubs.get(topic)
+            if pub is None:
+                continue
+            try:
+                pub.put(data)
+            except zenoh.ZError as exc:
+                log.warning("%s put failed: %s", topic.value, exc)
 
     def close(self) -> None:
         """Undeclare the publishers (the session stays open: its owner closes it)."""
         if self._closed:
             return
         self._closed = True
+        if self._sender is not None:  # let it put what is queued (bounded: it may be stuck)
+            deadline = time.monotonic() + CLOSE_WAIT_S
+            with contextlib.suppress(queue.Full):
+                self._queue.put(None, timeout=CLOSE_WAIT_S)
+            self._sender.join(max(0.0, deadline - time.monotonic()))
+            if self._sender.is_alive():
+                log.warning("%s: telemetry sender still busy after %g s; closing anyway",
+                            self.vehicle, CLOSE_WAIT_S)  # fmt: skip
+        sent = {t.value: n for t, n in self.sent.items() if n}
+        log.info("%s: %d messages %s, %d dropped, %.3f s publishing", self.vehicle,
+                 sum(sent.values()), sent, self.dropped, self.busy_s)  # fmt: skip
         for obj in [*self._listeners, *self._pubs.values()]:
             try:
                 obj.undeclare()
