@@ -368,7 +368,9 @@ class MavlinkEndpoint:
         deadline: float | None = None
         while True:
             for msg, addr in ls.link.poll(now_usec):
-                if msg.get_type() in _OFFBOARD_SETPOINTS:
+                # only a setpoint for this autopilot answers (one for another system on
+                # the link, a flood's, must not step the lockstep on without the client)
+                if msg.get_type() in _OFFBOARD_SETPOINTS and self._offboard_target_ok(msg):
                     self._last_setpoint_usec = now_usec
                     if await_ms is not None:
                         late = (int(msg.time_boot_ms) - await_ms) % 2**32 >= 2**31

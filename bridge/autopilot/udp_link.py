@@ -18,6 +18,14 @@ at once (issue 4):
   partner is latched, so a listening ground station (``udpin`` on 14550 / 14540+i) always finds
   the vehicle, whoever talked first.
 
+A source other than the latched partner may deliver at most ``source_rate_limit`` datagrams
+per wall-clock second (default :data:`SOURCE_RATE_LIMIT`, far above any ground station's or
+client's rate); the rest of that second is dropped unread (counted in ``rx_flood_dropped``,
+logged rate-limited). Parsing costs ~10-20 us a datagram, so an unlimited flood on a loaded
+machine can outrun the receive loop: the socket buffer then fills and the kernel drops the
+partner's datagrams too (the offboard client's setpoints: every one a lockstep lapse). Dropped
+unread, a flood costs a few microseconds a datagram and the partner's traffic gets through.
+
 Only loopback sources are accepted (the socket binds 127.0.0.1 by default anyway). Reception is
 non-blocking; each source has its own pymavlink parser with ``robust_parsing`` so that random
 bytes, bad CRCs and unknown message ids are counted and logged (rate-limited) and never raise
@@ -48,6 +56,8 @@ Address = tuple[str, int]
 
 #: Seconds of wall-clock time between two log lines about malformed input on one link.
 _LOG_INTERVAL_S = 5.0
+#: Datagrams per wall second accepted from one source other than the partner (module doc).
+SOURCE_RATE_LIMIT = 2000
 
 
 @dataclass
@@ -61,6 +71,7 @@ class LinkStats:
     rx_unknown: int = 0  # valid framing, message id not in the dialect
     rx_rejected_sources: int = 0
     rx_signature_rejected: int = 0  # unsigned / wrongly signed / replayed (signing on)
+    rx_flood_dropped: int = 0  # over a non-partner source's rate limit, dropped unread
     tx_messages: int = 0
     tx_errors: int = 0
 
@@ -136,8 +147,11 @@ class UdpLink:
         client_timeout_usec: int = 10_000_000,
         max_clients: int = 16,
         max_datagrams_per_poll: int = 512,
+        source_rate_limit: int = SOURCE_RATE_LIMIT,
     ) -> None:
         self.name = name
+        self.source_rate_limit = source_rate_limit
+        self._rate: dict[Address, list] = {}  # source -> [window start (wall s), datagrams]
         self.host = host
         self.local_port = local_port
         self.default_remote: Address = (host, remote_port)
@@ -295,11 +309,31 @@ class UdpLink:
                 self.stats.rx_rejected_sources += 1
                 self._complain(f"datagram from non-loopback {addr[0]} ignored")
                 continue
+            if addr != self.partner and self._flooding(addr):
+                self.stats.rx_flood_dropped += 1
+                continue
             good = self._parse(data, addr, out)
             if good:
                 self._note_source(addr, now_usec)
         self._expire(now_usec)
         return out
+
+    def _flooding(self, addr: Address) -> bool:
+        """True if ``addr`` is over its datagrams of this wall second (module doc)."""
+        now = time.monotonic()
+        window = self._rate.get(addr)
+        if window is None or now - window[0] >= 1.0:
+            if len(self._rate) >= 4 * self.max_clients:
+                self._rate.clear()
+            self._rate[addr] = [now, 1]
+            return False
+        window[1] += 1
+        if window[1] <= self.source_rate_limit:
+            return False
+        if window[1] == self.source_rate_limit + 1:
+            self._complain(f"more than {self.source_rate_limit} datagrams/s from "
+                           f"{addr[0]}:{addr[1]}: the rest of this second dropped unread")
+        return True
 
     def wait_readable(self, timeout_s: float) -> bool:
         """Block until a datagram can be read or ``timeout_s`` (wall clock) has passed; False
