@@ -174,7 +174,7 @@ _OUTER_AXES = np.array([D_Z, D_X, D_Y])  # cascade.py step 1 order
 _ATTITUDE_AXES = np.array([D_PHI, D_THETA, D_PSI])  # step 5
 
 #: Vehicles per block: one row of the work array holds one quantity of BLOCK vehicles.
-BLOCK = 32
+BLOCK = 16
 B = BLOCK
 # Rows of the block work array (each BLOCK doubles long).
 _Y = 0  # augmented state at t
@@ -208,7 +208,8 @@ _NV = _NS + N_NOISE  # noise of each plant state this step
 _AL = _NV + N_STATE  # 1 while the vehicle flies, 0 once diverged
 _WB = _AL + 1  # omega_bar with the plant's parameters (0 unless I_r != 0)
 _WBM = _WB + 1  # the same with the model's
-N_SLOTS = _WBM + 1
+_BAD = _WBM + 1  # scratch of the divergence check
+N_SLOTS = _BAD + 1
 
 #: Order of the three tuples :func:`simulate_batch` takes.
 SETUP_FIELDS = ("kind", "obs_kind", "reading", "mission", "printed_circle", "dt", "n_steps",
@@ -230,11 +231,16 @@ def _u32(k: int) -> int:
 
 @numba.njit(**_JIT)
 def _disturbance(w: np.ndarray, nb: int, t: float, active: np.ndarray) -> None:
-    """d at t of every vehicle (vehicle/disturbances.py's terms; terms no vehicle of the
-    block has are skipped)."""
+    """d at t of every vehicle (vehicle/disturbances.py's terms). Terms no vehicle of the
+    block has are skipped; an axis whose terms equal the previous axis' for every vehicle
+    (``all=...``) copies its values (``active[axis, MAX_TERMS]``)."""
     nb = _u32(nb)
     for a in range(N_AXES):
         row = (_D + a) * B
+        if active[a, MAX_TERMS]:
+            for i in range(nb):
+                w[row + i] = w[row - B + i]
+            continue
         for i in range(nb):
             w[row + i] = 0.0
         for k in range(MAX_TERMS):
@@ -255,6 +261,25 @@ def _disturbance(w: np.ndarray, nb: int, t: float, active: np.ndarray) -> None:
                 elif kind == KIND_HARMONIC:
                     total += harmonic
                 w[row + i] = total
+
+
+@numba.njit(**_JIT)
+def _disturbance_plan(w: np.ndarray, nb: int) -> np.ndarray:
+    """``[axis, term]``: some vehicle has this term; ``[axis, MAX_TERMS]``: every vehicle's
+    terms on this axis equal those on the previous axis."""
+    plan = np.zeros((N_AXES, MAX_TERMS + 1), dtype=np.bool_)
+    for a in range(N_AXES):
+        same = a > 0
+        for k in range(MAX_TERMS):
+            for c in range(4):
+                row = (_DT + (a * MAX_TERMS + k) * 4 + c) * B
+                for i in range(nb):
+                    if c == 0 and w[row + i] != 0.0:
+                        plan[a, k] = True
+                    if a > 0 and w[row + i] != w[row - MAX_TERMS * 4 * B + i]:
+                        same = False
+        plan[a, MAX_TERMS] = same
+    return plan
 
 
 @numba.njit(**_JIT)
@@ -532,9 +557,6 @@ def _plant(w: np.ndarray, nb: int, reading: int, model_differs: bool) -> None:
 def _observer_derivative(w: np.ndarray, nb: int, obs_kind: int) -> None:
     """The observer-state derivative (nhdo.py / ftdo.py) from the measured state."""
     nb = _u32(nb)
-    for k in range(N_OBSERVER_STATES):
-        for i in range(nb):
-            w[(_KO + _O0 + k) * B + i] = 0.0
     for a in range(N_AXES):
         vel, am = (_XM + _u32(AXIS_VEL_SLOT[a])) * B, (_AM + a) * B
         if obs_kind == _OBS_NHDO:
@@ -561,9 +583,6 @@ def _evaluate(w: np.ndarray, nb: int, r: np.ndarray, kind: int, obs_kind: int, r
     rows _D); leaves u, d_hat in their rows. The order of cascade.cascade_eval."""
     _measure(w, nb, noisy)
     _observer_estimate(w, nb, obs_kind)
-    for k in range(N_CONTROLLER_STATES):
-        for i in range(nb):
-            w[(_KO + _C0 + k) * B + i] = 0.0
     _outer_errors(w, nb, r)
     for k in range(3):
         _law(w, nb, kind, brake, _OUTER_AXES[k])
@@ -669,19 +688,24 @@ def _record_step(w: np.ndarray, nb: int, step: int, t: float, dt: float, r: np.n
 def _check_divergence(w: np.ndarray, nb: int, lo: int, t: float, status_out: np.ndarray,
                       t_end_out: np.ndarray) -> int:
     """Stop vehicles whose state is not finite or out of bounds; returns how many fly on."""
+    nbu = _u32(nb)
+    bad = _BAD * B
+    for i in range(nbu):
+        w[bad + i] = 0.0
+    for k in range(N_AUG):
+        y = (_Y + k) * B
+        limit = math.inf
+        if k < N_STATE:
+            limit = _DIVERGED_POS_M if k in (S_X, S_Y, S_Z) else _DIVERGED_RATE
+        for i in range(nbu):
+            v = abs(w[y + i])
+            if not v <= limit or v == math.inf:  # NaN, infinite or out of bounds
+                w[bad + i] = 1.0
     alive = 0
     for i in range(nb):
         if w[_AL * B + i] == 0.0:
             continue
-        bad = False
-        for k in range(N_AUG):
-            if not math.isfinite(w[(_Y + k) * B + i]):
-                bad = True
-        for k in range(N_STATE):
-            limit = _DIVERGED_POS_M if k in (S_X, S_Y, S_Z) else _DIVERGED_RATE
-            if abs(w[(_Y + k) * B + i]) > limit:
-                bad = True
-        if bad:
+        if w[bad + i] > 0.0:
             w[_AL * B + i] = 0.0
             status_out[lo + i] = STATUS_DIVERGED
             t_end_out[lo + i] = t
@@ -693,11 +717,13 @@ def _check_divergence(w: np.ndarray, nb: int, lo: int, t: float, status_out: np.
 
 
 @numba.njit(**_JIT)
-def _stage_update(w: np.ndarray, nb: int, stage: int, dt: float) -> None:
-    """RK4: accumulate k_stage and form the next stage's state (or the step's result)."""
+def _stage_update(w: np.ndarray, nb: int, stage: int, dt: float, rows: np.ndarray) -> None:
+    """RK4 on the integrated rows: accumulate k_stage and form the next stage's state (or
+    the step's result)."""
     nb = _u32(nb)
     h = 0.5 * dt
-    for k in range(N_AUG):
+    for j in range(rows.shape[0]):
+        k = _u32(rows[j])
         y, yt, ko, ks = (_Y + k) * B, (_YT + k) * B, (_KO + k) * B, (_KS + k) * B
         if stage == 1:
             for i in range(nb):
@@ -715,6 +741,30 @@ def _stage_update(w: np.ndarray, nb: int, stage: int, dt: float) -> None:
             for i in range(nb):
                 w[y + i] += dt / 6.0 * (w[ks + i] + w[ko + i])
                 w[yt + i] = w[y + i]
+
+
+@numba.njit(**_JIT)
+def _integrated_rows(w: np.ndarray, nb: int, kind: int, obs_kind: int) -> np.ndarray:
+    """The augmented-state rows the block's controller and observer use. The others keep
+    their initial zero (their derivative is zero), so RK4 skips them."""
+    used = np.zeros(N_AUG, dtype=np.bool_)
+    used[:N_STATE] = True
+    for a in range(N_AXES):
+        if kind in (_KIND_RFBL, _KIND_PDFL):
+            used[_C0 + a] = True
+        elif kind == _KIND_FTSTC:
+            used[_C0 + 3 * a] = True
+        else:  # ISMC, TSC
+            used[_C0 + 3 * a] = used[_C0 + 3 * a + 1] = True
+        if obs_kind == _OBS_NHDO:
+            used[_O0 + 2 * a] = used[_O0 + 2 * a + 1] = True
+        elif obs_kind == _OBS_FTDO:
+            used[_O0 + 3 * a] = used[_O0 + 3 * a + 1] = used[_O0 + 3 * a + 2] = True
+    for i in range(nb):
+        if w[(_OO + O_FEEDFORWARD) * B + i] > 0.5:
+            for k in (C_PHI_F, C_PHID_F, C_THETA_F, C_THETAD_F):
+                used[_C0 + k] = True
+    return np.nonzero(used)[0]
 
 
 @numba.njit(**_JIT)
@@ -741,7 +791,6 @@ def _simulate_block(lo: int, hi: int, setup: tuple, inputs: tuple, outputs: tupl
     nb = hi - lo
     w = np.zeros(N_SLOTS * B)
     mismatch = p_model.shape[0] != 0
-    active = np.zeros((N_AXES, MAX_TERMS), dtype=np.bool_)
     for i in range(nb):
         row = lo + i
         for k in range(N_STATE):
@@ -760,8 +809,6 @@ def _simulate_block(lo: int, hi: int, setup: tuple, inputs: tuple, outputs: tupl
             for m in range(MAX_TERMS):
                 for c in range(4):
                     w[(_DT + (a * MAX_TERMS + m) * 4 + c) * B + i] = dist[row, a, m, c]
-                if dist[row, a, m, 0] != 0.0:
-                    active[a, m] = True
         for g in range(N_NOISE):
             w[(_NS + g) * B + i] = noise_std[row, g]
         w[_AL * B + i] = 1.0
@@ -769,6 +816,8 @@ def _simulate_block(lo: int, hi: int, setup: tuple, inputs: tuple, outputs: tupl
         w[(_PK + K_THRUST_MIN) * B + i] = math.inf
         status_out[row] = STATUS_COMPLETED
     brake, noisy, with_rotor = _block_flags(w, nb)
+    active = _disturbance_plan(w, nb)
+    rows = _integrated_rows(w, nb, kind, obs_kind)
     rng = noise_seed[lo:hi].copy()
     model_differs = mismatch or noisy
     r = np.zeros(N_REF)
@@ -813,7 +862,7 @@ def _simulate_block(lo: int, hi: int, setup: tuple, inputs: tuple, outputs: tupl
         if step == n_steps:
             break
         for stage in range(1, 4):  # stages 2..4 of RK4
-            _stage_update(w, nb, stage, dt)
+            _stage_update(w, nb, stage, dt, rows)
             if stage == 1:
                 reference_at(mission, t + 0.5 * dt, printed_circle, r)
                 _disturbance(w, nb, t + 0.5 * dt, active)
@@ -822,7 +871,7 @@ def _simulate_block(lo: int, hi: int, setup: tuple, inputs: tuple, outputs: tupl
                 _disturbance(w, nb, t_next, active)  # also the next step's d(t)
             _evaluate(w, nb, r, kind, obs_kind, reading, model_differs, noisy, brake,
                       with_rotor)
-        _stage_update(w, nb, stage + 1, dt)
+        _stage_update(w, nb, stage + 1, dt, rows)
     for i in range(nb):
         row = lo + i
         if w[_AL * B + i] > 0.0:
