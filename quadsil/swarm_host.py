@@ -15,6 +15,7 @@ do. Not here (yet): time-series logs, Zenoh telemetry, signing. Stops on SIGINT/
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import signal
 import sys
@@ -75,6 +76,7 @@ def _vehicles(args: argparse.Namespace) -> int:
             s.on_deadline_report = writer(report_path(args.deadline_dir, s.config.instance))
     host = RealtimeHost(servers)
     _on_signals(host.stop)
+    _freeze_garbage()
     for s in servers:
         s.bind()
     print(f"swarm host: {args.count} x {args.airframe} (realtime) on 127.0.0.1:"
@@ -107,10 +109,18 @@ def _autopilots(args: argparse.Namespace) -> int:
         return 2
     stop = threading.Event()
     _on_signals(stop.set)
+    _freeze_garbage()
     print(f"swarm host: {args.count} autopilots, instances {args.first}.."
           f"{args.first + args.count - 1}", flush=True)
     run_autopilots(aps, stop)
     return 0
+
+
+def _freeze_garbage() -> None:
+    """Everything built so far (K vehicles or autopilots) out of the collector's way: a full
+    collection of a process hosting several of them otherwise pauses it for many ms."""
+    gc.collect()
+    gc.freeze()
 
 
 def _on_signals(stop) -> None:
