@@ -23,9 +23,9 @@ pytestmark = [pytest.mark.e2e]
 MISSIONS = ("step", "circle", "eight", "square", "spiral")
 AXES = ("x", "y", "z", "yaw")
 RATIO = 1.5
-#: Measured on the spiral (seed 0): y 1.96, z 4.82 (before the estimator's velocity aiding
-#: and output predictor: 3.14 and 5.51).
-SPIRAL_FLOOR = {"y": 2.3, "z": 5.5}
+#: Measured on the spiral (seed 0): y 1.95, z 3.86 (before the estimator's velocity aiding,
+#: output predictor and vertical tuning: 3.14 and 5.51).
+SPIRAL_FLOOR = {"y": 2.3, "z": 4.5}
 
 
 @pytest.mark.parametrize("mission", MISSIONS)

@@ -77,9 +77,17 @@ class EstimatorConfig:
     ki_gyro_bias: float = 0.02
     kp_mag: float = 0.3  # rad/s per rad of heading error
     acc_gate_m_s2: float = 2.0  # accelerometer corrects tilt only if | |f| - g | below this
-    acc_noise_m_s2: float = 0.35  # EKF2_ACC_NOISE
+    # Horizontal: EKF2_ACC_NOISE (0.35, ~3x the IMU model's 0.10 m/s^2 per 250 Hz sample: it
+    # also covers the residual tilt error g*dtheta, which leaks into north/east only).
+    # Vertical: the IMU model's own 0.10 (a tilt error changes f_down by 1-cos, nothing);
+    # 0.35 there let the GPS/baro noise into the height loop's band (spiral z 4.8x -> 3.9x).
+    acc_noise_m_s2: float = 0.35
+    acc_noise_vert_m_s2: float = 0.10
     acc_bias_noise_m_s3: float = 3e-3  # EKF2_ACC_B_NOISE
-    baro_noise_m: float = 0.5  # EKF2_BARO_NOISE (m)
+    # The barometer model's 1 Pa is 0.087 m at 488 m (EKF2_BARO_NOISE defaults to 3.5 m for
+    # real sensors); 0.2 m: more weight than GPS height (0.4 m epv) at 5x its rate, without
+    # the 2-6 rad/s noise a 0.1 m setting lets through.
+    baro_noise_m: float = 0.2
     baro_drift_m_s: float = 0.01
     gps_pos_noise_min_m: float = 0.3  # lower bound on the reported eph/epv
     gps_vel_noise_m_s: float = 0.1  # (PX4 assumes 0.25 m/s for HIL; ours is far better)
@@ -182,7 +190,8 @@ class _AxisKf:
         F[1, 2] = -dt
         g = np.zeros(n)
         g[0], g[1] = 0.5 * dt * dt, dt
-        Q = np.outer(g, g) * self.cfg.acc_noise_m_s2**2
+        acc_noise = self.cfg.acc_noise_vert_m_s2 if n > 3 else self.cfg.acc_noise_m_s2
+        Q = np.outer(g, g) * acc_noise**2
         Q[2, 2] += (self.cfg.acc_bias_noise_m_s3**2) * dt
         if n > 3:
             Q[3, 3] += (self.cfg.baro_drift_m_s**2) * dt
