@@ -464,10 +464,16 @@ class Px4Sitl:
                 )
             time.sleep(0.05)
 
-    def wait_ready(self, timeout_s: float = 120.0) -> None:
-        """Wait until PX4 is connected, has started every module and is ready for takeoff."""
+    def wait_started(self, timeout_s: float = 120.0) -> None:
+        """Wait until PX4 is connected to the vehicle and its startup script has run (every
+        module started); whether it is ready to arm is then for the MAVLink client to see
+        (SYS_STATUS pre-arm bit, "Preflight Fail" STATUSTEXTs)."""
         self.wait_for(Px4Marker.SIMULATOR_CONNECTED, timeout_s)
         self.wait_for(Px4Marker.STARTUP_DONE, timeout_s)
+
+    def wait_ready(self, timeout_s: float = 120.0) -> None:
+        """Wait until PX4 is connected, has started every module and is ready for takeoff."""
+        self.wait_started(timeout_s)
         self.wait_for(Px4Marker.READY_FOR_TAKEOFF, timeout_s)
 
 

@@ -473,9 +473,12 @@ def run(args: argparse.Namespace) -> int:
             try:
                 px4 = start_px4_sitl(instance=args.instance, airframe=args.airframe,
                                      run_dir=out, params=args.params)
-                px4.wait_ready(timeout_s=args.connect_timeout)
+                # started; readiness (pre-arm checks) is the node's to wait for, as with the
+                # embedded autopilot, so a denied arming reads the same
+                px4.wait_started(timeout_s=args.connect_timeout)
             except (Px4SitlError, OSError) as exc:
-                failure = f"PX4 SITL: {exc}"
+                # one line here; PX4's last output is in px4-<i>.log of the run directory
+                failure = f"PX4 SITL: {str(exc).splitlines()[0].removesuffix('; last output:')}"
         if not failure:
             print(f"quadsil fly: {args.mission} with {args.controller} on {args.airframe}, "
                   f"{args.autopilot} autopilot, speed {args.speed}; run directory {out}",
