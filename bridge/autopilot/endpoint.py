@@ -35,7 +35,12 @@ the API link within the last ``LOCKSTEP_ACTIVE_USEC`` of autopilot time, so it c
 before a client streams or after it stops. If the answer does not come in time the wait is
 dropped (logged once per lapse) until setpoints arrive again; the autopilot then steps on
 without the client, and a client that died or went quiet still trips the offboard-loss
-failsafe (COM_OF_LOSS_T) in autopilot time after at most one bounded wall-clock wait. It
+failsafe (COM_OF_LOSS_T) in autopilot time after at most one bounded wall-clock wait. Each
+answer takes effect at the step after its sample whatever the timing: a poll whose clock
+has not moved since the ODOMETRY went out (a slow simulator) leaves the API link unread
+until the next step (bounded by the same wait), and a setpoint older than the awaited
+sample (a late answer) is not applied. The GCS link is then served every second step
+(``GCS_LOCKSTEP_PERIOD_USEC``), as without the lockstep. It
 is meant for lockstep only (``quadsil fly --speed max|N``): with a free-running clock a
 wait would stall the vehicle's real time.
 
@@ -116,6 +121,9 @@ MAX_ACC_M_S2 = 100.0
 LOCKSTEP_ACTIVE_USEC = 100_000
 #: Offboard lockstep: the longest wall-clock wait for one answer (seconds).
 LOCKSTEP_WAIT_S = 1.0
+#: Offboard lockstep: the GCS link is served at most this often (autopilot time), as the
+#: process polls an endpoint without the lockstep (bridge/autopilot/process.py).
+GCS_LOCKSTEP_PERIOD_USEC = 7500
 _ODOMETRY_ID = M.MAVLINK_MSG_ID_ODOMETRY
 _OFFBOARD_SETPOINTS = ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED")
 
@@ -278,6 +286,7 @@ class MavlinkEndpoint:
         self._await_ms: int | None = None
         self._await_sent_usec = 0  # autopilot time when that ODOMETRY was sent
         self._stall_deadline: float | None = None  # wall deadline of a stalled-clock hold
+        self._gcs_polled_usec: int | None = None  # offboard lockstep: last GCS link poll
         self._last_setpoint_usec: int | None = None  # last offboard setpoint on the API link
         self.lockstep_waits = 0  # polls that had to wait for the answer
         self.lockstep_timeouts = 0  # waits given up after lockstep_wait_s
@@ -316,7 +325,16 @@ class MavlinkEndpoint:
         self._now_usec = now_usec
         self._snap = None
         self._built: dict[int, Any] = {}  # stream messages built this poll, shared by links
-        for ls in self.links:
+        links = self.links
+        if self.offboard_lockstep:
+            # Polled on every 250 Hz step for the API link's ODOMETRY; the GCS link keeps the
+            # 125 Hz of an endpoint without the lockstep (its fastest stream is 50 Hz).
+            last = self._gcs_polled_usec
+            if last is not None and 0 <= now_usec - last < GCS_LOCKSTEP_PERIOD_USEC:
+                links = [self.api]
+            else:
+                self._gcs_polled_usec = now_usec
+        for ls in links:
             if ls is self.api and self.offboard_lockstep:
                 self._receive_lockstep(ls, now_usec)
                 continue
@@ -332,7 +350,7 @@ class MavlinkEndpoint:
         self._mission_progress(now_usec)
         self.missions.poll(now_usec)
         self._flush_statustext(now_usec)
-        for ls in self.links:
+        for ls in links:
             self._send_params(ls)
             self._stream(ls, now_usec)
 
