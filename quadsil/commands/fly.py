@@ -24,9 +24,11 @@ the build of /work/notes/px4-build.md) the node and the commands are the same; w
 * **No offboard lockstep.** PX4's lockstep is vehicle <-> PX4 only (simulator_mavlink); its
   MAVLink threads and the node are outside it, so a setpoint reaches PX4's
   ``vehicle_attitude_setpoint`` whenever the node's answer and PX4's receiver thread get the
-  CPU. At ``--speed 2`` the delay from a state sample to PX4 publishing the answer (matched in
-  PX4's own ulog) was 4 ms median, 12-16 ms p90 on a loaded 2-core machine; unpaced (6-10x)
-  PX4 and the vehicle fill both cores, the delay grows to hundreds of ms and the flights
+  CPU. At ``--speed 1`` and ``2`` the delay from a state sample to PX4 publishing the answer
+  (matched in PX4's own ulog) was 0-4 ms median, 4-24 ms p90 on a 2-core machine shared with
+  other jobs (load 7-14), with spikes of 0.2-0.7 s while it was overloaded, which is where the
+  larger SIL/offline ratios with PX4 come from (one of ten 20 s runs crashed); unpaced (6-10x)
+  PX4 and the vehicle fill both cores, the delay grows to hundreds of ms and most flights
   crash. So with PX4 ``--speed`` defaults to ``2``, and ``N`` means the vehicle steps on the
   wall clock at N x (``quadsil vehicle --realtime --speed N``) with PX4 following its clock;
   ``max`` (lockstep, unpaced) is allowed but only sensible on an idle machine. Runs with PX4
