@@ -9,6 +9,8 @@ misses when the autopilot's answer to its sensors is not in before the next step
 CPU time per step of the vehicle and autopilot processes. A swarm is in real time when
 fewer than ``--threshold`` (1 %) of all its steps missed; the figure is the largest N that
 was. It stops after the first N that is not (``--keep-going`` tries the rest).
+``--per-process K`` and ``--priority fifo:N`` are passed to ``quadsil up`` (shared processes,
+SCHED_FIFO for the swarm's processes; see its help).
 
 Prints one line per N and with ``--json FILE`` writes ``{"max_realtime_vehicles", "runs":
 [...per N...], ...}``. The machine's other load changes the wall-clock figures (not the
@@ -58,6 +60,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="leave the vehicles on the ground (default: take off and hover)")
     p.add_argument("--zenoh", action="store_true",
                    help="with quadsil up's Zenoh telemetry (default: --no-zenoh)")
+    p.add_argument("--per-process", type=int, default=1, metavar="K",
+                   help="quadsil up --per-process K: K vehicles per process, K autopilots per "
+                        "process (default 1: two processes per vehicle)")
+    p.add_argument("--priority", default=None, metavar="fifo:N|nice:N",
+                   help="quadsil up --priority (SCHED_FIFO or nice for the swarm's processes)")
     p.add_argument("--keep-going", action="store_true",
                    help="go on with larger N after one that missed too many deadlines")
     p.add_argument("--up-arg", action="append", default=[], metavar="ARG",
@@ -188,6 +195,8 @@ def measure(n: int, args: argparse.Namespace, work: Path) -> dict:
            "--first-instance", str(first), "--deadline-dir", str(ddir), "--report-interval", "0",
            "--params-dir", str(work / "params")]  # fmt: skip
     cmd += [] if args.zenoh else ["--no-zenoh"]
+    cmd += ["--per-process", str(args.per_process)] if args.per_process > 1 else []
+    cmd += ["--priority", args.priority] if args.priority else []
     cmd += list(args.up_arg)
     log_path = work / f"up-{n}.log"
     instances = range(first, first + n)
@@ -277,6 +286,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--threshold must be between 0 and 1")
     if not 0 <= args.first_instance <= 99:
         raise UsageError("--first-instance must be 0..99")
+    if args.per_process < 1:
+        raise UsageError("--per-process must be at least 1")
+    if args.priority is not None:
+        from quadsil.commands.up import _priority
+
+        try:
+            _priority(args.priority)
+        except argparse.ArgumentTypeError as exc:
+            raise UsageError(f"--priority: {exc}") from None
     runs = []
     best = 0
     with tempfile.TemporaryDirectory(prefix="quadsil-bench-swarm-") as tmp:
@@ -305,6 +323,8 @@ def run(args: argparse.Namespace) -> int:
         "window_s": args.window,
         "flying": not args.ground,
         "zenoh": args.zenoh,
+        "per_process": args.per_process,
+        "priority": args.priority,
         "cpus": os.cpu_count(),
         "runs": runs,
     }
