@@ -51,13 +51,12 @@ _S3, _S5, _S7, _S9, _S11, _S13, _S15, _S17 = (
 _C4, _C6, _C8, _C10, _C12, _C14, _C16 = (
     float(Fraction((-1) ** k, math.factorial(2 * k))) for k in range(2, 9)
 )
-_N_ASIN = 25
-_ASIN = np.array(
-    [float(Fraction(math.factorial(2 * n), 4**n * math.factorial(n) ** 2 * (2 * n + 1)))
-     for n in range(1, _N_ASIN + 1)]
-)
+# asin x = x (1 + sum_n a_n x^(2n)), a_n = (2n)! / (4^n (n!)^2 (2n + 1)), n = 1..25
 (_A1, _A2, _A3, _A4, _A5, _A6, _A7, _A8, _A9, _A10, _A11, _A12, _A13, _A14, _A15, _A16, _A17,
- _A18, _A19, _A20, _A21, _A22, _A23, _A24, _A25) = (float(a) for a in _ASIN)
+ _A18, _A19, _A20, _A21, _A22, _A23, _A24, _A25) = (
+    float(Fraction(math.factorial(2 * n), 4**n * math.factorial(n) ** 2 * (2 * n + 1)))
+    for n in range(1, 26)
+)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
