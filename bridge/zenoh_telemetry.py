@@ -127,7 +127,7 @@ class TelemetryPublisher:
         self.sent: dict[Topic, int] = dict.fromkeys(Topic, 0)
         #: Messages dropped because the sender thread was MAX_PENDING behind.
         self.dropped = 0
-        #: Wall seconds the caller spent building, encoding and queueing messages (the cost of
+        #: CPU seconds the caller spent building, encoding and queueing messages (the cost of
         #: being listened to; a sample not due or not listened to is only a rate check).
         self.busy_s = 0.0
         self._queue: queue.Queue = queue.Queue(MAX_PENDING)
@@ -190,7 +190,7 @@ class TelemetryPublisher:
         return self.publish(Topic.EVENTS, t, Event(kind, text, severity, data))
 
     def _put(self, topic: Topic, t: float, payload: Any) -> bool:
-        start = time.perf_counter()
+        start = time.thread_time()
         try:
             if callable(payload):
                 payload = payload()
@@ -212,7 +212,7 @@ class TelemetryPublisher:
                             self.vehicle, self.dropped)  # fmt: skip
             return False
         finally:
-            self.busy_s += time.perf_counter() - start
+            self.busy_s += time.thread_time() - start
         self.sent[topic] += 1
         return True
 
