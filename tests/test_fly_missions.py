@@ -30,9 +30,14 @@ SPIRAL_FLOOR = {"y": 2.3, "z": 4.5}
 
 @pytest.mark.parametrize("mission", MISSIONS)
 def test_mission_sil_within_1_5x_of_offline(tmp_path, mission):
-    i = _free_instance()
-    proc = _start_fly(tmp_path, i, mission, "--speed", "max")
-    out, err = _finish(proc, 300)
+    for _attempt in range(3):
+        i = _free_instance()
+        proc = _start_fly(tmp_path, i, mission, "--speed", "max")
+        out, err = _finish(proc, 300)
+        # another process took one of the instance's ports between the check and the bind
+        # (exit 2 before anything flew): fly again on the next free instance
+        if not (proc.returncode == 2 and "Address already in use" in err):
+            break
     assert proc.returncode == 0, f"{out}\n{err}"
     _wait_ports_released(i)
     s = json.loads((tmp_path / "fly.json").read_text())

@@ -71,7 +71,8 @@ class EstimatorKind(enum.Enum):
 
 @dataclass
 class EstimatorConfig:
-    """Tuning of :class:`SensorEstimator` (defaults from EKF2's noise parameters)."""
+    """Tuning of :class:`SensorEstimator` (EKF2 parameter names where one exists; noise
+    values checked against the vehicle's sensor models, see the comments)."""
 
     kp_acc: float = 0.4  # rad/s per unit tilt error (complementary-filter bandwidth)
     ki_gyro_bias: float = 0.02
