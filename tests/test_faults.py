@@ -36,11 +36,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 from test_fly import (
     _finish,
     _free_instance,
-    _instance_free,
     _mission_rows,
-    _start_fly,
     _wait_ports_released,
 )
+from test_fly_signals import fly_into_mission
 
 from quadsil.bridge.offboard_node import log_columns
 
@@ -420,25 +419,20 @@ PROBE_TIMEOUT_S = 3.0
 
 def test_gcs_and_api_floods_do_not_disturb_the_flight(tmp_path):
     """10x the API link's normal rate (250 setpoints per simulated second at --speed 2, i.e.
-    500/s: 5000 datagrams/s) on both the GCS (18570+i) and API (14580+i) ports during the
+    500/s: 5000 datagrams/s; 6000 sent) on both the GCS (18570+i) and API (14580+i) ports during the
     mission. The flooded flight equals an unflooded one of the same seed flown beside it (the
     lockstep holds: every sample 4 ms apart, no lockstep lapse), and the autopilot answers a
     parameter read within PROBE_TIMEOUT_S while flooded. The flood is checked to have been at
     least 10x the node's own rate as it was during the flood."""
-    free = [i for i in (7, 8, 9, 6) if _instance_free(i)]
-    if len(free) < 2:
-        pytest.skip("two free vehicle instances needed")
-    a, b = free[:2]
     args = ("circle", "--duration", "6", "--speed", "2", "--seed", "4")
-    fa = _start_fly(tmp_path / "flooded", a, *args)
-    fb = _start_fly(tmp_path / "quiet", b, *args)
-    flood = watch = None
+    b, fb = fly_into_mission(tmp_path / "quiet", args, 0)  # started (its twin below)
+    fa = flood = watch = None
     csv_a = tmp_path / "flooded" / "run" / "timeseries.csv"
     latencies = []
     try:
-        _wait_mission_rows(csv_a, 1, [fa, fb])
+        a, fa = fly_into_mission(tmp_path / "flooded", args, 1, avoid=(b,))
         rows0, wall0 = _mission_rows(csv_a), time.monotonic()
-        flood = Flooder([("127.0.0.1", 18570 + a), ("127.0.0.1", 14580 + a)], 10 * 250 * 2,
+        flood = Flooder([("127.0.0.1", 18570 + a), ("127.0.0.1", 14580 + a)], 12 * 250 * 2,
                         a + 1)
         watch = GcsWatch(a)
         for _ in range(3):
@@ -458,7 +452,7 @@ def test_gcs_and_api_floods_do_not_disturb_the_flight(tmp_path):
         if flood is not None:
             flood.stop()
         for p in (fa, fb):
-            if p.poll() is None:
+            if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGTERM)
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     p.communicate(timeout=30)
@@ -525,12 +519,14 @@ def test_nan_in_vehicle_state_stops_the_run_as_diverged(tmp_path):
     """``QUADSIL_INJECT_NAN_AT`` reaches the vehicle that quadsil fly starts: its state turns
     NaN at 16.2 s (1.2 s into the mission); the vehicle ends its run as diverged and quadsil
     fly stops cleanly with ``"ended": "diverged"`` and every sample up to then."""
-    i = _free_instance()
-    env = dict(os.environ, QUADSIL_INJECT_NAN_AT="16.2")
-    cmd = [sys.executable, "-m", "quadsil", "fly", "circle", "--duration", "4", "--instance",
-           str(i), "--out", str(tmp_path / "run"), "--no-plot"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            stdin=subprocess.DEVNULL, env=env)
+    def start(tmp, i, *args):
+        cmd = [sys.executable, "-m", "quadsil", "fly", *args, "--instance", str(i), "--out",
+               str(tmp / "run"), "--no-plot"]
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, stdin=subprocess.DEVNULL,
+                                env=dict(os.environ, QUADSIL_INJECT_NAN_AT="16.2"))
+
+    i, proc = fly_into_mission(tmp_path, ("circle", "--duration", "4"), 1, start)
     out, err = _finish(proc, 120)
     assert proc.returncode == 1, f"{out}\n{err}"
     _wait_ports_released(i)
@@ -580,20 +576,24 @@ def test_full_disk_names_the_error_and_the_flight_goes_on(tmp_path):
     from its first write): the node names the error once, the flight completes as the same
     flight, the run's manifest (written with its reserve) says ``"ended": "write error"`` and
     names the files; the results also went to --json on another disk."""
-    i = _free_instance()
     with small_disk(tmp_path / "disk") as disk:
         base = disk if disk is not None else tmp_path / "nodisk"
         run = base / "run"
         if disk is None:
             run.mkdir(parents=True)
             (run / "timeseries.csv").symlink_to("/dev/full")
-        cmd = [sys.executable, "-m", "quadsil", "fly", "circle", "--duration", "6",
-               "--instance", str(i), "--out", str(run), "--json", str(tmp_path / "fly.json")]
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                stdin=subprocess.DEVNULL)
+
+        def start(tmp, i, *args):
+            cmd = [sys.executable, "-m", "quadsil", "fly", *args, "--instance", str(i),
+                   "--out", str(run), "--json", str(tmp_path / "fly.json")]
+            return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True, stdin=subprocess.DEVNULL)
+
+        # with /dev/full the time series stays empty: started, not waited for
+        i, proc = fly_into_mission(base, ("circle", "--duration", "6"),
+                                   250 if disk is not None else 0, start)
         try:
             if disk is not None:
-                _wait_mission_rows(run / "timeseries.csv", 250, [proc])
                 _fill(disk / "filler")
             out, err = _finish(proc, 120)
         finally:

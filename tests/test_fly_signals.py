@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pymavlink import mavutil
-from test_fly import _finish, _free_instance, _mission_rows, _start_fly, _wait_ports_released
+from test_fly import _finish, _instance_free, _mission_rows, _start_fly, _wait_ports_released
 
 from quadsil.bridge.offboard_node import log_columns
 
@@ -62,18 +62,42 @@ def _tlog_odometry(tlog_path: Path) -> tuple[list[int], float]:
     return times, last_stamp
 
 
+def fly_into_mission(tmp_path: Path, args: tuple[str, ...], rows: int, start=_start_fly,
+                     avoid: tuple[int, ...] = (), attempts: int = 4,
+                     ) -> tuple[int, subprocess.Popen]:
+    """``start(tmp_path, instance, *args)`` on a free instance (not one of ``avoid``),
+    ``rows`` samples into the mission; started again on another instance if it ended before
+    (a port it needed taken meanwhile: the check that an instance is free and the binds
+    seconds later are not atomic, and another test run on the machine may take a port in
+    between or fly an autopilot on the same instance). A run that never reaches the mission
+    still fails, after ``attempts`` tries."""
+    csv_path = tmp_path / "run" / "timeseries.csv"
+    said = ""
+    avoid_set = set(avoid)
+    for _ in range(attempts):
+        i = next((k for k in (7, 8, 9, 6, 5, 4) if k not in avoid_set and _instance_free(k)),
+                 None)
+        if i is None:
+            pytest.skip("no free vehicle instance")
+        avoid_set.add(i)
+        proc = start(tmp_path, i, *args)
+        deadline = time.monotonic() + 120
+        while _mission_rows(csv_path) < rows and proc.poll() is None:
+            assert time.monotonic() < deadline, "the mission did not start"
+            time.sleep(0.05)
+        if proc.poll() is None:
+            return i, proc
+        said = str(proc.communicate()) + "".join(
+            f.read_text(errors="replace") for f in (tmp_path / "run").glob("*.log"))
+    raise AssertionError(f"quadsil fly ended before the mission: {said}")
+
+
 def _fly_to_mid_mission(tmp_path: Path, rows: int = 250) -> tuple[int, subprocess.Popen]:
     """``quadsil fly circle`` (20 s mission, --speed max) running ``rows`` samples into the
     mission; the time series is checked to be whole rows while it grows."""
-    i = _free_instance()
-    proc = _start_fly(tmp_path, i, "circle", "--duration", "20", "--speed", "max")
+    i, proc = fly_into_mission(tmp_path, ("circle", "--duration", "20", "--speed", "max"),
+                               rows)
     csv_path = tmp_path / "run" / "timeseries.csv"
-    deadline = time.monotonic() + 120
-    while _mission_rows(csv_path) < rows:
-        if proc.poll() is not None:
-            raise AssertionError(f"quadsil fly ended before the fault: {proc.communicate()}")
-        assert time.monotonic() < deadline, "the mission did not start"
-        time.sleep(0.05)
     text = csv_path.read_text()
     assert text.endswith("\n"), "the time series is flushed in whole rows"
     return i, proc
