@@ -276,7 +276,10 @@ def test_signed_fly_completes_every_frame_signed(tmp_path):
         BAD_DATA) and how many of them carried a valid signature."""
         tlog = mavutil.mavlink_connection(path, dialect="common")
         if key is not None:
-            tlog.setup_signing(key, sign_outgoing=False)
+            # initial_timestamp 0: pymavlink otherwise starts its replay clock at "now" and
+            # refuses frames signed more than 60 s before the log is read (a slow run's first
+            # minute), which would be a replay check, not a signature check.
+            tlog.setup_signing(key, sign_outgoing=False, initial_timestamp=0)
         got: dict[str, int] = {}
         good = 0
         try:
