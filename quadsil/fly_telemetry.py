@@ -19,10 +19,10 @@ default it listens on tcp/127.0.0.1:7447 (or joins the session holding it); with
 router, ``quadsil up``, a subscriber's peer session) from a free loopback port. The children
 connect to the same endpoint. Multicast scouting stays off (bridge/zenoh_session.py).
 
-Cost: nothing extra crosses MAVLink. Each process publishes from the step it already runs
-(rate-limited on simulated time, nothing built for a topic nobody subscribes to); the cost
-of the fly process is one rate check per topic per state sample (measured in the report of
-issue 6; ``quadsil bench`` numbers in docs/telemetry.md).
+Cost: nothing extra crosses MAVLink. Each process publishes from the step it already runs,
+after that step's answer has gone out (rate-limited on simulated time; nothing is built for
+a topic nobody subscribes to), and puts from a sender thread, so a slow subscriber never
+slows the flight; the figures are in docs/telemetry.md ("Cost").
 """
 
 from __future__ import annotations

@@ -188,3 +188,59 @@ def test_offboard_state_from_the_paper_state():
     np.testing.assert_allclose(st.pos_enu_m, (1.0, 2.0, 3.0))
     back = frames.euler_rates_zyx(0.1, -0.2, st.rate_flu_rad_s)
     np.testing.assert_allclose(back, (0.4, 0.5, 0.6), atol=1e-12)
+
+
+#: A subscriber process that reads one sample per 50 ms (a script stuck in its callback).
+SLOW_SUBSCRIBER = """
+import sys, time, threading, signal
+from quadsil.bridge.zenoh_session import SessionMode, open_session
+s = open_session(mode=SessionMode.CLIENT, connect=[sys.argv[1]])
+done = threading.Event()
+signal.signal(signal.SIGTERM, lambda *_: done.set())
+sub = s.declare_subscriber("quadsil/**", lambda _sample: time.sleep(0.05))
+print("ready", flush=True)
+done.wait(60)
+sub.undeclare()
+s.close()
+"""
+
+
+N_SLOW = 20_000
+
+
+def test_a_slow_subscriber_never_slows_the_publishing_loop():
+    """The step loop only hands messages over: with a subscriber that reads 20 messages a
+    second, 40000 samples of truth (a DROP topic) and status (BLOCK) are published
+    in about the time they take to build (zenoh's congestion waits, 1 ms per DROP put and up
+    to 5 s per BLOCK put, happen in the sender thread), and what did not fit is counted."""
+    import subprocess
+    import sys
+
+    endpoint = loopback_endpoint(free_tcp_port())
+    session = open_session(listen=[endpoint])
+    try:
+        pub = TelemetryPublisher(session, "v0", {"truth": 250.0, "status": 250.0})
+        cmd = [sys.executable, "-c", SLOW_SUBSCRIBER, endpoint]
+        with started(cmd, stdout=subprocess.PIPE, text=True) as proc:
+            assert proc.stdout.readline().strip() == "ready"
+            wait_until(lambda: pub.listened(ts.Topic.TRUTH) and pub.listened(ts.Topic.STATUS),
+                       30.0, "the slow subscriber")  # fmt: skip
+            payloads = _payloads(1)
+            wall0 = time.monotonic()
+            for k in range(1, N_SLOW + 1):
+                t = k * STEP_S
+                pub.publish(ts.Topic.TRUTH, t, payloads[ts.Topic.TRUTH])
+                pub.publish(ts.Topic.STATUS, t, payloads[ts.Topic.STATUS])
+            wall = time.monotonic() - wall0
+            sent, dropped = sum(pub.sent.values()), pub.dropped
+            proc.kill()  # by pid; a session closing with a backlog takes seconds
+            proc.wait(10)
+            pub.close()
+    finally:
+        session.close()
+    print(f"{2 * N_SLOW} samples published in {wall:.2f} s: {sent} handed over, {dropped} dropped")
+    assert sent + dropped == 2 * N_SLOW
+    assert dropped > 0  # the subscriber cannot have taken them all
+    # building and handing over took 1 s here; putting them from this loop took 6 s
+    # (zenoh's congestion waits)
+    assert wall < 4.0
