@@ -8,11 +8,11 @@ embedded autopilot with the offboard lockstep and the offboard node, three proce
   offboard node measures it (the ``wall_s`` of ``quadsil fly --json``), and ``sim_s`` flown
   in it; ``rtf`` = sim_s / wall_s. Target for the 20 s circle: <= 2 s (>= 10x real time).
 * ``startup_s``: from launching ``quadsil fly`` to the mission's t = 0, split into
-  ``connect_s`` (interpreters, imports, compiled kernels, processes up, up to the first
-  ODOMETRY the node logs) and ``premission_s`` (from there to t = 0: the fixed 15 s of
-  autopilot time before the mission, flown in lockstep), both from the stamps of the run's
-  link.tlog (each frame's Unix time); ``after_s``: landing, the offline comparison runs and
-  exit.
+  ``connect_s`` (interpreters, imports, compiled kernels, up to the first frame the node
+  logs from the autopilot) and ``premission_s`` (from there to t = 0: the vehicle's
+  connection and the fixed 15 s of autopilot time before the mission, in lockstep), both
+  from the stamps of the run's link.tlog (each frame's Unix time); ``after_s``: landing,
+  the offline comparison runs and exit.
 * CPU seconds of each process (fly = the node's process, autopilot, vehicle) during the
   flight phase and per 4 ms step, from psutil samples every 20 ms interpolated at the
   flight's ends: what the machine's other load changes least.
@@ -61,14 +61,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def tlog_odometry(path: Path) -> list[tuple[int, int]]:
-    """(Unix time of the frame in us, ODOMETRY time_usec) of every ODOMETRY in a .tlog.
+def tlog_odometry(path: Path) -> tuple[int | None, list[tuple[int, int]]]:
+    """The Unix time (us) of a .tlog's first frame, and (Unix time of the frame in us,
+    ODOMETRY time_usec) of every ODOMETRY in it.
 
     A .tlog is a sequence of [u64 big-endian Unix us][MAVLink frame]; ODOMETRY's time_usec is
     its first payload field (uint64, little-endian; MAVLink orders fields by size).
     """
     data = path.read_bytes()
     out: list[tuple[int, int]] = []
+    first = struct.unpack_from(">Q", data, 0)[0] if len(data) >= 8 else None
     i, n = 0, len(data)
     while i + 8 < n:
         stamp = struct.unpack_from(">Q", data, i)[0]
@@ -91,7 +93,7 @@ def tlog_odometry(path: Path) -> list[tuple[int, int]]:
             t = int.from_bytes(payload[:8].ljust(8, b"\0"), "little")
             out.append((stamp, t))
         i = j + total
-    return out
+    return first, out
 
 
 class _CpuSampler(threading.Thread):
@@ -197,8 +199,8 @@ def measure_once(args: argparse.Namespace, work: Path, k: int) -> dict:
     manifest = json.loads((out / "manifest.json").read_text())
     t0_usec = int(round(float(manifest["config"]["mission_start_autopilot_s"]) * 1e6))
     end_usec = t0_usec + int(round(float(res["sim_s"]) * 1e6))
-    odo = tlog_odometry(out / "link.tlog")
-    first = odo[0][0] * 1e-6 if odo else None
+    first_frame, odo = tlog_odometry(out / "link.tlog")
+    first = first_frame * 1e-6 if first_frame is not None else None
     start = next((s * 1e-6 for s, t in odo if t >= t0_usec), None)
     end = next((s * 1e-6 for s, t in odo if t >= end_usec), None)
     fig: dict = {
