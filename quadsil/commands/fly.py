@@ -101,9 +101,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("mission", help=f"one of {', '.join(MISSION_NAMES)}")
     p.add_argument("--controller", default="rfbl", help=f"one of {', '.join(CONTROLLER_NAMES)}")
-    p.add_argument("--gains", default="sil",
-                   help="paper (Table 18), tuned (physical model) or sil (for a real inner "
-                        "loop, control/sil_gains.py); the offline runs use the same")
+    p.add_argument("--gains", default="auto",
+                   help="paper (Table 18), tuned (physical model), sil (for a real inner "
+                        "loop, control/sil_gains.py; rfbl only) or auto (default: sil for "
+                        "rfbl, paper otherwise); the offline runs use the same")
     p.add_argument("--observer", default="auto",
                    help="auto (the paper's pairing), nhdo, ftdo or none")
     p.add_argument("--autopilot", choices=("embedded", "px4"), default="embedded",
@@ -378,6 +379,8 @@ def run(args: argparse.Namespace) -> int:
     if args.airframe not in FLIGHT_AIRFRAMES:
         raise UsageError(f"unknown airframe {args.airframe!r} "
                          f"(choose from {', '.join(FLIGHT_AIRFRAMES)})")
+    if args.gains == "auto":  # the Table 18 gains limit-cycle on a real inner loop
+        args.gains = "sil" if args.controller == "rfbl" else "paper"
     # The offline configuration validates mission, controller, observer, disturbance, duration.
     offline_cfg = make_config(
         mission=args.mission, controller=args.controller, observer=args.observer,
