@@ -888,7 +888,8 @@ def _simulate_block(lo: int, hi: int, setup: tuple, inputs: tuple, outputs: tupl
 
 @numba.njit(cache=True, parallel=True)
 def simulate_batch(setup: tuple, inputs: tuple, outputs: tuple) -> None:
-    """Run every row of the batch: blocks of BLOCK rows in parallel.
+    """Run every row of the batch: blocks of BLOCK rows in parallel (with
+    :func:`run_simulate_batch`, each thread takes the next block when done with one).
 
     ``setup``, ``inputs`` and ``outputs`` hold the fields named by SETUP_FIELDS,
     INPUT_FIELDS and OUTPUT_FIELDS (inputs and outputs have one row per vehicle; an empty
@@ -898,6 +899,17 @@ def simulate_batch(setup: tuple, inputs: tuple, outputs: tuple) -> None:
     n_blocks = (n + B - 1) // B
     for b in numba.prange(n_blocks):
         _simulate_block(b * B, min(n, (b + 1) * B), setup, inputs, outputs)
+
+
+def run_simulate_batch(setup: tuple, inputs: tuple, outputs: tuple) -> None:
+    """:func:`simulate_batch` with one block per parallel chunk: a thread that the machine's
+    load slows down takes fewer blocks instead of holding up the others."""
+    previous = numba.get_parallel_chunksize()
+    numba.set_parallel_chunksize(1)
+    try:
+        simulate_batch(setup, inputs, outputs)
+    finally:
+        numba.set_parallel_chunksize(previous)
 
 
 def allocate_outputs(n: int, n_steps: int, log_every: int) -> dict[str, np.ndarray]:

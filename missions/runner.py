@@ -30,7 +30,7 @@ from quadsil.missions.offline_kernel import (
     STATUS_COMPLETED,
     TRACKED_AXES,
     allocate_outputs,
-    simulate_batch,
+    run_simulate_batch,
 )
 from quadsil.missions.references import DURATION_S, Mission
 from quadsil.vehicle.airframe import PaperParams
@@ -194,7 +194,7 @@ def run_batch(configs: list[RunConfig]) -> list[RunResult]:
     start = time.perf_counter()
     setup = (int(first.controller), int(first.observer), int(first.reading), int(first.mission),
              bool(first.printed_circle), float(first.dt_s), n_steps, int(first.log_every))
-    simulate_batch(setup, (x0, p, p_model, gains, opts, obs_gains, dist, noise_std, noise_seed),
+    run_simulate_batch(setup, (x0, p, p_model, gains, opts, obs_gains, dist, noise_std, noise_seed),
                    tuple(out[name] for name in OUTPUT_FIELDS))
     wall = time.perf_counter() - start
     results = []
