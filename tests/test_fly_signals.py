@@ -82,7 +82,7 @@ def fly_into_mission(tmp_path: Path, args: tuple[str, ...], rows: int, start=_st
         avoid_set.add(i)
         proc = start(tmp_path, i, *args)
         deadline = time.monotonic() + 120
-        while _mission_rows(csv_path) < rows and proc.poll() is None:
+        while rows > 0 and _mission_rows(csv_path) < rows and proc.poll() is None:
             assert time.monotonic() < deadline, "the mission did not start"
             time.sleep(0.05)
         if proc.poll() is None:
