@@ -10,11 +10,14 @@ Two estimators share one output, :class:`Estimate`:
     53(5), 2008, eqs. (13)/(32)); the magnetometer corrects heading only (its horizontal
     projection against the declination), as EKF2's heading fusion does. Roll/pitch:
     with GPS, *velocity aiding*: over each GPS interval the specific force integrated in NED
-    with the estimated attitude must equal the GPS velocity change minus gravity; the angle
-    between the two is the tilt error (the comparison covers the same interval on both
-    sides, so it carries no lag however the vehicle accelerates; the aiding EKF2 gets from
-    its tilt-velocity covariance, and ArduPilot's DCM from the same integral). Without GPS
-    the accelerometer alone (gated by how close the specific force is to 1 g, zero linear
+    with the estimated attitude must equal the GPS velocity change minus gravity; the
+    rotation between the two is the attitude error (the comparison covers the same interval
+    on both sides, so it carries no lag however the vehicle accelerates; the aiding EKF2 gets
+    from its tilt-velocity covariance, and ArduPilot's DCM from the same integral). The whole
+    rotation is fed back, heading included: when the specific force leans (sustained
+    horizontal acceleration) a heading error turns it about the vertical and is seen there,
+    as in EKF2, where acceleration makes yaw observable from GPS velocity. Without GPS the
+    accelerometer alone (gated by how close the specific force is to 1 g, zero linear
     acceleration assumed).
   - Position/velocity: a linear Kalman filter per axis with the accelerometer, rotated to
     NED, as input: states position, velocity and accelerometer bias, plus a barometer offset
@@ -264,10 +267,10 @@ class SensorEstimator:
         self._last_gps_usec = 0
         self._baro_h: float | None = None
         # velocity aiding: NED specific force integrated since the last GPS velocity, the
-        # previous GPS velocity, the tilt error (NED rotation vector) it gave and when
+        # previous GPS velocity, the attitude error (NED rotation vector) it gave and when
         self._sf_int = [0.0, 0.0, 0.0]
         self._gps_prev: tuple[int, Vec3] | None = None
-        self._tilt_err_ned: Vec3 = (0.0, 0.0, 0.0)
+        self._att_err_ned: Vec3 = (0.0, 0.0, 0.0)
         self._aid_usec: int | None = None
         # output predictor: position, velocity and their tracking-error sums (NED)
         self._out: tuple[list, list, list, list] | None = None
@@ -334,8 +337,8 @@ class SensorEstimator:
             and time_usec - self._aid_usec < cfg.vel_aid_timeout_s * 1e6
         )
         if aided:
-            # GPS velocity aiding: the last interval's tilt error (see _velocity_aiding)
-            ex, ey, ez = qrotate_inv(q, self._tilt_err_ned)
+            # GPS velocity aiding: the last interval's attitude error (see _velocity_aiding)
+            ex, ey, ez = qrotate_inv(q, self._att_err_ned)
             kp, ki = cfg.kp_vel_aid, cfg.ki_vel_aid
         else:
             # accelerometer alone: the specific force should point along -g (body R^T (-g))
@@ -444,11 +447,25 @@ class SensorEstimator:
         return (po[0], po[1], po[2]), (vo[0], vo[1], vo[2])
 
     def _velocity_aiding(self, now_usec: int, vel: Vec3) -> None:
-        """Tilt error from one GPS interval: ``S_est``, the NED specific force integrated
-        with the estimated attitude, against ``S_gps = dv_gps - g dt``. Their cross product
-        over the product of their norms is the NED rotation that turns the estimate onto
-        the truth (small-angle); its horizontal part is the tilt error, the vertical part
-        (heading, weakly seen when S leans) is left to the magnetometer."""
+        """Attitude error from one GPS interval: ``S_est``, the NED specific force
+        integrated with the estimated attitude, against ``S_gps = dv_gps - g dt``. Their
+        cross product over the product of their norms is the NED rotation that turns the
+        estimate onto the truth (small-angle; its part along S is unobservable and is zero).
+
+        All three components are kept. A heading error ``dpsi`` turns ``S_est`` about the
+        vertical, so the cross product is ``-dpsi`` times the vertical's part perpendicular
+        to S: a horizontal part ``dpsi sin(l) cos(l)`` (``l``: lean of S from the vertical)
+        and a vertical part ``-dpsi sin(l)^2``. Keeping only the horizontal part (as this
+        filter once did, heading left to the magnetometer) read a heading error as a tilt
+        error about the acceleration's direction. The body, thrusting along S, leans by
+        ``l`` too, so that correction has a component about body z, ``+dpsi sin(l)^2
+        cos(l)``, which turns the heading *further* away (the full vector is perpendicular
+        to S and has none). On the soak's circle at --speed max (9 m/s^2, ``l`` 43 deg:
+        0.34; the replayed flights gave a slope of 0.34 per rad of heading error) its
+        proportional part, 0.4 x 0.34 = 0.14 rad/s per rad, was as large as the
+        magnetometer's ~0.12 (0.3 on the 100 Hz samples of the 250 Hz steps), and its
+        integral part built a gyro z-bias error the magnetometer (proportional only) cannot
+        remove between flights: the heading error doubled from one flight to the next."""
         prev = self._gps_prev
         self._gps_prev = (now_usec, vel)
         ax, ay, az = self._sf_int
@@ -464,8 +481,12 @@ class SensorEstimator:
         n = math.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz))
         if n < 1e-9:
             return
-        # roll/pitch only: the vertical component (heading) stays the magnetometer's
-        self._tilt_err_ned = ((ay * bz - az * by) / n, (az * bx - ax * bz) / n, 0.0)
+        # the whole rotation vector, heading included (see above)
+        self._att_err_ned = (
+            (ay * bz - az * by) / n,
+            (az * bx - ax * bz) / n,
+            (ax * by - ay * bx) / n,
+        )
         self._aid_usec = now_usec
 
     def on_gps(self, now_usec: int, g: GpsSample) -> None:
