@@ -5,7 +5,13 @@ acceleration, 16 deg of tilt turning with it), with sensor noise as the vehicle'
 velocity estimates must stay as good as at hover: the roll/pitch error must not follow the
 acceleration (the tilt reference of the estimator once lagged the acceleration by ~0.5 s,
 which cost 0.3 deg on the paper's circle and several degrees on a square mission), and the
-published position must not step at the GPS rate (output predictor)."""
+published position must not step at the GPS rate (output predictor).
+
+The soak's case (``quadsil bench soak``: the circle flown again and again at --speed max,
+landing in between) is a sequence of flights on a faster circle (8 m/s^2, 40 deg of lean):
+a heading error must die away, not grow from one flight to the next (it once doubled per
+flight: the velocity aiding read it as a tilt error whose yaw part turned the heading further
+and built a gyro z-bias, until the vehicle spiralled out and crashed at flight 8-9)."""
 
 from __future__ import annotations
 
@@ -20,6 +26,7 @@ from quadsil.bridge.autopilot.estimator import (
     GpsSample,
     SensorEstimator,
 )
+from quadsil.control.quaternion import qmul
 from quadsil.vehicle.sensors.barometer import isa_pressure_pa
 from quadsil.vehicle.sensors.magnetometer import (
     PX4_HOME_ALT_M,
@@ -42,6 +49,12 @@ def _trajectory():
     theta = np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * DT)))
     pos = np.stack([RADIUS * np.sin(theta), RADIUS * (1.0 - np.cos(theta)),
                     np.full(n, -HEIGHT)], 1)  # fmt: skip
+    return (t, *_kinematics(pos))
+
+
+def _kinematics(pos: np.ndarray):
+    """NED position/velocity/acceleration, body->NED rotations, FRD rates of a vehicle that
+    follows ``pos`` (sampled at DT) thrusting along body -z, nose held north."""
     vel = np.gradient(pos, DT, axis=0)
     acc = np.gradient(vel, DT, axis=0)
     # thrust along body -z: z_body = -(a - g) / |a - g|, heading north
@@ -54,7 +67,7 @@ def _trajectory():
     rdot = np.gradient(rot, DT, axis=0)
     w = np.einsum("nji,njk->nik", rot, rdot)  # R^T R' = [w]x
     rates = np.stack([w[:, 2, 1], w[:, 0, 2], w[:, 1, 0]], 1)
-    return t, pos, vel, acc, rot, rates
+    return pos, vel, acc, rot, rates
 
 
 def _quat(r: np.ndarray) -> tuple[float, float, float, float]:
@@ -63,15 +76,16 @@ def _quat(r: np.ndarray) -> tuple[float, float, float, float]:
             (r[1, 0] - r[0, 1]) / (4 * w))  # fmt: skip
 
 
-def _fly(seed: int = 4):
+def _sense(t, pos, vel, acc, rot, rates, seed: int):
+    """Feeds a SensorEstimator the sensors of a trajectory (noise as the vehicle's models,
+    IMU 250 Hz, magnetometer 25 Hz, barometer 50 Hz, GPS 10 Hz); yields (k, t, estimator)
+    after each step."""
     rng = np.random.default_rng(seed)
-    t, pos, vel, acc, rot, rates = _trajectory()
     field = np.array(earth_field_ned_gauss(PX4_HOME_LAT_DEG, PX4_HOME_LON_DEG, PX4_HOME_ALT_M))
     decl = math.atan2(field[1], field[0])
     home = frames.LocalTangentPlane(PX4_HOME_LAT_DEG, PX4_HOME_LON_DEG, PX4_HOME_ALT_M)
     cfg = EstimatorConfig(req_gps_s=1.0)
     est = SensorEstimator(cfg, declination_fn=lambda _lat, _lon: decl)
-    out = []
     for k, tk in enumerate(t):
         us = int(round(tk * 1e6)) + 4000
         rt = rot[k].T
@@ -88,6 +102,14 @@ def _fly(seed: int = 4):
             lat, lon, alt = home.geodetic_from_enu(frames.ned_to_enu(noisy))
             v = vel[k] + rng.standard_normal(3) * (0.03, 0.03, 0.05)
             est.on_gps(us, GpsSample(us, 3, lat, lon, alt, 0.3, 0.4, tuple(v), 10))
+        yield k, tk, est
+
+
+def _fly(seed: int = 4):
+    t, pos, vel, acc, rot, rates = _trajectory()
+    home = frames.LocalTangentPlane(PX4_HOME_LAT_DEG, PX4_HOME_LON_DEG, PX4_HOME_ALT_M)
+    out = []
+    for k, tk, est in _sense(t, pos, vel, acc, rot, rates, seed):
         e = est.est
         if e.local_valid:
             origin = home.ned_from_geodetic(e.origin.lat_deg, e.origin.lon_deg, e.origin.alt_m)
@@ -126,3 +148,54 @@ def test_published_position_does_not_step_at_the_gps_rate():
     step = np.abs(np.diff(late[:, 1:4], axis=0))
     assert np.max(step) < 2e-3, np.max(step, axis=0)
     assert np.all(np.sqrt(np.mean(late[:, 1:4] ** 2, axis=0)) < (0.06, 0.06, 0.08))
+
+
+# The soak's flights: on the ground, climb 1 m, spiral out onto a 1.65 m circle at 2.2 rad/s
+# (8 m/s^2, like the circle at --speed max: 9 m/s^2, 43 deg), spiral in, land.
+F_GROUND, F_CLIMB, F_RAMP, F_CIRCLE = 4.0, 2.0, 2.0, 10.0
+F_PERIOD = F_GROUND + 2.0 * (F_CLIMB + F_RAMP) + F_CIRCLE
+F_RADIUS, F_OMEGA, F_N = 1.65, 2.2, 5
+
+
+def _flights():
+    def smooth(x):
+        x = np.clip(x, 0.0, 1.0)
+        return x * x * (3.0 - 2.0 * x)
+
+    t = np.arange(int(round(F_N * F_PERIOD / DT)) + 1) * DT
+    tl = t % F_PERIOD
+    up = smooth((tl - F_GROUND) / F_CLIMB) - smooth((tl - F_PERIOD + F_CLIMB) / F_CLIMB)
+    c0, c1 = F_GROUND + F_CLIMB, F_PERIOD - F_CLIMB - F_RAMP
+    s = smooth((tl - c0) / F_RAMP) - smooth((tl - c1) / F_RAMP)
+    rate = F_OMEGA * s
+    theta = np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * DT)))
+    r = F_RADIUS * s  # starts and ends at rest over the pad
+    pos = np.stack([r * np.sin(theta), r * (1.0 - np.cos(theta)), -1.0 * up], 1)
+    return (t, *_kinematics(pos))
+
+
+def test_heading_error_dies_away_over_repeated_circle_flights():
+    t, pos, vel, acc, rot, rates = _flights()
+    assert np.max(np.linalg.norm(acc[:, :2], axis=1)) > 7.5  # the soak's acceleration
+    kick = 0.05  # rad: the heading knocked off on the ground (the soak's error at flight 5)
+    yaw_err, bias_z = [], []
+    for k, _tk, est in _sense(t, pos, vel, acc, rot, rates, seed=1):
+        if k == int(round(3.0 / DT)):
+            est.est.q = qmul((math.cos(kick / 2), 0.0, 0.0, math.sin(kick / 2)), est.est.q)
+        if k % 25 == 0:
+            true_yaw = math.atan2(rot[k][1, 0], rot[k][0, 0])
+            yaw_err.append(math.remainder(est.est.yaw - true_yaw, 2.0 * math.pi))
+            bias_z.append(est.est.gyro_bias[2])
+    yaw_err = np.array(yaw_err)
+    tt = t[::25]
+    # on the ground just before each take-off (the soak's "estimate off by")
+    starts = [yaw_err[np.argmin(np.abs(tt - (i * F_PERIOD + F_GROUND - 0.1)))] for i in range(F_N)]
+    assert abs(starts[0]) > 0.03, starts  # the kick is there (the magnetometer alone: slow)
+    # later flights: learnt away (before the fix 0.04, 0.11, 0.27, 0.68 rad: doubling)
+    assert np.all(np.abs(starts[1:]) < 0.02), starts
+    circles = np.zeros(len(tt), bool)
+    for i in range(1, F_N):
+        c = i * F_PERIOD + F_GROUND + F_CLIMB + F_RAMP
+        circles |= (tt > c + 1.0) & (tt < c + F_CIRCLE)
+    assert math.sqrt(np.mean(yaw_err[circles] ** 2)) < 0.02
+    assert abs(bias_z[-1]) < 2e-3, bias_z[-1]  # rad/s (before the fix: -0.098, at the limit)
