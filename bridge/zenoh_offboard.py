@@ -228,6 +228,10 @@ class TelemetryNode(OffboardNode):
         )
 
 
+#: The truth topic's ``contact`` once the airframe has crashed (vehicle/ground.py ContactState).
+CRASHED_CONTACT = "crashed"
+
+
 class OffboardMissionService:
     """MissionHandler flying each mission with a fresh offboard node (module doc)."""
 
@@ -258,6 +262,9 @@ class OffboardMissionService:
         self._error: str | None = None
         self._external: ExternalReference | None = None
         self._t = 0.0
+        #: Why the vehicle cannot fly any more (its truth said crashed), else None.
+        self._crashed: str | None = None
+        self._truth_sub = None
 
     # ------------------------------------------------------------------ handler
     def start(self, name: str, params: dict[str, Any]) -> None:
@@ -271,6 +278,8 @@ class OffboardMissionService:
         else:
             cfg = self._config(mission_from_name(name), params)  # ValueError names choices
         with self._lock:
+            if self._crashed is not None:
+                raise ValueError(f"vehicle not ready: {self._crashed}")
             if self._thread is not None and self._thread.is_alive():
                 raise ValueError(f"mission {self._mission} already running")
             # The node is built in the worker: loading its compiled kernels can take seconds
@@ -306,6 +315,26 @@ class OffboardMissionService:
                 raise ValueError(f"unknown parameter {key!r} (duration_s, printed_circle)")
         return dataclasses.replace(self.base, **changes)
 
+    def watch_truth(self, session, vehicle: str) -> None:
+        """Follow the vehicle's ground truth (``quadsil/<vehicle>/truth``): when its contact
+        state says crashed, the flight in progress ends as failed with that reason and every
+        later start is refused. The offboard node only knows the autopilot's estimate, which
+        can look fine while the airframe spirals into the ground (a bad heading estimate)."""
+
+        def on_truth(sample) -> None:
+            try:
+                msg = ts.decode(sample.payload.to_bytes())
+            except ValueError:
+                return
+            if msg.get("contact") == CRASHED_CONTACT and self._crashed is None:
+                reason = msg.get("crash_reason") or "crash"
+                self._crashed = f"the vehicle crashed ({reason} at t = {msg.get('t', 0.0):.3f} s)"
+                log.error("%s: %s", vehicle, self._crashed)
+                self._stop_reason = self._stop_reason or self._crashed
+
+        self._truth_sub = session.declare_subscriber(ts.topic_key(vehicle, ts.Topic.TRUTH),
+                                                     on_truth)  # fmt: skip
+
     def abort(self, reason: str) -> None:
         """End a flight in progress (shutdown of the serving process)."""
         self._stop_reason = reason
@@ -333,13 +362,13 @@ class OffboardMissionService:
             if node.statustexts:
                 out["statustext"] = node.statustexts[-1]
             return out
-        if result is not None and result.ok:
+        if result is not None and result.ok and self._crashed is None:
             out["state"] = MissionState.COMPLETED.value
         else:
             out["state"] = MissionState.FAILED.value
         if result is not None:
             out["result"] = result.status.name.lower()
-            out["reason"] = result.reason
+            out["reason"] = self._crashed or result.reason
             out["mission_t"] = result.sim_s
             out["indices"] = result.axes
         else:
@@ -378,8 +407,8 @@ class OffboardMissionService:
             self._error = f"internal error: {exc}"
             result = None
         self._result = result
-        state = "completed" if result is not None and result.ok else "failed"
-        reason = result.reason if result is not None else self._error
+        state = "completed" if result is not None and result.ok and not self._crashed else "failed"
+        reason = self._crashed or (result.reason if result is not None else self._error)
         log.info("mission %s %s %s", self._mission, state, reason or "")
         if self.publisher is not None:
             self.publisher.event(
@@ -406,6 +435,9 @@ class OffboardMissionService:
 
     def close(self) -> None:
         """Release the API link's port (after the flight thread ended)."""
+        if self._truth_sub is not None:
+            self._truth_sub.undeclare()
+            self._truth_sub = None
         if self._sock is not None:
             self._sock.close()
             self._sock = None

@@ -118,6 +118,7 @@ def _node_main(instance: int, endpoint: str, airframe: str) -> None:
         # on a shared machine another program's offboard node may bind 14540+i between two
         # flights and fly this autopilot (seen with concurrent test runs).
         svc = OffboardMissionService(cfg, pub, hold_port=True)
+        svc.watch_truth(session, name)  # a crash fails the flight (the node sees only estimates)
         server = MissionServer(session, name, svc)
         print(f"soak node: mission server for {name} up", flush=True)
         stop.wait()

@@ -240,6 +240,7 @@ class _Missions:
             pub = TelemetryPublisher(self.session, vehicle_name(i), MISSION_RATES)
             svc = OffboardMissionService(NodeConfig(instance=i, airframe=frame), pub,
                                          hold_port=False)  # fmt: skip
+            svc.watch_truth(self.session, vehicle_name(i))
             self.parts.append((pub, svc, MissionServer(self.session, vehicle_name(i), svc)))
 
     def close(self) -> None:
