@@ -55,6 +55,14 @@ class Chunk:
     runs: tuple[tuple[str, int, tuple[tuple[str, float], ...]], ...]  # (run_id, index, values)
 
 
+def one_numba_thread() -> None:
+    """Worker initializer: one numba thread per worker process (the workers are the
+    parallelism), without changing the parent's environment."""
+    import numba
+
+    numba.set_num_threads(1)
+
+
 def fly_chunk(chunk: Chunk) -> list[dict]:
     """Fly every run of a chunk in one batch (this runs in a worker)."""
     from quadsil.missions.runner import run_batch
@@ -144,10 +152,9 @@ def _progress(done: int, total: int) -> None:
 
 def _run_local(chunks: list[Chunk], workers: int, on_rows: Callable[[list[dict]], None]) -> None:
     ctx = multiprocessing.get_context("spawn")
-    # One numba thread per worker: the workers are the parallelism.
-    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     retry: list[Chunk] = []
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                initializer=one_numba_thread) as pool:
         futures = {pool.submit(fly_chunk, c): c for c in chunks}
         for future in cf.as_completed(futures):
             chunk = futures[future]
@@ -158,7 +165,8 @@ def _run_local(chunks: list[Chunk], workers: int, on_rows: Callable[[list[dict]]
                             len(chunk.runs), exc)
                 retry.append(chunk)
     for chunk in retry:  # each on its own, so one bad chunk cannot take others with it
-        with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+        with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx,
+                                    initializer=one_numba_thread) as pool:
             try:
                 on_rows(pool.submit(fly_chunk, chunk).result())
             except Exception as exc:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 
 import pytest
 
@@ -77,13 +76,13 @@ def test_local_campaign_summary_and_resume(run_cli, tmp_path):
             assert float(again[run_id][key]) == float(row[key])
 
 
-def test_dask_local_cluster_gives_identical_per_run_indices(tmp_path):
+def test_dask_local_cluster_gives_identical_per_run_indices(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     spec = parse_vary_spec(SPEC)
     controllers = [ControllerKind.RFBL, ControllerKind.TSC]
     local = run_campaign(tmp_path / "local", "circle", controllers, 4, spec, 11, workers=1,
                          chunk_size=2, progress=False)
-    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "1")  # for the cluster's worker processes
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:
