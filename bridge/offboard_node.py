@@ -879,7 +879,11 @@ class OffboardNode:
                 if not raise_on_timeout:
                     return False
                 raise FlightAbortError(status, what)
-            if self.hb_seen and now - self.last_rx_wall > self.cfg.link_timeout_s:
+            # Silence counts once state samples flow: before the first one an autopilot in
+            # lockstep may be waiting for a slow simulator with its clock (and so its
+            # HEARTBEAT) stopped, and the wait's own (connect) timeout bounds it.
+            if (self.last_sample is not None
+                    and now - self.last_rx_wall > self.cfg.link_timeout_s):  # fmt: skip
                 raise FlightAbortError(FlightStatus.LINK_LOST,
                                   f"no message from the autopilot for "
                                   f"{self.cfg.link_timeout_s:g} s")
