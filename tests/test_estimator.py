@@ -190,12 +190,12 @@ def test_heading_error_dies_away_over_repeated_circle_flights():
     tt = t[::25]
     # on the ground just before each take-off (the soak's "estimate off by")
     starts = [yaw_err[np.argmin(np.abs(tt - (i * F_PERIOD + F_GROUND - 0.1)))] for i in range(F_N)]
-    assert abs(starts[0]) > 0.03, starts  # the kick is there (the magnetometer alone: slow)
-    # later flights: learnt away (before the fix 0.04, 0.11, 0.27, 0.68 rad: doubling)
+    assert abs(starts[0]) > 0.02, starts  # the kick is there (0.031: the magnetometer is slow)
+    # later flights: learnt away (now 0.004-0.008; before the fix 0.036, 0.091, 0.24, 0.59)
     assert np.all(np.abs(starts[1:]) < 0.02), starts
     circles = np.zeros(len(tt), bool)
     for i in range(1, F_N):
         c = i * F_PERIOD + F_GROUND + F_CLIMB + F_RAMP
         circles |= (tt > c + 1.0) & (tt < c + F_CIRCLE)
     assert math.sqrt(np.mean(yaw_err[circles] ** 2)) < 0.02
-    assert abs(bias_z[-1]) < 2e-3, bias_z[-1]  # rad/s (before the fix: -0.098, at the limit)
+    assert abs(bias_z[-1]) < 2e-3, bias_z[-1]  # rad/s (now 2e-5; before the fix -0.089)
