@@ -273,7 +273,10 @@ def stop_all(procs: list[tuple[str, subprocess.Popen]], timeout_s: float = 5.0) 
             log.warning("%s (pid %d) did not stop: killing it", name, p.pid)
             with contextlib.suppress(ProcessLookupError):
                 os.kill(p.pid, signal.SIGKILL)
-            p.wait(2.0)
+            try:  # a loaded machine can take seconds to reap a killed process
+                p.wait(10.0)
+            except subprocess.TimeoutExpired:
+                log.error("%s (pid %d) still there 10 s after SIGKILL", name, p.pid)
 
 
 def run(args: argparse.Namespace) -> int:
