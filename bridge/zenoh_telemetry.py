@@ -32,7 +32,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import zenoh
@@ -66,17 +66,56 @@ def parse_rates(rates: Mapping[Topic | str, float] | None) -> dict[Topic, float]
     """Default rates overridden by ``rates`` (Hz; 0 disables a topic). ValueError if bad."""
     out = dict(DEFAULT_RATES_HZ)
     for key, hz in (rates or {}).items():
-        try:
-            topic = key if isinstance(key, Topic) else Topic(str(key))
-        except ValueError:
-            raise ValueError(f"unknown telemetry topic {key!r}") from None
-        if topic is Topic.EVENTS:
-            raise ValueError("events are not rate limited")
-        hz = float(hz)
-        if not (math.isfinite(hz) and hz >= 0.0):
-            raise ValueError(f"rate of {topic.value} must be a finite number >= 0 (got {hz})")
-        out[topic] = hz
+        topic = _topic(key)
+        out[topic] = _check_hz(topic, hz)
     return out
+
+
+def _topic(key: Topic | str) -> Topic:
+    try:
+        topic = key if isinstance(key, Topic) else Topic(str(key))
+    except ValueError:
+        choices = ", ".join(t.value for t in Topic if t is not Topic.EVENTS)
+        raise ValueError(f"unknown telemetry topic {key!r} (choose from {choices})") from None
+    if topic is Topic.EVENTS:
+        raise ValueError("events are not rate limited")
+    return topic
+
+
+def _check_hz(topic: Topic, hz) -> float:
+    hz = float(hz)
+    if not (math.isfinite(hz) and hz >= 0.0):
+        raise ValueError(f"rate of {topic.value} must be a finite number >= 0 (got {hz})")
+    return hz
+
+
+def parse_rate_items(items: Iterable[str]) -> dict[Topic, float]:
+    """``TOPIC=HZ`` items (``--telemetry-rate truth=100``) as {topic: Hz}; ValueError naming
+    the bad item (unknown topic, events, a rate that is not a finite number >= 0)."""
+    out: dict[Topic, float] = {}
+    for item in items:
+        name, sep, value = str(item).partition("=")
+        if not sep:
+            raise ValueError(f"telemetry rate {item!r} is not TOPIC=HZ")
+        try:
+            hz = float(value)
+        except ValueError:
+            raise ValueError(f"telemetry rate {item!r}: {value!r} is not a number") from None
+        topic = _topic(name.strip())
+        out[topic] = _check_hz(topic, hz)
+    return out
+
+
+def with_rate_overrides(
+    base: Mapping[Topic | str, float], overrides: Mapping[Topic, float] | None
+) -> dict[Topic, float]:
+    """A process's rates (``base`` over the defaults) with ``overrides`` applied to the topics
+    it publishes; a topic ``base`` turns off (0 Hz: another process publishes it) stays off."""
+    rates = parse_rates(base)
+    for topic, hz in (overrides or {}).items():
+        if rates.get(topic, 0.0) > 0.0:
+            rates[topic] = hz
+    return rates
 
 
 class RateLimiter:

@@ -31,6 +31,12 @@ import argparse
 import logging
 from collections.abc import Iterable
 
+from quadsil.commands.vehicle import (
+    add_telemetry_rate_argument,
+    telemetry_rate_args,
+    telemetry_rates,
+)
+
 log = logging.getLogger(__name__)
 
 #: Topics the offboard node publishes in ``quadsil fly`` (0: another process owns it).
@@ -63,6 +69,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--zenoh-connect", type=endpoint_arg, default=None, metavar="ENDPOINT",
                    help="join the Zenoh session (router, quadsil up, ...) at ENDPOINT "
                         "(tcp/127.0.0.1:PORT) instead of listening on 7447")
+    add_telemetry_rate_argument(p)
 
 
 def _flynode_class():
@@ -114,6 +121,11 @@ class FlyTelemetry:
         self.listen = getattr(args, "zenoh_listen", None)
         self.connect = getattr(args, "zenoh_connect", None)
         self.px4 = getattr(args, "autopilot", "embedded") == "px4"
+        # the node's topics with --telemetry-rate applied (a bad item: UsageError, before
+        # anything starts); the children get the items on their command lines
+        self.rates = (telemetry_rates(args, NODE_RATES_PX4 if self.px4 else NODE_RATES)
+                      if self.enabled else {})
+        self.child_rate_args = telemetry_rate_args(args)
         self.vehicle = vehicle_name(getattr(args, "instance", 0))
         #: Where the children connect: the mesh this process is part of.
         self.endpoint = self.connect or self.listen or DEFAULT_ENDPOINT
@@ -148,8 +160,7 @@ class FlyTelemetry:
             self.enabled = False
             return
         # with PX4 the node also tells state and status (no embedded autopilot hook)
-        rates = NODE_RATES_PX4 if self.px4 else NODE_RATES
-        self.publisher = TelemetryPublisher(self.session, self.vehicle, rates)
+        self.publisher = TelemetryPublisher(self.session, self.vehicle, self.rates)
         if self._node is not None:
             self._node.publisher = self.publisher
         log.info("Zenoh telemetry: quadsil/%s/** (mesh at %s)", self.vehicle, self.endpoint)
@@ -161,7 +172,7 @@ class FlyTelemetry:
         out = []
         for name, cmd in cmds:
             if self.enabled and name in CHILDREN:
-                cmd = [*cmd, "--zenoh", self.endpoint]
+                cmd = [*cmd, "--zenoh", self.endpoint, *self.child_rate_args]
             out.append((name, cmd))
         return out
 

@@ -62,11 +62,17 @@ class Recorder:
         return by_topic
 
 
+#: ``--telemetry-rate`` for the vehicle's truth, the autopilot's status, the node's tracking.
+RATE_OVERRIDES = {"truth": 125.0, "status": 5.0, "tracking": 25.0}
+
+
 def _fly(tmp_path, instance: int, endpoint: str) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "quadsil", "fly", "circle", "--duration", f"{MISSION_S:g}",
            "--speed", "max", "--instance", str(instance), "--no-plot",
            "--out", str(tmp_path / f"run-{instance}"), "--json", str(tmp_path / "fly.json"),
            "--zenoh-connect", endpoint]  # fmt: skip
+    for topic, hz in RATE_OVERRIDES.items():  # one topic of each publishing process
+        cmd += ["--telemetry-rate", f"{topic}={hz:g}"]
     with started(cmd, cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                  stderr=subprocess.PIPE, text=True) as p:  # fmt: skip
         out, err = p.communicate(timeout=180)
@@ -94,7 +100,7 @@ def test_fly_circle_publishes_every_topic_at_its_rate(tmp_path):
     assert proc.returncode == 0, f"{proc.stdout}\n{proc.stderr}"
     summary = json.loads((tmp_path / "fly.json").read_text())
     assert summary["status"] == "completed" and summary["sim_s"] == pytest.approx(MISSION_S)
-    rates = {t.value: hz for t, hz in ts.DEFAULT_RATES_HZ.items()}
+    rates = {t.value: hz for t, hz in ts.DEFAULT_RATES_HZ.items()} | RATE_OVERRIDES
     assert set(got) == {*rates, "events"}, sorted(got)
     for topic, hz in rates.items():
         msgs = got[topic]

@@ -12,7 +12,7 @@ import signal
 from pathlib import Path
 
 from quadsil.commands.signing_args import add_signing_argument, signing_key_from
-from quadsil.commands.vehicle import add_zenoh_argument, open_zenoh
+from quadsil.commands.vehicle import add_zenoh_argument, open_zenoh, telemetry_rates
 from quadsil.errors import UsageError
 
 log = logging.getLogger(__name__)
@@ -87,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
 
     zs = zp = None
     try:
+        rates = telemetry_rates(args, AUTOPILOT_RATES) if args.zenoh is not None else None
         zs = open_zenoh(args.zenoh)
     except BaseException:
         ap.close()
@@ -97,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
 
         # setpoint 0: the offboard node owns it; truth and actuators are the vehicle's
-        zp = TelemetryPublisher(zs, vehicle_name(args.instance), AUTOPILOT_RATES)
+        zp = TelemetryPublisher(zs, vehicle_name(args.instance), rates)
         ap.on_step = autopilot_step_hook(zp)
 
     def _stop(signum, _frame) -> None:

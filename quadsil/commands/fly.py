@@ -379,6 +379,8 @@ def run(args: argparse.Namespace) -> int:
     if args.airframe not in FLIGHT_AIRFRAMES:
         raise UsageError(f"unknown airframe {args.airframe!r} "
                          f"(choose from {', '.join(FLIGHT_AIRFRAMES)})")
+    if args.zenoh:
+        fly_telemetry.telemetry_rates(args, {})  # a bad --telemetry-rate, before anything
     if args.gains == "auto":  # the Table 18 gains limit-cycle on a real inner loop
         args.gains = "sil" if args.controller == "rfbl" else "paper"
     # The offline configuration validates mission, controller, observer, disturbance, duration.

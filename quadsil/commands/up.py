@@ -31,6 +31,11 @@ import time
 from pathlib import Path
 
 from quadsil.commands.signing_args import add_signing_argument, signing_key_from
+from quadsil.commands.vehicle import (
+    add_telemetry_rate_argument,
+    telemetry_rate_args,
+    telemetry_rates,
+)
 from quadsil.errors import UsageError
 from quadsil.fly_telemetry import endpoint_arg
 from quadsil.realtime_report import DeadlineReports, format_lines, report_path
@@ -104,6 +109,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="join the Zenoh session at ENDPOINT (tcp/127.0.0.1:PORT: a router, a script's "
              "peer session) instead of meshing at 7447",
     )  # fmt: skip
+    add_telemetry_rate_argument(p)
     p.add_argument(
         "--missions", choices=("none", "zenoh"), default="none",
         help="zenoh: serve quadsil/v<i>/mission/* here (binds UDP 14540+i while a mission "
@@ -153,7 +159,7 @@ def _zenoh_args(args: argparse.Namespace) -> list[str]:
     if not getattr(args, "zenoh", False):
         return []
     ep = getattr(args, "zenoh_connect", None)
-    return ["--zenoh", ep] if ep else ["--zenoh"]
+    return (["--zenoh", ep] if ep else ["--zenoh"]) + telemetry_rate_args(args)
 
 
 def _priority(text: str) -> tuple[str, int]:
@@ -223,7 +229,8 @@ def _check_ports(first: int, n: int) -> None:
 class _Missions:
     """The Zenoh mission interface of every vehicle, served from this process."""
 
-    def __init__(self, instances: range, airframe: str, connect: str | None = None) -> None:
+    def __init__(self, instances: range, airframe: str, connect: str | None = None,
+                 rates: dict | None = None) -> None:
         from quadsil.bridge.offboard_node import NodeConfig
         from quadsil.bridge.telemetry_schema import vehicle_name
         from quadsil.bridge.zenoh_missions import MissionServer
@@ -237,7 +244,7 @@ class _Missions:
         frame = flight_airframe(airframe)
         for i in instances:
             # the offboard node publishes what it alone knows; the rest is the processes'
-            pub = TelemetryPublisher(self.session, vehicle_name(i), MISSION_RATES)
+            pub = TelemetryPublisher(self.session, vehicle_name(i), rates or MISSION_RATES)
             svc = OffboardMissionService(NodeConfig(instance=i, airframe=frame), pub,
                                          hold_port=False)  # fmt: skip
             svc.watch_truth(self.session, vehicle_name(i))
@@ -302,6 +309,8 @@ def run(args: argparse.Namespace) -> int:
                          "node does not sign)")
     if args.zenoh_connect and not args.zenoh:
         raise UsageError("--zenoh-connect and --no-zenoh contradict each other")
+    if args.zenoh:
+        telemetry_rates(args, {})  # a bad --telemetry-rate: one line before anything starts
     _check_ports(args.first_instance, args.vehicles)
     stop = {"flag": False}
 
@@ -321,7 +330,7 @@ def run(args: argparse.Namespace) -> int:
         if args.missions == "zenoh":
             first = args.first_instance
             missions = _Missions(range(first, first + args.vehicles), args.airframe,
-                                 args.zenoh_connect)
+                                 args.zenoh_connect, telemetry_rates(args, MISSION_RATES))
         clock = "real time" if args.speed is None else f"lockstep at {args.speed:g}x"
         print(f"quadsil up: {args.vehicles} x {args.airframe}, {clock}", flush=True)
         for i in range(args.first_instance, args.first_instance + args.vehicles):

@@ -290,6 +290,32 @@ def add_zenoh_argument(p: argparse.ArgumentParser) -> None:
         help="publish telemetry on Zenoh (quadsil/v<I>/...); without ENDPOINT listen on "
              "tcp/127.0.0.1:7447 or join the session there, with it connect to it",
     )  # fmt: skip
+    add_telemetry_rate_argument(p)
+
+
+def add_telemetry_rate_argument(p: argparse.ArgumentParser) -> None:
+    """``--telemetry-rate TOPIC=HZ`` (repeatable): a topic's Zenoh rate on simulated time."""
+    p.add_argument(
+        "--telemetry-rate", action="append", default=[], metavar="TOPIC=HZ",
+        help="Zenoh rate of one topic (truth, state, status, reference, setpoint, tracking, "
+             "actuators; 0 turns it off; default 50 Hz, status 10 Hz); repeatable",
+    )  # fmt: skip
+
+
+def telemetry_rates(args: argparse.Namespace, base: dict) -> dict:
+    """This process's topic rates: ``base`` with ``--telemetry-rate`` applied to the topics it
+    publishes (UsageError naming a bad item)."""
+    from quadsil.bridge.zenoh_telemetry import parse_rate_items, with_rate_overrides
+
+    try:
+        return with_rate_overrides(base, parse_rate_items(getattr(args, "telemetry_rate", [])))
+    except ValueError as exc:
+        raise UsageError(f"--telemetry-rate: {exc}") from None
+
+
+def telemetry_rate_args(args: argparse.Namespace) -> list[str]:
+    """``--telemetry-rate`` items to hand on to a child process."""
+    return [a for item in getattr(args, "telemetry_rate", []) for a in ("--telemetry-rate", item)]
 
 
 def open_zenoh(endpoint: str | None):
@@ -346,6 +372,7 @@ def run(args: argparse.Namespace) -> int:
         utc_start_usec=_parse_utc(args.utc_start),
         max_steps=args.max_steps,
     )
+    rates = telemetry_rates(args, VEHICLE_ONLY_RATES) if args.zenoh is not None else None
     out = args.out
     if out is None:
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -360,7 +387,7 @@ def run(args: argparse.Namespace) -> int:
         from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
 
         # the vehicle knows truth and the commands it applies; the rest is the autopilot's
-        zp = TelemetryPublisher(zs, vehicle_name(args.instance), VEHICLE_ONLY_RATES)
+        zp = TelemetryPublisher(zs, vehicle_name(args.instance), rates)
         hook = chain(recorder, vehicle_step_hook(zp, vehicle))
     server = HilServer(vehicle, hcfg)
     watch = FaultWatch(vehicle, server.stop, hook, args.inject_nan_at)
