@@ -9,14 +9,20 @@ that still catches a regression): their offline error is almost nil (z: 1.2 mm m
 60 s; y: 4.8 mm), so the ratio is set by the estimate's noise in the loops' band, which with
 the vehicle's GPS (5 cm / 3 cm/s white at 10 Hz) and barometer (1 Pa at 50 Hz) is a few mm
 whatever the estimator does (/work/notes/sil-results.md).
+
+The five flights run two at a time (the spiral first): a lockstep flight is the same at any
+load, and one flight keeps about one core busy (its three processes take turns), so two share
+the machine's two cores without changing a figure.
 """
 
 from __future__ import annotations
 
 import json
+import time
+from pathlib import Path
 
 import pytest
-from test_fly import _finish, _free_instance, _start_fly, _wait_ports_released
+from test_fly import _finish, _instance_free, _start_fly, _wait_ports_released
 
 pytestmark = [pytest.mark.e2e]
 
@@ -26,21 +32,62 @@ RATIO = 1.5
 #: Measured on the spiral (seed 0): y 1.95, z 3.86 (before the estimator's velocity aiding,
 #: output predictor and vertical tuning: 3.14 and 5.51).
 SPIRAL_FLOOR = {"y": 2.3, "z": 4.5}
+#: Flights at once, and the instances they may use.
+CONCURRENT = 2
+INSTANCES = (7, 8, 9, 6)
+FLY_TIMEOUT_S = 420.0
+
+
+def _fly_all(root: Path) -> dict[str, tuple[int, str, str, Path]]:
+    """Every mission flown (spiral first, CONCURRENT at a time): {mission: (exit code,
+    stdout, stderr, its directory)}. A flight that found one of its instance's ports taken
+    (exit 2 before anything flew) is flown again on another instance."""
+    queue = ["spiral", "step", "circle", "eight", "square"]
+    tries = dict.fromkeys(queue, 0)
+    running: dict[int, tuple[str, object, Path]] = {}
+    done: dict[str, tuple[int, str, str, Path]] = {}
+    deadline = time.monotonic() + FLY_TIMEOUT_S
+    try:
+        while queue or running:
+            while queue and len(running) < CONCURRENT:
+                free = [i for i in INSTANCES if i not in running and _instance_free(i)]
+                if not free:
+                    break
+                mission = queue.pop(0)
+                tries[mission] += 1
+                d = root / mission
+                d.mkdir(exist_ok=True)
+                running[free[0]] = (mission, _start_fly(d, free[0], mission, "--speed", "max",
+                                                        "--no-zenoh"), d)  # fmt: skip
+            assert time.monotonic() < deadline, f"flights not done in {FLY_TIMEOUT_S} s"
+            for i, (mission, proc, d) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                del running[i]
+                out, err = _finish(proc, 30)
+                _wait_ports_released(i)
+                if proc.returncode == 2 and "Address already in use" in err and tries[mission] < 3:
+                    queue.insert(0, mission)
+                else:
+                    done[mission] = (proc.returncode, out, err, d)
+            time.sleep(0.05)
+    finally:
+        for _mission, proc, _d in running.values():
+            proc.kill()
+            proc.wait()
+    return done
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory) -> dict[str, tuple[int, str, str, Path]]:
+    return _fly_all(tmp_path_factory.mktemp("missions"))
 
 
 @pytest.mark.parametrize("mission", MISSIONS)
-def test_mission_sil_within_1_5x_of_offline(tmp_path, mission):
-    for _attempt in range(3):
-        i = _free_instance()
-        proc = _start_fly(tmp_path, i, mission, "--speed", "max")
-        out, err = _finish(proc, 300)
-        # another process took one of the instance's ports between the check and the bind
-        # (exit 2 before anything flew): fly again on the next free instance
-        if not (proc.returncode == 2 and "Address already in use" in err):
-            break
-    assert proc.returncode == 0, f"{out}\n{err}"
-    _wait_ports_released(i)
-    s = json.loads((tmp_path / "fly.json").read_text())
+def test_mission_sil_within_1_5x_of_offline(flights, mission):
+    code, out, err, d = flights[mission]
+    assert code == 0, f"{out}\n{err}"
+    s = json.loads((d / "fly.json").read_text())
     assert s["status"] == "completed" and s["offline_status"] == "completed", s["reason"]
     assert s["sim_s"] == pytest.approx(60.0 if mission == "spiral" else 20.0, abs=0.01)
     ratios = {a: s["sil"][a]["iae"] / s["offline"][a]["iae"] for a in AXES}
