@@ -317,7 +317,7 @@ def _plots(csv_path: Path, offline, out: Path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from quadsil.vehicle.paper_model import AXIS_NAMES, S_PSI, S_X, S_Y, S_Z
+    from quadsil.vehicle.paper_model import S_PSI, S_X, S_Y, S_Z
 
     data = np.genfromtxt(csv_path, delimiter=",", names=True)
     if data.size < 2:
@@ -340,13 +340,16 @@ def _plots(csv_path: Path, offline, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / "tracking_sil_vs_offline.png", dpi=110)
     plt.close(fig)
-    fig, axes = plt.subplots(3, 2, figsize=(9, 7), sharex=True)
-    for ax, name in zip(axes.T.ravel(), AXIS_NAMES):
+    # The node flies the outer loop only: its x, y, z observers act on the flight; the attitude
+    # axes' observers see torques the autopilot's inner loop never applies (not plotted).
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    for ax, name in zip(axes, ("x", "y", "z")):
         ax.plot(t, data[f"d_{name}"], "k--", lw=1, label="true d")
         ax.plot(t, data[f"dhat_{name}"], lw=1.2, label="d_hat (NHDO)")
-        ax.set_title(name, fontsize=9)
+        ax.set_ylabel(f"d, {name} axis")
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("t (s)")
     fig.tight_layout()
     fig.savefig(out / "disturbance_vs_estimate.png", dpi=110)
     plt.close(fig)
