@@ -28,6 +28,7 @@ from typing import IO
 import numpy as np
 
 from quadsil import __version__
+from quadsil.errors import UsageError
 
 #: Bytes kept free for the manifest's last writes on a full disk (module doc).
 RESERVE_BYTES = 256 * 1024
@@ -99,7 +100,11 @@ class RunDirectory:
 
     def __init__(self, path: Path, kind: str, config: object) -> None:
         self.path = Path(path)
-        self.path.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:  # a file in the way, no permission, a full disk: before any run
+            raise UsageError(f"cannot create the run directory {self.path}: "
+                             f"{exc.strerror or exc}") from None
         self._reserve = self.path / RESERVE_NAME
         try:
             with open(self._reserve, "wb") as fh:
