@@ -161,6 +161,17 @@ def _finish(proc: subprocess.Popen, timeout_s: float) -> tuple[str, str]:
         ) from None
 
 
+def _stop_fly(proc: subprocess.Popen) -> None:
+    """Stop a ``quadsil fly`` still running: SIGTERM (it stops its processes), then SIGKILL."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.communicate(timeout=20)
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate()
+
+
 def _mission_rows(csv_path: Path) -> int:
     with contextlib.suppress(OSError):
         with open(csv_path) as fh:
@@ -272,13 +283,7 @@ def test_fly_autopilot_dies_stops_everything(tmp_path):
         os.kill(autopilots[0].pid, signal.SIGKILL)
         out, err = _finish(proc, 60)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                proc.communicate(timeout=20)
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        _stop_fly(proc)
         for c in children:  # never leave a vehicle or autopilot behind, whatever happened
             with contextlib.suppress(psutil.NoSuchProcess):
                 if c.is_running() and c.status() != psutil.STATUS_ZOMBIE:

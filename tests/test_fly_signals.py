@@ -24,7 +24,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pymavlink import mavutil
-from test_fly import _finish, _instance_free, _mission_rows, _start_fly, _wait_ports_released
+from test_fly import (
+    _finish,
+    _instance_free,
+    _mission_rows,
+    _start_fly,
+    _stop_fly,
+    _wait_ports_released,
+)
 
 from quadsil.bridge.offboard_node import log_columns
 
@@ -120,16 +127,6 @@ def _check_samples(run: Path, fault_wall: float) -> np.ndarray:
     return mission
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.communicate(timeout=20)
-    if proc.poll() is None:
-        proc.kill()
-        proc.communicate()
-
-
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
 def test_fly_signal_mid_flight_keeps_every_sample(tmp_path, signum):
     i, proc = _fly_to_mid_mission(tmp_path)
@@ -138,7 +135,7 @@ def test_fly_signal_mid_flight_keeps_every_sample(tmp_path, signum):
         proc.send_signal(signum)
         out, err = _finish(proc, 60)
     finally:
-        _stop(proc)
+        _stop_fly(proc)
     assert proc.returncode == 128 + signum, f"{out}\n{err}"
     name = signal.Signals(signum).name
     assert f"quadsil: fly stopped by {name}" in err, err
@@ -167,7 +164,7 @@ def test_fly_autopilot_sigkill_mid_flight_keeps_every_sample(tmp_path):
         os.kill(autopilots[0].pid, signal.SIGKILL)
         out, err = _finish(proc, 60)
     finally:
-        _stop(proc)
+        _stop_fly(proc)
         for c in children:  # never leave a vehicle or autopilot behind
             with contextlib.suppress(psutil.NoSuchProcess):
                 if c.is_running() and c.status() != psutil.STATUS_ZOMBIE:
@@ -202,7 +199,7 @@ def test_sim_sigint_records_the_end(tmp_path):
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
     finally:
-        _stop(proc)
+        _stop_fly(proc)
     assert proc.returncode == 128 + signal.SIGINT, err
     assert "quadsil: sim stopped by SIGINT" in err
     manifest = json.loads((out / "manifest.json").read_text())
