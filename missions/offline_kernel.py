@@ -282,6 +282,22 @@ def _disturbance_plan(w: np.ndarray, nb: int) -> np.ndarray:
     return plan
 
 
+@numba.njit(**_JIT, inline="always")
+def _attitude_trig(w: np.ndarray, nb: int, state: int, trig: int) -> None:
+    """cos/sin of roll, pitch and yaw of the state rows at ``state`` into the six rows at
+    ``trig`` (cos phi, sin phi, cos theta, sin theta, cos psi, sin psi)."""
+    for i in range(nb):
+        sp, cp = sincos(w[(state + S_PHI) * B + i])
+        st, ct = sincos(w[(state + S_THETA) * B + i])
+        ss, cs = sincos(w[(state + S_PSI) * B + i])
+        w[trig * B + i] = cp
+        w[(trig + 1) * B + i] = sp
+        w[(trig + 2) * B + i] = ct
+        w[(trig + 3) * B + i] = st
+        w[(trig + 4) * B + i] = cs
+        w[(trig + 5) * B + i] = ss
+
+
 @numba.njit(**_JIT)
 def _measure(w: np.ndarray, nb: int, noisy: bool) -> None:
     """The measured state (with this step's noise) and the trigonometry of both states."""
@@ -296,27 +312,9 @@ def _measure(w: np.ndarray, nb: int, noisy: bool) -> None:
         for k in range(N_STATE):
             for i in range(nb):
                 w[(_XM + k) * B + i] = w[(_YT + k) * B + i]
-    for i in range(nb):
-        sp, cp = sincos(w[(_XM + S_PHI) * B + i])
-        st, ct = sincos(w[(_XM + S_THETA) * B + i])
-        ss, cs = sincos(w[(_XM + S_PSI) * B + i])
-        w[_TM * B + i] = cp
-        w[(_TM + 1) * B + i] = sp
-        w[(_TM + 2) * B + i] = ct
-        w[(_TM + 3) * B + i] = st
-        w[(_TM + 4) * B + i] = cs
-        w[(_TM + 5) * B + i] = ss
+    _attitude_trig(w, nb, _XM, _TM)
     if noisy:
-        for i in range(nb):
-            sp, cp = sincos(w[(_YT + S_PHI) * B + i])
-            st, ct = sincos(w[(_YT + S_THETA) * B + i])
-            ss, cs = sincos(w[(_YT + S_PSI) * B + i])
-            w[_TR * B + i] = cp
-            w[(_TR + 1) * B + i] = sp
-            w[(_TR + 2) * B + i] = ct
-            w[(_TR + 3) * B + i] = st
-            w[(_TR + 4) * B + i] = cs
-            w[(_TR + 5) * B + i] = ss
+        _attitude_trig(w, nb, _YT, _TR)
     else:
         for k in range(6):
             for i in range(nb):
