@@ -237,14 +237,14 @@ def test_fly_circle_short_completes(tmp_path):
 @pytest.mark.e2e
 def test_fly_max_speed_is_repeatable(tmp_path):
     """Issue 5 point 2: with the offboard lockstep the same seed flies the same flight at any
-    lockstep speed: two runs at --speed max and one paced at --speed 4 give the same indices
+    lockstep speed: two runs at --speed max and one paced at --speed 1 give the same indices
     to 1e-9 (bit for bit in practice), ODOMETRY at 250 Hz. This needs the node to handle one
     message at a time (bridge/offboard_node.py ``_pump``) and the autopilot to apply each
     answer at the step after its sample, whatever the timing (bridge/autopilot/endpoint.py
     ``_receive_lockstep``)."""
     i = _free_instance()
     runs = []
-    for k, speed in enumerate(("max", "max", "4")):
+    for k, speed in enumerate(("max", "max", "1")):
         d = tmp_path / f"r{k}"
         proc = _start_fly(d, i, "circle", "--duration", "4", "--speed", speed, "--seed", "3")
         out, err = _finish(proc, 180)
