@@ -4,12 +4,18 @@ ekf``, the default), full length at ``--speed max``, and the SIL IAE of every ax
 1.5x of the offline IAE of the same mission on the same flight physics (``quadsil fly --json``:
 ``sil`` against ``offline``, the flight-model run).
 
-Two axes of the spiral stay above 1.5x, and are held at the measured value instead (a bound
-that still catches a regression): their offline error is almost nil (z: 1.2 mm mean |e| over
-60 s; y: 4.8 mm), so the ratio is set by the estimate's noise in the loops' band, which with
-the vehicle's GPS (5 cm / 3 cm/s white at 10 Hz) and barometer (1 Pa at 50 Hz) is a few mm
-whatever the estimator does (/work/notes/sil-results.md).
+Two axes of the spiral stay above 1.5x and are held at the measured value instead (a bound
+that still catches a regression):
 
+- z (3.85x): out of reach for any estimator. Its offline error is almost nil (0.071 m s over
+  60 s, 1.2 mm mean |e|), while the best causal height estimate the vehicle's sensors allow
+  (accelerometer, GPS 8 cm / 5 cm/s at 10 Hz, barometer 1 Pa = 8.7 cm at 50 Hz) has 10.5 mm
+  rms error (``vehicle/sensors/estimation_floor.py``); since |est - ref| + |truth - ref| >=
+  |est - truth|, the SIL IAE measured on the estimate and the one measured on the truth add up
+  to at least 0.50 m s, so at least one is over 3.5x. ``test_spiral_height_is_sensor_bound``
+  checks that this still holds, so the exemption goes the day it stops being provable.
+- y (1.96x): a miss. With ``--estimator truth`` it is 1.38x (the link and the inner loop);
+  the rest is the GPS noise the estimate passes into the loop's band.
 The five flights run two at a time (the spiral first): a lockstep flight is the same at any
 load, and one flight keeps about one core busy (its three processes take turns), so two share
 the machine's two cores without changing a figure.
@@ -29,8 +35,8 @@ pytestmark = [pytest.mark.e2e]
 MISSIONS = ("step", "circle", "eight", "square", "spiral")
 AXES = ("x", "y", "z", "yaw")
 RATIO = 1.5
-#: Measured on the spiral (seed 0): y 1.95, z 3.86 (before the estimator's velocity aiding,
-#: output predictor and vertical tuning: 3.14 and 5.51).
+#: Measured on the spiral (seed 0): y 1.96, z 3.85 (before the estimator's velocity aiding,
+#: output predictor and vertical tuning: 3.14 and 5.51); see the module doc.
 SPIRAL_FLOOR = {"y": 2.3, "z": 4.5}
 #: Flights at once, and the instances they may use.
 CONCURRENT = 2
@@ -94,3 +100,21 @@ def test_mission_sil_within_1_5x_of_offline(flights, mission):
     for a in AXES:
         bound = SPIRAL_FLOOR.get(a, RATIO) if mission == "spiral" else RATIO
         assert ratios[a] <= bound, (mission, a, ratios, out)
+
+
+def test_spiral_height_is_sensor_bound(flights):
+    """The spiral's z exemption holds only while no estimator could meet 1.5x: the least sum of
+    the estimate-based and truth-based SIL IAE the sensors allow (T E|n| of the optimal
+    filter) must exceed twice 1.5x the offline IAE."""
+    from quadsil.vehicle.airframes.iris import IRIS
+    from quadsil.vehicle.flight_vehicle import FlightVehicleConfig
+    from quadsil.vehicle.sensors.estimation_floor import iae_floor, position_error_floor
+
+    code, out, err, d = flights["spiral"]
+    assert code == 0, f"{out}\n{err}"
+    s = json.loads((d / "fly.json").read_text())
+    v = FlightVehicleConfig(airframe=IRIS)  # the sensors `quadsil vehicle` flies with
+    sigma_z = position_error_floor(v.imu, v.gps, v.baro, v.home.alt_amsl_m, vertical=True)
+    floor = iae_floor(sigma_z, s["sim_s"])
+    offline_z = s["offline"]["z"]["iae"]
+    assert floor > 2 * RATIO * offline_z, (sigma_z, floor, offline_z)

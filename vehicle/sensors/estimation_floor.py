@@ -1,0 +1,98 @@
+"""The smallest position-estimation error the vehicle's sensors allow.
+
+Whatever estimator an autopilot runs, its position estimate can be no better than the
+optimal linear filter fed the same sensors. For white accelerometer noise and white GPS and
+barometer errors (the models in this package) that optimum is the Kalman filter of a double
+integrator per axis, states position, velocity and accelerometer bias, driven by the
+accelerometer and corrected by GPS position and velocity (10 Hz) and, vertically, the
+barometric height (50 Hz). Its error covariance settles into a periodic steady state over
+the sensors' common period; :func:`position_error_floor` returns the time-averaged standard
+deviation of the position error at the IMU's rate, which is what a controller reads.
+
+Why it matters: a controller tracks the estimate, so with the estimate's error
+``n = est - truth`` the two tracking errors satisfy ``|est - ref| + |truth - ref| >= |n|``
+at every instant, and over a flight of ``T`` seconds::
+
+    IAE(est - ref) + IAE(truth - ref) >= T * E|n| = T * sqrt(2 / pi) * sigma_n
+
+for any controller and any causal estimator using these sensors (``sigma_n`` >= this
+floor). A tracking error that the ideal-state offline run keeps below that (the spiral's
+height) cannot be matched by a SIL run that reads real sensors, whichever of the two errors
+one measures.
+
+Pure math on the sensor parameters; no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from quadsil.vehicle.sensors.barometer import BaroParams, isa_pressure_pa
+from quadsil.vehicle.sensors.gps import GpsParams
+from quadsil.vehicle.sensors.imu import ImuParams
+
+
+def baro_height_noise_m(baro: BaroParams, alt_amsl_m: float) -> float:
+    """The barometer's white pressure noise as height (m) at ``alt_amsl_m``: noise / |dp/dh|
+    of the ISA atmosphere the model uses (1 Pa is 8.7 cm at PX4's home, 488 m)."""
+    dp_dh = isa_pressure_pa(alt_amsl_m + 0.5) - isa_pressure_pa(alt_amsl_m - 0.5)
+    return baro.noise_pa / abs(dp_dh)
+
+
+def position_error_floor(
+    imu: ImuParams,
+    gps: GpsParams,
+    baro: BaroParams | None = None,
+    alt_amsl_m: float = 488.0,
+    vertical: bool = False,
+    settle_s: float = 60.0,
+) -> float:
+    """Standard deviation (m) of the optimal filter's position error on one axis, averaged
+    over the IMU steps of the sensors' common period once the covariance has settled.
+
+    ``vertical`` selects GPS's vertical position/velocity noise and adds the barometer
+    (when given); otherwise the horizontal GPS noise, no barometer."""
+    dt = 1.0 / imu.rate_hz
+    qa = imu.accel_noise_density**2  # (m/s^2)^2 / Hz
+    qb = imu.accel_bias_random_walk**2  # (m/s^3)^2 / Hz
+    F = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
+    Q = np.zeros((3, 3))
+    Q[:2, :2] = qa * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+    Q[2, 2] = qb * dt
+    if vertical:
+        gps_pos, gps_vel = gps.vertical_noise_m, gps.vertical_velocity_noise_m_s
+    else:
+        gps_pos, gps_vel = gps.horizontal_noise_m, gps.velocity_noise_m_s
+    # (every this many IMU steps, measurement row, noise variance)
+    streams = [
+        (round(imu.rate_hz / gps.rate_hz), np.array([1.0, 0.0, 0.0]), gps_pos**2),
+        (round(imu.rate_hz / gps.rate_hz), np.array([0.0, 1.0, 0.0]), gps_vel**2),
+    ]
+    if vertical and baro is not None:
+        streams.append((round(imu.rate_hz / baro.rate_hz), np.array([1.0, 0.0, 0.0]),
+                        baro_height_noise_m(baro, alt_amsl_m) ** 2))
+    period = math.lcm(*(every for every, _, _ in streams))
+    n_settle = int(math.ceil(settle_s / (period * dt))) * period
+    P = np.diag([1.0, 1.0, 0.1])
+    acc, n_acc = 0.0, 0
+    for k in range(n_settle + period):
+        P = F @ P @ F.T + Q
+        for every, h, r in streams:
+            if k % every == 0:
+                ph = P @ h
+                P = P - np.outer(ph, ph) / (float(h @ ph) + r)
+        if k >= n_settle:
+            acc += P[0, 0]
+            n_acc += 1
+    return math.sqrt(acc / n_acc)
+
+
+def iae_floor(sigma_m: float, duration_s: float) -> float:
+    """``T * E|n|`` for a Gaussian error of standard deviation ``sigma_m``: the least
+    ``IAE(est - ref) + IAE(truth - ref)`` over ``duration_s`` (see the module doc)."""
+    return duration_s * math.sqrt(2.0 / math.pi) * sigma_m
+
+
+__all__ = ["baro_height_noise_m", "iae_floor", "position_error_floor"]
