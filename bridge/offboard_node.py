@@ -275,6 +275,27 @@ def fast_odometry(data: bytes) -> _FastOdometry | None:
     return msg
 
 
+def frames_v2(data: bytes) -> list[bytes] | None:
+    """``data`` cut into its MAVLink 2 frames when it is nothing but whole MAVLink 2 frames
+    back to back (by each header's length and signature flag; CRCs unchecked), else None.
+
+    The autopilot sends what one poll produced as one datagram (several frames,
+    bridge/autopilot/udp_link.py), so the 250 Hz ODOMETRY may share its datagram with a
+    COMMAND_ACK or a HEARTBEAT; cut apart, ODOMETRY still takes :func:`fast_odometry`.
+    """
+    out: list[bytes] = []
+    i, n = 0, len(data)
+    while i < n:
+        if n - i < 12 or data[i] != 0xFD:
+            return None
+        end = i + data[i + 1] + 12 + (13 if data[i + 2] & 0x01 else 0)
+        if end > n:
+            return None
+        out.append(data[i:end])
+        i = end
+    return out
+
+
 # ============================================================================ logs
 
 
@@ -661,6 +682,19 @@ class OffboardNode:
             if odo is not None:
                 self._inbox.append((odo, addr))
                 return
+            frames = frames_v2(data)
+            if frames is not None and len(frames) > 1:
+                for frame in frames:  # the same messages in the same order, ODOMETRY fast
+                    odo = fast_odometry(frame)
+                    if odo is not None:
+                        self._inbox.append((odo, addr))
+                    else:
+                        self._parse(frame, addr)
+                return
+        self._parse(data, addr)
+
+    def _parse(self, data: bytes, addr) -> None:
+        """pymavlink's parse of ``data`` into the inbox (its valid messages, in order)."""
         try:
             msgs = self.parser.parse_buffer(data) or []
         except Exception as exc:  # malformed input must not stop the flight

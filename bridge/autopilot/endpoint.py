@@ -307,8 +307,21 @@ class MavlinkEndpoint:
 
     # ================================================================== main loop
     def poll(self, now_usec: int) -> None:
-        """Receive, answer and stream; never blocks, never raises for bad input."""
-        now_usec = int(now_usec)
+        """Receive, answer and stream; never blocks, never raises for bad input.
+
+        What a poll sends on a link goes out at its end, as few datagrams as the frames fit
+        in (``UdpLink.begin_batch``; PX4 sends one turn of its loop the same way): the
+        API link first, whose ODOMETRY the offboard client is waiting for.
+        """
+        for ls in self.links:
+            ls.link.begin_batch()
+        try:
+            self._poll(int(now_usec))
+        finally:
+            for ls in reversed(self.links):
+                ls.link.flush()
+
+    def _poll(self, now_usec: int) -> None:
         if not self._started or now_usec < self._now_usec - CLOCK_JUMP_BACK_USEC:
             if self._started:  # e.g. the simulator restarted: reschedule on the new clock
                 log.warning("autopilot clock went back %.1f s: streams rescheduled",

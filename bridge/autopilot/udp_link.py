@@ -34,6 +34,14 @@ out of :meth:`UdpLink.poll`.
 Outgoing frames are MAVLink 2, packed by one ``MAVLink`` object per link (its sequence number
 is the link's). Signing can be switched on later with :meth:`UdpLink.setup_signing`, which
 configures that object and every parser in one place.
+
+Between :meth:`UdpLink.begin_batch` and :meth:`UdpLink.flush` the frames sent are gathered and
+go out as few datagrams as fit in :data:`MAX_BATCH_BYTES` (in order, never a frame split), as
+PX4's MAVLink module sends what one turn of its loop produced (MAVLink over UDP allows several
+frames per datagram; pymavlink, MAVSDK, MAVProxy and QGC parse them all). The endpoint batches
+each poll: every ``sendto`` on loopback runs the receiver's network stack in the sender's system
+call (on the GCS link, with nobody listening on 14550, an ICMP error too), so at the telemetry
+rates of lockstep faster than real time the number of datagrams is what sending costs.
 """
 
 from __future__ import annotations
@@ -58,6 +66,10 @@ Address = tuple[str, int]
 _LOG_INTERVAL_S = 5.0
 #: Datagrams per wall second accepted from one source other than the partner (module doc).
 SOURCE_RATE_LIMIT = 2000
+#: Largest datagram a batch fills (module doc): an Ethernet MTU's UDP payload (1500 - 28), so
+#: that a link bound beyond loopback never needs IP fragments; five frames of the largest
+#: MAVLink 2 size (280 bytes) fit.
+MAX_BATCH_BYTES = 1472
 
 
 @dataclass
@@ -77,13 +89,14 @@ class LinkStats:
 
 
 class _Fanout:
-    """File-like sink for pymavlink's ``MAVLink.send``: one datagram to every destination."""
+    """File-like sink for pymavlink's ``MAVLink.send``: the frame to every destination (one
+    datagram, or into the open batch)."""
 
     def __init__(self, link: UdpLink) -> None:
         self._link = link
 
     def write(self, buf: bytes) -> None:
-        self._link._send_datagram(bytes(buf))
+        self._link._emit(bytes(buf))
 
 
 def _is_loopback(host: str) -> bool:
@@ -182,6 +195,9 @@ class UdpLink:
         self.mav = self._new_mav(system_id, component_id)
         self.mav.file = _Fanout(self)
         self._destinations: list[Address] = [self.default_remote]
+        #: frames of the open batch (None: no batch, every frame is sent at once)
+        self._batch: list[bytes] | None = None
+        self._batch_len = 0
 
     # ------------------------------------------------------------------ setup
     def _new_mav(self, system_id: int = 0, component_id: int = 0) -> mavlink2.MAVLink:
@@ -269,14 +285,46 @@ class UdpLink:
         """Pack ``msg`` with this link's sequence number and send it to every destination."""
         try:
             if self._signing_key is None:
-                self._send_datagram(frame_v2(self.mav, msg))
+                frame = frame_v2(self.mav, msg)
             else:
-                self.mav.send(msg)  # pymavlink signs
+                self.mav.send(msg)  # pymavlink signs; its file is _Fanout -> _emit
+                self.stats.tx_messages += 1
+                return
         except Exception as exc:  # a packing error must not stop the autopilot
             self.stats.tx_errors += 1
             self._complain(f"cannot pack {msg.get_type()}: {exc}")
             return
+        self._emit(frame)
         self.stats.tx_messages += 1
+
+    def begin_batch(self) -> None:
+        """From now until :meth:`flush`, gather the frames sent into few datagrams (module
+        doc). A batch already open stays open."""
+        if self._batch is None:
+            self._batch = []
+            self._batch_len = 0
+
+    def flush(self) -> None:
+        """Send the open batch's frames (one datagram per :data:`MAX_BATCH_BYTES`) and close
+        the batch; nothing happens without one."""
+        batch = self._batch
+        self._batch = None
+        if batch:
+            self._send_datagram(batch[0] if len(batch) == 1 else b"".join(batch))
+
+    def _emit(self, frame: bytes) -> None:
+        """One packed frame: into the open batch (sending the batch first if the frame would
+        overfill its datagram), else at once as a datagram of its own."""
+        batch = self._batch
+        if batch is None:
+            self._send_datagram(frame)
+            return
+        if batch and self._batch_len + len(frame) > MAX_BATCH_BYTES:
+            self._send_datagram(batch[0] if len(batch) == 1 else b"".join(batch))
+            batch.clear()
+            self._batch_len = 0
+        batch.append(frame)
+        self._batch_len += len(frame)
 
     def _send_datagram(self, buf: bytes) -> None:
         for addr in self._destinations:
@@ -413,6 +461,8 @@ class UdpLink:
             self._suppressed += 1
 
     def close(self) -> None:
-        """Close the socket (idempotent)."""
+        """Send what a batch holds, then close the socket (idempotent)."""
+        with contextlib.suppress(OSError):
+            self.flush()
         with contextlib.suppress(OSError):
             self.sock.close()
