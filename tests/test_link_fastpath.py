@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import socket
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.autopilot.udp_link import MAX_BATCH_BYTES, UdpLink
+from quadsil.bridge.autopilot.udp_link import MAX_BATCH_BYTES, UdpLink, decode_v2
 from quadsil.bridge.offboard_node import NodeConfig, OffboardNode, frames_v2
 
 M = mavlink2
@@ -76,3 +77,68 @@ def test_node_reads_every_frame_of_a_batched_datagram():
     assert types == ["COMMAND_ACK", "ODOMETRY", "HEARTBEAT"]
     assert [bytes(m.get_msgbuf()) for m, _ in node._inbox] == frames
     assert type(node._inbox[1][0]).__name__ == "_FastOdometry"  # ODOMETRY kept its fast path
+
+
+def _setpoints(rng: np.random.Generator, n: int):
+    for k in range(n):
+        zeros = k % 3 == 0  # trailing zero bytes dropped by MAVLink 2
+        if k % 2:
+            yield M.MAVLink_set_attitude_target_message(
+                int(rng.integers(0, 2**32)), int(rng.integers(0, 256)),
+                int(rng.integers(0, 256)), 0 if zeros else int(rng.integers(0, 256)),
+                [0.0] * 4 if zeros else list(rng.normal(size=4)),
+                *([0.0] * 3 if zeros else rng.normal(size=3)),
+                0.0 if zeros else float(rng.random()),
+            )  # fmt: skip
+        else:
+            yield M.MAVLink_set_position_target_local_ned_message(
+                int(rng.integers(0, 2**32)), 1, 1, 1, 0 if zeros else int(rng.integers(0, 4096)),
+                *([0.0] * 11 if zeros else rng.normal(size=11)),
+            )  # fmt: skip
+
+
+def _same_message(fast, ref) -> None:
+    assert type(fast) is type(ref)
+    assert fast.to_dict() == ref.to_dict()
+    assert vars(fast).keys() == vars(ref).keys()
+    for name, value in vars(ref).items():
+        assert type(getattr(fast, name)) is type(value), name
+    assert fast.get_msgbuf() == ref.get_msgbuf()
+    assert (fast._payload, fast._crc, fast._signed) == (ref._payload, ref._crc, ref._signed)
+    assert vars(fast._header) == vars(ref._header)
+
+
+def test_decode_v2_builds_what_pymavlink_builds():
+    rng = np.random.default_rng(11)
+    sender = M.MAVLink(None, 255, 191)
+    for msg in _setpoints(rng, 400):
+        frame = msg.pack(sender)
+        sender.seq = (sender.seq + 1) % 256
+        ref_parser, fast_parser = M.MAVLink(None), M.MAVLink(None)
+        (ref,) = ref_parser.parse_buffer(frame)
+        fast = decode_v2(fast_parser, frame)
+        assert fast is not None
+        _same_message(fast, ref)
+        assert fast_parser.total_packets_received == ref_parser.total_packets_received
+        assert fast_parser.total_bytes_received == ref_parser.total_bytes_received
+
+
+def test_decode_v2_refuses_everything_else():
+    sender = M.MAVLink(None, 255, 191)
+    msg = M.MAVLink_set_attitude_target_message(5, 1, 1, 7, [1.0, 0, 0, 0], 0, 0, 0, 0.5)
+    frame = msg.pack(sender)
+    parser = M.MAVLink(None)
+    assert decode_v2(parser, frame) is not None
+    bad = bytearray(frame)
+    bad[15] ^= 0x21
+    assert decode_v2(parser, bytes(bad)) is None  # CRC
+    assert decode_v2(parser, frame[:-1]) is None and decode_v2(parser, frame + frame) is None
+    assert decode_v2(parser, M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(sender)) is None
+    signer = M.MAVLink(None, 255, 191)
+    signer.signing.secret_key = bytes(range(32))
+    signer.signing.sign_outgoing = True
+    assert decode_v2(parser, msg.pack(signer)) is None  # signed: pymavlink checks it
+    checking = M.MAVLink(None)
+    checking.signing.secret_key = bytes(range(32))
+    assert decode_v2(checking, frame) is None  # a parser that checks signatures
+    assert decode_v2(parser, b"") is None and decode_v2(parser, bytes(40)) is None

@@ -146,6 +146,76 @@ def frame_v2(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message) -> bytes:
     return frame + _CRC16.pack(crc)
 
 
+def _decode_plan(cls: type) -> tuple:
+    """(class, crc_extra, unpacker, [(start, length) of each field in constructor order])
+    of a pymavlink message class: how ``MAVLink.decode`` maps the unpacked wire tuple back."""
+    lengths = cls.lengths
+    plan = [(sum(lengths[:order]), lengths[order]) for order in cls.orders]
+    return cls, cls.crc_extra, cls.unpacker, plan
+
+
+#: Messages :func:`decode_v2` decodes: the offboard setpoints, up to 250 Hz in lockstep
+#: faster than real time (pymavlink's byte-wise parse of one costs ~15 us, this ~3 us).
+_FAST_DECODE = {
+    cls.id: _decode_plan(cls)
+    for cls in (mavlink2.MAVLink_set_attitude_target_message,
+                mavlink2.MAVLink_set_position_target_local_ned_message)
+}  # fmt: skip
+
+
+def decode_v2(parser: mavlink2.MAVLink, data: bytes) -> mavlink2.MAVLink_message | None:
+    """``data`` as the pymavlink message ``parser.parse_buffer`` would return for it, when
+    ``data`` is exactly one unsigned MAVLink 2 frame of a message in :data:`_FAST_DECODE` with
+    a good CRC and ``parser`` checks no signatures; else None (then pymavlink parses it).
+
+    Built as pymavlink's ``MAVLink.decode`` builds it (zero-padded payload, fields in
+    constructor order, arrays as lists, ``_msgbuf``, ``_payload``, ``_crc``, ``_header``) and
+    counted on ``parser`` as ``parse_char`` counts it; tests compare both.
+    """
+    n = len(data)
+    if n < 12 or data[0] != 253 or data[2] != 0 or n != data[1] + 12:
+        return None
+    if parser.signing.secret_key is not None:
+        return None
+    msgid = data[7] | (data[8] << 8) | (data[9] << 16)
+    plan = _FAST_DECODE.get(msgid)
+    if plan is None:
+        return None
+    cls, crc_extra, unpacker, fields = plan
+    crc = data[n - 2] | (data[n - 1] << 8)
+    if _MCRF4XX is not None:
+        crc2 = _MCRF4XX(bytes(data[1 : n - 2]) + bytes((crc_extra,)), 0xFFFF)
+    else:
+        c = mavlink2.x25crc(data[1 : n - 2])
+        c.accumulate(bytes((crc_extra,)))
+        crc2 = c.crc
+    if crc != crc2:
+        return None
+    size = unpacker.size
+    payload = bytes(data[10 : n - 2])
+    if len(payload) < size:
+        payload += bytes(size - len(payload))
+    t = unpacker.unpack_from(payload)
+    args = []
+    for tip, length in fields:
+        v = t[tip]
+        if length != 1 and not isinstance(v, bytes):
+            v = list(t[tip : tip + length])
+        elif isinstance(v, bytes):
+            v = v.rstrip(b"\x00")
+        args.append(v)
+    m = cls(*args)
+    msgbuf = bytearray(data)
+    m._signed = False
+    m._msgbuf = msgbuf
+    m._payload = msgbuf[6 : n - 2]
+    m._crc = crc
+    m._header = mavlink2.MAVLink_header(msgid, 0, data[3], data[1], data[4], data[5], data[6])
+    parser.total_bytes_received += n
+    parser.total_packets_received += 1
+    return m
+
+
 class UdpLink:
     """A PX4-style UDP MAVLink link bound to ``host:local_port``."""
 
@@ -404,6 +474,11 @@ class UdpLink:
                     del self._parsers[a]
             parser = self._new_mav()
             self._parsers[addr] = parser
+        m = decode_v2(parser, data) if self._signing_key is None else None
+        if m is not None:  # an unsigned offboard setpoint alone in its datagram: fast
+            self.stats.rx_messages += 1
+            out.append((m, addr))
+            return True
         # A UDP datagram carries whole frames (PX4, MAVSDK, QGC and MAVProxy never split one
         # across datagrams), so each datagram is parsed from a clean state: a truncated or
         # garbage datagram cannot swallow the valid frame that follows it.
