@@ -142,3 +142,51 @@ def test_decode_v2_refuses_everything_else():
     checking.signing.secret_key = bytes(range(32))
     assert decode_v2(checking, frame) is None  # a parser that checks signatures
     assert decode_v2(parser, b"") is None and decode_v2(parser, bytes(40)) is None
+
+
+def _snapshots(rng: np.random.Generator, n: int):
+    from dataclasses import replace
+
+    from endpoint_harness import base_snapshot
+
+    base = base_snapshot()
+    for k in range(n):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        v3 = lambda scale=1.0: tuple(float(v) for v in rng.normal(size=3) * scale)  # noqa: E731
+        nan_sp = k % 4 == 0  # no position setpoint: NaN fields
+        yield replace(
+            base, time_usec=int(rng.integers(0, 2**40)), q_ned_frd=tuple(float(v) for v in q),
+            rate_frd_rad_s=v3(), roll_rad=float(rng.normal()), pitch_rad=float(rng.normal()),
+            yaw_rad=float(rng.normal() * 3), pos_ned_m=v3(100.0), vel_ned_m_s=v3(5.0),
+            lat_deg=float(rng.uniform(-90, 90)), lon_deg=float(rng.uniform(-180, 180)),
+            alt_amsl_m=float(rng.normal() * 1e3), alt_rel_m=float(rng.normal() * 50),
+            local_position_valid=k % 7 != 0, global_position_valid=k % 5 != 0,
+            actuator_outputs=tuple(float(v) for v in rng.uniform(-0.2, 1.2, size=4)),
+            thrust_setpoint=float("nan") if k % 9 == 0 else float(rng.random()),
+            q_setpoint_ned_frd=tuple(float(v) for v in q[::-1]),
+            rate_setpoint_frd_rad_s=(float("nan"), 0.1, -0.2) if k % 6 == 0 else v3(),
+            pos_setpoint_ned_m=(float("nan"),) * 3 if nan_sp else v3(10.0),
+            vel_setpoint_ned_m_s=(float("nan"), 1.0, float("nan")) if nan_sp else v3(),
+        )  # fmt: skip
+
+
+def test_stream_packers_give_pymavlinks_payload():
+    from quadsil.bridge.autopilot.streams import MSG_ID, StreamBuilder
+    from quadsil.bridge.autopilot.udp_link import frame_payload_v2, frame_v2, payload_of
+
+    sb = StreamBuilder(uid_base=1, unix_epoch_start_usec=0)
+    packed = [name for name, mid in MSG_ID.items() if sb.packer(mid) is not None]
+    assert {"ODOMETRY", "ATTITUDE", "GLOBAL_POSITION_INT", "SERVO_OUTPUT_RAW"} <= set(packed)
+    rng = np.random.default_rng(12)
+    a, b = M.MAVLink(None, 1, 1), M.MAVLink(None, 1, 1)
+    for snap in _snapshots(rng, 300):
+        for name in packed:
+            mid = MSG_ID[name]
+            msg = sb.build(mid, snap)
+            payload = sb.packer(mid)(snap)
+            if msg is None:
+                assert payload is None, name
+                continue
+            assert payload == payload_of(msg), name
+            assert frame_payload_v2(a, mid, sb.crc_extra(mid), payload) == frame_v2(b, msg)

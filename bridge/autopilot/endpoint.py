@@ -126,6 +126,7 @@ LOCKSTEP_WAIT_S = 1.0
 GCS_LOCKSTEP_PERIOD_USEC = 7500
 _ODOMETRY_ID = M.MAVLINK_MSG_ID_ODOMETRY
 _OFFBOARD_SETPOINTS = ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED")
+_UNBUILT = object()  # a stream payload not packed (yet, or the packer failed)
 
 # MAVLink FTP opcodes and errors (mavlink-devguide en/services/ftp.md)
 _FTP_TERMINATE_SESSION, _FTP_RESET_SESSIONS = 1, 2
@@ -268,6 +269,7 @@ class MavlinkEndpoint:
         self._now_usec = 0
         self._snap: Snapshot | None = None
         self._built: dict[int, Any] = {}
+        self._payloads: dict[int, Any] = {}
         self._statustexts: deque[tuple[int, str]] = deque()
         self._statustext_dropped = 0
         self._statustext_id = 0
@@ -338,6 +340,7 @@ class MavlinkEndpoint:
         self._now_usec = now_usec
         self._snap = None
         self._built: dict[int, Any] = {}  # stream messages built this poll, shared by links
+        self._payloads: dict[int, Any] = {}  # stream payloads packed this poll, likewise
         links = self.links
         if self.offboard_lockstep:
             # Polled on every 250 Hz step for the API link's ODOMETRY; the GCS link keeps the
@@ -501,27 +504,50 @@ class MavlinkEndpoint:
             if interval <= 0:
                 ls.next_due.pop(msg_id, None)
                 continue
-            msg = self._built.get(msg_id)
-            if msg is None:
-                msg = self._built[msg_id] = self._build(msg_id)
-            if msg is not None:
-                ls.send(msg)
-                if msg_id == _ODOMETRY_ID and ls is self.api and self.offboard_lockstep:
-                    self._expect_answer(msg)
+            sent = self._send_stream(ls, msg_id)
+            if sent and msg_id == _ODOMETRY_ID and ls is self.api and self.offboard_lockstep:
+                self._expect_answer()
             due += interval
             if due <= now_usec:
                 due = now_usec + interval
             ls.reschedule(msg_id, due)
 
-    def _expect_answer(self, odometry: Any) -> None:
-        """Offboard lockstep: the next poll waits for the answer to this ODOMETRY, unless the
-        vehicle is armed in a mode other than OFFBOARD (e.g. landing after the client's
-        NAV_LAND): then the client flies nothing and need not answer."""
+    def _send_stream(self, ls: _Link, msg_id: int) -> bool:
+        """Send stream ``msg_id`` of this poll's snapshot on ``ls``; False if there is nothing
+        to send (e.g. no position yet). Each message is built once per poll for both links;
+        the frequent ones are packed straight into their payload on unsigned links
+        (``StreamBuilder.packer``: the same bytes, without pymavlink's message object)."""
+        packer = self.streams.packer(msg_id)
+        if packer is not None and not ls.link.signed:
+            payload = self._payloads.get(msg_id, _UNBUILT)
+            if payload is _UNBUILT:
+                try:
+                    payload = self._payloads[msg_id] = packer(self.snapshot())
+                except Exception:  # e.g. a value struct cannot pack: the message path reports
+                    payload = self._payloads[msg_id] = _UNBUILT
+            if payload is None:
+                return False
+            if payload is not _UNBUILT:
+                ls.link.send_payload(msg_id, self.streams.crc_extra(msg_id), payload)
+                return True
+        msg = self._built.get(msg_id)
+        if msg is None:
+            msg = self._built[msg_id] = self._build(msg_id)
+        if msg is None:
+            return False
+        ls.send(msg)
+        return True
+
+    def _expect_answer(self) -> None:
+        """Offboard lockstep: the next poll waits for the answer to the ODOMETRY just sent
+        (stamped with the snapshot's time), unless the vehicle is armed in a mode other than
+        OFFBOARD (e.g. landing after the client's NAV_LAND): then the client flies nothing
+        and need not answer."""
         snap = self.snapshot()
         if snap.armed and snap.custom_mode != Px4Mode.OFFBOARD:
             self._await_ms = None
         else:
-            self._await_ms = (int(odometry.time_usec) // 1000) & 0xFFFFFFFF
+            self._await_ms = (int(snap.time_usec) // 1000) & 0xFFFFFFFF
             self._await_sent_usec = self._now_usec
 
     def _build(self, msg_id: int) -> Any:
@@ -702,6 +728,7 @@ class MavlinkEndpoint:
         result, reason = res
         self._snap = None  # the core's state may have changed
         self._built = {}
+        self._payloads = {}
         self._ack(ls, req, command, int(result), reason)
 
     def _command(

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import enum
 import math
+import struct
 from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -194,8 +195,35 @@ def _finite(v: float, fallback: float = 0.0) -> float:
     return v if math.isfinite(v) else fallback
 
 
+def _wire(cls: type) -> struct.Struct:
+    """The payload layout of ``cls`` (pymavlink's, fields in wire order)."""
+    return struct.Struct(cls.unpacker.format)
+
+
+_NAN_COV = [math.nan] + [0.0] * 20
+_ODOM_HEAD = struct.Struct("<Qfff4fffffff")  # time_usec .. yawspeed of ODOMETRY's wire order
+#: ODOMETRY's constant tail: both covariances (unknown: NaN first), frame_id, child_frame_id,
+#: reset_counter, estimator_type, quality, as :meth:`StreamBuilder.odometry` fills them.
+_ODOM_TAIL = struct.pack("<21f21fBBBBb", *_NAN_COV, *_NAN_COV, M.MAV_FRAME_LOCAL_NED,
+                         M.MAV_FRAME_BODY_FRD, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)  # fmt: skip
+assert _ODOM_HEAD.size + len(_ODOM_TAIL) == M.MAVLink_odometry_message.unpacker.size
+_ATTITUDE = _wire(M.MAVLink_attitude_message)
+_ATTITUDE_QUATERNION = _wire(M.MAVLink_attitude_quaternion_message)
+_LOCAL_POSITION_NED = _wire(M.MAVLink_local_position_ned_message)
+_GLOBAL_POSITION_INT = _wire(M.MAVLink_global_position_int_message)
+_ATTITUDE_TARGET = _wire(M.MAVLink_attitude_target_message)
+_POSITION_TARGET_LOCAL_NED = _wire(M.MAVLink_position_target_local_ned_message)
+_SERVO_OUTPUT_RAW = _wire(M.MAVLink_servo_output_raw_message)
+
+
 class StreamBuilder:
-    """Builds telemetry messages; ``build(msg_id, snap)`` returns a message or None."""
+    """Builds telemetry messages; ``build(msg_id, snap)`` returns a message or None.
+
+    The streams sent most often (ODOMETRY at up to 250 Hz, the 50 Hz GCS streams) can also
+    be packed straight into their payload (``packer(msg_id)``), the bytes pymavlink's
+    ``pack`` of the built message lays out, without the message object: about three times
+    cheaper, which counts in lockstep faster than real time (tests compare both).
+    """
 
     def __init__(self, uid_base: int, unix_epoch_start_usec: int) -> None:
         self.uid = uid_base
@@ -224,8 +252,29 @@ class StreamBuilder:
             _ID["SCALED_PRESSURE"]: self.scaled_pressure,
         }
 
+        self._packers: dict[int, Callable[[Snapshot], bytes | None]] = {
+            _ID["ODOMETRY"]: self.odometry_payload,
+            _ID["ATTITUDE"]: self.attitude_payload,
+            _ID["ATTITUDE_QUATERNION"]: self.attitude_quaternion_payload,
+            _ID["LOCAL_POSITION_NED"]: self.local_position_ned_payload,
+            _ID["GLOBAL_POSITION_INT"]: self.global_position_int_payload,
+            _ID["ATTITUDE_TARGET"]: self.attitude_target_payload,
+            _ID["POSITION_TARGET_LOCAL_NED"]: self.position_target_local_ned_payload,
+            _ID["SERVO_OUTPUT_RAW"]: self.servo_output_raw_payload,
+        }
+
     def known(self, msg_id: int) -> bool:
         return msg_id in self._builders
+
+    @staticmethod
+    def crc_extra(msg_id: int) -> int:
+        """The CRC_EXTRA of ``msg_id`` (for framing a packed payload)."""
+        return M.mavlink_map[msg_id].crc_extra
+
+    def packer(self, msg_id: int) -> Callable[[Snapshot], bytes | None] | None:
+        """``snap -> payload`` of ``msg_id`` (None where :meth:`build` gives None), for the
+        frequent streams; None for the others (build them)."""
+        return self._packers.get(msg_id)
 
     def build(self, msg_id: int, snap: Snapshot) -> mavlink2.MAVLink_message | None:
         fn = self._builders.get(msg_id)
@@ -280,34 +329,24 @@ class StreamBuilder:
     def extended_sys_state(self, s: Snapshot) -> mavlink2.MAVLink_extended_sys_state_message:
         return M.MAVLink_extended_sys_state_message(0, int(s.landed_state))
 
-    def attitude(self, s: Snapshot) -> mavlink2.MAVLink_attitude_message:
+    # Fields of the messages whose constructor order is their wire order: one tuple for the
+    # builder and the packer alike.
+    @staticmethod
+    def _attitude_fields(s: Snapshot) -> tuple:
         p, q, r = s.rate_frd_rad_s
-        return M.MAVLink_attitude_message(
-            _ms(s.time_usec), s.roll_rad, s.pitch_rad, s.yaw_rad, p, q, r
-        )
+        return (_ms(s.time_usec), s.roll_rad, s.pitch_rad, s.yaw_rad, p, q, r)
 
-    def attitude_quaternion(self, s: Snapshot) -> mavlink2.MAVLink_attitude_quaternion_message:
-        w, x, y, z = s.q_ned_frd
-        p, q, r = s.rate_frd_rad_s
-        return M.MAVLink_attitude_quaternion_message(
-            _ms(s.time_usec), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0]
-        )
-
-    def local_position_ned(self, s: Snapshot) -> mavlink2.MAVLink_local_position_ned_message | None:
-        if not s.local_position_valid:
-            return None
+    @staticmethod
+    def _local_position_ned_fields(s: Snapshot) -> tuple:
         x, y, z = s.pos_ned_m
         vx, vy, vz = s.vel_ned_m_s
-        return M.MAVLink_local_position_ned_message(_ms(s.time_usec), x, y, z, vx, vy, vz)
+        return (_ms(s.time_usec), x, y, z, vx, vy, vz)
 
-    def global_position_int(
-        self, s: Snapshot
-    ) -> mavlink2.MAVLink_global_position_int_message | None:
-        if not s.global_position_valid:
-            return None
+    @staticmethod
+    def _global_position_int_fields(s: Snapshot) -> tuple:
         vx, vy, vz = s.vel_ned_m_s
         hdg = math.degrees(s.yaw_rad) % 360.0
-        return M.MAVLink_global_position_int_message(
+        return (
             _ms(s.time_usec),
             _i32(s.lat_deg * 1e7),
             _i32(s.lon_deg * 1e7),
@@ -319,18 +358,70 @@ class StreamBuilder:
             int(hdg * 100.0) % 36000,
         )
 
+    def attitude(self, s: Snapshot) -> mavlink2.MAVLink_attitude_message:
+        return M.MAVLink_attitude_message(*self._attitude_fields(s))
+
+    def attitude_payload(self, s: Snapshot) -> bytes:
+        return _ATTITUDE.pack(*self._attitude_fields(s))
+
+    def attitude_quaternion(self, s: Snapshot) -> mavlink2.MAVLink_attitude_quaternion_message:
+        w, x, y, z = s.q_ned_frd
+        p, q, r = s.rate_frd_rad_s
+        return M.MAVLink_attitude_quaternion_message(
+            _ms(s.time_usec), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0]
+        )
+
+    def attitude_quaternion_payload(self, s: Snapshot) -> bytes:
+        w, x, y, z = s.q_ned_frd
+        p, q, r = s.rate_frd_rad_s
+        return _ATTITUDE_QUATERNION.pack(_ms(s.time_usec), w, x, y, z, p, q, r, 0.0, 0.0, 0.0,
+                                         0.0)  # fmt: skip
+
+    def local_position_ned(self, s: Snapshot) -> mavlink2.MAVLink_local_position_ned_message | None:
+        if not s.local_position_valid:
+            return None
+        return M.MAVLink_local_position_ned_message(*self._local_position_ned_fields(s))
+
+    def local_position_ned_payload(self, s: Snapshot) -> bytes | None:
+        if not s.local_position_valid:
+            return None
+        return _LOCAL_POSITION_NED.pack(*self._local_position_ned_fields(s))
+
+    def global_position_int(
+        self, s: Snapshot
+    ) -> mavlink2.MAVLink_global_position_int_message | None:
+        if not s.global_position_valid:
+            return None
+        return M.MAVLink_global_position_int_message(*self._global_position_int_fields(s))
+
+    def global_position_int_payload(self, s: Snapshot) -> bytes | None:
+        if not s.global_position_valid:
+            return None
+        return _GLOBAL_POSITION_INT.pack(*self._global_position_int_fields(s))
+
     def odometry(self, s: Snapshot) -> mavlink2.MAVLink_odometry_message | None:
         if not s.local_position_valid:
             return None
         x, y, z = s.pos_ned_m
         vb = vector_ned_to_frd(s.q_ned_frd, s.vel_ned_m_s)
         p, q, r = s.rate_frd_rad_s
-        nan_cov = [math.nan] + [0.0] * 20
+        nan_cov = list(_NAN_COV)
         return M.MAVLink_odometry_message(
             s.time_usec, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, x, y, z,
             list(s.q_ned_frd), vb[0], vb[1], vb[2], p, q, r, nan_cov, list(nan_cov), 0,
             M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
         )  # fmt: skip
+
+    def odometry_payload(self, s: Snapshot) -> bytes | None:
+        """:meth:`odometry`'s payload: the varying head in wire order, then the constant tail."""
+        if not s.local_position_valid:
+            return None
+        x, y, z = s.pos_ned_m
+        vb = vector_ned_to_frd(s.q_ned_frd, s.vel_ned_m_s)
+        p, q, r = s.rate_frd_rad_s
+        qw, qx, qy, qz = s.q_ned_frd
+        return _ODOM_HEAD.pack(s.time_usec, x, y, z, qw, qx, qy, qz, vb[0], vb[1], vb[2], p, q,
+                               r) + _ODOM_TAIL  # fmt: skip
 
     def highres_imu(self, s: Snapshot) -> mavlink2.MAVLink_highres_imu_message:
         ax, ay, az = s.accel_frd_m_s2
@@ -402,26 +493,53 @@ class StreamBuilder:
             _finite(r), _finite(s.thrust_setpoint),
         )  # fmt: skip
 
-    def position_target_local_ned(
-        self, s: Snapshot
-    ) -> mavlink2.MAVLink_position_target_local_ned_message:
+    def attitude_target_payload(self, s: Snapshot) -> bytes:
+        p, q, r = s.rate_setpoint_frd_rad_s
+        qw, qx, qy, qz = s.q_setpoint_ned_frd
+        return _ATTITUDE_TARGET.pack(_ms(s.time_usec), qw, qx, qy, qz, _finite(p), _finite(q),
+                                     _finite(r), _finite(s.thrust_setpoint), 0)  # fmt: skip
+
+    @staticmethod
+    def _position_target_mask(s: Snapshot) -> int:
         x, y, z = s.pos_setpoint_ned_m
         vx, vy, vz = s.vel_setpoint_ned_m_s
         mask = 0
         for bit, v in ((1, x), (2, y), (4, z), (8, vx), (16, vy), (32, vz)):
             if not math.isfinite(v):
                 mask |= bit
-        mask |= 64 | 128 | 256 | 2048  # accelerations and yaw rate not reported
+        return mask | 64 | 128 | 256 | 2048  # accelerations and yaw rate not reported
+
+    def position_target_local_ned(
+        self, s: Snapshot
+    ) -> mavlink2.MAVLink_position_target_local_ned_message:
+        x, y, z = s.pos_setpoint_ned_m
+        vx, vy, vz = s.vel_setpoint_ned_m_s
         return M.MAVLink_position_target_local_ned_message(
-            _ms(s.time_usec), M.MAV_FRAME_LOCAL_NED, mask, x, y, z, vx, vy, vz, 0.0, 0.0,
-            0.0, s.yaw_rad, 0.0,
+            _ms(s.time_usec), M.MAV_FRAME_LOCAL_NED, self._position_target_mask(s), x, y, z,
+            vx, vy, vz, 0.0, 0.0, 0.0, s.yaw_rad, 0.0,
         )  # fmt: skip
 
-    def servo_output_raw(self, s: Snapshot) -> mavlink2.MAVLink_servo_output_raw_message:
+    def position_target_local_ned_payload(self, s: Snapshot) -> bytes:
+        x, y, z = s.pos_setpoint_ned_m
+        vx, vy, vz = s.vel_setpoint_ned_m_s
+        return _POSITION_TARGET_LOCAL_NED.pack(
+            _ms(s.time_usec), x, y, z, vx, vy, vz, 0.0, 0.0, 0.0, s.yaw_rad, 0.0,
+            self._position_target_mask(s), M.MAV_FRAME_LOCAL_NED,
+        )  # fmt: skip
+
+    @staticmethod
+    def _servo_pwm(s: Snapshot) -> list[int]:
         pwm = [0] * 16
         for i, u in enumerate(s.actuator_outputs[:16]):
             pwm[i] = int(1000 + 1000 * min(max(_finite(u), 0.0), 1.0))
-        return M.MAVLink_servo_output_raw_message(s.time_usec & 0xFFFFFFFF, 0, *pwm)
+        return pwm
+
+    def servo_output_raw(self, s: Snapshot) -> mavlink2.MAVLink_servo_output_raw_message:
+        return M.MAVLink_servo_output_raw_message(s.time_usec & 0xFFFFFFFF, 0, *self._servo_pwm(s))
+
+    def servo_output_raw_payload(self, s: Snapshot) -> bytes:
+        pwm = self._servo_pwm(s)
+        return _SERVO_OUTPUT_RAW.pack(s.time_usec & 0xFFFFFFFF, *pwm[:8], 0, *pwm[8:])
 
     def actuator_output_status(
         self, s: Snapshot

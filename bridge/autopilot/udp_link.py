@@ -128,15 +128,20 @@ def frame_v2(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message) -> bytes:
     About five times cheaper than pymavlink's ``pack``, which matters for the telemetry
     streams in lockstep faster than real time (tests compare both).
     """
-    payload = payload_of(msg)
+    # not msg.id: HIGHRES_IMU, STATUSTEXT... have an "id" field
+    return frame_payload_v2(mav, msg.get_msgId(), msg.crc_extra, payload_of(msg))
+
+
+def frame_payload_v2(mav: mavlink2.MAVLink, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+    """:func:`frame_v2` of a message already packed into ``payload`` (its whole wire layout,
+    e.g. by ``streams.StreamBuilder.packer``); bumps ``mav.seq``."""
     body = payload.rstrip(b"\x00") or payload[:1]
-    msgid = msg.get_msgId()  # not msg.id: HIGHRES_IMU, STATUSTEXT... have an "id" field
     frame = _HEADER_V2.pack(
         253, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF,
         msgid >> 16,
     ) + body  # fmt: skip
     mav.seq = (mav.seq + 1) & 0xFF
-    extra = bytes((msg.crc_extra,))
+    extra = bytes((crc_extra,))
     if _MCRF4XX is not None:
         crc = _MCRF4XX(frame[1:] + extra, 0xFFFF)
     else:
@@ -365,6 +370,20 @@ class UdpLink:
             self._complain(f"cannot pack {msg.get_type()}: {exc}")
             return
         self._emit(frame)
+        self.stats.tx_messages += 1
+
+    @property
+    def signed(self) -> bool:
+        """True once :meth:`setup_signing` was called (frames are then pymavlink's)."""
+        return self._signing_key is not None
+
+    def send_payload(self, msg_id: int, crc_extra: int, payload: bytes) -> None:
+        """Send a message packed elsewhere (``payload``: its whole wire layout) as
+        :meth:`send` sends the message; unsigned links only (signing needs pymavlink's
+        message: use :meth:`send`)."""
+        if self._signing_key is not None:
+            raise RuntimeError("send_payload on a signed link")
+        self._emit(frame_payload_v2(self.mav, msg_id, crc_extra, payload))
         self.stats.tx_messages += 1
 
     def begin_batch(self) -> None:
