@@ -65,7 +65,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
 from quadsil.bridge.autopilot.hil_codec import _crc as _frame_crc
-from quadsil.bridge.autopilot.udp_link import frame_v2
+from quadsil.bridge.autopilot.udp_link import frame_payload_v2
 from quadsil.bridge.signing import enable_signing
 from quadsil.control.discrete import DiscreteController, DiscreteOutput
 from quadsil.control.flight_setpoint import FLIGHT_TILT_MAX_RAD as FLIGHT_TILT_MAX_RAD
@@ -239,6 +239,11 @@ def _field_index(cls, names: tuple[str, ...]) -> tuple[tuple[str, int, int], ...
     return tuple((name, *where[name]) for name in names)
 
 
+#: SET_ATTITUDE_TARGET's wire layout (time_boot_ms, q[4], the three body rates, thrust,
+#: target system and component, type_mask: pymavlink's ``pack`` order)
+_SET_ATTITUDE_TARGET = M.MAVLink_set_attitude_target_message.unpacker
+_SET_ATTITUDE_TARGET_ID = M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+_SET_ATTITUDE_TARGET_CRC_EXTRA = M.MAVLink_set_attitude_target_message.crc_extra
 _ODOMETRY = M.MAVLink_odometry_message
 _ODOMETRY_ID = M.MAVLINK_MSG_ID_ODOMETRY
 _ODOMETRY_FIELDS = _field_index(_ODOMETRY, _FastOdometry.__slots__[:12])
@@ -389,6 +394,11 @@ def log_columns() -> tuple[str, ...]:
     cols += [f"cs_{k}" for k in range(N_CONTROLLER_STATES)]
     cols += [f"ob_{k}" for k in range(N_OBSERVER_STATES)]
     return tuple(cols)
+
+
+def _floats(values) -> list:
+    """``values`` (a numpy array or a sequence) as a list of its elements."""
+    return values.tolist() if isinstance(values, np.ndarray) else list(values)
 
 
 class CsvLog(_LogFile):
@@ -780,14 +790,20 @@ class OffboardNode:
 
     # ------------------------------------------------------------------ setpoints
     def _send_attitude(self, time_usec: int, q_ned_frd, thrust: float) -> None:
-        msg = M.MAVLink_set_attitude_target_message(
-            (time_usec // 1000) & 0xFFFFFFFF, self.target_system, AUTOPILOT_COMPONENT,
-            ATTITUDE_AND_THRUST, [float(v) for v in q_ned_frd], 0.0, 0.0, 0.0, float(thrust),
-        )  # fmt: skip
-        if self._fast_path:  # the bytes of mav.send, framed at a third of its cost
-            self._send_raw(frame_v2(self.mav, msg))
-        else:
-            self.mav.send(msg)
+        time_boot_ms = (time_usec // 1000) & 0xFFFFFFFF
+        if self._fast_path:  # the bytes of mav.send, packed and framed at a fifth of its cost
+            qw, qx, qy, qz = (float(v) for v in q_ned_frd)
+            payload = _SET_ATTITUDE_TARGET.pack(
+                time_boot_ms, qw, qx, qy, qz, 0.0, 0.0, 0.0, float(thrust), self.target_system,
+                AUTOPILOT_COMPONENT, ATTITUDE_AND_THRUST,
+            )  # fmt: skip
+            self._send_raw(frame_payload_v2(self.mav, _SET_ATTITUDE_TARGET_ID,
+                                            _SET_ATTITUDE_TARGET_CRC_EXTRA, payload))  # fmt: skip
+            return
+        self.mav.send(M.MAVLink_set_attitude_target_message(
+            time_boot_ms, self.target_system, AUTOPILOT_COMPONENT, ATTITUDE_AND_THRUST,
+            [float(v) for v in q_ned_frd], 0.0, 0.0, 0.0, float(thrust),
+        ))  # fmt: skip
 
     def _send_idle(self, sample: StateSample) -> None:
         """Level at the current heading, zero thrust: proof of life before the mission."""
@@ -883,16 +899,19 @@ class OffboardNode:
             r = self.reference.vector(min(t, self.cfg.duration))
         if err is None:
             err = self._errors(sample.x12, r)
-        row: list[float] = [t, sample.time_usec, int(self.phase), *r, *sample.x12, *err]
+        # numpy arrays as lists of floats first (the same values, a quarter of the cost of
+        # unpacking them element by element)
+        row: list[float] = [t, sample.time_usec, int(self.phase), *_floats(r),
+                            *sample.x12.tolist(), *err]  # fmt: skip
         if out is None:
             row += [nan] * 9 + [nan] * 6 + [nan] * 6
         else:
-            row += [out.thrust_n, thrust, *att, *q, *out.u, *out.d_hat]
-        row += list(self._disturbance_at(sample.time_usec))
+            row += [out.thrust_n, thrust, *att, *q, *_floats(out.u), *_floats(out.d_hat)]
+        row += _floats(self._disturbance_at(sample.time_usec))
         if out is None:
             row += [nan] * (N_CONTROLLER_STATES + N_OBSERVER_STATES)
         else:
-            row += [*out.controller_state, *out.observer_state]
+            row += [*_floats(out.controller_state), *_floats(out.observer_state)]
         self.csv.add(row)
 
     # ------------------------------------------------------------------ waiting
