@@ -15,7 +15,13 @@ continuous-time. A controller on a real link only sees the state at sample insta
   of eqs. (6)-(9), (21) (``translational_accel_model``), as the observer needs them.
 
 For flight, only Fz and the desired attitude (phi_des, theta_des, psi^d) are used: the
-autopilot's attitude loop tracks the attitude setpoint, so the torques stay internal.
+autopilot's attitude loop tracks the attitude setpoint, so the torques stay internal. The
+observer of an attitude axis would then integrate eq. (24) with torques nobody applied (the
+inner loop's are unknown here), and its d_hat wanders without meaning (psi reached +-1000 in a
+60 s flight); ``estimated_axes`` limits the observer to the axes the flight uses (z, x, y):
+the others keep zero observer state and d_hat = 0, as with no observer. The outer loops read
+only d_hat of z, x and y, and each axis's observer is independent, so this changes nothing
+they compute.
 The sampling interval comes from the sample times, so the same sequence of samples always
 gives the same outputs (no clock is read here).
 """
@@ -36,10 +42,14 @@ from quadsil.control.laws import (
     ObserverKind,
     observer_derivative,
     observer_estimate,
+    observer_slots,
 )
 from quadsil.control.options import ControlOptions
 from quadsil.missions.references import N_REF, R_YAW
 from quadsil.vehicle.paper_model import (
+    D_X,
+    D_Y,
+    D_Z,
     N_AXES,
     N_INPUT,
     N_STATE,
@@ -47,6 +57,9 @@ from quadsil.vehicle.paper_model import (
     ModelReading,
     translational_accel_model,
 )
+
+#: The D_* axes a flight controller's observer estimates (module doc).
+FLIGHT_ESTIMATED_AXES = (D_Z, D_X, D_Y)
 
 #: Largest sample interval integrated in one Euler step (s); a longer gap (link outage) is
 #: integrated as this, so the super-twisting integrals do not jump.
@@ -82,7 +95,9 @@ class DiscreteController:
     ``observer_gains``: packed observer gains (e.g. ``NhdoGains().to_array()``);
     ``params``: packed airframe parameters (``PaperParams.to_array()``, P_* slots);
     ``reading``: which model the observer subtracts (PHYSICAL for a real vehicle, where x and
-    y accelerate through the actual attitude).
+    y accelerate through the actual attitude);
+    ``estimated_axes``: the D_* axes whose disturbance is estimated (None: all six; for flight
+    :data:`FLIGHT_ESTIMATED_AXES`, see the module doc).
     """
 
     def __init__(
@@ -94,9 +109,14 @@ class DiscreteController:
         observer_gains: np.ndarray,
         params: np.ndarray,
         reading: ModelReading = ModelReading.PHYSICAL,
+        estimated_axes: tuple[int, ...] | None = None,
     ) -> None:
         self.kind = ControllerKind(kind)
         self.observer = ObserverKind(observer)
+        frozen = [a for a in range(N_AXES) if estimated_axes is not None
+                  and a not in estimated_axes]  # fmt: skip
+        self._frozen_axes = tuple(frozen)
+        self._frozen_slots = tuple(observer_slots(self.observer, a) for a in frozen)
         self.reading = ModelReading(reading)
         raw = gains.to_array() if hasattr(gains, "to_array") else np.asarray(gains, float)
         self._gains = _packed(raw, N_GAINS_MAX)
@@ -141,12 +161,16 @@ class DiscreteController:
         x[:] = x12
         r[:] = ref12
         observer_estimate(int(self.observer), x, self.ob, self._obs_gains, self._dhat)
+        for a in self._frozen_axes:
+            self._dhat[a] = 0.0
         cascade_eval(
             int(self.kind), x, r, self.cs, self._dhat, self._gains, self._p, self._opts,
             self._angles, self._u, self._csdot,
         )  # fmt: skip
         translational_accel_model(x, self._u, self._p, int(self.reading), self._acc)
         observer_derivative(int(self.observer), x, self.ob, self._acc, self._obs_gains, self._obdot)
+        for sl in self._frozen_slots:
+            self._obdot[sl] = 0.0
         self.updates += 1
         return DiscreteOutput(
             t=float(t),

@@ -44,6 +44,15 @@ N_CONTROLLER_STATES = 24
 N_OBSERVER_STATES = 18
 #: Largest packed gains array of any law.
 N_GAINS_MAX = 64
+#: Observer-state slots per axis (axis a owns ``ob[n*a : n*a + n]``): nhdo.py's (z, v) pair,
+#: ftdo.py's (z0, z1, z2).
+OBSERVER_STATES_PER_AXIS = {ObserverKind.NONE: 0, ObserverKind.NHDO: 2, ObserverKind.FTDO: 3}
+
+
+def observer_slots(kind: ObserverKind, axis: int) -> slice:
+    """The observer-state slots of one axis (D_* index) for an observer ``kind``."""
+    n = OBSERVER_STATES_PER_AXIS[ObserverKind(kind)]
+    return slice(n * axis, n * axis + n)
 
 
 def controller_from_name(name: str) -> ControllerKind:

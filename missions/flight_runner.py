@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quadsil.control.discrete import DiscreteController
+from quadsil.control.discrete import FLIGHT_ESTIMATED_AXES, DiscreteController
 from quadsil.control.flight_setpoint import FlightSetpointLaw, flight_options
 from quadsil.control.indices import (
     A_BAND,
@@ -200,7 +200,7 @@ def run_flight(config: FlightRunConfig) -> FlightRunResult:
         obs_gains = NhdoGains().to_array()
     controller = DiscreteController(
         config.controller, _resolve_gains(config), options, config.observer, obs_gains,
-        paper_params_for(af).to_array(), config.reading,
+        paper_params_for(af).to_array(), config.reading, FLIGHT_ESTIMATED_AXES,
     )  # fmt: skip
     law = FlightSetpointLaw(controller, tm.normalised)
     reference = Reference(config.mission, config.printed_circle)

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from quadsil.control.cascade import wrap_pi
-from quadsil.control.discrete import MAX_STEP_S, DiscreteController
+from quadsil.control.discrete import FLIGHT_ESTIMATED_AXES, MAX_STEP_S, DiscreteController
 from quadsil.control.indices import indices_of_signal
-from quadsil.control.laws import ControllerKind, ObserverKind
+from quadsil.control.laws import ControllerKind, ObserverKind, observer_slots
 from quadsil.control.nhdo import NhdoGains
 from quadsil.control.options import ControlOptions
 from quadsil.control.rfbl import RfblGains
@@ -32,10 +32,14 @@ from quadsil.vehicle.paper_model import (
 )
 
 
-def _controller(reading: ModelReading = ModelReading.PAPER) -> DiscreteController:
+def _controller(reading: ModelReading = ModelReading.PAPER, estimated_axes=None,
+                observer: ObserverKind = ObserverKind.NHDO) -> DiscreteController:
+    from quadsil.control.ftdo import FtdoGains
+
+    gains = (NhdoGains() if observer == ObserverKind.NHDO else FtdoGains()).to_array()
     return DiscreteController(
-        ControllerKind.RFBL, RfblGains(), ControlOptions(), ObserverKind.NHDO,
-        NhdoGains().to_array(), MAMBO.to_array(), reading,
+        ControllerKind.RFBL, RfblGains(), ControlOptions(), observer, gains,
+        MAMBO.to_array(), reading, estimated_axes,
     )  # fmt: skip
 
 
@@ -112,3 +116,27 @@ def test_repeated_sample_does_not_integrate_and_gaps_are_bounded():
     np.testing.assert_array_equal(ctl.cs, cs_after_first)
     ctl.update(100.0, x, ref.vector(100.0))  # a 100 s gap integrates as MAX_STEP_S at most
     assert np.max(np.abs(ctl.cs)) <= MAX_STEP_S + 1e-12
+
+
+@pytest.mark.parametrize("observer", [ObserverKind.NHDO, ObserverKind.FTDO])
+def test_flight_axes_only_leave_the_setpoint_unchanged(observer):
+    """The flight controller estimates z, x, y only (control/discrete.py module doc): the
+    thrust, the attitude setpoint and those three d_hat are bit for bit the same as with all
+    six observers, the attitude axes' d_hat are 0 and their observer states stay 0."""
+    ref = Reference(Mission.CIRCLE)
+    rng = np.random.default_rng(5)
+    states = rng.normal(scale=0.3, size=(200, 12))
+    full = _controller(ModelReading.PHYSICAL, None, observer)
+    flight = _controller(ModelReading.PHYSICAL, FLIGHT_ESTIMATED_AXES, observer)
+    for k, x in enumerate(states):
+        t = k * 0.004
+        a, b = full.update(t, x, ref.vector(t)), flight.update(t, x, ref.vector(t))
+        assert (a.thrust_n, a.phi_des_rad, a.theta_des_rad) == (
+            b.thrust_n, b.phi_des_rad, b.theta_des_rad)
+        np.testing.assert_array_equal(a.d_hat[list(FLIGHT_ESTIMATED_AXES)],
+                                      b.d_hat[list(FLIGHT_ESTIMATED_AXES)])
+    frozen = [ax for ax in range(6) if ax not in FLIGHT_ESTIMATED_AXES]
+    assert np.all(b.d_hat[frozen] == 0.0)
+    assert np.any(a.d_hat[frozen] != 0.0)  # the full controller does estimate them
+    for ax in frozen:
+        assert np.all(flight.ob[observer_slots(observer, ax)] == 0.0)
