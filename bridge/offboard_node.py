@@ -67,7 +67,7 @@ from quadsil.bridge import frames
 from quadsil.bridge.autopilot.hil_codec import _crc as _frame_crc
 from quadsil.bridge.autopilot.udp_link import frame_payload_v2
 from quadsil.bridge.signing import enable_signing
-from quadsil.control.discrete import DiscreteController, DiscreteOutput
+from quadsil.control.discrete import FLIGHT_ESTIMATED_AXES, DiscreteController, DiscreteOutput
 from quadsil.control.flight_setpoint import FLIGHT_TILT_MAX_RAD as FLIGHT_TILT_MAX_RAD
 from quadsil.control.flight_setpoint import FlightSetpointLaw
 from quadsil.control.flight_setpoint import flight_options as _flight_options
@@ -553,7 +553,7 @@ class OffboardNode:
         self.options = flight_options(self.airframe, config.options)
         self.controller = DiscreteController(
             config.controller, gains, self.options, config.observer, obs_gains,
-            self.params.to_array(), config.reading,
+            self.params.to_array(), config.reading, FLIGHT_ESTIMATED_AXES,
         )  # fmt: skip
         self.law = FlightSetpointLaw(self.controller, self.thrust_model.normalised,
                                      config.liftoff_height_m)
