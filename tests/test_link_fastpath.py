@@ -190,3 +190,21 @@ def test_stream_packers_give_pymavlinks_payload():
                 continue
             assert payload == payload_of(msg), name
             assert frame_payload_v2(a, mid, sb.crc_extra(mid), payload) == frame_v2(b, msg)
+
+
+def test_odometry_view_is_the_snapshots(tmp_path):
+    from quadsil.bridge.autopilot.core import FlightCore
+    from quadsil.bridge.autopilot.params import ParamStore
+    from quadsil.bridge.autopilot.streams import StreamBuilder
+
+    core = FlightCore(ParamStore(9, tmp_path), 9)
+    sb = StreamBuilder(uid_base=1, unix_epoch_start_usec=0)
+    rng = np.random.default_rng(13)
+    for k in range(400):
+        acc = tuple(float(v) for v in rng.normal(size=3) * 0.1 + (0.0, 0.0, -9.81))
+        gyro = tuple(float(v) for v in rng.normal(size=3) * 0.01)
+        core.on_sensor(1_000_000 + 4000 * k, acc, gyro, (0.21, 0.01, 0.42), 954.6, 20.0)
+        view, snap = core.odometry_view(), core.snapshot()
+        for name in view._fields:
+            assert getattr(view, name) == getattr(snap, name), name
+        assert sb.odometry_payload(view) == sb.odometry_payload(snap)

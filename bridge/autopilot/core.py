@@ -15,6 +15,7 @@ import contextlib
 import enum
 import logging
 import math
+from typing import NamedTuple
 
 from quadsil.bridge.autopilot.battery import Battery, BatteryParams
 from quadsil.bridge.autopilot.commander import Commander, CommanderParams, Severity
@@ -58,6 +59,20 @@ MAX_OFFBOARD_POS_M = 1.0e5
 MAX_OFFBOARD_VEL_M_S = 50.0
 MAX_OFFBOARD_ACC_M_S2 = 50.0
 MAX_OFFBOARD_RATE_RAD_S = 20.0
+
+
+class OdometryView(NamedTuple):
+    """The fields of :class:`Snapshot` that ODOMETRY and the offboard lockstep read, with the
+    same names and values (:meth:`FlightCore.odometry_view`)."""
+
+    time_usec: int
+    armed: bool
+    custom_mode: int
+    local_position_valid: bool
+    q_ned_frd: Quat
+    rate_frd_rad_s: Vec3
+    pos_ned_m: Vec3
+    vel_ned_m_s: Vec3
 
 
 class AttitudeControllerKind(enum.Enum):
@@ -444,6 +459,16 @@ class FlightCore:
         return motors
 
     # ------------------------------------------------------------------ AutopilotCore
+    def odometry_view(self) -> OdometryView:
+        """What :meth:`snapshot` would say about time, arming, mode and the local estimate,
+        without building the whole Snapshot (about a tenth of its cost): in the offboard
+        lockstep the endpoint sends ODOMETRY on every 250 Hz step, mostly with nothing else
+        due."""
+        est = self.est
+        com = self.commander
+        return OdometryView(self.time_usec, com.armed, int(com.mode), est.local_valid, est.q,
+                            est.rate_frd, est.pos_ned, est.vel_ned)  # fmt: skip
+
     def snapshot(self) -> Snapshot:
         est = self.est
         com = self.commander

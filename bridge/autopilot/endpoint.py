@@ -268,6 +268,9 @@ class MavlinkEndpoint:
         self._started = False
         self._now_usec = 0
         self._snap: Snapshot | None = None
+        #: the core's ``odometry_view()`` of this poll, when it has one (FlightCore does)
+        self._odo_view: Any = None
+        self._odo_view_fn = getattr(core, "odometry_view", None)
         self._built: dict[int, Any] = {}
         self._payloads: dict[int, Any] = {}
         self._statustexts: deque[tuple[int, str]] = deque()
@@ -339,6 +342,7 @@ class MavlinkEndpoint:
             self.missions.clock_reset(now_usec)
         self._now_usec = now_usec
         self._snap = None
+        self._odo_view = None
         self._built: dict[int, Any] = {}  # stream messages built this poll, shared by links
         self._payloads: dict[int, Any] = {}  # stream payloads packed this poll, likewise
         links = self.links
@@ -466,6 +470,16 @@ class MavlinkEndpoint:
             self._snap = self.core.snapshot()
         return self._snap
 
+    def _odometry_source(self) -> Any:
+        """What ODOMETRY and :meth:`_expect_answer` read: this poll's snapshot if one was
+        built, else the core's cheaper ``odometry_view()`` (the same fields and values) when
+        it offers one."""
+        if self._snap is None and self._odo_view_fn is not None:
+            if self._odo_view is None:
+                self._odo_view = self._odo_view_fn()
+            return self._odo_view
+        return self.snapshot()
+
     # ================================================================== dispatch
     def _dispatch(self, ls: _Link, addr: Address, msg: Any) -> None:
         if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() == COMPONENT_ID:
@@ -521,8 +535,9 @@ class MavlinkEndpoint:
         if packer is not None and not ls.link.signed:
             payload = self._payloads.get(msg_id, _UNBUILT)
             if payload is _UNBUILT:
+                source = self._odometry_source() if msg_id == _ODOMETRY_ID else self.snapshot()
                 try:
-                    payload = self._payloads[msg_id] = packer(self.snapshot())
+                    payload = self._payloads[msg_id] = packer(source)
                 except Exception:  # e.g. a value struct cannot pack: the message path reports
                     payload = self._payloads[msg_id] = _UNBUILT
             if payload is None:
@@ -543,7 +558,7 @@ class MavlinkEndpoint:
         (stamped with the snapshot's time), unless the vehicle is armed in a mode other than
         OFFBOARD (e.g. landing after the client's NAV_LAND): then the client flies nothing
         and need not answer."""
-        snap = self.snapshot()
+        snap = self._odometry_source()
         if snap.armed and snap.custom_mode != Px4Mode.OFFBOARD:
             self._await_ms = None
         else:
@@ -616,6 +631,7 @@ class MavlinkEndpoint:
 
     def _send_mission_current_now(self) -> None:
         self._snap = None
+        self._odo_view = None
         snap = self.snapshot()
         msg = self.streams.mission_current(snap, self._mission_finished(snap))
         for ls in self.links:
@@ -727,6 +743,7 @@ class MavlinkEndpoint:
     def _core_result(self, ls: _Link, req: Any, command: int, res: tuple[Any, str]) -> None:
         result, reason = res
         self._snap = None  # the core's state may have changed
+        self._odo_view = None
         self._built = {}
         self._payloads = {}
         self._ack(ls, req, command, int(result), reason)
