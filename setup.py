@@ -1,14 +1,15 @@
 """Map the top-level folders onto the ``quadsil`` package (see DESIGN.md).
 
-vehicle/ -> quadsil.vehicle, control/ -> quadsil.control, missions/ -> quadsil.missions,
-bridge/ -> quadsil.bridge; quadsil/ is the application layer. Every folder below them that
-holds an ``__init__.py`` becomes a subpackage automatically.
+model/ -> quadsil.model, vehicle/ -> quadsil.vehicle, control/ -> quadsil.control,
+missions/ -> quadsil.missions, bridge/ -> quadsil.bridge; quadsil/ is the application layer.
+Every folder below them that holds an ``__init__.py`` becomes a subpackage automatically.
 """
 
 from setuptools import find_packages, setup
 
 FOLDERS = {
     "quadsil": "quadsil",
+    "quadsil.model": "model",
     "quadsil.vehicle": "vehicle",
     "quadsil.control": "control",
     "quadsil.missions": "missions",

@@ -87,8 +87,7 @@ from quadsil.control.laws import (
 )
 from quadsil.control.options import ControlOptions
 from quadsil.missions.references import N_REF, R_X, R_Y, R_YAW, R_Z, Mission, Reference
-from quadsil.vehicle.flight_airframe import FlightAirframe
-from quadsil.vehicle.paper_model import (
+from quadsil.model.paper_model import (
     AXIS_NAMES,
     N_STATE,
     S_PHI,
@@ -105,6 +104,7 @@ from quadsil.vehicle.paper_model import (
     S_ZD,
     ModelReading,
 )
+from quadsil.vehicle.flight_airframe import FlightAirframe
 from quadsil.vehicle.thrust_model import ThrustModel, paper_params_for
 
 log = logging.getLogger(__name__)

@@ -49,7 +49,7 @@ from quadsil.missions.references import (
     ReferenceSample,
     mission_from_name,
 )
-from quadsil.vehicle.paper_model import AXIS_NAMES, S_PSI, S_X, S_XD, S_Y, S_YD, S_Z, S_ZD
+from quadsil.model.paper_model import AXIS_NAMES, S_PSI, S_X, S_XD, S_Y, S_YD, S_Z, S_ZD
 
 log = logging.getLogger(__name__)
 
@@ -164,7 +164,7 @@ class TelemetryNode(OffboardNode):
     @staticmethod
     def _state(sample) -> ts.State:
         from quadsil.bridge import frames
-        from quadsil.vehicle.paper_model import S_PHI, S_PHID, S_PSID, S_THETA, S_THETAD
+        from quadsil.model.paper_model import S_PHI, S_PHID, S_PSID, S_THETA, S_THETAD
 
         x = sample.x12
         return ts.State(

@@ -10,7 +10,7 @@ from dataclasses import fields
 
 import numpy as np
 
-from quadsil.vehicle.paper_model import N_AXES
+from quadsil.model.paper_model import N_AXES
 
 
 def six(value: float) -> tuple[float, ...]:

@@ -48,7 +48,7 @@ from quadsil.missions.references import (
     R_YAWDD,
     R_Z,
 )
-from quadsil.vehicle.airframe import (
+from quadsil.model.airframe import (
     P_G,
     P_IX,
     P_IY,
@@ -61,7 +61,7 @@ from quadsil.vehicle.airframe import (
     P_XI_Y,
     P_XI_Z,
 )
-from quadsil.vehicle.paper_model import (
+from quadsil.model.paper_model import (
     D_PHI,
     D_PSI,
     D_THETA,

@@ -46,7 +46,7 @@ from quadsil.control.laws import (
 )
 from quadsil.control.options import ControlOptions
 from quadsil.missions.references import N_REF, R_YAW
-from quadsil.vehicle.paper_model import (
+from quadsil.model.paper_model import (
     D_X,
     D_Y,
     D_Z,

@@ -26,7 +26,7 @@ import numpy as np
 
 from quadsil.control.discrete import DiscreteController, DiscreteOutput
 from quadsil.control.options import ControlOptions
-from quadsil.vehicle.paper_model import S_Z  # state slots, as control/discrete.py uses them
+from quadsil.model.paper_model import S_Z  # state slots, as control/discrete.py uses them
 
 #: Tilt limit of the commanded attitude in flight (PX4's MPC_TILTMAX_AIR default, 45 deg).
 FLIGHT_TILT_MAX_RAD = math.radians(45.0)

@@ -37,7 +37,7 @@ import numba
 import numpy as np
 
 from quadsil.control.supertwisting import sign
-from quadsil.vehicle.paper_model import AXIS_VEL_SLOT, N_AXES
+from quadsil.model.paper_model import AXIS_VEL_SLOT, N_AXES
 
 F_L, F_LAMBDA = 0, N_AXES
 N_FTDO_GAINS = N_AXES + 3

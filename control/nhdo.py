@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from quadsil.vehicle.paper_model import AXIS_VEL_SLOT, N_AXES
+from quadsil.model.paper_model import AXIS_VEL_SLOT, N_AXES
 
 #: Packed observer gains per axis: (w, L1, L2) at [3*axis .. 3*axis + 2].
 N_NHDO_GAINS = 3 * N_AXES

@@ -1,7 +1,7 @@
 """Options shared by every control law, packed for the kernels (``O_*`` slots).
 
 * reading: 0 = paper (no reference derivatives fed forward, x/y by virtual inputs),
-  1 = physical (see vehicle/paper_model.py);
+  1 = physical (see model/paper_model.py);
 * feedforward: feed the reference's velocity and acceleration (and the desired angles'
   filtered rates) forward;
 * tilt_max_rad: limit of the commanded tilt from vertical (errata: clip the tilt);
@@ -12,7 +12,7 @@
   (direction kept; infinite by default = no limit, the paper's behaviour). With a tilt
   limit and a finite thrust_max_n it gives the vertical axis the thrust the horizontal
   request does not use (altitude priority), and it makes the vehicle's horizontal
-  acceleration obey the bound of control/lower_bound.py (g tan tilt_max).
+  acceleration obey the bound of quadsil/lower_bound.py (g tan tilt_max).
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ edot there as in eq. 14). w'(e) edot feeds the curve's own deceleration forward,
 linear zone the closed loop is (p + c)(p + Kd) (with Kp = 0): position pole c, velocity
 pole Kd. Far from the target the request saturates at the tilt limit (bang), then rides
 the braking curve down (bang) and enters the linear zone: the shape of the time-optimal
-(and IAE-optimal) manoeuvre of control/lower_bound.py.
+(and IAE-optimal) manoeuvre of quadsil/lower_bound.py.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ import numba
 import numpy as np
 
 from quadsil.control.supertwisting import sign, super_twisting
-from quadsil.vehicle.paper_model import N_AXES
+from quadsil.model.paper_model import N_AXES
 
 #: Gains per axis in D_* order (z, phi, theta, psi, x, y); packed as 7 blocks of 6.
 G_KP, G_KD, G_K1, G_K2, G_C, G_AB, G_KB = 0, 6, 12, 18, 24, 30, 36

@@ -56,7 +56,7 @@ from __future__ import annotations
 from quadsil.control.nhdo import NhdoGains
 from quadsil.control.options import ControlOptions
 from quadsil.control.rfbl import RfblGains
-from quadsil.vehicle.paper_model import D_X, D_Y, D_Z
+from quadsil.model.paper_model import D_X, D_Y, D_Z
 
 OMEGA_XY = 1.5  # rad/s, x/y double pole (attitude loop ~6.5 rad/s)
 OMEGA_Z = 3.0  # rad/s, z double pole

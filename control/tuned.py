@@ -37,7 +37,7 @@ Everything the paper's structure offers, set for the physically coupled model of
   (paper-errata.md: poles at -10 rad/s) removes the harmonic disturbance after ~0.4 s.
 * **horizontal acceleration limit** (options.py, ``acc_h_max_m_s2`` = g tan 60 deg): the
   horizontal thrust acceleration never exceeds what the lower bound allows, so the x/y
-  indices are comparable with control/lower_bound.py, and the vertical axis keeps the
+  indices are comparable with quadsil/lower_bound.py, and the vertical axis keeps the
   thrust the horizontal request does not use (altitude priority when the thrust limit
   binds, e.g. climbing to z^d while moving in x/y at t = 0).
 * **time-optimal-like position term** on x, y (and z), the extension documented in
@@ -48,7 +48,7 @@ Everything the paper's structure offers, set for the physically coupled model of
   the drag, xi/m, which helps braking. Far from the target the request saturates at the
   tilt limit; the clip keeps its direction, so x and y share the budget in proportion to
   their velocity errors (about sqrt(D_x) : sqrt(D_y) at the start of a move), close to the
-  optimum of control/lower_bound.py.
+  optimum of quadsil/lower_bound.py.
 
 On smooth references (circle, eight, spiral) the errors stay in the linear zone, so the
 law there is PD + super-twisting with the poles above plus feed-forward.
@@ -62,9 +62,8 @@ from quadsil.control.nhdo import NhdoGains
 from quadsil.control.options import ControlOptions
 from quadsil.control.rfbl import RfblGains
 from quadsil.missions.references import Mission
-from quadsil.vehicle.airframe import PaperParams
-from quadsil.vehicle.airframes.mambo import MAMBO
-from quadsil.vehicle.paper_model import D_PHI, D_PSI, D_THETA, D_X, D_Y, D_Z, ModelReading
+from quadsil.model.airframe import PaperParams
+from quadsil.model.paper_model import D_PHI, D_PSI, D_THETA, D_X, D_Y, D_Z, ModelReading
 
 TILT_MAX_RAD = math.radians(60.0)
 THRUST_MAX_HOVER = 4.0
@@ -79,7 +78,7 @@ ACC_H_MAX_SCALE = 1.0  # horizontal thrust acceleration limit, in g tan(TILT_MAX
 OMEGA_OBSERVER = 10.0  # rad/s, NHDO poles (paper-errata.md)
 
 
-def tuned_gains(airframe: PaperParams = MAMBO) -> RfblGains:
+def tuned_gains(airframe: PaperParams) -> RfblGains:
     """The tuned RFBL gains (module docstring), axes in D_* order."""
     paper = RfblGains()
     kp = [0.0] * 6
@@ -104,7 +103,7 @@ def tuned_gains(airframe: PaperParams = MAMBO) -> RfblGains:
     )
 
 
-def tuned_options(airframe: PaperParams = MAMBO) -> ControlOptions:
+def tuned_options(airframe: PaperParams) -> ControlOptions:
     return ControlOptions(
         reading=int(ModelReading.PHYSICAL),
         feedforward=True,
@@ -117,7 +116,7 @@ def tuned_options(airframe: PaperParams = MAMBO) -> ControlOptions:
 
 
 def tuned_config(
-    mission: Mission, airframe: PaperParams = MAMBO
+    mission: Mission, airframe: PaperParams
 ) -> tuple[RfblGains, ControlOptions, NhdoGains]:
     """(gains, options, observer gains) of the tuned configuration; the same for every
     mission (the argument is kept so a mission-specific set can be added)."""

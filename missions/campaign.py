@@ -43,9 +43,9 @@ from quadsil.control.laws import ControllerKind
 from quadsil.missions.offline_kernel import NOISE_GROUPS
 from quadsil.missions.references import Mission
 from quadsil.missions.runner import RunConfig
-from quadsil.vehicle.airframe import PaperParams
+from quadsil.model.airframe import PaperParams
+from quadsil.model.paper_model import N_STATE, S_PSI, S_X, S_Y, S_Z
 from quadsil.vehicle.disturbances import parse_finite
-from quadsil.vehicle.paper_model import N_STATE, S_PSI, S_X, S_Y, S_Z
 
 NOISE_FIELDS = tuple(f"noise.{group}" for group in NOISE_GROUPS)
 FIELDS = ("dist.amp", "dist.freq", "dist.phase", "mass", "inertia", "x0", "yaw0") + NOISE_FIELDS

@@ -63,10 +63,7 @@ from quadsil.control.quaternion import (
     wrap_pi,
 )
 from quadsil.missions.references import N_REF, R_X, R_Y, R_YAW, R_Z, Mission, Reference
-from quadsil.vehicle.disturbances import parse_disturbance_spec
-from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
-from quadsil.vehicle.ground import ContactState
-from quadsil.vehicle.paper_model import (
+from quadsil.model.paper_model import (
     N_STATE,
     S_PHI,
     S_PHID,
@@ -82,6 +79,9 @@ from quadsil.vehicle.paper_model import (
     S_ZD,
     ModelReading,
 )
+from quadsil.vehicle.disturbances import parse_disturbance_spec
+from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
+from quadsil.vehicle.ground import ContactState
 from quadsil.vehicle.thrust_model import ThrustModel, paper_params_for
 
 log = logging.getLogger(__name__)

@@ -97,7 +97,7 @@ from quadsil.missions.references import (
     R_Z,
     reference_at,
 )
-from quadsil.vehicle.airframe import (
+from quadsil.model.airframe import (
     N_PARAMS,
     P_G,
     P_IR,
@@ -115,8 +115,7 @@ from quadsil.vehicle.airframe import (
     P_XI_Y,
     P_XI_Z,
 )
-from quadsil.vehicle.disturbances import KIND_CONST, KIND_HARMONIC, KIND_STEP, MAX_TERMS
-from quadsil.vehicle.paper_model import (
+from quadsil.model.paper_model import (
     AXIS_VEL_SLOT,
     D_PHI,
     D_PSI,
@@ -149,6 +148,7 @@ from quadsil.vehicle.paper_model import (
     rotational_accelerations_of,
     translational_accelerations_of,
 )
+from quadsil.vehicle.disturbances import KIND_CONST, KIND_HARMONIC, KIND_STEP, MAX_TERMS
 
 N_AUG = N_STATE + N_CONTROLLER_STATES + N_OBSERVER_STATES
 _C0 = N_STATE

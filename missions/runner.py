@@ -33,10 +33,10 @@ from quadsil.missions.offline_kernel import (
     run_simulate_batch,
 )
 from quadsil.missions.references import DURATION_S, Mission
-from quadsil.vehicle.airframe import PaperParams
+from quadsil.model.airframe import PaperParams
+from quadsil.model.paper_model import N_STATE, ModelReading
 from quadsil.vehicle.airframes.mambo import MAMBO
 from quadsil.vehicle.disturbances import DisturbanceSpec, parse_disturbance_spec
-from quadsil.vehicle.paper_model import N_STATE, ModelReading
 
 #: Axes whose reference holds one value for the whole mission (settling time applies).
 _CONSTANT_AXES = {

@@ -17,9 +17,9 @@ from quadsil.errors import UsageError
 from quadsil.missions.offline_kernel import TRACKED_AXES
 from quadsil.missions.references import Mission, mission_from_name
 from quadsil.missions.runner import RunConfig, RunResult
+from quadsil.model.paper_model import AXIS_NAMES, N_STATE, ModelReading
 from quadsil.rundir import RunDirectory
 from quadsil.vehicle.disturbances import DisturbanceSpecError, parse_disturbance_spec
-from quadsil.vehicle.paper_model import AXIS_NAMES, N_STATE, ModelReading
 
 MODEL_NAMES = ("paper", "physical", "flight")
 #: Models flown by missions/runner.py (the paper's Euler model); "flight" is the 6-DOF flight
@@ -94,7 +94,7 @@ def make_config(
             raise UsageError("--gains tuned exists for the rfbl controller only")
         from quadsil.control.tuned import tuned_config
 
-        tuned_gains, tuned_options, tuned_nhdo = tuned_config(mission_kind)
+        tuned_gains, tuned_options, tuned_nhdo = tuned_config(mission_kind, config.airframe)
         config = replace(
             config, gains=tuned_gains, gains_label="tuned", options=tuned_options,
             nhdo=tuned_nhdo, reading=ModelReading.PHYSICAL,

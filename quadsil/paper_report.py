@@ -153,10 +153,10 @@ def checks(all_cells: list[Cell]) -> list[tuple[str, bool, str]]:
 
 
 def _lower_bound(mission: str, axis: str) -> float | None:
-    """The joint physical lower bound of a step cell's IAE (control/lower_bound.py)."""
+    """The joint physical lower bound of a step cell's IAE (quadsil/lower_bound.py)."""
     if mission not in ("step", "square") or axis not in ("x", "y"):
         return None
-    from quadsil.control.lower_bound import step_lower_bounds
+    from quadsil.lower_bound import step_lower_bounds
     from quadsil.missions.references import mission_from_name
 
     return float(step_lower_bounds(mission_from_name(mission))["joint"][axis])
@@ -258,7 +258,7 @@ def write_figures(results: dict, out_dir: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     from quadsil.missions.references import R_X, R_Y, R_Z
-    from quadsil.vehicle.paper_model import AXIS_NAMES, S_X, S_Y, S_Z
+    from quadsil.model.paper_model import AXIS_NAMES, S_X, S_Y, S_Z
 
     paths = []
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from quadsil.missions.references import R_X, R_Y, R_YAW, R_Z  # noqa: E402
-from quadsil.vehicle.paper_model import AXIS_NAMES, S_PSI, S_X, S_Y, S_Z  # noqa: E402
+from quadsil.model.paper_model import AXIS_NAMES, S_PSI, S_X, S_Y, S_Z  # noqa: E402
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:

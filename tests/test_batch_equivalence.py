@@ -18,8 +18,8 @@ from quadsil.control.vector_math import sincos, vasin, vwrap_pi
 from quadsil.missions.offline_kernel import BLOCK
 from quadsil.missions.references import Mission
 from quadsil.missions.runner import RunConfig, run_batch, run_offline
+from quadsil.model.paper_model import ModelReading
 from quadsil.vehicle.airframes.mambo import MAMBO
-from quadsil.vehicle.paper_model import ModelReading
 
 DURATION_S = 1.5
 N_ROWS = BLOCK + 5  # two blocks: rows in vector lanes, in a loop's remainder, in both blocks
@@ -76,7 +76,7 @@ def test_batch_rows_equal_single_runs(controller):
 def test_batch_rows_equal_single_runs_tuned_and_logged():
     """The braking term (tuned gains) in some rows of a block only, the physical reading
     with feed-forward, no observer in none; logged time series equal too."""
-    gains, options, nhdo = tuned_config(Mission.STEP)
+    gains, options, nhdo = tuned_config(Mission.STEP, MAMBO)
     base = RunConfig(mission=Mission.STEP, reading=ModelReading.PHYSICAL, duration_s=1.0,
                      log_every=10, options=options, nhdo=nhdo)
     configs = [replace(base, gains=gains if k % 2 else None,

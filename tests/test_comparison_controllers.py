@@ -24,7 +24,7 @@ from quadsil.control.options import ControlOptions
 from quadsil.control.tsc import TscGains, odd_power, tsc_axis_law
 from quadsil.missions.references import Mission
 from quadsil.missions.runner import RunConfig, run_offline
-from quadsil.vehicle.paper_model import AXIS_NAMES, S_PSI, S_X, S_Y, S_Z, ModelReading
+from quadsil.model.paper_model import AXIS_NAMES, S_PSI, S_X, S_Y, S_Z, ModelReading
 
 INDICES = ("iae", "itae", "ise", "itse", "ts")
 COMPARISON = (ControllerKind.ISMC, ControllerKind.TSC, ControllerKind.FTSTC)

@@ -19,9 +19,7 @@ from quadsil.control.options import ControlOptions
 from quadsil.control.rfbl import RfblGains
 from quadsil.missions.references import R_X, R_Y, R_YAW, R_Z, Mission, Reference
 from quadsil.missions.runner import RunConfig, run_offline
-from quadsil.vehicle.airframes.mambo import MAMBO
-from quadsil.vehicle.disturbances import parse_disturbance_spec
-from quadsil.vehicle.paper_model import (
+from quadsil.model.paper_model import (
     S_PSI,
     S_X,
     S_Y,
@@ -30,6 +28,8 @@ from quadsil.vehicle.paper_model import (
     ModelReading,
     paper_derivatives,
 )
+from quadsil.vehicle.airframes.mambo import MAMBO
+from quadsil.vehicle.disturbances import parse_disturbance_spec
 
 
 def _controller(reading: ModelReading = ModelReading.PAPER, estimated_axes=None,

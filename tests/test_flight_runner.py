@@ -13,8 +13,8 @@ import pytest
 from quadsil.control.laws import ControllerKind
 from quadsil.missions.flight_runner import FlightRunConfig, run_flight
 from quadsil.missions.references import Mission, Reference
+from quadsil.model.paper_model import S_PHI, S_THETA, S_X, S_Y, S_Z
 from quadsil.offline import make_flight_config
-from quadsil.vehicle.paper_model import S_PHI, S_THETA, S_X, S_Y, S_Z
 
 
 def _hover_reference(monkeypatch):

@@ -32,8 +32,8 @@ from quadsil.bridge.offboard_node import (
 )
 from quadsil.commands.fly import parse_speed, shifted_spec
 from quadsil.errors import UsageError
+from quadsil.model.paper_model import S_PHI, S_PSI, S_THETA, S_X, S_XD, S_Y, S_YD, S_Z, S_ZD
 from quadsil.vehicle.airframes.iris import IRIS
-from quadsil.vehicle.paper_model import S_PHI, S_PSI, S_THETA, S_X, S_XD, S_Y, S_YD, S_Z, S_ZD
 
 # ----------------------------------------------------------------------------- pieces
 

@@ -8,10 +8,8 @@ import numpy as np
 import pytest
 
 from quadsil.missions.references import DURATION_S, Mission, Reference, mission_from_name
-from quadsil.vehicle.airframes.mambo import MAMBO
-from quadsil.vehicle.disturbances import DisturbanceSpecError, parse_disturbance_spec
-from quadsil.vehicle.mixer import mixer_matrix, rotor_speeds
-from quadsil.vehicle.paper_model import (
+from quadsil.model.mixer import mixer_matrix, rotor_speeds
+from quadsil.model.paper_model import (
     N_AXES,
     S_PHID,
     S_PSID,
@@ -28,6 +26,8 @@ from quadsil.vehicle.paper_model import (
     ModelReading,
     paper_derivatives,
 )
+from quadsil.vehicle.airframes.mambo import MAMBO
+from quadsil.vehicle.disturbances import DisturbanceSpecError, parse_disturbance_spec
 
 P = MAMBO.to_array()
 

@@ -13,7 +13,7 @@ from quadsil.control.nhdo import NhdoGains
 from quadsil.control.options import ControlOptions
 from quadsil.missions.references import Mission
 from quadsil.missions.runner import RunConfig, run_batch, run_offline
-from quadsil.vehicle.paper_model import AXIS_NAMES, ModelReading
+from quadsil.model.paper_model import AXIS_NAMES, ModelReading
 
 TABLES = json.loads(resources.files("quadsil").joinpath("data/paper_tables.json").read_text())[
     "tables"

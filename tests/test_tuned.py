@@ -1,5 +1,5 @@
 """The tuned RFBL+NHDO configuration (control/tuned.py) and the step-cell lower bound
-(control/lower_bound.py): issue 2, "what it must show", point 3."""
+(quadsil/lower_bound.py): issue 2, "what it must show", point 3."""
 
 from __future__ import annotations
 
@@ -10,7 +10,9 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from quadsil.control.lower_bound import (
+from quadsil.control.rfbl import RfblGains, braking_velocity
+from quadsil.control.tuned import tuned_config
+from quadsil.lower_bound import (
     STEP_MISSIONS,
     BoundProblem,
     climb_bound,
@@ -18,11 +20,10 @@ from quadsil.control.lower_bound import (
     solve,
     step_lower_bounds,
 )
-from quadsil.control.rfbl import RfblGains, braking_velocity
-from quadsil.control.tuned import tuned_config
 from quadsil.missions.references import Mission
 from quadsil.missions.runner import RunConfig, run_batch, run_offline
-from quadsil.vehicle.paper_model import ModelReading
+from quadsil.model.paper_model import ModelReading
+from quadsil.vehicle.airframes.mambo import MAMBO
 
 PUBLISHED = json.loads(resources.files("quadsil").joinpath("data", "paper_tables.json").read_text())
 RFBL = PUBLISHED["tables"]["rfbl"]
@@ -39,7 +40,7 @@ DOC_BOUNDS = {
 def tuned_runs() -> dict[Mission, object]:
     runs = {}
     for mission in Mission:
-        gains, options, nhdo = tuned_config(mission)
+        gains, options, nhdo = tuned_config(mission, MAMBO)
         runs[mission] = run_offline(
             RunConfig(mission=mission, reading=ModelReading.PHYSICAL, gains=gains,
                       gains_label="tuned", options=options, nhdo=nhdo, disturbance="paper",
@@ -78,7 +79,7 @@ def test_tuned_respects_limits(tuned_runs: dict, mission: Mission) -> None:
     peaks = tuned_runs[mission].peaks
     assert peaks["thrust_min_n"] >= 0.0
     assert peaks["tilt_deg"] <= 60.0 + 0.5  # the attitude tracks a clipped, filtered setpoint
-    _, options, _ = tuned_config(mission)
+    _, options, _ = tuned_config(mission, MAMBO)
     assert peaks["thrust_max_n"] <= options.thrust_max_n + 1e-9
     assert math.isfinite(peaks["torque_max_nm"])
 

@@ -177,7 +177,7 @@ def test_offboard_state_from_the_paper_state():
 
     from quadsil.bridge import frames
     from quadsil.bridge.zenoh_offboard import TelemetryNode
-    from quadsil.vehicle import paper_model as pm
+    from quadsil.model import paper_model as pm
 
     x = np.zeros(pm.N_STATE)
     x[[pm.S_X, pm.S_Y, pm.S_Z]] = (1.0, 2.0, 3.0)

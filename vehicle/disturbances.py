@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from quadsil.vehicle.paper_model import AXIS_NAMES, N_AXES
+from quadsil.model.paper_model import AXIS_NAMES, N_AXES
 
 MAX_TERMS = 4  # per axis
 KIND_NONE, KIND_CONST, KIND_STEP, KIND_HARMONIC = 0, 1, 2, 3

@@ -276,8 +276,8 @@ class FlightVehicle:
         tx, ty, tz = tau
         d = self._dist
         if d.spec is not None:
+            from quadsil.model.paper_model import D_PHI, D_PSI, D_THETA, D_X, D_Y, D_Z
             from quadsil.vehicle.disturbances import disturbance_at
-            from quadsil.vehicle.paper_model import D_PHI, D_PSI, D_THETA, D_X, D_Y, D_Z
 
             disturbance_at(t_s, d.spec.table, d.out)
             out = d.out.tolist()  # plain floats keep the state list free of NumPy scalars

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from quadsil.vehicle.airframe import PaperParams
+from quadsil.model.airframe import PaperParams
 from quadsil.vehicle.flight_airframe import FlightAirframe
 
 

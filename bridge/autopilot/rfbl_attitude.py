@@ -40,7 +40,7 @@ from quadsil.bridge import frames
 from quadsil.control.nhdo import NhdoGains, nhdo_derivative, nhdo_estimate
 from quadsil.control.px4_allocation import RotorGeometry, mix_matrix
 from quadsil.control.rfbl import RfblGains, rfbl_axis_law
-from quadsil.vehicle.paper_model import (
+from quadsil.model.paper_model import (
     D_PHI,
     D_PSI,
     D_THETA,

@@ -165,13 +165,13 @@ def shifted_spec(text: str, t0_s: float) -> str:
     mission's t = 0 is the vehicle's ``t0_s``: harmonic phases move by -W t0 and step times
     by +t0, so the vehicle feels d_mission(t_vehicle - t0) and the SIL run meets the same
     disturbance as the offline run."""
+    from quadsil.model.paper_model import AXIS_NAMES
     from quadsil.vehicle.disturbances import (
         KIND_CONST,
         KIND_HARMONIC,
         KIND_STEP,
         parse_disturbance_spec,
     )
-    from quadsil.vehicle.paper_model import AXIS_NAMES
 
     table = parse_disturbance_spec(text).table
     terms = []
@@ -317,7 +317,7 @@ def _plots(csv_path: Path, offline, out: Path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from quadsil.vehicle.paper_model import S_PSI, S_X, S_Y, S_Z
+    from quadsil.model.paper_model import S_PSI, S_X, S_Y, S_Z
 
     data = np.genfromtxt(csv_path, delimiter=",", names=True)
     if data.size < 2:

@@ -4,7 +4,7 @@ Values marked "assumed" are not given in the paper; paper-errata.md says which r
 reproduces the published tables.
 """
 
-from quadsil.vehicle.airframe import PaperParams
+from quadsil.model.airframe import PaperParams
 
 MAMBO = PaperParams(
     name="mambo",

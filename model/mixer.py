@@ -20,7 +20,7 @@ import math
 import numba
 import numpy as np
 
-from quadsil.vehicle.airframe import P_KF, P_KM, P_L
+from quadsil.model.airframe import P_KF, P_KM, P_L
 
 #: Sign pattern of eq. (4) (rows Fz, tau_phi, tau_theta, tau_psi; columns rotors 1..4).
 SIGNS = np.array(

@@ -36,7 +36,7 @@ Two formulations:
   the bound that applies to a real vehicle.
 
 Values (60 deg, 10 ms grid, 64-gon; cached in quadsil/data/lower_bounds.json by
-``python -m quadsil.control.lower_bound --write``, about 40 s):
+``python -m quadsil.lower_bound --write``, about 40 s):
 
 ========  ===============  ====================================
 mission   per_axis x / y   joint x / y (sum)
@@ -363,7 +363,7 @@ def _strip(result: dict) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m quadsil.control.lower_bound [--write]``: print (and cache) the bounds."""
+    """``python -m quadsil.lower_bound [--write]``: print (and cache) the bounds."""
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("--write", action="store_true",
                         help=f"write quadsil/data/{CACHE_NAME} (package data)")

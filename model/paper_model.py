@@ -25,7 +25,7 @@ import math
 import numba
 import numpy as np
 
-from quadsil.vehicle.airframe import (
+from quadsil.model.airframe import (
     P_G,
     P_IR,
     P_IX,
@@ -42,7 +42,7 @@ from quadsil.vehicle.airframe import (
     P_XI_Y,
     P_XI_Z,
 )
-from quadsil.vehicle.mixer import rotor_speeds_squared_of
+from quadsil.model.mixer import rotor_speeds_squared_of
 
 S_Z, S_ZD, S_PHI, S_PHID, S_THETA, S_THETAD, S_PSI, S_PSID, S_X, S_XD, S_Y, S_YD = range(12)
 N_STATE = 12
