@@ -59,8 +59,10 @@ sockets, so streams and protocol timeouts would run on wall-clock time and break
 faster than real time; and they answer as a generic MAVSDK component, not with PX4's
 addressing, rates and quirks. pymavlink provides the message layouts, parsing, CRC and
 signing (unsigned telemetry frames are assembled in ``udp_link.frame_v2``, byte-identical and
-about three times cheaper than pymavlink's ``pack``); the small state machines here follow
-PX4's.
+about three times cheaper than pymavlink's ``pack``; the frequent streams are packed straight
+from the snapshot, ``StreamBuilder.packer``; each poll's frames leave as one datagram per link,
+``UdpLink.begin_batch``; the offboard setpoints are decoded by ``udp_link.decode_v2``); the
+small state machines here follow PX4's.
 """
 
 from __future__ import annotations
