@@ -8,7 +8,9 @@ embedded autopilot) sends to (px4-mavlink.md B1). It works the same against both
    position, attitude, velocity and body rates of one estimator sample with one time_usec, so
    every message is one complete state sample;
 3. waits for a valid position (ODOMETRY is only sent with a valid local position) and, if the
-   autopilot reports it, the SYS_STATUS pre-arm bit;
+   autopilot reports it, the SYS_STATUS pre-arm bit (MAV_SYS_STATUS_PREARM_CHECK in
+   ``health``: "can arm in the current mode"; PX4 sets it in ``health`` only, never in
+   ``present``, so for an autopilot whose HEARTBEAT says PX4 the bit counts without it);
 4. streams setpoints (level, current yaw, zero thrust) on every sample for
    ``preflight_stream_s`` of autopilot time — the >= 2 Hz proof of life PX4 needs before
    OFFBOARD (C1) — then asks for OFFBOARD (DO_SET_MODE, custom main mode 6) and arms;
@@ -588,6 +590,7 @@ class OffboardNode:
         self.hb_at_usec = -1  # autopilot time of the sample before that heartbeat
         self.prearm_known = False
         self.prearm_ok = False
+        self.hb_px4 = False
         self.acks: dict[int, int] = {}
         self.outbox: list = []  # commands waiting for the next state sample
         self._inbox: deque = deque()  # (message, address) received, not yet handled
@@ -728,6 +731,7 @@ class OffboardNode:
             if msg.get_srcSystem() != self.target_system:
                 return
             self.hb_seen = True
+            self.hb_px4 = msg.autopilot == M.MAV_AUTOPILOT_PX4
             self.hb_armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
             self.hb_mode = int(msg.custom_mode)
             self.hb_at_usec = self.last_sample.time_usec if self.last_sample else -1
@@ -739,7 +743,8 @@ class OffboardNode:
         elif mtype == "COMMAND_ACK":
             self.acks[int(msg.command)] = int(msg.result)
         elif mtype == "SYS_STATUS":
-            if msg.onboard_control_sensors_present & PREARM_BIT:
+            # PX4 (mavlink streams/SYS_STATUS.hpp) sets the bit in health alone
+            if msg.onboard_control_sensors_present & PREARM_BIT or self.hb_px4:
                 self.prearm_known = True
                 self.prearm_ok = bool(msg.onboard_control_sensors_health & PREARM_BIT)
         elif mtype == "STATUSTEXT":

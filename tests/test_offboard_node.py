@@ -41,7 +41,8 @@ class ScriptedAutopilot(threading.Thread):
     the node's answer to the last ODOMETRY once the node streams setpoints)."""
 
     def __init__(self, node_port: int, results: dict[int, int], silent_after_arm: bool = False,
-                 text: str = "") -> None:
+                 text: str = "", prearm_from_usec: int | None = 0,
+                 prearm_present: bool = True) -> None:
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
@@ -52,6 +53,10 @@ class ScriptedAutopilot(threading.Thread):
         self.results = results
         self.silent_after_arm = silent_after_arm
         self.text = text
+        # SYS_STATUS pre-arm bit: in health from this autopilot time on (None: never), and
+        # in present (quadsil's autopilot) or not (PX4 sets it in health only)
+        self.prearm_from_usec = prearm_from_usec
+        self.prearm_present = prearm_present
         self.stop_event = threading.Event()
         self.t_usec = 1_000_000
         self.armed = False
@@ -110,7 +115,10 @@ class ScriptedAutopilot(threading.Thread):
                                         self.mode, M.MAV_STATE_STANDBY)
             if self.t_usec % 200_000 == 0:
                 bit = M.MAV_SYS_STATUS_PREARM_CHECK
-                self.mav.sys_status_send(bit, bit, bit, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
+                ok = self.prearm_from_usec is not None and self.t_usec >= self.prearm_from_usec
+                present = bit if self.prearm_present else 0
+                self.mav.sys_status_send(present, present, bit if ok else 0, 0, 12000, -1, -1,
+                                         0, 0, 0, 0, 0, 0)
             if 331 in self.intervals:
                 self.mav.odometry_send(
                     self.t_usec, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, 0.0, 0.0, 0.0,
@@ -196,3 +204,38 @@ def test_offboard_denied():
     assert result.status == FlightStatus.OFFBOARD_DENIED
     # a temporary rejection is retried (PX4 answers so while a check is still pending)
     assert sum(1 for _, c in peer.commands if c == M.MAV_CMD_DO_SET_MODE) >= 2
+
+
+def test_px4_style_prearm_bit_in_health_only_holds_the_arming():
+    """PX4 sets MAV_SYS_STATUS_PREARM_CHECK in SYS_STATUS.health only (never in present):
+    the node must still wait for it before OFFBOARD and arming (real PX4 SITL denied arming
+    with "High Accelerometer Bias" when the node did not), and time out as not ready when it
+    never comes."""
+    i = _free_instance()
+    node = _node(i)
+    node.open()
+    peer = ScriptedAutopilot(node.port, {}, prearm_from_usec=3_000_000, prearm_present=False)
+    peer.start()
+    try:
+        result = node.fly()
+    finally:
+        node.close()
+        peer.close()
+    assert result.status == FlightStatus.COMPLETED, result.reason
+    t_mode = next(t for t, c in peer.commands if c == M.MAV_CMD_DO_SET_MODE)
+    t_arm = next(t for t, c in peer.commands if c == M.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert 3_000_000 <= t_mode <= t_arm
+
+    i = _free_instance()
+    node = _node(i, ready_timeout_s=1.0)
+    node.open()
+    peer = ScriptedAutopilot(node.port, {}, prearm_from_usec=None, prearm_present=False)
+    peer.start()
+    try:
+        result = node.fly()
+    finally:
+        node.close()
+        peer.close()
+    assert result.status == FlightStatus.NOT_READY
+    assert "pre-arm" in result.reason
+    assert not any(c == M.MAV_CMD_COMPONENT_ARM_DISARM for _, c in peer.commands)
