@@ -148,18 +148,24 @@ def _node(instance: int, **kw) -> OffboardNode:
     return OffboardNode(cfg)
 
 
-def test_arming_denied_is_reported_after_proper_offboard_entry():
-    i = _free_instance()
-    node = _node(i)
+def _fly(results: dict[int, int] | None = None, node_kw: dict | None = None,
+         **peer_kw) -> tuple[object, ScriptedAutopilot]:
+    """One flight of a fresh node against a scripted autopilot: (FlightResult, the peer)."""
+    node = _node(_free_instance(), **(node_kw or {}))
     node.open()
-    peer = ScriptedAutopilot(node.port, {M.MAV_CMD_COMPONENT_ARM_DISARM: M.MAV_RESULT_DENIED},
-                             text="Arming denied: test")
+    peer = ScriptedAutopilot(node.port, results or {}, **peer_kw)
     peer.start()
     try:
         result = node.fly()
     finally:
         node.close()
         peer.close()
+    return result, peer
+
+
+def test_arming_denied_is_reported_after_proper_offboard_entry():
+    result, peer = _fly({M.MAV_CMD_COMPONENT_ARM_DISARM: M.MAV_RESULT_DENIED},
+                        text="Arming denied: test")
     assert result.status == FlightStatus.ARMING_DENIED
     assert "Arming denied: test" in result.reason
     # SET_MESSAGE_INTERVAL ODOMETRY at 250 Hz
@@ -175,32 +181,14 @@ def test_arming_denied_is_reported_after_proper_offboard_entry():
 
 
 def test_silent_autopilot_ends_the_flight_as_link_lost():
-    i = _free_instance()
-    node = _node(i)
-    node.open()
-    peer = ScriptedAutopilot(node.port, {}, silent_after_arm=True)
-    peer.start()
     t0 = time.monotonic()
-    try:
-        result = node.fly()
-    finally:
-        node.close()
-        peer.close()
+    result, _ = _fly(silent_after_arm=True)
     assert result.status == FlightStatus.LINK_LOST
     assert time.monotonic() - t0 < 20.0
 
 
 def test_offboard_denied():
-    i = _free_instance()
-    node = _node(i)
-    node.open()
-    peer = ScriptedAutopilot(node.port, {M.MAV_CMD_DO_SET_MODE: M.MAV_RESULT_TEMPORARILY_REJECTED})
-    peer.start()
-    try:
-        result = node.fly()
-    finally:
-        node.close()
-        peer.close()
+    result, peer = _fly({M.MAV_CMD_DO_SET_MODE: M.MAV_RESULT_TEMPORARILY_REJECTED})
     assert result.status == FlightStatus.OFFBOARD_DENIED
     # a temporary rejection is retried (PX4 answers so while a check is still pending)
     assert sum(1 for _, c in peer.commands if c == M.MAV_CMD_DO_SET_MODE) >= 2
@@ -211,31 +199,14 @@ def test_px4_style_prearm_bit_in_health_only_holds_the_arming():
     the node must still wait for it before OFFBOARD and arming (real PX4 SITL denied arming
     with "High Accelerometer Bias" when the node did not), and time out as not ready when it
     never comes."""
-    i = _free_instance()
-    node = _node(i)
-    node.open()
-    peer = ScriptedAutopilot(node.port, {}, prearm_from_usec=3_000_000, prearm_present=False)
-    peer.start()
-    try:
-        result = node.fly()
-    finally:
-        node.close()
-        peer.close()
+    result, peer = _fly(prearm_from_usec=3_000_000, prearm_present=False)
     assert result.status == FlightStatus.COMPLETED, result.reason
     t_mode = next(t for t, c in peer.commands if c == M.MAV_CMD_DO_SET_MODE)
     t_arm = next(t for t, c in peer.commands if c == M.MAV_CMD_COMPONENT_ARM_DISARM)
     assert 3_000_000 <= t_mode <= t_arm
 
-    i = _free_instance()
-    node = _node(i, ready_timeout_s=1.0)
-    node.open()
-    peer = ScriptedAutopilot(node.port, {}, prearm_from_usec=None, prearm_present=False)
-    peer.start()
-    try:
-        result = node.fly()
-    finally:
-        node.close()
-        peer.close()
+    result, peer = _fly(node_kw={"ready_timeout_s": 1.0}, prearm_from_usec=None,
+                        prearm_present=False)
     assert result.status == FlightStatus.NOT_READY
     assert "pre-arm" in result.reason
     assert not any(c == M.MAV_CMD_COMPONENT_ARM_DISARM for _, c in peer.commands)
