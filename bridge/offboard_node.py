@@ -446,8 +446,10 @@ class NodeConfig:
     mission: Mission = Mission.CIRCLE
     controller: ControllerKind = ControllerKind.RFBL
     observer: ObserverKind = ObserverKind.NHDO
-    gains: object | None = None  # None: the paper's table for the controller
-    observer_gains: np.ndarray | None = None  # None: NHDO defaults
+    #: None: for RFBL the SIL configuration (control/sil_gains.py: gains, feed-forward and the
+    #: 10 rad/s NHDO, what ``quadsil fly --gains auto`` flies), else the paper's table
+    gains: object | None = None
+    observer_gains: np.ndarray | None = None  # None: with gains, NHDO defaults
     options: ControlOptions | None = None  # None: flight_options(airframe)
     reading: ModelReading = ModelReading.PHYSICAL
     airframe: FlightAirframe | None = None  # None: iris
@@ -546,13 +548,22 @@ class OffboardNode:
         self.airframe = config.airframe or flight_airframe("iris")
         self.thrust_model = ThrustModel.from_airframe(self.airframe)
         self.params = paper_params_for(self.airframe)
-        gains = config.gains if config.gains is not None else default_gains(config.controller)
-        obs_gains = config.observer_gains
+        gains, obs_gains, options = config.gains, config.observer_gains, config.options
+        if gains is None and config.controller == ControllerKind.RFBL:
+            # Table 18's gains limit-cycle behind a real attitude loop (the Zenoh mission
+            # service flew a 0.3 rad/s ellipse with a 1.5 m, ~3 rad/s cycle on them)
+            from quadsil.control.sil_gains import sil_config
+
+            gains, sil_options, sil_nhdo = sil_config()
+            obs_gains = sil_nhdo.to_array() if obs_gains is None else obs_gains
+            options = sil_options if options is None else options
+        if gains is None:
+            gains = default_gains(config.controller)
         if obs_gains is None:
             from quadsil.control.nhdo import NhdoGains
 
             obs_gains = NhdoGains().to_array()
-        self.options = flight_options(self.airframe, config.options)
+        self.options = flight_options(self.airframe, options)
         self.controller = DiscreteController(
             config.controller, gains, self.options, config.observer, obs_gains,
             self.params.to_array(), config.reading, FLIGHT_ESTIMATED_AXES,

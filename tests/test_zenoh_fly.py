@@ -108,8 +108,9 @@ def test_custom_trajectory_only_through_reference_in(sil, tmp_path):
         want = [zenoh_external.saddle(m["t"] - t0 + dt)["pos_enu_m"] for dt in shifts]
         d = np.linalg.norm(np.subtract(want, m["pos_enu_m"]), axis=1).min()
         assert d < 0.03, (m["t"], m["pos_enu_m"])
-    # and it is flown (how well is the controller's business: a loose bound)
+    # and it is flown: 0.023 m max over the last 3 s with the node's default (SIL) gains; the
+    # paper's Table 18 gains, the default before, limit-cycled at 1.6-2.2 m
     t_end = errs[-1][0]
     late_err = [e for t, e in errs if t > t_end - 3.0]
     print(f"external: tracking error over the last 3 s max {max(late_err):.3f} m")
-    assert max(late_err) < 2.0
+    assert max(late_err) < 0.2
