@@ -77,7 +77,9 @@ _ACTUATORS = mavlink2.MAVLink_hil_actuator_controls_message
 _ACTUATORS_LEN = _ACTUATORS.unpacker.size  # 81
 
 
-def _crc(data: bytes, crc_extra: int) -> int:
+def mavlink_crc(data: bytes, crc_extra: int) -> int:
+    """MAVLink's CRC-16/MCRF4XX of a frame's header and payload (``data``: everything after
+    the start byte, before the checksum) with the message's CRC extra."""
     if _MCRF4XX is not None:
         return _MCRF4XX(data + bytes((crc_extra,)), 0xFFFF)
     c = mavlink2.x25crc(data)
@@ -86,14 +88,19 @@ def _crc(data: bytes, crc_extra: int) -> int:
 
 
 def frame_v2(mav: mavlink2.MAVLink, msg_cls, payload: bytes) -> bytes:
-    """A MAVLink 2 frame of ``msg_cls`` around a packed payload, as ``mav.send`` would make
-    it (trailing zeros trimmed, mav's ids and sequence number, CRC extra); bumps mav.seq."""
+    """A MAVLink 2 frame of ``msg_cls`` around a packed payload (:func:`frame_payload_v2`)."""
+    return frame_payload_v2(mav, msg_cls.id, msg_cls.crc_extra, payload)
+
+
+def frame_payload_v2(mav: mavlink2.MAVLink, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+    """A MAVLink 2 frame of message ``msgid`` around its packed payload, as ``mav.send``
+    would make it (trailing zeros trimmed, mav's ids and sequence number, CRC extra); bumps
+    mav.seq. Unsigned: signing needs pymavlink's ``send``."""
     body = payload.rstrip(b"\x00") or payload[:1]
-    msgid = msg_cls.id
     frame = _HEADER.pack(253, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
                          msgid & 0xFFFF, msgid >> 16) + body
     mav.seq = (mav.seq + 1) & 0xFF
-    return frame + _CRC16.pack(_crc(frame[1:], msg_cls.crc_extra))
+    return frame + _CRC16.pack(mavlink_crc(frame[1:], crc_extra))
 
 
 def decode_actuator_frame(data: bytes) -> tuple[int, tuple, int] | None:
@@ -104,7 +111,7 @@ def decode_actuator_frame(data: bytes) -> tuple[int, tuple, int] | None:
         return None
     if data[7] != _ACTUATORS.id or data[8] != 0 or data[9] != 0:
         return None
-    if _CRC16.unpack_from(data, n - 2)[0] != _crc(data[1:-2], _ACTUATORS.crc_extra):
+    if _CRC16.unpack_from(data, n - 2)[0] != mavlink_crc(data[1:-2], _ACTUATORS.crc_extra):
         return None
     payload = data[10:-2]
     if len(payload) < _ACTUATORS_LEN:

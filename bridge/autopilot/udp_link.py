@@ -51,12 +51,15 @@ import errno
 import logging
 import select
 import socket
-import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+# the framing the vehicle's HIL link uses too (one implementation); frame_payload_v2 is
+# re-exported for the offboard node and the telemetry streams
+from quadsil.bridge.hil_messages import frame_payload_v2, mavlink_crc
 
 log = logging.getLogger(__name__)
 
@@ -103,9 +106,6 @@ def _is_loopback(host: str) -> bool:
     return host.startswith("127.")
 
 
-_HEADER_V2 = struct.Struct("<BBBBBBBHB")
-_CRC16 = struct.Struct("<H")
-_MCRF4XX = getattr(mavlink2, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX when available
 
 
 def _capture_payload(mav, crc_extra, payload, force_mavlink1=False):  # noqa: ARG001
@@ -130,25 +130,6 @@ def frame_v2(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message) -> bytes:
     """
     # not msg.id: HIGHRES_IMU, STATUSTEXT... have an "id" field
     return frame_payload_v2(mav, msg.get_msgId(), msg.crc_extra, payload_of(msg))
-
-
-def frame_payload_v2(mav: mavlink2.MAVLink, msgid: int, crc_extra: int, payload: bytes) -> bytes:
-    """:func:`frame_v2` of a message already packed into ``payload`` (its whole wire layout,
-    e.g. by ``streams.StreamBuilder.packer``); bumps ``mav.seq``."""
-    body = payload.rstrip(b"\x00") or payload[:1]
-    frame = _HEADER_V2.pack(
-        253, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF,
-        msgid >> 16,
-    ) + body  # fmt: skip
-    mav.seq = (mav.seq + 1) & 0xFF
-    extra = bytes((crc_extra,))
-    if _MCRF4XX is not None:
-        crc = _MCRF4XX(frame[1:] + extra, 0xFFFF)
-    else:
-        c = mavlink2.x25crc(frame[1:])
-        c.accumulate(extra)
-        crc = c.crc
-    return frame + _CRC16.pack(crc)
 
 
 def _decode_plan(cls: type) -> tuple:
@@ -188,13 +169,7 @@ def decode_v2(parser: mavlink2.MAVLink, data: bytes) -> mavlink2.MAVLink_message
         return None
     cls, crc_extra, unpacker, fields = plan
     crc = data[n - 2] | (data[n - 1] << 8)
-    if _MCRF4XX is not None:
-        crc2 = _MCRF4XX(bytes(data[1 : n - 2]) + bytes((crc_extra,)), 0xFFFF)
-    else:
-        c = mavlink2.x25crc(data[1 : n - 2])
-        c.accumulate(bytes((crc_extra,)))
-        crc2 = c.crc
-    if crc != crc2:
+    if crc != mavlink_crc(bytes(data[1 : n - 2]), crc_extra):
         return None
     size = unpacker.size
     payload = bytes(data[10 : n - 2])
@@ -399,7 +374,11 @@ class UdpLink:
         batch = self._batch
         self._batch = None
         if batch:
-            self._send_datagram(batch[0] if len(batch) == 1 else b"".join(batch))
+            self._send_frames(batch)
+
+    def _send_frames(self, frames: list[bytes]) -> None:
+        """Whole frames, in order, as one datagram."""
+        self._send_datagram(frames[0] if len(frames) == 1 else b"".join(frames))
 
     def _emit(self, frame: bytes) -> None:
         """One packed frame: into the open batch (sending the batch first if the frame would
@@ -409,7 +388,7 @@ class UdpLink:
             self._send_datagram(frame)
             return
         if batch and self._batch_len + len(frame) > MAX_BATCH_BYTES:
-            self._send_datagram(batch[0] if len(batch) == 1 else b"".join(batch))
+            self._send_frames(batch)
             batch.clear()
             self._batch_len = 0
         batch.append(frame)
