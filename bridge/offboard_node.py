@@ -540,6 +540,7 @@ class OffboardNode:
         abort_check: Callable[[], str | None] | None = None,
         signing_key: bytes | None = None,
     ) -> None:
+        from quadsil.control.sil_gains import auto_gains_name, sil_config
         from quadsil.missions.runner import default_gains
         from quadsil.vehicle.flight_vehicle import flight_airframe
 
@@ -549,11 +550,9 @@ class OffboardNode:
         self.thrust_model = ThrustModel.from_airframe(self.airframe)
         self.params = paper_params_for(self.airframe)
         gains, obs_gains, options = config.gains, config.observer_gains, config.options
-        if gains is None and config.controller == ControllerKind.RFBL:
+        if gains is None and auto_gains_name(config.controller) == "sil":
             # Table 18's gains limit-cycle behind a real attitude loop (the Zenoh mission
             # service flew a 0.3 rad/s ellipse with a 1.5 m, ~3 rad/s cycle on them)
-            from quadsil.control.sil_gains import sil_config
-
             gains, sil_options, sil_nhdo = sil_config()
             obs_gains = sil_nhdo.to_array() if obs_gains is None else obs_gains
             options = sil_options if options is None else options

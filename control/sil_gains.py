@@ -53,6 +53,7 @@ on x/y and 5-7 mm on z, mean |e|), up to 2-5 on the axes where the offline error
 
 from __future__ import annotations
 
+from quadsil.control.laws import ControllerKind
 from quadsil.control.nhdo import NhdoGains
 from quadsil.control.options import ControlOptions
 from quadsil.control.rfbl import RfblGains
@@ -84,3 +85,10 @@ def sil_options() -> ControlOptions:
 def sil_config() -> tuple[RfblGains, ControlOptions, NhdoGains]:
     """(gains, options, observer gains) of the SIL configuration."""
     return sil_gains(), sil_options(), NhdoGains(bandwidth_rad_s=OMEGA_OBSERVER)
+
+
+def auto_gains_name(controller: ControllerKind) -> str:
+    """The gains a flight behind a real attitude loop uses when none are chosen (``quadsil
+    fly --gains auto``, an offboard node given no gains): "sil" for RFBL, whose Table 18
+    gains limit-cycle there (module doc), "paper" for the other controllers."""
+    return "sil" if ControllerKind(controller) == ControllerKind.RFBL else "paper"

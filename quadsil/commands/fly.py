@@ -385,7 +385,10 @@ def run(args: argparse.Namespace) -> int:
     if args.zenoh:
         fly_telemetry.telemetry_rates(args, {})  # a bad --telemetry-rate, before anything
     if args.gains == "auto":  # the Table 18 gains limit-cycle on a real inner loop
-        args.gains = "sil" if args.controller == "rfbl" else "paper"
+        from quadsil.control.laws import controller_from_name
+        from quadsil.control.sil_gains import auto_gains_name
+
+        args.gains = auto_gains_name(controller_from_name(args.controller))
     # The offline configuration validates mission, controller, observer, disturbance, duration.
     offline_cfg = make_config(
         mission=args.mission, controller=args.controller, observer=args.observer,
