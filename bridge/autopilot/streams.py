@@ -195,11 +195,6 @@ def _finite(v: float, fallback: float = 0.0) -> float:
     return v if math.isfinite(v) else fallback
 
 
-def _wire(cls: type) -> struct.Struct:
-    """The payload layout of ``cls`` (pymavlink's, fields in wire order)."""
-    return struct.Struct(cls.unpacker.format)
-
-
 _NAN_COV = [math.nan] + [0.0] * 20
 _ODOM_HEAD = struct.Struct("<Qfff4fffffff")  # time_usec .. yawspeed of ODOMETRY's wire order
 #: ODOMETRY's constant tail: both covariances (unknown: NaN first), frame_id, child_frame_id,
@@ -207,13 +202,14 @@ _ODOM_HEAD = struct.Struct("<Qfff4fffffff")  # time_usec .. yawspeed of ODOMETRY
 _ODOM_TAIL = struct.pack("<21f21fBBBBb", *_NAN_COV, *_NAN_COV, M.MAV_FRAME_LOCAL_NED,
                          M.MAV_FRAME_BODY_FRD, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)  # fmt: skip
 assert _ODOM_HEAD.size + len(_ODOM_TAIL) == M.MAVLink_odometry_message.unpacker.size
-_ATTITUDE = _wire(M.MAVLink_attitude_message)
-_ATTITUDE_QUATERNION = _wire(M.MAVLink_attitude_quaternion_message)
-_LOCAL_POSITION_NED = _wire(M.MAVLink_local_position_ned_message)
-_GLOBAL_POSITION_INT = _wire(M.MAVLink_global_position_int_message)
-_ATTITUDE_TARGET = _wire(M.MAVLink_attitude_target_message)
-_POSITION_TARGET_LOCAL_NED = _wire(M.MAVLink_position_target_local_ned_message)
-_SERVO_OUTPUT_RAW = _wire(M.MAVLink_servo_output_raw_message)
+# payload layouts (pymavlink's structs, fields in wire order)
+_ATTITUDE = M.MAVLink_attitude_message.unpacker
+_ATTITUDE_QUATERNION = M.MAVLink_attitude_quaternion_message.unpacker
+_LOCAL_POSITION_NED = M.MAVLink_local_position_ned_message.unpacker
+_GLOBAL_POSITION_INT = M.MAVLink_global_position_int_message.unpacker
+_ATTITUDE_TARGET = M.MAVLink_attitude_target_message.unpacker
+_POSITION_TARGET_LOCAL_NED = M.MAVLink_position_target_local_ned_message.unpacker
+_SERVO_OUTPUT_RAW = M.MAVLink_servo_output_raw_message.unpacker
 
 
 class StreamBuilder:
