@@ -76,15 +76,15 @@ def _quat(r: np.ndarray) -> tuple[float, float, float, float]:
             (r[1, 0] - r[0, 1]) / (4 * w))  # fmt: skip
 
 
-def _sense(t, pos, vel, acc, rot, rates, seed: int):
+def _sense(t, pos, vel, acc, rot, rates, seed: int, kinematic: bool = False):
     """Feeds a SensorEstimator the sensors of a trajectory (noise as the vehicle's models,
     IMU 250 Hz, magnetometer 25 Hz, barometer 50 Hz, GPS 10 Hz); yields (k, t, estimator)
-    after each step."""
+    after each step. ``kinematic``: the consistent output (QS_EKF_KIN_OUT)."""
     rng = np.random.default_rng(seed)
     field = np.array(earth_field_ned_gauss(PX4_HOME_LAT_DEG, PX4_HOME_LON_DEG, PX4_HOME_ALT_M))
     decl = math.atan2(field[1], field[0])
     home = frames.LocalTangentPlane(PX4_HOME_LAT_DEG, PX4_HOME_LON_DEG, PX4_HOME_ALT_M)
-    cfg = EstimatorConfig(req_gps_s=1.0)
+    cfg = EstimatorConfig(req_gps_s=1.0, kinematic_output=kinematic)
     est = SensorEstimator(cfg, declination_fn=lambda _lat, _lon: decl)
     for k, tk in enumerate(t):
         us = int(round(tk * 1e6)) + 4000
@@ -105,11 +105,11 @@ def _sense(t, pos, vel, acc, rot, rates, seed: int):
         yield k, tk, est
 
 
-def _fly(seed: int = 4):
+def _fly(seed: int = 4, kinematic: bool = False):
     t, pos, vel, acc, rot, rates = _trajectory()
     home = frames.LocalTangentPlane(PX4_HOME_LAT_DEG, PX4_HOME_LON_DEG, PX4_HOME_ALT_M)
     out = []
-    for k, tk, est in _sense(t, pos, vel, acc, rot, rates, seed):
+    for k, tk, est in _sense(t, pos, vel, acc, rot, rates, seed, kinematic):
         e = est.est
         if e.local_valid:
             origin = home.ned_from_geodetic(e.origin.lat_deg, e.origin.lon_deg, e.origin.alt_m)
@@ -148,6 +148,33 @@ def test_published_position_does_not_step_at_the_gps_rate():
     step = np.abs(np.diff(late[:, 1:4], axis=0))
     assert np.max(step) < 2e-3, np.max(step, axis=0)
     assert np.all(np.sqrt(np.mean(late[:, 1:4] ** 2, axis=0)) < (0.06, 0.06, 0.08))
+
+
+def _published(kinematic: bool) -> np.ndarray:
+    """Per step of the circle: published NED position, velocity and linear acceleration."""
+    t, pos, vel, acc, rot, rates = _trajectory()
+    rows = [(*e.pos_ned, *e.vel_ned, *e.acc_ned)
+            for k, tk, est in _sense(t, pos, vel, acc, rot, rates, 4, kinematic)
+            if tk > T_HOVER and (e := est.est).local_valid]  # fmt: skip
+    return np.array(rows)
+
+
+def test_consistent_output_position_is_the_integral_of_its_velocity():
+    """QS_EKF_KIN_OUT=1: every step moves the published position by the published velocity
+    and the acceleration (p' = p + (v + a dt / 2) dt) and by nothing else, while the
+    default output's position also moves by its own correction. Both stay accurate."""
+    for kinematic in (True, False):
+        d = _published(kinematic)
+        p, v, a = d[:, 0:3], d[:, 3:6], d[:, 6:9]
+        residual = (p[1:] - p[:-1]) / DT - (v[:-1] + 0.5 * a[1:] * DT)  # m/s
+        if kinematic:
+            assert np.max(np.abs(residual)) < 1e-9, np.max(np.abs(residual))
+        else:
+            assert np.sqrt(np.mean(residual**2)) > 2e-3, np.sqrt(np.mean(residual**2))
+    late = _fly(kinematic=True)
+    late = late[(late[:, 0] > T_HOVER + T_RAMP + 2.0) & (late[:, 0] < T_END - 0.5)]
+    assert np.all(np.sqrt(np.mean(late[:, 1:4] ** 2, axis=0)) < (0.06, 0.06, 0.08))
+    assert np.all(np.sqrt(np.mean(late[:, 4:7] ** 2, axis=0)) < 0.03)
 
 
 # The soak's flights: on the ground, climb 1 m, spiral out onto a 1.65 m circle at 2.2 rad/s

@@ -265,6 +265,10 @@ class FlightCore:
         bp.min_pct = p("SIM_BAT_MIN_PCT", 0.0)
         if isinstance(self.estimator, SensorEstimator):
             self.estimator.cfg.req_gps_s = p("EKF2_REQ_GPS_H", 10.0)
+            cfg = self.estimator.cfg
+            cfg.kinematic_output = bool(int(p("QS_EKF_KIN_OUT", 0)))
+            cfg.kin_tau_pos_s = p("QS_EKF_KIN_TAUP", 0.05)
+            cfg.kin_tau_vel_s = p("QS_EKF_KIN_TAUV", 0.10)
 
     def restart(self) -> None:
         """The simulator restarted (its clock went back): start over as a freshly booted

@@ -28,6 +28,23 @@ Two estimators share one output, :class:`Estimate`:
     the complementary gains dt/``EKF2_TAU_VEL`` and dt/``EKF2_TAU_POS`` (0.25 s), so the
     step a GPS or barometer update makes in the filter state reaches the controllers
     smoothed, not as a 250 Hz jump.
+  - Kinematically consistent output (``QS_EKF_KIN_OUT=1``, off by default): the published
+    velocity is the output velocity corrected by a PD on the filter's position and velocity
+    errors, and the published position is its integral, so that position and velocity
+    always agree (``v = dp/dt``). EKF2 computes such an output for the vertical axis only
+    (``output_predictor.cpp``, the "alternative vertical" states behind
+    ``vehicle_local_position.z_deriv``), and its position controller uses it for vertical
+    velocity control because it "has less bias". Here it covers all three axes. The default
+    output above is not consistent: the position's correction, dp/dt - v, is about 1 cm/s
+    after 1 s averaging. A PD position loop on such an estimate settles where
+    ``kp e = -kd (v - dp/dt)``. On the spiral, 87 % of the variance of the y error against
+    the estimate is this term. With the consistent output the error against the estimate
+    comes close to the offline figure (SIL/offline on the spiral: y 1.96 -> 1.36, z 3.85 ->
+    1.22). The vehicle does not fly better for it: its true IAE moves by -4 to +10 % per
+    mission and axis, and the five missions' sums move by less than 0.5 %. The estimate gets
+    worse: the velocity error on y and z grows 25-70 %, the position error on x and z
+    15-25 % (``quadsil bench estimator``, bench/README.md). This is why it is an option and
+    not the default.
   - Readiness like EKF2: the GPS must pass the quality checks (fix 3D, satellites,
     eph/epv) continuously for ``EKF2_REQ_GPS_H`` seconds before the local and global
     position are declared valid; the EKF origin is the first good GPS position.
@@ -100,6 +117,14 @@ class EstimatorConfig:
     vel_aid_timeout_s: float = 0.5  # no GPS velocity for this long: accelerometer tilt
     tau_vel_s: float = 0.25  # EKF2_TAU_VEL (output predictor)
     tau_pos_s: float = 0.25  # EKF2_TAU_POS
+    # Kinematically consistent output (QS_EKF_KIN_OUT, quadsil's own; SensorEstimator doc):
+    # off by default, as PX4 publishes the output above. Its PD time constants were chosen
+    # on the spiral: PX4's 0.25/0.25 smooth the estimate so much that the true x error grew
+    # (IAE 1.96 -> 2.02) and the position error by 18-45 %; with 0.05/0.10 the true error
+    # shrinks on all three axes (bench/README.md, ``quadsil bench estimator``).
+    kinematic_output: bool = False
+    kin_tau_pos_s: float = 0.05  # QS_EKF_KIN_TAUP
+    kin_tau_vel_s: float = 0.10  # QS_EKF_KIN_TAUV
     req_nsats: int = 6  # EKF2_REQ_NSATS
     req_eph_m: float = 3.0  # EKF2_REQ_EPH
     req_epv_m: float = 5.0  # EKF2_REQ_EPV
@@ -432,6 +457,8 @@ class SensorEstimator:
             self._out = (list(kf_pos), list(kf_vel), [0.0] * 3, [0.0] * 3)
             return kf_pos, kf_vel
         po, vo, pe_sum, ve_sum = self._out
+        if cfg.kinematic_output:
+            return self._kinematic_output(dt, acc_lin, kf_pos, kf_vel, po, vo)
         gv = min(1.0, dt / cfg.tau_vel_s)
         gp = min(1.0, dt / cfg.tau_pos_s)
         for i in range(3):
@@ -444,6 +471,25 @@ class SensorEstimator:
             pe_sum[i] += ep
             vo[i] += ev * gv + ve_sum[i] * gv * gv * 0.1
             po[i] += ep * gp + pe_sum[i] * gp * gp * 0.1
+        return (po[0], po[1], po[2]), (vo[0], vo[1], vo[2])
+
+    def _kinematic_output(
+        self, dt: float, acc_lin: Vec3, kf_pos: Vec3, kf_vel: Vec3, po: list, vo: list
+    ) -> tuple[Vec3, Vec3]:
+        """The consistent output (``QS_EKF_KIN_OUT``, module doc), as EKF2's alternative
+        vertical output (``correctOutputStates``) on every axis. The velocity is integrated
+        from the linear acceleration and gets a correction ``gp e_pos + 1.1 gv e_vel``
+        (EKF2's PD, tuned to 5 % overshoot). The position is the trapezoidal integral of
+        that velocity and nothing else. There is no fusion delay here, so there is no
+        history to re-integrate."""
+        cfg = self.cfg
+        gv = min(1.0, dt / cfg.kin_tau_vel_s)
+        gp = min(1.0, dt / cfg.kin_tau_pos_s)
+        for i in range(3):
+            v0 = vo[i]
+            vo[i] += acc_lin[i] * dt
+            po[i] += 0.5 * (vo[i] + v0) * dt
+            vo[i] += (kf_pos[i] - po[i]) * gp + (kf_vel[i] - vo[i]) * gv * 1.1
         return (po[0], po[1], po[2]), (vo[0], vo[1], vo[2])
 
     def _velocity_aiding(self, now_usec: int, vel: Vec3) -> None:

@@ -154,6 +154,11 @@ def default_definitions(instance: int) -> list[ParamDef]:
         _i("SYS_HITL", 0, -1, 2),
         _i("IMU_INTEG_RATE", 250, 100, 1000),
         _i("EKF2_HGT_REF", 1, 0, 3),
+        # quadsil's own (not in PX4): the estimator's kinematically consistent output
+        # (estimator.py, SensorEstimator doc), 0 off (PX4's output), 1 on
+        _i("QS_EKF_KIN_OUT", 0, 0, 1),
+        _f("QS_EKF_KIN_TAUP", 0.05, 0.004, 10.0),  # s, its position time constant
+        _f("QS_EKF_KIN_TAUV", 0.10, 0.004, 10.0),  # s, its velocity time constant
     ]
 
 
