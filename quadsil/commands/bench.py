@@ -11,7 +11,7 @@ import argparse
 import importlib
 import importlib.util
 
-BENCHMARKS = ("sim", "hil", "sil", "fly", "batch", "swarm", "latency", "soak")
+BENCHMARKS = ("sim", "hil", "sil", "fly", "estimator", "batch", "swarm", "latency", "soak")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
