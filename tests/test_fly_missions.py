@@ -4,18 +4,19 @@ ekf``, the default), full length at ``--speed max``, and the SIL IAE of every ax
 1.5x of the offline IAE of the same mission on the same flight physics (``quadsil fly --json``:
 ``sil`` against ``offline``, the flight-model run).
 
-Two axes of the spiral stay above 1.5x and are held at the measured value instead (a bound
-that still catches a regression):
+With the estimator's default output (PX4's output predictor), two axes of the spiral stay above
+1.5x: y 1.96, z 3.85. They are held at the measured value instead (a bound that still catches
+a regression). The spiral is flown a second time with the kinematically consistent output
+(``--param QS_EKF_KIN_OUT=1``), and then every axis must be within 1.5x
+(``test_spiral_within_1_5x_with_consistent_output``).
 
-- z (3.85x): out of reach for any estimator. Its offline error is almost nil (0.071 m s over
-  60 s, 1.2 mm mean |e|), while the best causal height estimate the vehicle's sensors allow
-  (accelerometer, GPS 8 cm / 5 cm/s at 10 Hz, barometer 1 Pa = 8.7 cm at 50 Hz) has 10.5 mm
-  rms error (``vehicle/sensors/estimation_floor.py``); since |est - ref| + |truth - ref| >=
-  |est - truth|, the SIL IAE measured on the estimate and the one measured on the truth add up
-  to at least 0.50 m s, so at least one is over 3.5x. ``test_spiral_height_is_sensor_bound``
-  checks that this still holds, so the exemption goes the day it stops being provable.
-- y (1.96x): a miss. With ``--estimator truth`` it is 1.38x (the link and the inner loop);
-  the rest is the GPS noise the estimate passes into the loop's band.
+Why the default misses. The spiral's offline y and z errors are almost nil after the first
+seconds (1.0 mm and 1.2 mm mean |e|). What the SIL adds there is not lag. The default output's
+position and velocity disagree by about 1 cm/s (dp/dt - v, 1 s average), and the PD loop
+settles where ``kp e = -kd (v - dp/dt)``: 87 % of the y error's variance is this term. With
+the consistent output the same flight gives y 1.36, z 1.22. The error against the truth is the
+same either way, because it is set by the sensors. No estimator can make both the estimate-based
+and the truth-based z within 1.5x (``test_spiral_height_is_sensor_bound``).
 The five flights run two at a time (the spiral first): a lockstep flight is the same at any
 load, and one flight keeps about one core busy (its three processes take turns), so two share
 the machine's two cores without changing a figure.
@@ -38,6 +39,11 @@ RATIO = 1.5
 #: Measured on the spiral (seed 0): y 1.96, z 3.85 (before the estimator's velocity aiding,
 #: output predictor and vertical tuning: 3.14 and 5.51); see the module doc.
 SPIRAL_FLOOR = {"y": 2.3, "z": 4.5}
+#: The spiral flown with the estimator's kinematically consistent output (module doc).
+SPIRAL_CONSISTENT = "spiral-consistent"
+#: Each flight: (mission, extra quadsil fly arguments).
+FLIGHTS = {m: (m,) for m in MISSIONS}
+FLIGHTS[SPIRAL_CONSISTENT] = ("spiral", "--param", "QS_EKF_KIN_OUT=1")
 #: Flights at once, and the instances they may use.
 CONCURRENT = 2
 INSTANCES = (7, 8, 9, 6)
@@ -48,7 +54,7 @@ def _fly_all(root: Path) -> dict[str, tuple[int, str, str, Path]]:
     """Every mission flown (spiral first, CONCURRENT at a time): {mission: (exit code,
     stdout, stderr, its directory)}. A flight that found one of its instance's ports taken
     (exit 2 before anything flew) is flown again on another instance."""
-    queue = ["spiral", "step", "circle", "eight", "square"]
+    queue = ["spiral", SPIRAL_CONSISTENT, "step", "circle", "eight", "square"]
     tries = dict.fromkeys(queue, 0)
     running: dict[int, tuple[str, object, Path]] = {}
     done: dict[str, tuple[int, str, str, Path]] = {}
@@ -63,8 +69,9 @@ def _fly_all(root: Path) -> dict[str, tuple[int, str, str, Path]]:
                 tries[mission] += 1
                 d = root / mission
                 d.mkdir(exist_ok=True)
-                running[free[0]] = (mission, _start_fly(d, free[0], mission, "--speed", "max",
-                                                        "--no-zenoh"), d)  # fmt: skip
+                name, *extra = FLIGHTS[mission]
+                running[free[0]] = (mission, _start_fly(d, free[0], name, "--speed", "max",
+                                                        "--no-zenoh", *extra), d)  # fmt: skip
             assert time.monotonic() < deadline, f"flights not done in {FLY_TIMEOUT_S} s"
             for i, (mission, proc, d) in list(running.items()):
                 if proc.poll() is None:
@@ -91,21 +98,35 @@ def flights(tmp_path_factory) -> dict[str, tuple[int, str, str, Path]]:
 
 @pytest.mark.parametrize("mission", MISSIONS)
 def test_mission_sil_within_1_5x_of_offline(flights, mission):
-    code, out, err, d = flights[mission]
-    assert code == 0, f"{out}\n{err}"
-    s = json.loads((d / "fly.json").read_text())
-    assert s["status"] == "completed" and s["offline_status"] == "completed", s["reason"]
-    assert s["sim_s"] == pytest.approx(60.0 if mission == "spiral" else 20.0, abs=0.01)
-    ratios = {a: s["sil"][a]["iae"] / s["offline"][a]["iae"] for a in AXES}
+    ratios, out = _ratios(flights, mission)
     for a in AXES:
         bound = SPIRAL_FLOOR.get(a, RATIO) if mission == "spiral" else RATIO
         assert ratios[a] <= bound, (mission, a, ratios, out)
 
 
+def test_spiral_within_1_5x_with_consistent_output(flights):
+    """With ``QS_EKF_KIN_OUT=1`` the spiral meets 1.5x on every axis (module doc)."""
+    ratios, out = _ratios(flights, SPIRAL_CONSISTENT)
+    assert all(ratios[a] <= RATIO for a in AXES), (ratios, out)
+    default, _ = _ratios(flights, "spiral")
+    assert ratios["y"] < default["y"] and ratios["z"] < default["z"], (ratios, default)
+
+
+def _ratios(flights, flight: str) -> tuple[dict[str, float], str]:
+    """SIL/offline IAE per axis of one completed flight, and its printed table."""
+    code, out, err, d = flights[flight]
+    assert code == 0, f"{out}\n{err}"
+    s = json.loads((d / "fly.json").read_text())
+    assert s["status"] == "completed" and s["offline_status"] == "completed", s["reason"]
+    assert s["sim_s"] == pytest.approx(60.0 if "spiral" in flight else 20.0, abs=0.01)
+    return {a: s["sil"][a]["iae"] / s["offline"][a]["iae"] for a in AXES}, out
+
+
 def test_spiral_height_is_sensor_bound(flights):
-    """The spiral's z exemption holds only while no estimator could meet 1.5x: the least sum of
-    the estimate-based and truth-based SIL IAE the sensors allow (T E|n| of the optimal
-    filter) must exceed twice 1.5x the offline IAE."""
+    """No estimator can put both the estimate-based and the truth-based spiral z within 1.5x:
+    the least sum of the two SIL IAE the sensors allow (T E|n| of the optimal filter) exceeds
+    twice 1.5x the offline IAE. The consistent output meets 1.5x on the estimate; the truth
+    then carries the sensors' error."""
     from quadsil.vehicle.airframes.iris import IRIS
     from quadsil.vehicle.flight_vehicle import FlightVehicleConfig
     from quadsil.vehicle.sensors.estimation_floor import iae_floor, position_error_floor

@@ -16,9 +16,13 @@ at every instant, and over a flight of ``T`` seconds::
     IAE(est - ref) + IAE(truth - ref) >= T * E|n| = T * sqrt(2 / pi) * sigma_n
 
 for any controller and any causal estimator using these sensors (``sigma_n`` >= this
-floor). A tracking error that the ideal-state offline run keeps below that (the spiral's
-height) cannot be matched by a SIL run that reads real sensors, whichever of the two errors
-one measures.
+floor). Take a tracking error that the ideal-state offline run keeps below that, like the
+spiral's height. A SIL run that reads real sensors cannot match it on both errors at once.
+The estimate-based error can come close: the embedded autopilot's kinematically consistent
+output (QS_EKF_KIN_OUT) puts the spiral's z at 1.22x offline. The truth then carries the
+sensors' error. In the linear-Gaussian model the truth alone is bound. The error of the
+optimal estimate is independent of everything the controller knows and is symmetric, so
+``E|truth - ref| >= E|n|`` whatever the controller does.
 
 Pure math on the sensor parameters; no I/O.
 """
