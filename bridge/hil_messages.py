@@ -24,7 +24,6 @@ matching fast path for a lone incoming HIL_ACTUATOR_CONTROLS frame.
 from __future__ import annotations
 
 import math
-import struct
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -34,6 +33,7 @@ from quadsil.bridge.frames import (
     flu_to_frd_xyz,
     quat_enu_flu_to_ned_frd_wxyz,
 )
+from quadsil.bridge.mavlink_v2 import CRC16, frame_payload_v2, mavlink_crc
 from quadsil.vehicle.flight_vehicle import FlightVehicle, SensorFrame
 
 #: HIL_SENSOR fields_updated groups (PX4 SimulatorMavlink.hpp SensorSource).
@@ -65,10 +65,6 @@ def _i32(v: float) -> int:
     return -2147483647 if v < -2147483647 else (2147483647 if v > 2147483647 else int(round(v)))
 
 
-_HEADER = struct.Struct("<BBBBBBBHB")
-_CRC16 = struct.Struct("<H")
-_MCRF4XX = getattr(mavlink2, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX, if pymavlink has it
-
 _SENSOR = mavlink2.MAVLink_hil_sensor_message
 _GPS = mavlink2.MAVLink_hil_gps_message
 _STATE_Q = mavlink2.MAVLink_hil_state_quaternion_message
@@ -77,30 +73,9 @@ _ACTUATORS = mavlink2.MAVLink_hil_actuator_controls_message
 _ACTUATORS_LEN = _ACTUATORS.unpacker.size  # 81
 
 
-def mavlink_crc(data: bytes, crc_extra: int) -> int:
-    """MAVLink's CRC-16/MCRF4XX of a frame's header and payload (``data``: everything after
-    the start byte, before the checksum) with the message's CRC extra."""
-    if _MCRF4XX is not None:
-        return _MCRF4XX(data + bytes((crc_extra,)), 0xFFFF)
-    c = mavlink2.x25crc(data)
-    c.accumulate(bytes((crc_extra,)))
-    return c.crc
-
-
 def frame_v2(mav: mavlink2.MAVLink, msg_cls, payload: bytes) -> bytes:
     """A MAVLink 2 frame of ``msg_cls`` around a packed payload (:func:`frame_payload_v2`)."""
     return frame_payload_v2(mav, msg_cls.id, msg_cls.crc_extra, payload)
-
-
-def frame_payload_v2(mav: mavlink2.MAVLink, msgid: int, crc_extra: int, payload: bytes) -> bytes:
-    """A MAVLink 2 frame of message ``msgid`` around its packed payload, as ``mav.send``
-    would make it (trailing zeros trimmed, mav's ids and sequence number, CRC extra); bumps
-    mav.seq. Unsigned: signing needs pymavlink's ``send``."""
-    body = payload.rstrip(b"\x00") or payload[:1]
-    frame = _HEADER.pack(253, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                         msgid & 0xFFFF, msgid >> 16) + body
-    mav.seq = (mav.seq + 1) & 0xFF
-    return frame + _CRC16.pack(mavlink_crc(frame[1:], crc_extra))
 
 
 def decode_actuator_frame(data: bytes) -> tuple[int, tuple, int] | None:
@@ -111,7 +86,7 @@ def decode_actuator_frame(data: bytes) -> tuple[int, tuple, int] | None:
         return None
     if data[7] != _ACTUATORS.id or data[8] != 0 or data[9] != 0:
         return None
-    if _CRC16.unpack_from(data, n - 2)[0] != mavlink_crc(data[1:-2], _ACTUATORS.crc_extra):
+    if CRC16.unpack_from(data, n - 2)[0] != mavlink_crc(data[1:-2], _ACTUATORS.crc_extra):
         return None
     payload = data[10:-2]
     if len(payload) < _ACTUATORS_LEN:

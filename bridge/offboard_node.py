@@ -66,8 +66,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
-from quadsil.bridge.autopilot.hil_codec import _crc as _frame_crc
-from quadsil.bridge.autopilot.udp_link import frame_payload_v2
+from quadsil.bridge.mavlink_v2 import frame_payload_v2, mavlink_crc
 from quadsil.bridge.signing import enable_signing
 from quadsil.control.discrete import FLIGHT_ESTIMATED_AXES, DiscreteController, DiscreteOutput
 from quadsil.control.flight_setpoint import FLIGHT_TILT_MAX_RAD as FLIGHT_TILT_MAX_RAD
@@ -268,7 +267,7 @@ def fast_odometry(data: bytes) -> _FastOdometry | None:
     if (data[7] | (data[8] << 8) | (data[9] << 16)) != _ODOMETRY_ID:
         return None
     end = n - 2
-    if _frame_crc(data[1:end], _ODOMETRY.crc_extra) != (data[end] | (data[end + 1] << 8)):
+    if mavlink_crc(data[1:end], _ODOMETRY.crc_extra) != (data[end] | (data[end + 1] << 8)):
         return None
     payload = data[10:end]
     if len(payload) < _ODOMETRY_SIZE:

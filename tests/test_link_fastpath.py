@@ -173,7 +173,8 @@ def _snapshots(rng: np.random.Generator, n: int):
 
 def test_stream_packers_give_pymavlinks_payload():
     from quadsil.bridge.autopilot.streams import MSG_ID, StreamBuilder
-    from quadsil.bridge.autopilot.udp_link import frame_payload_v2, frame_v2, payload_of
+    from quadsil.bridge.autopilot.udp_link import frame_v2, payload_of
+    from quadsil.bridge.mavlink_v2 import frame_payload_v2
 
     sb = StreamBuilder(uid_base=1, unix_epoch_start_usec=0)
     packed = [name for name, mid in MSG_ID.items() if sb.packer(mid) is not None]

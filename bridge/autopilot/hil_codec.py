@@ -3,7 +3,7 @@
 pymavlink builds a message object per frame and parses byte by byte (px4-mavlink.md E2);
 at 250 Hz lockstep and well over 10x real time that is a measurable share of the step. This
 codec frames the TCP byte stream itself, checks the CRC (X.25/MCRF4XX with each message's
-CRC_EXTRA, via pymavlink's own fastcrc binding and message definitions) and unpacks
+CRC_EXTRA: ``bridge/mavlink_v2.mavlink_crc``, with pymavlink's message definitions) and unpacks
 HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION with precompiled ``struct`` formats (MAVLink 2
 truncates trailing zero bytes, so payloads are zero-padded first). Other valid frames are
 skipped; invalid bytes (bad CRC, unknown ids, MAVLink 1) are counted and skipped one byte at
@@ -17,29 +17,12 @@ from types import SimpleNamespace
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from quadsil.bridge.mavlink_v2 import mavlink_crc
+
 STX_V2 = 0xFD
 HEADER_LEN = 10  # STX, len, incompat, compat, seq, sysid, compid, msgid x3
 SIGNATURE_LEN = 13
 IFLAG_SIGNED = 0x01
-
-try:
-    import fastcrc
-
-    _crc16 = fastcrc.crc16.mcrf4xx
-except ImportError:  # pragma: no cover - pymavlink depends on fastcrc
-
-    def _crc16(data: bytes, crc: int = 0xFFFF) -> int:
-        for b in data:
-            tmp = b ^ (crc & 0xFF)
-            tmp = (tmp ^ (tmp << 4)) & 0xFF
-            crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-        return crc
-
-
-def _crc(header_and_payload: bytes | memoryview, crc_extra: int) -> int:
-    c = _crc16(bytes(header_and_payload), 0xFFFF)
-    return _crc16(bytes((crc_extra,)), c)
-
 
 class _Decoder:
     """Unpacks one message type into a SimpleNamespace with the MAVLink field names."""
@@ -120,7 +103,8 @@ class HilParser:
             cls = crc_map.get(msgid) if dec is None else None
             extra = dec.crc_extra if dec is not None else (cls.crc_extra if cls else None)
             end = i + HEADER_LEN + plen
-            if extra is None or _crc(buf[i + 1 : end], extra) != (buf[end] | (buf[end + 1] << 8)):
+            crc = buf[end] | (buf[end + 1] << 8)
+            if extra is None or mavlink_crc(buf[i + 1 : end], extra) != crc:
                 self.bad_frames += 1
                 self.last_error = "unknown message id" if extra is None else "bad CRC"
                 i += 1
@@ -169,5 +153,5 @@ class HilEncoder:
             )
         )
         self.seq = (self.seq + 1) & 0xFF
-        crc = _crc(header[1:] + payload, _ACT.crc_extra)
+        crc = mavlink_crc(header[1:] + payload, _ACT.crc_extra)
         return header + payload + bytes((crc & 0xFF, crc >> 8))

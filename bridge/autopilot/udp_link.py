@@ -57,9 +57,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-# the framing the vehicle's HIL link uses too (one implementation); frame_payload_v2 is
-# re-exported for the offboard node and the telemetry streams
-from quadsil.bridge.hil_messages import frame_payload_v2, mavlink_crc
+# the framing the vehicle's HIL link uses too (one implementation)
+from quadsil.bridge.mavlink_v2 import frame_payload_v2, mavlink_crc
 
 log = logging.getLogger(__name__)
 
