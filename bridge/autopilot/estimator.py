@@ -41,7 +41,7 @@ Two estimators share one output, :class:`Estimate`:
     the estimate is this term. With the consistent output the error against the estimate
     comes close to the offline figure (SIL/offline on the spiral: y 1.96 -> 1.36, z 3.85 ->
     1.22). The vehicle does not fly better for it: its true IAE moves by -4 to +10 % per
-    mission and axis, and the five missions' sums move by less than 0.5 %. The estimate gets
+    mission and axis, and the five missions' sums move by at most 0.6 %. The estimate gets
     worse: the velocity error on y and z grows 25-70 %, the position error on x and z
     15-25 % (``quadsil bench estimator``, bench/README.md). This is why it is an option and
     not the default.
