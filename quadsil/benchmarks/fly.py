@@ -17,7 +17,8 @@ embedded autopilot with the offboard lockstep and the offboard node, three proce
   flight phase and per 4 ms step, from psutil samples every 20 ms interpolated at the
   flight's ends: what the machine's other load changes least.
 
-Extra ``quadsil fly`` options go in ``--fly-args`` (e.g. ``"--no-zenoh"``). Prints the
+Extra ``quadsil fly`` options go in ``--fly-args`` (e.g. ``--fly-args=--no-zenoh``: with
+the ``=``, as argparse reads a separate value that starts with ``--`` as an option). Prints the
 figures; ``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
 """
 
@@ -54,7 +55,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repeat", type=int, default=3, help="runs (best and median reported)")
     p.add_argument("--instance", type=int, default=None, help="default: the first free one")
     p.add_argument("--fly-args", default="", metavar="ARGS",
-                   help="more quadsil fly options, one string (e.g. \"--no-zenoh\")")
+                   help="more quadsil fly options, one string (e.g. --fly-args=--no-zenoh)")
     p.add_argument("--keep", type=Path, default=None, metavar="DIR",
                    help="keep the run directories under DIR")
     add_json_option(p)
