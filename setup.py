@@ -25,9 +25,14 @@ for name, folder in FOLDERS.items():
         packages.append(f"{name}.{sub}")
         package_dir[f"{name}.{sub}"] = f"{folder}/{sub.replace('.', '/')}"
 
+# quadsil/data holds only JSON (the paper's tables, the lower-bound cache): a data package,
+# listed so that setuptools installs it as one instead of warning that it would be ignored
+packages.append("quadsil.data")
+package_dir["quadsil.data"] = "quadsil/data"
+
 setup(
     packages=packages,
     package_dir=package_dir,
-    package_data={"quadsil": ["data/*.json"], "quadsil.vehicle": ["airframes/*.toml"]},
+    package_data={"quadsil.data": ["*.json"], "quadsil.vehicle": ["airframes/*.toml"]},
     include_package_data=True,
 )
