@@ -125,6 +125,10 @@ class HilConfig:
     max_steps: int | None = None  # stop after this many physics steps (tests, benchmarks)
     log_interval_s: float = 5.0  # minimum wall time between repeated warnings of one kind
     report_interval_s: float = 1.0  # realtime: wall time between deadline reports (on_report)
+    # lockstep: stop stepping at a crash and hold the clock there until stop() (quadsil fly:
+    # the flight, its logs and its indices end at the crash's simulated time, whatever the
+    # wall time the watcher takes to read the crash report)
+    hold_on_crash: bool = False
 
     @property
     def tcp_port(self) -> int:
@@ -465,6 +469,12 @@ class HilServer:
             self._after_step()
             if max_steps is not None and self.stats.steps >= max_steps:
                 return ServerStop.MAX_STEPS
+            if (c.hold_on_crash and self._crash_reported
+                    and vehicle.crash_reason is not CrashReason.DIVERGED):  # that one stops
+                log.warning("holding the clock at the crash (t=%.3f s) until stopped",
+                            vehicle.time_s)  # fmt: skip
+                stop.wait()
+                return ServerStop.STOPPED
         return None
 
     def _send_step(self, conn: socket.socket, t_us: int, frame, hb_period_us: int,

@@ -11,6 +11,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -411,13 +412,18 @@ def test_fly_vehicle_crash_stops_everything(tmp_path):
     i = _free_instance()
     proc = _start_fly(tmp_path, i, "circle", "--duration", "4",
                       "--disturbance", "z=step:-60@1.5")
-    manifest, _, _ = _expect_failure(tmp_path, proc, 180, ("vehicle crashed", "hard_impact"))
+    manifest, out, err = _expect_failure(tmp_path, proc, 180, ("vehicle crashed", "hard_impact"))
     _wait_ports_released(i)
     assert manifest["ended"] == "crashed"
     assert manifest["vehicle_final"]["contact"] == "crashed"
     data = np.genfromtxt(tmp_path / "run" / "timeseries.csv", delimiter=",", names=True)
     mission = data[data["phase"] == 2]
-    assert 1.5 < mission["t_s"][-1] < 3.0  # stopped at the crash, not at t = 4 s
+    # the vehicle holds the lockstep at the crash (--hold-on-crash): the flight's last sample
+    # is the crash's, whatever the wall time quadsil fly took to read the crash report
+    crash_s = float(re.search(r"at t = ([0-9.]+) s vehicle time", out + err).group(1))
+    crash_mission_s = crash_s - float(manifest["config"]["mission_start_autopilot_s"])
+    assert 1.5 < crash_mission_s < 3.0, crash_mission_s
+    assert crash_mission_s - 0.02 <= mission["t_s"][-1] <= crash_mission_s + 1e-6
 
 
 @pytest.mark.e2e

@@ -200,7 +200,8 @@ def _process_commands(args: argparse.Namespace, out: Path, speed: float | None,
         # PX4 cannot pace lockstep: the vehicle steps on the wall clock at N x, PX4 follows
         veh += ["--realtime", "--speed", f"{speed:g}"]
     else:
-        veh += ["--lockstep"]
+        # the flight ends at the crash's simulated time, not when the watcher reads of it
+        veh += ["--lockstep", "--hold-on-crash"]
     if vehicle_disturbance != "none":
         veh += ["--disturbance", vehicle_disturbance]
     cmds = [("vehicle", veh)]

@@ -257,6 +257,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stall-timeout", type=float, default=1.0,
                    help="seconds without an actuator answer before a lockstep stall report")
     p.add_argument("--max-steps", type=int, default=None, help="stop after N physics steps")
+    p.add_argument("--hold-on-crash", action="store_true",
+                   help="lockstep: after a crash, step no more until stopped (the run's "
+                        "simulated time ends at the crash; quadsil fly sets it)")
     p.add_argument("--no-log", action="store_true", help="do not record time series")
     p.add_argument("--inject-nan-at", type=float, default=None, metavar="S",
                    help="fault injection (tests): set the vehicle's state to NaN at S s of "
@@ -371,6 +374,7 @@ def run(args: argparse.Namespace) -> int:
         stall_timeout_s=args.stall_timeout,
         utc_start_usec=_parse_utc(args.utc_start),
         max_steps=args.max_steps,
+        hold_on_crash=args.hold_on_crash,
     )
     rates = telemetry_rates(args, VEHICLE_ONLY_RATES) if args.zenoh is not None else None
     out = args.out
