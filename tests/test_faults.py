@@ -499,13 +499,16 @@ def test_offboard_node_killed_then_restarted_takes_over(tmp_path):
             second.stdin.write("go\n")
             second.stdin.flush()
             result = node_result(second, 90)
+            assert result["status"] == "completed", result
+            # the node saw the disarm on its own link; the GCS link's 1 Hz HEARTBEAT says it
+            # up to a second later (the test once read the modes before it came)
+            watch.wait(lambda: watch.modes[-1][0] is False, 10, "disarmed on the GCS link")
             seen = watch.modes[n_modes:]
         finally:
             watch.close()
             kill(first)
             if second is not None:
                 kill(second)
-    assert result["status"] == "completed", result
     assert (True, PX4_OFFBOARD) in seen  # re-entered OFFBOARD
     assert seen[-1][0] is False  # landed and disarmed
     mission = _mission(tmp_path / "second" / "timeseries.csv")
