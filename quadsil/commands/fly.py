@@ -67,6 +67,11 @@ The mission's t = 0 is a fixed autopilot time (15 s), and the disturbance given 
 is the spec shifted to vehicle time (:func:`shifted_spec`), so the SIL run and the offline run
 meet the same d(t) and the logged true d lines up with d_hat.
 
+A crash (a hard impact, a flip) ends the flight at the crash's simulated time: in lockstep
+the vehicle is started with ``--hold-on-crash`` and steps no more after it, so the time series,
+the indices and the tlog stop there. fly reads the vehicle's crash report within 0.1 s of wall
+time, stops everything and says so in one line.
+
 The run directory holds ``manifest.json`` (written first with ``"ended": "running"``, then
 with how the run ended), ``timeseries.csv`` (one row per state sample: reference, state,
 errors, setpoint, d_hat, true d, controller and observer states), ``link.tlog`` (the API
