@@ -457,39 +457,26 @@ class SensorEstimator:
             self._out = (list(kf_pos), list(kf_vel), [0.0] * 3, [0.0] * 3)
             return kf_pos, kf_vel
         po, vo, pe_sum, ve_sum = self._out
-        if cfg.kinematic_output:
-            return self._kinematic_output(dt, acc_lin, kf_pos, kf_vel, po, vo)
-        gv = min(1.0, dt / cfg.tau_vel_s)
-        gp = min(1.0, dt / cfg.tau_pos_s)
+        kinematic = cfg.kinematic_output
+        gv = min(1.0, dt / (cfg.kin_tau_vel_s if kinematic else cfg.tau_vel_s))
+        gp = min(1.0, dt / (cfg.kin_tau_pos_s if kinematic else cfg.tau_pos_s))
         for i in range(3):
             v0 = vo[i]
             vo[i] += acc_lin[i] * dt
             po[i] += 0.5 * (vo[i] + v0) * dt
             ev = kf_vel[i] - vo[i]
             ep = kf_pos[i] - po[i]
+            if kinematic:
+                # QS_EKF_KIN_OUT (module doc): EKF2's alternative vertical output
+                # (correctOutputStates) on every axis, its PD tuned to 5 % overshoot, on the
+                # velocity only; the position is the integral of that velocity and nothing
+                # else (no fusion delay here, so no history to re-integrate)
+                vo[i] += ep * gp + ev * gv * 1.1
+                continue
             ve_sum[i] += ev
             pe_sum[i] += ep
             vo[i] += ev * gv + ve_sum[i] * gv * gv * 0.1
             po[i] += ep * gp + pe_sum[i] * gp * gp * 0.1
-        return (po[0], po[1], po[2]), (vo[0], vo[1], vo[2])
-
-    def _kinematic_output(
-        self, dt: float, acc_lin: Vec3, kf_pos: Vec3, kf_vel: Vec3, po: list, vo: list
-    ) -> tuple[Vec3, Vec3]:
-        """The consistent output (``QS_EKF_KIN_OUT``, module doc), as EKF2's alternative
-        vertical output (``correctOutputStates``) on every axis. The velocity is integrated
-        from the linear acceleration and gets a correction ``gp e_pos + 1.1 gv e_vel``
-        (EKF2's PD, tuned to 5 % overshoot). The position is the trapezoidal integral of
-        that velocity and nothing else. There is no fusion delay here, so there is no
-        history to re-integrate."""
-        cfg = self.cfg
-        gv = min(1.0, dt / cfg.kin_tau_vel_s)
-        gp = min(1.0, dt / cfg.kin_tau_pos_s)
-        for i in range(3):
-            v0 = vo[i]
-            vo[i] += acc_lin[i] * dt
-            po[i] += 0.5 * (vo[i] + v0) * dt
-            vo[i] += (kf_pos[i] - po[i]) * gp + (kf_vel[i] - vo[i]) * gv * 1.1
         return (po[0], po[1], po[2]), (vo[0], vo[1], vo[2])
 
     def _velocity_aiding(self, now_usec: int, vel: Vec3) -> None:

@@ -24,10 +24,9 @@ import argparse
 import json
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-from quadsil.benchmarks.common import add_json_option, write_json_atomic
+from quadsil.benchmarks.common import add_json_option, work_directory, write_json_atomic
 from quadsil.benchmarks.fly import _free_instance
 from quadsil.errors import UsageError
 from quadsil.missions.references import MISSION_NAMES
@@ -86,13 +85,7 @@ def run(args: argparse.Namespace) -> int:
         args.instance = _free_instance()
         if args.instance is None:
             raise UsageError("no free vehicle instance")
-    tmp = None
-    if args.keep is not None:
-        work = args.keep
-        work.mkdir(parents=True, exist_ok=True)
-    else:
-        tmp = tempfile.TemporaryDirectory(prefix="quadsil-bench-estimator-")
-        work = Path(tmp.name)
+    work, tmp = work_directory(args.keep, "quadsil-bench-estimator-")
     results: dict[str, dict[str, dict]] = {}
     print(f"{'mission':<8}{'output':<12}{'axis':<5}{'SIL/offline':>12}{'IAE truth':>11}"
           f"{'pos rms mm':>12}{'vel rms mm/s':>14}{'mismatch mm/s':>15}")  # fmt: skip

@@ -32,12 +32,11 @@ import statistics
 import struct
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
 
-from quadsil.benchmarks.common import add_json_option, write_json_atomic
+from quadsil.benchmarks.common import add_json_option, work_directory, write_json_atomic
 from quadsil.errors import UsageError
 
 TARGET_WALL_S = 2.0  # issue 5.5: the 20 s circle in at most 2 s of wall time
@@ -248,13 +247,7 @@ def run(args: argparse.Namespace) -> int:
         if args.instance is None:
             raise UsageError("no free vehicle instance (ports 4560+i, 18570+i, 14580+i, "
                              "14540+i in use)")
-    tmp = None
-    if args.keep is not None:
-        work = args.keep
-        work.mkdir(parents=True, exist_ok=True)
-    else:
-        tmp = tempfile.TemporaryDirectory(prefix="quadsil-bench-fly-")
-        work = Path(tmp.name)
+    work, tmp = work_directory(args.keep, "quadsil-bench-fly-")
     runs = []
     try:
         for k in range(args.repeat):
