@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 from endpoint_harness import Client
 from pymavlink.dialects.v20 import common as mavlink2
@@ -80,7 +81,8 @@ def test_fast_framing_is_byte_identical_to_pymavlink():
     from quadsil.bridge.autopilot.streams import StreamBuilder
     from quadsil.bridge.autopilot.udp_link import frame_v2
 
-    snap = base_snapshot()
+    # with an EKF origin, so that every stream has something to send (GPS_GLOBAL_ORIGIN)
+    snap = replace(base_snapshot(), extra={"ekf_origin": (47.397742, 8.545594, 488.0, 5_000_000)})
     sb = StreamBuilder(uid_base=7, unix_epoch_start_usec=1_700_000_000_000_000)
     msgs = [sb.build(mid, snap) for mid in range(400) if sb.known(mid)]
     msgs += [sb.heartbeat(snap, 2), sb.autopilot_version(), sb.mission_current(snap),

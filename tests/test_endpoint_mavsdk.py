@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -93,6 +94,11 @@ def test_mavsdk_native_sees_px4_and_telemetry(native_system):
     assert home.absolute_altitude_m == pytest.approx(488.0, abs=1e-3)
     vel = tel.velocity_ned()
     assert (vel.north_m_s, vel.east_m_s) == pytest.approx((0.1, 0.2), abs=1e-3)
+    # MAVSDK asks for GPS_GLOBAL_ORIGIN (REQUEST_MESSAGE 49) and waits for it
+    core.state = replace(core.state, extra={"ekf_origin": (LAT, LON, 488.0, 1_000_000)})
+    origin = tel.get_gps_global_origin()
+    assert (origin.latitude_deg, origin.longitude_deg) == pytest.approx((LAT, LON), abs=1e-7)
+    assert origin.altitude_m == pytest.approx(488.0, abs=1e-3)  # float32 in MAVSDK
 
 
 def test_mavsdk_native_params(native_system):

@@ -171,6 +171,32 @@ def test_request_message_and_unsupported(env):
     assert c.recv("HEARTBEAT", timeout=3.0) is not None
 
 
+def test_gps_global_origin_when_set_and_when_it_moves(env):
+    """GPS_GLOBAL_ORIGIN as PX4 sends it (streams/GPS_GLOBAL_ORIGIN.hpp, 1 Hz on normal and
+    onboard links): nothing before the EKF origin is set (a request is DENIED), then the
+    origin once, then again only when it moves; on request at any time (MAVSDK's
+    telemetry.get_gps_global_origin asks with REQUEST_MESSAGE 49)."""
+    ep, core, params, loop, client = env
+    c = api_client(client)
+    c.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, target=T)
+    assert c.ack(M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_DENIED
+    core.state = core.state.__class__(
+        **{**core.state.__dict__, "extra": {"ekf_origin": (LAT, LON, 488.0, 5_000_000)}})
+    first = c.recv("GPS_GLOBAL_ORIGIN", timeout=3.0)
+    assert first is not None
+    assert (first.latitude, first.longitude, first.altitude, first.time_usec) == (
+        round(LAT * 1e7), round(LON * 1e7), 488000, 5_000_000)
+    # 2.5 s of wall time at the loop's 2x: five checks of the 1 Hz stream, nothing new to send
+    assert [m for m in c.drain(2.5) if m.get_type() == "GPS_GLOBAL_ORIGIN"] == []
+    core.state = core.state.__class__(
+        **{**core.state.__dict__, "extra": {"ekf_origin": (LAT, LON, 489.5, 9_000_000)}})
+    moved = c.recv("GPS_GLOBAL_ORIGIN", timeout=3.0)
+    assert moved is not None and (moved.altitude, moved.time_usec) == (489500, 9_000_000)
+    c.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, target=T)
+    assert c.ack(M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_ACCEPTED
+    assert c.recv("GPS_GLOBAL_ORIGIN", timeout=2.0).altitude == 489500
+
+
 def test_telemetry_content(env):
     ep, core, params, loop, client = env
     c = api_client(client)

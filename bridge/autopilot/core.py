@@ -545,8 +545,18 @@ class FlightCore:
                 "home_ned_m": h.pos_ned,
                 "home_yaw_rad": h.yaw,
                 "estimator": self.estimator_kind.value,
+                "ekf_origin": self._ekf_origin(),
             },
         )
+
+    def _ekf_origin(self) -> tuple[float, float, float, int] | None:
+        """(lat, lon, alt AMSL, time set) of the local frame's origin once the position is
+        valid (PX4 sends GPS_GLOBAL_ORIGIN only with xy_global and z_global)."""
+        est = self.est
+        o = est.origin
+        if o is None or not est.local_valid:
+            return None
+        return o.lat_deg, o.lon_deg, o.alt_m, est.origin_time_usec
 
     def arm(self, arm: bool, force: bool) -> tuple[MavResult, str]:
         return self.commander.arm(arm, force)

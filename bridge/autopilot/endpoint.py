@@ -11,7 +11,10 @@ What it implements, with the PX4 source each part follows (px4-mavlink.md part B
 
 * HEARTBEAT at 1 Hz per link (``streams/HEARTBEAT.hpp``), the default telemetry streams with
   PX4's per-mode rates (``mavlink_main.cpp``), SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
-  AUTOPILOT_VERSION (REQUEST_MESSAGE 148 and the legacy command 520);
+  AUTOPILOT_VERSION (REQUEST_MESSAGE 148 and the legacy command 520); GPS_GLOBAL_ORIGIN
+  (``streams/GPS_GLOBAL_ORIGIN.hpp``) checked at 1 Hz on both links and sent only when the EKF
+  origin is new or has moved (``streams.ON_CHANGE``), and at once on request (MAVSDK's
+  ``telemetry.get_gps_global_origin``);
 * COMMAND_LONG / COMMAND_INT with PX4's target checks, NaN = "not given", and COMMAND_ACKs
   (``mavlink_receiver.cpp``; commander results come from the flight core);
 * SET_MODE and DO_SET_MODE decoded to PX4 custom modes (``Commander.cpp``, B3);
@@ -88,7 +91,13 @@ from quadsil.bridge.autopilot.params import (
     decode_wire,
     encode_wire,
 )
-from quadsil.bridge.autopilot.streams import DEFAULT_RATES_HZ, MSG_ID, LinkMode, StreamBuilder
+from quadsil.bridge.autopilot.streams import (
+    DEFAULT_RATES_HZ,
+    MSG_ID,
+    ON_CHANGE,
+    LinkMode,
+    StreamBuilder,
+)
 from quadsil.bridge.autopilot.udp_link import Address, UdpLink
 from quadsil.bridge.frames import body_ned_to_local_ned
 from quadsil.bridge.signing import RejectionAnnouncer, px4_allow_unsigned
@@ -185,6 +194,11 @@ def _given(v: float) -> bool:
     return math.isfinite(v)
 
 
+def _content(msg: Any) -> tuple:
+    """A message's field values (what an ON_CHANGE stream compares)."""
+    return tuple(getattr(msg, name) for name in msg.fieldnames)
+
+
 @dataclass
 class _Link:
     """One UDP link plus its PX4 link state (stream intervals, parameter list queue)."""
@@ -198,6 +212,8 @@ class _Link:
     #: (due, msg_id) of every enabled stream; an entry whose due differs from
     #: next_due[msg_id] is stale (the interval changed) and is dropped when popped
     schedule: list[tuple[int, int]] = field(default_factory=list)
+    #: the content last sent of each ON_CHANGE stream on this link
+    on_change_sent: dict[int, tuple] = field(default_factory=dict)
 
     def send(self, msg: Any) -> None:
         self.link.send(msg)
@@ -218,6 +234,7 @@ class _Link:
         }
         self.schedule = [(due, m) for m, due in self.next_due.items()]
         heapq.heapify(self.schedule)
+        self.on_change_sent.clear()  # a (re)started link gets them once more
 
     def reschedule(self, msg_id: int, due: int) -> None:
         self.next_due[msg_id] = due
@@ -552,8 +569,16 @@ class MavlinkEndpoint:
             msg = self._built[msg_id] = self._build(msg_id)
         if msg is None:
             return False
-        ls.send(msg)
+        if msg_id in ON_CHANGE and ls.on_change_sent.get(msg_id) == _content(msg):
+            return False
+        self._send_message(ls, msg_id, msg)
         return True
+
+    @staticmethod
+    def _send_message(ls: _Link, msg_id: int, msg: Any) -> None:
+        ls.send(msg)
+        if msg_id in ON_CHANGE:
+            ls.on_change_sent[msg_id] = _content(msg)
 
     def _expect_answer(self) -> None:
         """Offboard lockstep: the next poll waits for the answer to the ODOMETRY just sent
@@ -825,7 +850,7 @@ class MavlinkEndpoint:
         msg = self._build(msg_id)
         if msg is None:
             return MavResult.DENIED
-        ls.send(msg)
+        self._send_message(ls, msg_id, msg)
         return MavResult.ACCEPTED
 
     def _set_mode(self, ls: _Link, req: Any, p1: float, p2: float, p3: float) -> None:

@@ -149,6 +149,7 @@ class Estimate:
     local_valid: bool = False
     global_valid: bool = False
     origin: FlatLocalTangentPlane | None = None
+    origin_time_usec: int = 0  # when the origin was set (PX4's ref_timestamp)
     lat_deg: float = 0.0
     lon_deg: float = 0.0
     alt_amsl_m: float = 0.0
@@ -537,6 +538,7 @@ class SensorEstimator:
             if not est.attitude_valid:
                 return
             est.origin = FlatLocalTangentPlane(g.lat_deg, g.lon_deg, g.alt_m)
+            est.origin_time_usec = now_usec
             if self._declination_fn is not None:
                 self._set_declination(float(self._declination_fn(g.lat_deg, g.lon_deg)))
             # The barometer reads -pD + offset; at the origin pD = 0.
@@ -612,6 +614,7 @@ class TruthEstimator:
         est.update_euler()
         if est.origin is None:
             est.origin = FlatLocalTangentPlane(lat_deg, lon_deg, alt_m)
+            est.origin_time_usec = now_usec
             self._first_usec = now_usec
         est.pos_ned = _ned_from_geodetic(est.origin, lat_deg, lon_deg, alt_m)
         if self._last_vel is not None and now_usec > self._last_usec:

@@ -54,6 +54,7 @@ _ID = {
         "VFR_HUD",
         "GPS_RAW_INT",
         "HOME_POSITION",
+        "GPS_GLOBAL_ORIGIN",
         "BATTERY_STATUS",
         "ATTITUDE_TARGET",
         "POSITION_TARGET_LOCAL_NED",
@@ -83,6 +84,7 @@ DEFAULT_RATES_HZ: dict[LinkMode, dict[int, float]] = {
         _ID["VFR_HUD"]: 4.0,
         _ID["GPS_RAW_INT"]: 5.0,
         _ID["HOME_POSITION"]: 0.5,
+        _ID["GPS_GLOBAL_ORIGIN"]: 1.0,  # checked at 1 Hz, sent when new (ON_CHANGE)
         _ID["BATTERY_STATUS"]: 0.5,
         _ID["ATTITUDE_TARGET"]: 50.0,
         _ID["POSITION_TARGET_LOCAL_NED"]: 50.0,
@@ -107,6 +109,7 @@ DEFAULT_RATES_HZ: dict[LinkMode, dict[int, float]] = {
         _ID["VFR_HUD"]: 10.0,
         _ID["GPS_RAW_INT"]: 10.0,
         _ID["HOME_POSITION"]: 0.5,
+        _ID["GPS_GLOBAL_ORIGIN"]: 1.0,  # checked at 1 Hz, sent when new (ON_CHANGE)
         _ID["BATTERY_STATUS"]: 0.5,
         _ID["ATTITUDE_TARGET"]: 10.0,
         _ID["POSITION_TARGET_LOCAL_NED"]: 10.0,
@@ -119,6 +122,11 @@ DEFAULT_RATES_HZ: dict[LinkMode, dict[int, float]] = {
         _ID["MISSION_CURRENT"]: 1.0,
     },
 }
+
+#: Streams sent only when their content differs from the last one sent on the link (and at
+#: once on request), as PX4's GPS_GLOBAL_ORIGIN stream (streams/GPS_GLOBAL_ORIGIN.hpp: the EKF
+#: origin, checked at the stream's rate, sent the first time and whenever it moves).
+ON_CHANGE = frozenset({_ID["GPS_GLOBAL_ORIGIN"]})
 
 _S = M  # short alias for MAV_SYS_STATUS_* bits
 _SENSORS_PRESENT = (
@@ -237,6 +245,7 @@ class StreamBuilder:
             _ID["VFR_HUD"]: self.vfr_hud,
             _ID["GPS_RAW_INT"]: self.gps_raw_int,
             _ID["HOME_POSITION"]: self.home_position,
+            _ID["GPS_GLOBAL_ORIGIN"]: self.gps_global_origin,
             _ID["BATTERY_STATUS"]: self.battery_status,
             _ID["ATTITUDE_TARGET"]: self.attitude_target,
             _ID["POSITION_TARGET_LOCAL_NED"]: self.position_target_local_ned,
@@ -463,6 +472,17 @@ class StreamBuilder:
             _i32(s.home_alt_amsl_m * 1000.0), hx, hy, hz, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
             s.time_usec,
         )  # fmt: skip
+
+    def gps_global_origin(self, s: Snapshot) -> mavlink2.MAVLink_gps_global_origin_message | None:
+        """The EKF origin (the geodetic point of the local frame's zero), once it is set;
+        ``time_usec`` is when it was set, as PX4's ``ref_timestamp``."""
+        origin = s.extra.get("ekf_origin")
+        if origin is None:
+            return None
+        lat, lon, alt_m, t_usec = origin
+        return M.MAVLink_gps_global_origin_message(
+            _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt_m * 1000.0), int(t_usec)
+        )
 
     def battery_status(self, s: Snapshot) -> mavlink2.MAVLink_battery_status_message:
         voltages = [65535] * 10
