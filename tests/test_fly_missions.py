@@ -105,7 +105,9 @@ def test_mission_sil_within_1_5x_of_offline(flights, mission):
 
 
 def test_spiral_within_1_5x_with_consistent_output(flights):
-    """With ``QS_EKF_KIN_OUT=1`` the spiral meets 1.5x on every axis (module doc)."""
+    """With ``QS_EKF_KIN_OUT=1`` the spiral meets 1.5x on every axis with seed 0, the
+    default (module doc). This is a regression test of that flight: other seeds give y
+    1.35-1.56 (bench/README.md)."""
     ratios, out = _ratios(flights, SPIRAL_CONSISTENT)
     assert all(ratios[a] <= RATIO for a in AXES), (ratios, out)
     default, _ = _ratios(flights, "spiral")
