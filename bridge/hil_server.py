@@ -473,7 +473,8 @@ class HilServer:
                     and vehicle.crash_reason is not CrashReason.DIVERGED):  # that one stops
                 log.warning("holding the clock at the crash (t=%.3f s) until stopped",
                             vehicle.time_s)  # fmt: skip
-                stop.wait()
+                while not stop.wait(0.2):  # bounded waits: a signal's stop() is seen
+                    pass
                 return ServerStop.STOPPED
         return None
 

@@ -1,7 +1,7 @@
 """The offboard node's fast paths (issue 5.5, speed) give exactly what pymavlink gives.
 
 ``fast_odometry`` decodes the 250 Hz ODOMETRY without pymavlink's byte-by-byte parser; the
-setpoint is packed with ``struct`` and framed by ``udp_link.frame_payload_v2`` instead of
+setpoint is packed with ``struct`` and framed by ``mavlink_v2.frame_payload_v2`` instead of
 ``MAVLink.send``; CSV rows are one
 %-format. Each is checked against the general path it replaces, and the fast decoder must
 refuse (None: pymavlink then parses it) anything but one good unsigned ODOMETRY frame.

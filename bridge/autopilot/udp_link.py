@@ -168,7 +168,7 @@ def decode_v2(parser: mavlink2.MAVLink, data: bytes) -> mavlink2.MAVLink_message
         return None
     cls, crc_extra, unpacker, fields = plan
     crc = data[n - 2] | (data[n - 1] << 8)
-    if crc != mavlink_crc(bytes(data[1 : n - 2]), crc_extra):
+    if crc != mavlink_crc(data[1 : n - 2], crc_extra):
         return None
     size = unpacker.size
     payload = bytes(data[10 : n - 2])

@@ -321,11 +321,11 @@ def _plots(csv_path: Path, offline, out: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     from quadsil.model.paper_model import S_PSI, S_X, S_Y, S_Z
+    from quadsil.truth_analysis import load_timeseries
 
-    data = np.genfromtxt(csv_path, delimiter=",", names=True)
+    data = load_timeseries(csv_path)
     if data.size < 2:
         return
     data = data[data["phase"] == 2]  # the mission part
