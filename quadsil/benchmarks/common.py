@@ -1,14 +1,19 @@
-"""Helpers shared by the benchmarks: the --json option (results written atomically)."""
+"""Helpers shared by the benchmarks: the --json option (results written atomically), the
+work directory and the host's speed of the moment."""
 
 from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
 
 from quadsil.rundir import write_json_atomic
 
-__all__ = ["add_json_option", "work_directory", "write_json_atomic"]
+__all__ = ["add_json_option", "host_loop_s", "work_directory", "write_json_atomic"]
+
+#: Iterations of :func:`host_loop_s`'s loop (about 0.075 s on this project's 2-core host).
+HOST_LOOP_ITERATIONS = 3_000_000
 
 
 def add_json_option(parser: argparse.ArgumentParser) -> None:
@@ -25,3 +30,18 @@ def work_directory(
         return keep, None
     tmp = tempfile.TemporaryDirectory(prefix=prefix)
     return Path(tmp.name), tmp
+
+
+def host_loop_s(iterations: int = HOST_LOOP_ITERATIONS, repeat: int = 3) -> float:
+    """Best of ``repeat`` wall times of a fixed pure-Python loop: the host's speed of the
+    moment, for benchmarks of several processes that have no baseline to run in the same
+    process. The same code has run 3.5x slower on a shared host from one hour to the next
+    (bench/README.md); a figure divided by this one compares across such hours."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        total = 0
+        for i in range(iterations):
+            total += i
+        best = min(best, time.perf_counter() - t0)
+    return best

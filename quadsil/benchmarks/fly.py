@@ -16,6 +16,12 @@ embedded autopilot with the offboard lockstep and the offboard node, three proce
 * CPU seconds of each process (fly = the node's process, autopilot, vehicle) during the
   flight phase and per 4 ms step, from psutil samples every 20 ms interpolated at the
   flight's ends: what the machine's other load changes least.
+* ``host_loop_s``: the host's speed just before the run, the best of three wall times of a
+  fixed 3 M-iteration Python loop (``benchmarks.common.host_loop_s``, in a function: about
+  0.075 s when this host runs at its usual speed, against 0.17-0.23 s for the same loop at
+  a module's top level, as bench/README.md's "loop s" column was timed), and
+  ``wall_per_loop`` = wall_s / host_loop_s, the flight's wall time in units of that loop:
+  the figure to compare between hours when the host's speed changes.
 
 Extra ``quadsil fly`` options go in ``--fly-args`` (e.g. ``--fly-args=--no-zenoh``: with
 the ``=``, as argparse reads a separate value that starts with ``--`` as an option). Prints the
@@ -36,7 +42,12 @@ import threading
 import time
 from pathlib import Path
 
-from quadsil.benchmarks.common import add_json_option, work_directory, write_json_atomic
+from quadsil.benchmarks.common import (
+    add_json_option,
+    host_loop_s,
+    work_directory,
+    write_json_atomic,
+)
 from quadsil.errors import UsageError
 
 TARGET_WALL_S = 2.0  # issue 5.5: the 20 s circle in at most 2 s of wall time
@@ -178,6 +189,7 @@ def measure_once(args: argparse.Namespace, work: Path, k: int) -> dict:
     if args.duration is not None:
         cmd += ["--duration", f"{args.duration:g}"]
     cmd += shlex.split(args.fly_args)
+    loop_s = host_loop_s()
     launch = time.time()
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
@@ -209,6 +221,8 @@ def measure_once(args: argparse.Namespace, work: Path, k: int) -> dict:
         "rtf": res["sim_s"] / res["wall_s"] if res["wall_s"] > 0 else None,
         "total_wall_s": exited - launch,
         "status": res.get("status"),
+        "host_loop_s": loop_s,
+        "wall_per_loop": res["wall_s"] / loop_s,
     }
     if first is not None and start is not None:
         fig["startup_s"] = start - launch
@@ -270,6 +284,9 @@ def run(args: argparse.Namespace) -> int:
            if f"{n}_cpu_us_per_step" in median]
     if cpu:
         print("cpu per 4 ms step in flight (median, us): " + ", ".join(cpu))
+    print(f"host: a 3 M-iteration Python loop took {median['host_loop_s']:.3f} s before a run "
+          f"(median; about 0.075 s at this host's usual speed); flight wall / loop "
+          f"{median['wall_per_loop']:.1f} (median), {best['wall_per_loop']:.1f} (best)")
     verdict = "meets" if best.get("wall_s", 1e9) <= TARGET_WALL_S else "misses"
     load = os.getloadavg()[0]
     print(f"target: the 20 s circle in <= {TARGET_WALL_S:g} s wall; best run {verdict} it "
