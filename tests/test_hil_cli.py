@@ -100,6 +100,32 @@ def test_vehicle_command_stops_cleanly_on_sigterm(tmp_path):
     assert np.load(tmp_path / "run" / "steps_00000.npz")["data"].shape[0] == 201
 
 
+def test_vehicle_killed_keeps_its_log_up_to_the_last_checkpoint(tmp_path):
+    """SIGKILL leaves no chance to flush: what was stepped up to the last once-a-second
+    checkpoint of the chunk being filled must be on disk (commands/vehicle.py RunRecorder).
+    The pause is the input: it puts more than CHECKPOINT_S of wall time before step 500,
+    the next step the recorder looks at the clock."""
+    proc, port = _start(["--airframe", "iris"], tmp_path)
+    try:
+        peer = HilPeer(port)
+        peer.connect(timeout_s=20)
+        assert peer.run(max_answers=250, timeout_s=20).answers == 250
+        time.sleep(1.1)
+        assert peer.run(max_answers=350, timeout_s=20).answers == 350
+        _wait_sensor(peer, 601 * 4000)  # 600 steps taken
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=20)
+        peer.close()
+    finally:
+        _stop(proc)
+    chunks = sorted((tmp_path / "run").glob("steps_*.npz"))
+    assert [c.name for c in chunks] == ["steps_00000.npz"]
+    steps = np.load(chunks[0])
+    t = steps["data"][:, list(steps["columns"]).index("time_usec")]
+    assert 500 <= len(t) < 600  # the checkpoint at step 500, not the steps after it
+    assert t[0] <= 4000 and np.all(np.diff(t) == 4000)  # the first steps on, none missing
+
+
 def test_vehicle_command_rejects_bad_values(tmp_path):
     for args in (["--home", "91,0,0"], ["--disturbance", "q=const:1"], ["--instance", "-1"]):
         r = subprocess.run([sys.executable, "-m", "quadsil", "vehicle", "--out",

@@ -9,8 +9,10 @@ TCP 127.0.0.1:4560, which PX4's ``simulator_mavlink`` (airframe 10016 none_iris,
 * ``steps_NNNNN.npz``: one row per HIL step (truth, IMU as sent, commands applied next);
 * ``mag_NNNNN.npz``, ``baro_NNNNN.npz``, ``gps_NNNNN.npz``: one row per new sample.
 
-Each chunk (2500 steps = 10 s) is written atomically when full and at exit, so a killed run
-keeps all but the last 10 s of simulated time. SIGINT/SIGTERM stop the server cleanly. A chunk
+Each chunk (2500 steps = 10 s) is written atomically when full and at exit, and the chunk
+being filled is rewritten (atomically, same name) once a second of wall time, so a run killed
+with SIGKILL keeps all but its last second of wall time. SIGINT/SIGTERM stop the server
+cleanly. A chunk
 that cannot be written (a full disk) is reported once and recording stops; the flight goes on.
 The manifest's ``"ended"`` says why the vehicle stopped (``stopped``, ``max_steps`` or
 ``diverged``).
@@ -39,6 +41,7 @@ import os
 import platform
 import signal
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -85,8 +88,19 @@ class _Table:
             self.flush()
 
     def flush(self) -> None:
+        """Write the chunk and start the next one."""
+        if self._write():
+            self.chunk += 1
+            self.n = 0
+
+    def checkpoint(self) -> None:
+        """Write the rows so far to the chunk being filled (rewritten as it grows: a reader
+        sees every chunk whole, the last one up to this call)."""
+        self._write()
+
+    def _write(self) -> bool:
         if self.n == 0 or self.error is not None:
-            return
+            return False
         path = self.out_dir / f"{self.name}_{self.chunk:05d}.npz"
         tmp = path.with_name("." + path.name + ".tmp")
         try:
@@ -100,16 +114,27 @@ class _Table:
             log.error("vehicle log: cannot write %s (%s); %s recording stops here, the flight "
                       "goes on", path, exc.strerror or exc, self.name)
             self.n = 0
-            return
-        self.chunk += 1
-        self.n = 0
+            return False
+        return True
+
+
+#: Wall seconds between rewrites of the chunks being filled (module doc).
+CHECKPOINT_S = 1.0
+#: Steps between looks at the wall clock for the checkpoint.
+CHECKPOINT_CHECK_STEPS = 250
 
 
 class RunRecorder:
     """The HIL server's step hook that logs truth, sensors and commands."""
 
-    def __init__(self, out_dir: Path, vehicle, chunk_rows: int = 2500) -> None:
+    def __init__(self, out_dir: Path, vehicle, chunk_rows: int = 2500,
+                 checkpoint_s: float = CHECKPOINT_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.vehicle = vehicle
+        self.checkpoint_s = checkpoint_s
+        self._clock = clock
+        self._next_checkpoint = clock() + checkpoint_s
+        self._calls = 0
         self.steps = _Table(out_dir, "steps", STEP_COLUMNS, chunk_rows)
         self.mag = _Table(out_dir, "mag", MAG_COLUMNS, chunk_rows)
         self.baro = _Table(out_dir, "baro", BARO_COLUMNS, chunk_rows)
@@ -134,6 +159,13 @@ class RunRecorder:
             f = frame.gps
             self.gps.add((time_usec, *f.pos_enu_m, *f.vel_enu_m_s, f.eph_m, f.epv_m,
                           f.fix_type, f.satellites))
+        self._calls += 1
+        if self._calls % CHECKPOINT_CHECK_STEPS == 0:
+            now = self._clock()
+            if now >= self._next_checkpoint:
+                self._next_checkpoint = now + self.checkpoint_s
+                for t in (self.steps, self.mag, self.baro, self.gps):
+                    t.checkpoint()
 
     def flush(self) -> None:
         for t in (self.steps, self.mag, self.baro, self.gps):
