@@ -2,21 +2,26 @@
 default) against the embedded autopilot with sensor noise and the real estimator (``--estimator
 ekf``, the default), full length at ``--speed max``, and the SIL IAE of every axis is within
 1.5x of the offline IAE of the same mission on the same flight physics (``quadsil fly --json``:
-``sil`` against ``offline``, the flight-model run).
+``sil`` against ``offline``, the flight-model run), plus the sensors' floor.
 
-With the estimator's default output (PX4's output predictor), two axes of the spiral stay above
-1.5x: y 1.96, z 3.85. They are held at the measured value instead (a bound that still catches
-a regression). The spiral is flown a second time with the kinematically consistent output
-(``--param QS_EKF_KIN_OUT=1``), and then every axis must be within 1.5x
-(``test_spiral_within_1_5x_with_consistent_output``).
+The floor (``quadsil fly``'s ``floor`` column, ``sensor_floor`` in its JSON,
+vehicle/sensors/estimation_floor.py): ``T E|n|`` of the best position estimate the vehicle's
+sensors allow, 0.18 m s horizontally and 0.17 m s vertically over 20 s. Any estimator's error
+makes IAE(estimate - ref) + IAE(truth - ref) at least this. Where an offline error is near
+or below it, 1.5x alone is a statement about the noise's seed, not about the loop: over seeds
+0-4, the circle's y is 1.18-1.92x offline, the eight's y 1.00-1.77x, the spiral's y
+1.96-2.59x and z 3.85-5.56x, while every axis whose offline IAE is well above the floor
+stays at 0.99-1.36x (bench/README.md, "SIL/offline over seeds"). So the bound is
+``1.5 * offline + floor`` on x, y and z (yaw: 1.5x): the excess the link, the inner loop and
+the estimator may add is half the offline error plus at most the least error the sensors
+force on any estimate. Over those 25 flights the largest SIL IAE was 0.86 of that bound
+(circle y, seed 4); the axes with a large offline error are at 0.60-0.73 of it, as 1.5x
+alone would put them.
 
-Why the default misses. The spiral's offline y and z errors are almost nil after the first
-seconds (1.0 mm and 1.2 mm mean |e|). What the SIL adds there is not lag. The default output's
-position and velocity disagree by about 1 cm/s (dp/dt - v, 1 s average), and the PD loop
-settles where ``kp e = -kd (v - dp/dt)``: 87 % of the y error's variance is this term. With
-the consistent output the same flight gives y 1.36, z 1.22. The error against the truth is the
-same either way, because it is set by the sensors. No estimator can make both the estimate-based
-and the truth-based z within 1.5x (``test_spiral_height_is_sensor_bound``).
+The spiral is also flown with the kinematically consistent output (``--param
+QS_EKF_KIN_OUT=1``): within the same bound, and closer to offline on y and z than the
+default output (``test_spiral_consistent_output``). The default's spiral y and z keep their
+seed-0 regression bounds (``SPIRAL_REGRESSION``).
 The five flights run two at a time (the spiral first): a lockstep flight is the same at any
 load, and one flight keeps about one core busy (its three processes take turns), so two share
 the machine's two cores without changing a figure.
@@ -36,9 +41,10 @@ pytestmark = [pytest.mark.e2e]
 MISSIONS = ("step", "circle", "eight", "square", "spiral")
 AXES = ("x", "y", "z", "yaw")
 RATIO = 1.5
-#: Measured on the spiral (seed 0): y 1.96, z 3.85 (before the estimator's velocity aiding,
-#: output predictor and vertical tuning: 3.14 and 5.51); see the module doc.
-SPIRAL_FLOOR = {"y": 2.3, "z": 4.5}
+#: SIL/offline of the default spiral's y and z, held to the seed-0 measurement as a regression
+#: bound (y 1.96, z 3.85; before the estimator's velocity aiding, output predictor and
+#: vertical tuning: 3.14 and 5.51); see the module doc.
+SPIRAL_REGRESSION = {"y": 2.3, "z": 4.5}
 #: The spiral flown with the estimator's kinematically consistent output (module doc).
 SPIRAL_CONSISTENT = "spiral-consistent"
 #: Each flight: (mission, extra quadsil fly arguments).
@@ -97,21 +103,37 @@ def flights(tmp_path_factory) -> dict[str, tuple[int, str, str, Path]]:
 
 
 @pytest.mark.parametrize("mission", MISSIONS)
-def test_mission_sil_within_1_5x_of_offline(flights, mission):
+def test_mission_sil_within_1_5x_of_offline_plus_the_sensor_floor(flights, mission):
     ratios, out = _ratios(flights, mission)
-    for a in AXES:
-        bound = SPIRAL_FLOOR.get(a, RATIO) if mission == "spiral" else RATIO
-        assert ratios[a] <= bound, (mission, a, ratios, out)
+    fits = _fits(flights, mission)
+    assert all(fits.values()), (mission, fits, ratios, out)
+    if mission == "spiral":
+        assert all(ratios[a] <= b for a, b in SPIRAL_REGRESSION.items()), (ratios, out)
 
 
-def test_spiral_within_1_5x_with_consistent_output(flights):
-    """With ``QS_EKF_KIN_OUT=1`` the spiral meets 1.5x on every axis with seed 0, the
-    default (module doc). This is a regression test of that flight: other seeds give y
-    1.35-1.56 (bench/README.md)."""
+def test_spiral_consistent_output(flights):
+    """With ``QS_EKF_KIN_OUT=1`` the spiral is within the same bound, and its y and z are
+    closer to offline than with the default output (seeds 0-4: y 1.35-1.77 against
+    1.96-2.59, z 0.94-2.71 against 3.85-5.56; bench/README.md)."""
     ratios, out = _ratios(flights, SPIRAL_CONSISTENT)
-    assert all(ratios[a] <= RATIO for a in AXES), (ratios, out)
+    fits = _fits(flights, SPIRAL_CONSISTENT)
+    assert all(fits.values()), (fits, ratios, out)
     default, _ = _ratios(flights, "spiral")
     assert ratios["y"] < default["y"] and ratios["z"] < default["z"], (ratios, default)
+
+
+def _fits(flights, flight: str) -> dict[str, tuple[bool, float, float]]:
+    """Per axis: (SIL IAE <= 1.5 offline + floor, SIL IAE, that bound) from fly.json."""
+    _, _, _, d = flights[flight]
+    s = json.loads((d / "fly.json").read_text())
+    floor = s["sensor_floor"]
+    assert set(floor) == {"x", "y", "z"} and all(v > 0 for v in floor.values()), floor
+    out = {}
+    for a in AXES:
+        sil = s["sil"][a]["iae"]
+        bound = RATIO * s["offline"][a]["iae"] + floor.get(a, 0.0)
+        out[a] = (sil <= bound, sil, bound)
+    return out
 
 
 def _ratios(flights, flight: str) -> tuple[dict[str, float], str]:
@@ -126,9 +148,10 @@ def _ratios(flights, flight: str) -> tuple[dict[str, float], str]:
 
 def test_spiral_height_is_sensor_bound(flights):
     """No estimator can put both the estimate-based and the truth-based spiral z within 1.5x:
-    the least sum of the two SIL IAE the sensors allow (T E|n| of the optimal filter) exceeds
-    twice 1.5x the offline IAE. The consistent output meets 1.5x on the estimate; the truth
-    then carries the sensors' error."""
+    the least sum of the two SIL IAE the sensors allow (T E|n| of the optimal filter, what
+    fly reports as the floor) exceeds twice 1.5x the offline IAE. The consistent output can
+    bring the estimate-based z close to offline (1.22x with seed 0); the truth then carries
+    the sensors' error."""
     from quadsil.vehicle.airframes.iris import IRIS
     from quadsil.vehicle.flight_vehicle import FlightVehicleConfig
     from quadsil.vehicle.sensors.estimation_floor import iae_floor, position_error_floor
@@ -141,3 +164,4 @@ def test_spiral_height_is_sensor_bound(flights):
     floor = iae_floor(sigma_z, s["sim_s"])
     offline_z = s["offline"]["z"]["iae"]
     assert floor > 2 * RATIO * offline_z, (sigma_z, floor, offline_z)
+    assert s["sensor_floor"]["z"] == pytest.approx(floor, rel=1e-9)

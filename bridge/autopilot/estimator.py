@@ -39,12 +39,12 @@ Two estimators share one output, :class:`Estimate`:
     after 1 s averaging. A PD position loop on such an estimate settles where
     ``kp e = -kd (v - dp/dt)``. On the spiral, 87 % of the variance of the y error against
     the estimate is this term. With the consistent output the error against the estimate
-    comes close to the offline figure (SIL/offline on the spiral, seed 0: y 1.96 -> 1.36,
-    z 3.85 -> 1.22; y 1.35-1.56 over seeds 0-2). The vehicle does not fly better for it: its
-    true IAE moves by -4 to +10 % per mission and axis, and the five missions' sums move by
-    at most 0.6 %. The estimate gets worse: the velocity error on y and z grows 25-70 %, the
-    position error on x and z 15-25 % (``quadsil bench estimator``, bench/README.md). This
-    is why it is an option and not the default.
+    comes closer to the offline figure (SIL/offline on the spiral, seed 0: y 1.96 -> 1.36,
+    z 3.85 -> 1.22; over seeds 0-4 y 1.35-1.77, z 0.94-2.71). The vehicle does not fly
+    better for it: its true IAE moves by -4 to +10 % per mission and axis, and the five
+    missions' sums move by at most 0.6 %. The estimate gets worse: the velocity error on y
+    and z grows 25-70 %, the position error on x and z 15-25 % (``quadsil bench
+    estimator``, bench/README.md). This is why it is an option and not the default.
   - Readiness like EKF2: the GPS must pass the quality checks (fix 3D, satellites,
     eph/epv) continuously for ``EKF2_REQ_GPS_H`` seconds before the local and global
     position are declared valid; the EKF origin is the first good GPS position.

@@ -132,8 +132,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--instance", type=int, default=0, help="vehicle instance i (ports +i)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="run directory")
     p.add_argument("--json", type=Path, default=None, metavar="FILE",
-                   help="write mission, controller, sim_s, wall_s and the SIL and offline "
-                        "indices as one JSON object")
+                   help="write mission, controller, sim_s, wall_s, the SIL and offline "
+                        "indices and the sensors' floor per axis (sensor_floor) as one JSON "
+                        "object")
     p.add_argument("--no-plot", action="store_true", help="do not write PNG figures")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="an autopilot parameter set before it boots (repeatable): the "
@@ -299,20 +300,37 @@ def _vehicle_final(out: Path) -> dict:
     return {}
 
 
-def _table(sil: dict, offline: dict, paper: dict | None = None) -> str:
-    """SIL vs offline (flight model) per axis, with the paper model's IAE beside them."""
+def _table(sil: dict, offline: dict, paper: dict | None = None,
+           floor: dict | None = None) -> str:
+    """SIL vs offline (flight model) per axis, with the paper model's IAE and the sensors'
+    floor (:func:`sensor_floor`) beside them."""
     from quadsil.missions.offline_kernel import TRACKED_AXES
 
     lines = [f"{'axis':<5}{'IAE SIL':>11}{'IAE offline':>13}{'SIL/offline':>13}{'IAE paper':>11}"
-             f"{'ISE SIL':>10}{'RMS SIL':>10}{'max SIL':>10}"]
+             f"{'floor':>9}{'ISE SIL':>10}{'RMS SIL':>10}{'max SIL':>10}"]
     for name in TRACKED_AXES:
         s, o = sil[name], offline[name]
         # a ratio to an offline error that is numerically zero (a held yaw) says nothing
         ratio = f"{s['iae'] / o['iae']:.3g}" if o["iae"] > 1e-3 else "-"
         pp = f"{paper[name]['iae']:.4g}" if paper else "-"
+        fl = f"{floor[name]:.3g}" if floor and name in floor else "-"
         lines.append(f"{name:<5}{s['iae']:>11.4g}{o['iae']:>13.4g}{ratio:>13}{pp:>11}"
-                     f"{s['ise']:>10.4g}{s['rms']:>10.4g}{s['max']:>10.4g}")
+                     f"{fl:>9}{s['ise']:>10.4g}{s['rms']:>10.4g}{s['max']:>10.4g}")
     return "\n".join(lines)
+
+
+def sensor_floor(airframe: str, duration_s: float) -> dict[str, float]:
+    """The ``floor`` column: per position axis, ``T E|n|`` of the best position estimate the
+    vehicle's sensors allow (vehicle/sensors/estimation_floor.py; the sensors `quadsil
+    vehicle` flies with). Any estimator's error ``n`` makes IAE(estimate - ref) +
+    IAE(truth - ref) at least this, so an axis whose offline IAE is near or below it has a
+    SIL/offline ratio set by the sensors' noise and the seed (bench/README.md: the circle's
+    y 1.18-1.92 over seeds 0-4)."""
+    from quadsil.vehicle.flight_vehicle import FlightVehicleConfig, flight_airframe
+    from quadsil.vehicle.sensors.estimation_floor import iae_floor_by_axis
+
+    v = FlightVehicleConfig(airframe=flight_airframe(airframe))
+    return iae_floor_by_axis(v.imu, v.gps, v.baro, v.home.alt_amsl_m, duration_s)
 
 
 def _plots(csv_path: Path, offline, out: Path) -> None:
@@ -563,6 +581,9 @@ def run(args: argparse.Namespace) -> int:
         "offline_model": "flight",
         "offline_status": offline.status if offline else "not run (stopped by a signal)",
         "paper": paper.axes if paper else None,
+        # the sensors' floor where the autopilot estimates from them (not --estimator truth)
+        "sensor_floor": (sensor_floor(args.airframe, result.sim_s)
+                         if result and args.estimator == "ekf" and result.sim_s > 0 else None),
     }
     try:
         run_dir.write_json("indices.json", summary)
@@ -584,11 +605,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"quadsil fly: manifest not completed: {exc.strerror or exc}", file=sys.stderr)
     if result is not None and result.samples and offline is not None:
         rate = summary["sim_s"] / summary["wall_s"] if summary["wall_s"] > 0 else math.inf
-        print(_table(summary["sil"], summary["offline"], summary["paper"]))
+        print(_table(summary["sil"], summary["offline"], summary["paper"],
+                     summary["sensor_floor"]))
         print(f"SIL: {summary['sim_s']:.2f} s flown in {summary['wall_s']:.2f} s wall "
               f"({rate:.1f}x real time), {total_wall:.1f} s with start-up and landing; "
               f"offline: flight model ({args.airframe}, ideal state, no link), paper: paper "
               f"model; hover thrust {node.thrust_model.hover:.3f}")
+        if summary["sensor_floor"]:
+            print("floor: the least IAE(estimate) + IAE(truth) the sensors allow any "
+                  "estimator; near or below it, SIL/offline measures the sensor noise")
     print(f"run directory: {out}")
     if signals:
         sys.stderr.write(f"quadsil: fly {failure}; run directory {out} ({ended})\n")

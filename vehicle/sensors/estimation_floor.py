@@ -99,4 +99,18 @@ def iae_floor(sigma_m: float, duration_s: float) -> float:
     return duration_s * math.sqrt(2.0 / math.pi) * sigma_m
 
 
-__all__ = ["baro_height_noise_m", "iae_floor", "position_error_floor"]
+def iae_floor_by_axis(
+    imu: ImuParams, gps: GpsParams, baro: BaroParams | None, alt_amsl_m: float,
+    duration_s: float,
+) -> dict[str, float]:
+    """:func:`iae_floor` of each position axis over ``duration_s`` (x and y share the
+    horizontal floor, z has the vertical one): the ``sensor floor`` column of ``quadsil
+    fly``. ``quadsil fly`` and its five-mission test allow this much on top of 1.5x the
+    offline IAE (tests/test_fly_missions.py): an axis whose offline error is near or below
+    it has a SIL/offline ratio set by the sensors' noise and the seed, not by the loop."""
+    h = iae_floor(position_error_floor(imu, gps, None, alt_amsl_m), duration_s)
+    v = iae_floor(position_error_floor(imu, gps, baro, alt_amsl_m, vertical=True), duration_s)
+    return {"x": h, "y": h, "z": v}
+
+
+__all__ = ["baro_height_noise_m", "iae_floor", "iae_floor_by_axis", "position_error_floor"]
