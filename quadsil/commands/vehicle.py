@@ -12,8 +12,8 @@ TCP 127.0.0.1:4560, which PX4's ``simulator_mavlink`` (airframe 10016 none_iris,
 Each chunk (2500 steps = 10 s) is written atomically when full and at exit, and the chunk
 being filled is rewritten (atomically, same name) once a second of wall time, so a run killed
 with SIGKILL keeps all but its last second of wall time. SIGINT/SIGTERM stop the server
-cleanly. A chunk
-that cannot be written (a full disk) is reported once and recording stops; the flight goes on.
+cleanly. A chunk that cannot be written (a full disk) is reported once and recording stops;
+the flight goes on.
 The manifest's ``"ended"`` says why the vehicle stopped (``stopped``, ``max_steps`` or
 ``diverged``).
 
@@ -128,12 +128,10 @@ class RunRecorder:
     """The HIL server's step hook that logs truth, sensors and commands."""
 
     def __init__(self, out_dir: Path, vehicle, chunk_rows: int = 2500,
-                 checkpoint_s: float = CHECKPOINT_S,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 checkpoint_s: float = CHECKPOINT_S) -> None:
         self.vehicle = vehicle
         self.checkpoint_s = checkpoint_s
-        self._clock = clock
-        self._next_checkpoint = clock() + checkpoint_s
+        self._next_checkpoint = time.monotonic() + checkpoint_s
         self._calls = 0
         self.steps = _Table(out_dir, "steps", STEP_COLUMNS, chunk_rows)
         self.mag = _Table(out_dir, "mag", MAG_COLUMNS, chunk_rows)
@@ -161,7 +159,7 @@ class RunRecorder:
                           f.fix_type, f.satellites))
         self._calls += 1
         if self._calls % CHECKPOINT_CHECK_STEPS == 0:
-            now = self._clock()
+            now = time.monotonic()
             if now >= self._next_checkpoint:
                 self._next_checkpoint = now + self.checkpoint_s
                 for t in (self.steps, self.mag, self.baro, self.gps):
