@@ -13,7 +13,9 @@ embedded autopilot) sends to (px4-mavlink.md B1). It works the same against both
    ``present``, so for an autopilot whose HEARTBEAT says PX4 the bit counts without it);
 4. streams setpoints (level, current yaw, zero thrust) on every sample for
    ``preflight_stream_s`` of autopilot time — the >= 2 Hz proof of life PX4 needs before
-   OFFBOARD (C1) — then asks for OFFBOARD (DO_SET_MODE, custom main mode 6) and arms;
+   OFFBOARD (C1) — then asks for OFFBOARD (DO_SET_MODE, custom main mode 6) and arms
+   (a TEMPORARILY_REJECTED arming, PX4's answer while a health check flaps, is asked again
+   once the pre-arm bit is back, and t = 0 moves to a later whole second: ``_arm``);
 5. t = 0 is a fixed instant of autopilot time (``start_at_s``, 15 s by default; the node
    arms one second before it), so runs with the same seed meet the same sensor noise and
    disturbance phase; from then on, on every new sample, the
@@ -119,6 +121,8 @@ PX4_MAIN_OFFBOARD = 6
 PX4_CUSTOM_OFFBOARD = PX4_MAIN_OFFBOARD << 16
 ATTITUDE_AND_THRUST = 7  # type_mask: ignore the three body rates (px4-mavlink.md C2)
 PREARM_BIT = M.MAV_SYS_STATUS_PREARM_CHECK
+#: Autopilot seconds between arming requests after a temporary rejection (``_arm``).
+ARM_RETRY_S = 1.0
 TRACKED_AXES = ("x", "y", "z", "yaw")
 #: Axes with a constant reference per mission (settling time applies), as missions/runner.py.
 CONSTANT_AXES = {
@@ -1059,23 +1063,12 @@ class OffboardNode:
         self.phase = Phase.PREFLIGHT
         self._wait_sim(cfg.preflight_stream_s, FlightStatus.NO_AUTOPILOT,
                        "no state samples while streaming setpoints")
-        now = self.last_sample.time_usec
         if cfg.start_at_s is not None:
-            start = int(round(cfg.start_at_s * 1e6))
-            lead = int(round(cfg.arm_lead_s * 1e6))
-            if now + lead > start:
-                start = (now + lead) // 1_000_000 * 1_000_000 + 1_000_000
-                log.warning("autopilot ready at %.3f s, after the planned start %.3f s - "
-                            "lead: the mission starts at %.3f s instead", now * 1e-6,
-                            cfg.start_at_s, start * 1e-6)
-            self.start_usec = start
-            self._wait_for(lambda: self.last_sample.time_usec >= start - lead, None,
-                           FlightStatus.NO_AUTOPILOT, "waiting for the start time")
+            self._plan_start(int(round(cfg.start_at_s * 1e6)))
         self._command(M.MAV_CMD_DO_SET_MODE,
                       (float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(PX4_MAIN_OFFBOARD), 0.0),
                       FlightStatus.OFFBOARD_DENIED, "OFFBOARD denied")
-        self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), FlightStatus.ARMING_DENIED,
-                      "arming denied")
+        self._arm()
         self.phase = Phase.MISSION
         self._wait_for(lambda: self.mission_done, None, FlightStatus.LINK_LOST, "mission")
         self.phase = Phase.LANDING
@@ -1089,6 +1082,67 @@ class OffboardNode:
         if self.hb_armed:
             raise FlightAbortError(FlightStatus.LAND_FAILED,
                                    f"still armed {cfg.land_timeout_s:g} s after NAV_LAND")
+
+    def _plan_start(self, planned_usec: int) -> None:
+        """Mission t = 0 at ``planned_usec`` of autopilot time, or at the next whole second
+        if the autopilot gets there less than ``arm_lead_s`` before it; then wait until
+        ``arm_lead_s`` before it."""
+        now = self.last_sample.time_usec
+        start = planned_usec
+        lead = int(round(self.cfg.arm_lead_s * 1e6))
+        if now + lead > start:
+            start = (now + lead) // 1_000_000 * 1_000_000 + 1_000_000
+            log.warning("autopilot ready at %.3f s, after the planned start %.3f s - lead: "
+                        "the mission starts at %.3f s instead", now * 1e-6,
+                        planned_usec * 1e-6, start * 1e-6)  # fmt: skip
+        self.start_usec = start
+        self._wait_for(lambda: self.last_sample.time_usec >= start - lead, None,
+                       FlightStatus.NO_AUTOPILOT, "waiting for the start time")
+
+    def _arm(self) -> None:
+        """Arm, riding out an autopilot's passing health failures.
+
+        PX4 answers TEMPORARILY_REJECTED while a health check flaps (seen on PX4 SITL at
+        14 s: "Preflight Fail: heading estimate not stable" for a few seconds after its
+        SYS_STATUS pre-arm bit had been set; four of six back-to-back flights failed on it).
+        Once ``_command``'s quick retries are spent, the node waits for the pre-arm bit and
+        ``ARM_RETRY_S`` of autopilot time, moves the mission's t = 0 to the next whole second
+        that leaves ``arm_lead_s`` (so the reference never runs while the vehicle waits on
+        the ground) and asks again, for at most ``ready_timeout_s`` of wall time. Any other
+        answer (DENIED, FAILED, ...) ends the flight at once."""
+        cfg = self.cfg
+        deadline = time.monotonic() + cfg.ready_timeout_s
+        rejections = 0
+        while True:
+            try:
+                self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,),
+                              FlightStatus.ARMING_DENIED, "arming denied")
+                if rejections and self.start_usec > 0:
+                    # accepted after more quick retries: keep at least half the lead
+                    lead = int(round(cfg.arm_lead_s * 1e6))
+                    if self.last_sample.time_usec + lead // 2 > self.start_usec:
+                        self._plan_start(self.start_usec)
+                return
+            except FlightAbortError as exc:
+                temporary = (self.acks.get(M.MAV_CMD_COMPONENT_ARM_DISARM)
+                             == M.MAV_RESULT_TEMPORARILY_REJECTED)
+                rejections += 1
+                if not temporary:
+                    raise
+                if time.monotonic() >= deadline:
+                    raise FlightAbortError(exc.status, f"{exc.reason}; temporarily rejected "
+                                           f"{rejections} time(s) in {cfg.ready_timeout_s:g} "
+                                           f"s") from None  # fmt: skip
+                log.warning("arming temporarily rejected%s; asking again once the pre-arm "
+                            "checks pass", self._last_text())
+            remaining = max(0.1, deadline - time.monotonic())
+            self._wait_for(lambda: not self.prearm_known or self.prearm_ok, remaining,
+                           FlightStatus.ARMING_DENIED, f"arming denied: pre-arm checks not "
+                           f"passing again{self._last_text()}")  # fmt: skip
+            self._wait_sim(ARM_RETRY_S, FlightStatus.NO_AUTOPILOT,
+                           "no state samples while waiting to arm")
+            if self.start_usec > 0:
+                self._plan_start(self.start_usec)
 
     def indices(self) -> dict[str, dict]:
         """SIL indices per tracked axis over the mission flown so far."""

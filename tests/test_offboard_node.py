@@ -40,7 +40,8 @@ class ScriptedAutopilot(threading.Thread):
     """A minimal autopilot API link: time advances one step per loop (waiting, bounded, for
     the node's answer to the last ODOMETRY once the node streams setpoints)."""
 
-    def __init__(self, node_port: int, results: dict[int, int], silent_after_arm: bool = False,
+    def __init__(self, node_port: int, results: dict[int, int | list[int]],
+                 silent_after_arm: bool = False,
                  text: str = "", prearm_from_usec: int | None = 0,
                  prearm_present: bool = True) -> None:
         super().__init__(daemon=True)
@@ -82,6 +83,8 @@ class ScriptedAutopilot(threading.Thread):
             elif t == "COMMAND_LONG":
                 self.commands.append((self.t_usec, m.command))
                 result = self.results.get(m.command, M.MAV_RESULT_ACCEPTED)
+                if isinstance(result, list):  # one answer per request, the last one repeated
+                    result = result.pop(0) if len(result) > 1 else result[0]
                 if m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
                     self.intervals[int(m.param1)] = m.param2
                 elif result == M.MAV_RESULT_ACCEPTED:
@@ -143,7 +146,8 @@ class ScriptedAutopilot(threading.Thread):
 
 
 def _node(instance: int, **kw) -> OffboardNode:
-    cfg = NodeConfig(mission=Mission.STEP, instance=instance, duration_s=0.5, start_at_s=None,
+    kw = {"start_at_s": None, **kw}
+    cfg = NodeConfig(mission=Mission.STEP, instance=instance, duration_s=0.5,
                      connect_timeout_s=20.0, link_timeout_s=1.0, command_timeout_s=0.5, **kw)
     return OffboardNode(cfg)
 
@@ -192,6 +196,27 @@ def test_offboard_denied():
     assert result.status == FlightStatus.OFFBOARD_DENIED
     # a temporary rejection is retried (PX4 answers so while a check is still pending)
     assert sum(1 for _, c in peer.commands if c == M.MAV_CMD_DO_SET_MODE) >= 2
+
+
+def test_arming_temporarily_rejected_is_asked_again_and_the_start_moves():
+    """PX4 SITL answers TEMPORARILY_REJECTED while a health check flaps ("heading estimate
+    not stable") after its pre-arm bit is set: the node asks again after the quick retries
+    and, with a planned t = 0, moves it to the next whole second so that the mission's
+    reference does not run while the vehicle waits on the ground."""
+    temp, ok = M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_RESULT_ACCEPTED
+    arm = M.MAV_CMD_COMPONENT_ARM_DISARM
+    result, peer = _fly({arm: [temp] * 7 + [ok]}, node_kw={"start_at_s": 3.0},
+                        text="Preflight Fail: heading estimate not stable")
+    assert result.status == FlightStatus.COMPLETED, result.reason
+    arms = [t for t, c in peer.commands if c == arm]
+    assert len(arms) == 8
+    planned = 3_000_000
+    assert arms[0] < planned and result.t0_usec > planned and result.t0_usec % 1_000_000 == 0
+    assert result.t0_usec - arms[-1] >= 500_000  # at least half of arm_lead_s before t = 0
+
+    result, peer = _fly({arm: temp}, node_kw={"ready_timeout_s": 1.0})
+    assert result.status == FlightStatus.ARMING_DENIED
+    assert "temporarily rejected" in result.reason, result.reason
 
 
 def test_px4_style_prearm_bit_in_health_only_holds_the_arming():
