@@ -28,6 +28,12 @@ Clock modes (:class:`ClockMode`):
   starts: boot pacing steps the physics on the held, armed command of the autopilot that
   left, as many steps as the wall clock allows, so a run's outcome would depend on the load.
   The embedded autopilot answers the first sensor step at once and rejoins in lockstep.
+  With ``lockstep_pace`` N the server also holds the wall clock to at most N x real time
+  once answers come (it waits, never bursts after a slow stretch). PX4 SITL paces nothing
+  itself; driven free-running instead (REALTIME at N x), a PX4 that fell behind got the
+  sensors in bursts, and EKF2's accelerometer bias ran to its limit at rest ("High
+  Accelerometer Bias", arming refused) in the flights where most steps missed their
+  deadline (21-54 % missed against 0.5-4 % in the good ones).
 * REALTIME: steps on the wall clock (``speed`` times real time) with the latest command; if
   no answer came for ``actuator_timeout_s`` it holds the last command and reports it (never
   silently zero thrust).
@@ -116,6 +122,9 @@ class HilConfig:
     stall_timeout_s: float = 1.0  # lockstep: wall time without an answer before a stall report
     actuator_timeout_s: float = 0.2  # realtime: answer age that counts as lost (hold + report)
     boot_pacing: bool = True  # lockstep: real-time pace until the first actuator answer
+    #: lockstep: once answers come, at most this many times real time (0: as fast as the
+    #: answers come). For PX4 SITL, whose lockstep has no pacing of its own (module doc).
+    lockstep_pace: float = 0.0
     rejoin_wait_s: float = 2.0  # lockstep: wall time a new autopilot gets to answer while armed
     groundtruth: bool = True  # send HIL_STATE_QUATERNION every step
     heartbeat_period_s: float = 1.0  # simulated seconds between HEARTBEATs
@@ -446,6 +455,8 @@ class HilServer:
         stop = self._stop
         max_steps = c.max_steps
         first_step = True
+        pace_period = self.step_s / c.lockstep_pace if c.lockstep_pace > 0 else 0.0
+        pace_next: float | None = None
         self._use_kernel_timeouts(conn)
         while not stop.is_set():
             t_us = vehicle.time_us + self.step_us
@@ -464,6 +475,8 @@ class HilServer:
             first_step = False
             if self.engaged and not self._wait_answer(conn, t_us):
                 return None
+            if pace_period and self.engaged:
+                pace_next = self._hold_lockstep_pace(pace_next, pace_period)
             vehicle.step(self.step_s, self.commands, self.armed)
             self.stats.steps += 1
             self._after_step()
@@ -493,6 +506,17 @@ class HilServer:
             enc.heartbeat()
             self._next_heartbeat_us = vehicle.time_us + hb_period_us
         (send or self._send)(conn, enc.take())
+
+    def _hold_lockstep_pace(self, pace_next: float | None, period: float) -> float:
+        """Wait until the wall time of this step at ``lockstep_pace``; returns the next one.
+        More than half a second behind (a slow stretch, a stall) restarts the schedule from
+        now instead of bursting to catch up."""
+        now = time.monotonic()
+        if pace_next is None or now - pace_next > 0.5:
+            return now + period
+        if pace_next > now:
+            self._stop.wait(pace_next - now)
+        return pace_next + period
 
     def _after_step(self) -> None:
         vehicle = self.vehicle

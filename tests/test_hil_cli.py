@@ -126,8 +126,31 @@ def test_vehicle_killed_keeps_its_log_up_to_the_last_checkpoint(tmp_path):
     assert t[0] <= 4000 and np.all(np.diff(t) == 4000)  # the first steps on, none missing
 
 
+def test_vehicle_lockstep_pace_holds_the_wall_clock(tmp_path):
+    """``--lockstep --pace N`` (what ``quadsil fly --autopilot px4`` runs, PX4 pacing nothing
+    itself): the vehicle still waits for every answer and never runs faster than N x real
+    time, however fast the answers come. 500 steps of 4 ms at 5x take at least 0.4 s."""
+    proc, port = _start(["--airframe", "iris", "--lockstep", "--pace", "5", "--max-steps",
+                         "501"], tmp_path)
+    try:
+        peer = HilPeer(port, constant_policy([0.0] * 4, False))
+        peer.connect(timeout_s=20)
+        assert peer.run(max_answers=1, timeout_s=20).answers == 1  # paced from here on
+        t0 = time.monotonic()
+        assert peer.run(max_answers=500, timeout_s=20).answers == 500
+        elapsed = time.monotonic() - t0
+        peer.close()
+        out, err = proc.communicate(timeout=20)
+    finally:
+        _stop(proc)
+    assert proc.returncode == 0, err
+    assert elapsed >= 500 * 0.004 / 5 * 0.98, elapsed
+    assert "0 stalls" in out
+
+
 def test_vehicle_command_rejects_bad_values(tmp_path):
-    for args in (["--home", "91,0,0"], ["--disturbance", "q=const:1"], ["--instance", "-1"]):
+    for args in (["--home", "91,0,0"], ["--disturbance", "q=const:1"], ["--instance", "-1"],
+                 ["--pace", "0"]):
         r = subprocess.run([sys.executable, "-m", "quadsil", "vehicle", "--out",
                             str(tmp_path / "x"), *args], capture_output=True, text=True,
                            timeout=60)

@@ -29,8 +29,14 @@ the build of /work/notes/px4-build.md) the node and the commands are the same; w
   other jobs (load 7-14), with spikes of 0.2-0.7 s while it was overloaded, which is where the
   larger SIL/offline ratios with PX4 come from (one of ten 20 s runs crashed); unpaced (6-10x)
   PX4 and the vehicle fill both cores, the delay grows to hundreds of ms and most flights
-  crash. So with PX4 ``--speed`` defaults to ``2``, and ``N`` means the vehicle steps on the
-  wall clock at N x (``quadsil vehicle --realtime --speed N``) with PX4 following its clock;
+  crash. So with PX4 ``--speed`` defaults to ``2``, and ``N`` means lockstep held to at most
+  N x real time by the vehicle (``quadsil vehicle --lockstep --pace N``): it waits for PX4's
+  answer every step, as Gazebo does, and PX4 paces nothing itself. Until 2026-12-21 ``N``
+  stepped the vehicle on the wall clock at N x (``--realtime --speed N``) with PX4 following.
+  A PX4 that fell behind then got its sensors in bursts. In the flights where 21-54 % of the
+  steps missed their deadline, EKF2's accelerometer bias ran to its limit at rest ("High
+  Accelerometer Bias", arming refused) and z tracked 2.3-5.3x offline. Paced lockstep flew
+  all five missions back to back with step, circle, eight and square z at 1.07-1.19x.
   ``max`` (lockstep, unpaced) is allowed but only sensible on an idle machine. Runs with PX4
   do not repeat bit for bit.
 * **State rate.** ODOMETRY (331) is asked for at 250 Hz (SET_MESSAGE_INTERVAL 4000 us; PX4's
@@ -203,8 +209,9 @@ def _process_commands(args: argparse.Namespace, out: Path, speed: float | None,
     if speed == 0.0:
         veh += ["--realtime"]
     elif speed is not None and args.autopilot == "px4":
-        # PX4 cannot pace lockstep: the vehicle steps on the wall clock at N x, PX4 follows
-        veh += ["--realtime", "--speed", f"{speed:g}"]
+        # PX4 paces nothing: the vehicle waits for PX4's answer every step (lockstep, as
+        # Gazebo does) and holds its wall clock to at most N x (module doc)
+        veh += ["--lockstep", "--pace", f"{speed:g}"]
     else:
         # the flight ends at the crash's simulated time, not when the watcher reads of it
         veh += ["--lockstep", "--hold-on-crash"]

@@ -287,6 +287,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stall-timeout", type=float, default=1.0,
                    help="seconds without an actuator answer before a lockstep stall report")
     p.add_argument("--max-steps", type=int, default=None, help="stop after N physics steps")
+    p.add_argument("--pace", type=float, default=None, metavar="N",
+                   help="lockstep: at most N x real time once the autopilot answers (PX4 SITL "
+                        "paces nothing itself; quadsil fly --autopilot px4 sets it)")
     p.add_argument("--hold-on-crash", action="store_true",
                    help="lockstep: after a crash, step no more until stopped (the run's "
                         "simulated time ends at the crash; quadsil fly sets it)")
@@ -377,6 +380,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--instance must be 0..1000, got {args.instance}")
     if not args.speed > 0:
         raise UsageError("--speed must be positive")
+    if args.pace is not None and not (args.pace > 0 and math.isfinite(args.pace)):
+        raise UsageError("--pace must be a positive real-time factor")
     if args.max_steps is not None and args.max_steps < 1:
         raise UsageError("--max-steps must be at least 1")
     if args.inject_nan_at is None:
@@ -405,6 +410,7 @@ def run(args: argparse.Namespace) -> int:
         utc_start_usec=_parse_utc(args.utc_start),
         max_steps=args.max_steps,
         hold_on_crash=args.hold_on_crash,
+        lockstep_pace=args.pace or 0.0,
     )
     rates = telemetry_rates(args, VEHICLE_ONLY_RATES) if args.zenoh is not None else None
     out = args.out
