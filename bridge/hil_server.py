@@ -66,6 +66,7 @@ from quadsil.bridge.hil_messages import (
     HilEncoder,
     decode_actuator_frame,
 )
+from quadsil.bridge.wall_pace import WallPace
 from quadsil.vehicle.flight_vehicle import FlightVehicle, SensorFrame
 from quadsil.vehicle.ground import CrashReason
 
@@ -455,8 +456,7 @@ class HilServer:
         stop = self._stop
         max_steps = c.max_steps
         first_step = True
-        pace_period = self.step_s / c.lockstep_pace if c.lockstep_pace > 0 else 0.0
-        pace_next: float | None = None
+        pace = WallPace(c.lockstep_pace, self._stop.wait) if c.lockstep_pace > 0 else None
         self._use_kernel_timeouts(conn)
         while not stop.is_set():
             t_us = vehicle.time_us + self.step_us
@@ -475,8 +475,8 @@ class HilServer:
             first_step = False
             if self.engaged and not self._wait_answer(conn, t_us):
                 return None
-            if pace_period and self.engaged:
-                pace_next = self._hold_lockstep_pace(pace_next, pace_period)
+            if pace is not None and self.engaged:
+                pace.hold(t_us)
             vehicle.step(self.step_s, self.commands, self.armed)
             self.stats.steps += 1
             self._after_step()
@@ -506,17 +506,6 @@ class HilServer:
             enc.heartbeat()
             self._next_heartbeat_us = vehicle.time_us + hb_period_us
         (send or self._send)(conn, enc.take())
-
-    def _hold_lockstep_pace(self, pace_next: float | None, period: float) -> float:
-        """Wait until the wall time of this step at ``lockstep_pace``; returns the next one.
-        More than half a second behind (a slow stretch, a stall) restarts the schedule from
-        now instead of bursting to catch up."""
-        now = time.monotonic()
-        if pace_next is None or now - pace_next > 0.5:
-            return now + period
-        if pace_next > now:
-            self._stop.wait(pace_next - now)
-        return pace_next + period
 
     def _after_step(self) -> None:
         vehicle = self.vehicle

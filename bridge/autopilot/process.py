@@ -28,6 +28,7 @@ from quadsil.bridge.autopilot.commander import Severity
 from quadsil.bridge.autopilot.core import FlightCore
 from quadsil.bridge.autopilot.estimator import GpsSample
 from quadsil.bridge.autopilot.hil_client import HilClient
+from quadsil.bridge.wall_pace import WallPace
 
 log = logging.getLogger(__name__)
 
@@ -124,8 +125,7 @@ class Autopilot:
         if self.endpoint is not None and signing_key is not None:
             self.endpoint.setup_signing(signing_key)  # MAVLink 2 signing (quadsil.bridge.signing)
         self._last_endpoint_usec: int | None = None
-        self.pace = pace if pace is not None and pace > 0 else None
-        self._pace_origin: tuple[int, float] | None = None
+        self.pace = WallPace(pace) if pace is not None and pace > 0 else None
         self._stop = threading.Event()
         self._last_sensor_usec: int | None = None
         self.steps = 0
@@ -195,7 +195,7 @@ class Autopilot:
             temp = None
         motors = core.on_sensor(t, acc, gyro, mag, baro, temp)
         if self.pace is not None:
-            self._hold_pace(t)
+            self.pace.hold(t)
         self.hil.send_actuators(t, motors, core.commander.armed)
         self.steps += 1
         le = self._last_endpoint_usec
@@ -204,16 +204,6 @@ class Autopilot:
             self._poll_endpoint()
         if self.on_step is not None:
             self.on_step(self)
-
-    def _hold_pace(self, t_usec: int) -> None:
-        now = time.monotonic()
-        o = self._pace_origin
-        if o is None or t_usec < o[0] or now - (o[1] + (t_usec - o[0]) * 1e-6 / self.pace) > 0.5:
-            self._pace_origin = (t_usec, now)  # (re)start, or far behind: do not burst
-            return
-        delay = o[1] + (t_usec - o[0]) * 1e-6 / self.pace - now
-        if delay > 0:
-            time.sleep(delay)
 
     def _on_gps(self, m) -> None:
         lat, lon = m.lat * 1e-7, m.lon * 1e-7

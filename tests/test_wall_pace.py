@@ -1,0 +1,56 @@
+"""bridge/wall_pace.py: lockstep held to N x real time, without bursts (the embedded
+autopilot's --pace and the vehicle's --pace for PX4 SITL)."""
+
+import pytest
+
+from quadsil.bridge import wall_pace
+from quadsil.bridge.wall_pace import WallPace
+
+
+class _Clock:
+    """time.monotonic replaced by a clock the waits advance (no real sleeping)."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+        self.waits: list[float] = []
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def wait(self, s: float) -> None:
+        self.waits.append(s)
+        self.now += s
+
+
+@pytest.fixture
+def clock(monkeypatch) -> _Clock:
+    c = _Clock()
+    monkeypatch.setattr(wall_pace.time, "monotonic", c.monotonic)
+    return c
+
+
+def test_steps_wait_until_due_at_the_pace(clock):
+    pace = WallPace(2.0, clock.wait)
+    for k in range(5):
+        pace.hold(k * 4000)  # 4 ms steps at 2x: 2 ms each, the instant ones included
+    assert clock.waits == pytest.approx([0.002] * 4)
+    assert clock.now == pytest.approx(100.008)
+
+
+def test_a_loop_behind_never_bursts_and_far_behind_restarts(clock):
+    pace = WallPace(1.0, clock.wait)
+    pace.hold(0)
+    clock.now += 0.2  # 200 ms of work for 4 ms of simulated time: behind, no wait
+    pace.hold(4000)
+    assert clock.waits == []
+    clock.now += 1.0  # far behind: the schedule restarts at this step
+    pace.hold(8000)
+    pace.hold(12000)
+    assert clock.waits == pytest.approx([0.004])
+    pace.hold(0)  # simulated time went back (a restarted vehicle): restart, no wait
+    assert clock.waits == pytest.approx([0.004])
+
+
+def test_pace_must_be_positive():
+    with pytest.raises(ValueError, match="positive"):
+        WallPace(0.0)
