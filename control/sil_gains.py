@@ -48,11 +48,11 @@ state (``--estimator truth``) SIL/offline is 1.00-1.39 on every axis of the five
 the EKF, 1.0-1.2 wherever the offline error is well above the estimator's floor (about 1-2 cm
 on x/y and 5-7 mm on z, mean |e|), up to 2-5 on the axes where the offline error is below it
 (y on circle/eight/spiral, z on the spiral). Circle x IAE: 16.7 (Table 18) -> 1.26 offline,
-15.9 -> 1.52 SIL. Since then (estimator work; ``quadsil bench estimator``): every axis <= 1.18
-except the spiral's y 1.96 and z 3.85. Those two come from the estimate's position and
-velocity disagreeing. They are 1.36 and 1.22 with the kinematically consistent output
-(QS_EKF_KIN_OUT=1), and they do not move with these gains (OMEGA_XY 1.5 -> 3.0: spiral y
-1.96 -> 1.93).
+15.9 -> 1.52 SIL. Since then (estimator work; ``quadsil bench estimator``), with seed 0:
+every axis <= 1.18 except the spiral's y 1.96 and z 3.85, which do not move with these gains
+(OMEGA_XY 1.5 -> 3.0: spiral y 1.96 -> 1.93). Over seeds 0-4 the axes whose offline error is
+near or below the sensors' floor (circle and eight y, spiral y and z) spread further
+(circle y 1.18-1.92); bench/README.md, "SIL/offline over seeds".
 """
 
 from __future__ import annotations

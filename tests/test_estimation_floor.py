@@ -11,6 +11,7 @@ from quadsil.vehicle.sensors.barometer import BaroParams
 from quadsil.vehicle.sensors.estimation_floor import (
     baro_height_noise_m,
     iae_floor,
+    iae_floor_by_axis,
     position_error_floor,
 )
 from quadsil.vehicle.sensors.gps import GpsParams
@@ -47,3 +48,14 @@ def test_floor_grows_with_noise_and_the_barometer_helps():
     assert z < z_noisy < z_no_baro
     assert 0.005 < z < 0.02  # the vehicle's sensors: about a centimetre
     assert iae_floor(z, 60.0) == pytest.approx(60.0 * math.sqrt(2.0 / math.pi) * z)
+
+
+def test_floor_by_axis_is_the_horizontal_and_vertical_floor():
+    """What ``quadsil fly`` prints as its floor column: x and y the horizontal floor, z the
+    vertical one with the barometer, over the flight's duration."""
+    imu, gps, baro = ImuParams(), GpsParams(), BaroParams()
+    f = iae_floor_by_axis(imu, gps, baro, 488.0, 20.0)
+    h = iae_floor(position_error_floor(imu, gps, None, 488.0), 20.0)
+    v = iae_floor(position_error_floor(imu, gps, baro, 488.0, vertical=True), 20.0)
+    assert f == {"x": pytest.approx(h), "y": pytest.approx(h), "z": pytest.approx(v)}
+    assert v < h  # the barometer at 50 Hz helps the height
