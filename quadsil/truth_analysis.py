@@ -25,8 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from quadsil.bridge.offboard_node import Phase
+
 AXES = ("x", "y", "z")
-MISSION_PHASE = 2  # bridge/offboard_node.Phase.MISSION
+MISSION_PHASE = int(Phase.MISSION)  # the node's phase column during the mission
 #: The vehicle log's truth columns per axis: ENU position and velocity.
 _TRUTH = {"x": ("px", "vx"), "y": ("py", "vy"), "z": ("pz", "vz")}
 MISMATCH_AVERAGE_S = 1.0

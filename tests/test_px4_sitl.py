@@ -43,6 +43,7 @@ from quadsil.bridge.px4_sitl import (
     hil_port,
     instance_is_free,
 )
+from quadsil.truth_analysis import load_truth
 
 logger = logging.getLogger(__name__)
 
@@ -476,18 +477,14 @@ def _truth_summary(
 ) -> dict[str, object]:
     """Hold error and final state from the vehicle's logged truth (``steps_*.npz``, ENU), and
     the error of PX4's altitude above home (``trace``) from the touchdown after the hold on."""
-    chunks = sorted(run_dir.glob("steps_*.npz"))
-    assert chunks, f"no truth logged in {run_dir}"
-    loaded = [np.load(f) for f in chunks]
-    cols = {str(n): i for i, n in enumerate(loaded[0]["columns"])}
-    data = np.vstack([d["data"] for d in loaded])
-    t = data[:, cols["time_usec"]] * 1e-6
-    e, n = data[:, cols["px"]], data[:, cols["py"]]
-    u = data[:, cols["pz"]] - data[0, cols["pz"]]
+    t_usec, truth = load_truth(run_dir)  # raises when nothing was logged
+    t = t_usec * 1e-6
+    e, n = truth["px"], truth["py"]
+    u = truth["pz"] - truth["pz"][0]
     win = (t >= t0_s) & (t <= t1_s)
     assert win.sum() > 0.9 * (t1_s - t0_s) * 250, "truth log does not cover the hold"
-    contact = int(data[-1, cols["contact"]])
-    landed = np.flatnonzero((t > t1_s) & (data[:, cols["contact"]] == 1))
+    contact = int(truth["contact"][-1])
+    landed = np.flatnonzero((t > t1_s) & (truth["contact"] == 1))
     assert landed.size, "the truth log shows no touchdown after the hold"
     t_touch = float(t[landed[0]])
     est = np.array([(row[0], row[1]) for row in trace if row[0] >= t_touch])
