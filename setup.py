@@ -14,6 +14,8 @@ FOLDERS = {
     "quadsil.control": "control",
     "quadsil.missions": "missions",
     "quadsil.bridge": "bridge",
+    "quadsil.autopilot": "autopilot",
+    "quadsil.sim": "sim",
 }
 
 packages: list[str] = []

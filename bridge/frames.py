@@ -18,12 +18,16 @@ import math
 
 import numpy as np
 
-from quadsil.control.quaternion import euler_rates_zyx as euler_rates_zyx
+from quadsil.model.quaternion import euler_rates_zyx as euler_rates_zyx
 
 # Scalar helpers shared with control/ (which may not import bridge/): one copy, there.
-from quadsil.control.quaternion import flu_to_frd_xyz as flu_to_frd_xyz
-from quadsil.control.quaternion import q_ned_frd_from_enu_flu, qeuler, qfrom_euler
-from quadsil.control.quaternion import wrap_pi as wrap_pi
+from quadsil.model.quaternion import flu_to_frd_xyz as flu_to_frd_xyz
+from quadsil.model.quaternion import (
+    q_ned_frd_from_enu_flu,
+    qeuler,
+    qfrom_euler,
+)
+from quadsil.model.quaternion import wrap_pi as wrap_pi
 
 #: ZYX Euler angles (roll, pitch, yaw) of a unit quaternion (w, x, y, z).
 euler_zyx_from_quat = qeuler
@@ -270,7 +274,7 @@ def ned_to_enu_xyz(x: float, y: float, z: float) -> tuple[float, float, float]:
 
 
 #: Attitude FLU->ENU to FRD->NED for a unit quaternion given as floats (w >= 0 out): the
-#: closed form of Q_NED_FROM_ENU * q * Q_FLU_FROM_FRD (one copy, in control/quaternion.py).
+#: closed form of Q_NED_FROM_ENU * q * Q_FLU_FROM_FRD (one copy, in model/quaternion.py).
 quat_enu_flu_to_ned_frd_wxyz = q_ned_frd_from_enu_flu
 
 
@@ -285,7 +289,7 @@ def quat_ned_frd_to_enu_flu_wxyz(
     return quat_enu_flu_to_ned_frd_wxyz(w, x, y, z)
 
 
-#: :func:`quat_from_euler_zyx` as a tuple of floats (control/quaternion.py's ``qfrom_euler``).
+#: :func:`quat_from_euler_zyx` as a tuple of floats (model/quaternion.py's ``qfrom_euler``).
 quat_from_euler_zyx_wxyz = qfrom_euler
 
 

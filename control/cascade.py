@@ -34,20 +34,6 @@ from quadsil.control.options import (
     O_TILT_MAX,
 )
 from quadsil.control.vector_math import vwrap_pi
-from quadsil.missions.references import (
-    R_AX,
-    R_AY,
-    R_AZ,
-    R_VX,
-    R_VY,
-    R_VZ,
-    R_X,
-    R_Y,
-    R_YAW,
-    R_YAWD,
-    R_YAWDD,
-    R_Z,
-)
 from quadsil.model.airframe import (
     P_G,
     P_IX,
@@ -86,6 +72,20 @@ from quadsil.model.paper_model import (
     U_TPHI,
     U_TPSI,
     U_TTHETA,
+)
+from quadsil.model.reference_layout import (
+    R_AX,
+    R_AY,
+    R_AZ,
+    R_VX,
+    R_VY,
+    R_VZ,
+    R_X,
+    R_Y,
+    R_YAW,
+    R_YAWD,
+    R_YAWDD,
+    R_Z,
 )
 
 # Cascade-owned controller-state slots: the attitude-reference filter.
@@ -163,7 +163,7 @@ def cascade_eval(
     """Thrust, torques and virtual inputs (``u``, U_* slots) and the controller-state
     derivative (``csdot``) for state ``x`` and reference ``r``; ``angles_scratch`` receives
     (phi_des, theta_des). The steps are the scalar functions above, which the batched
-    offline loop (missions/offline_kernel.py) calls in the same order."""
+    offline loop (sim/offline_kernel.py) calls in the same order."""
     ff = opts[O_FEEDFORWARD] > 0.5
     m = p[P_M]
     for k in range(csdot.shape[0]):

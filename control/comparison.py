@@ -1,5 +1,5 @@
 """Default gains of the comparison controllers (ISMC, TSC, the [20] baseline) and of the
-finite-time disturbance observer, for the runner (missions/runner.py).
+finite-time disturbance observer, for the runner (sim/runner.py).
 
 ISMC and TSC take the paper's Tables 19 and 20 (errata readings, paper-errata.md; ISMC with
 k_px = k_py = 4, see ismc.py). The paper gives no gains for [20]; the FTSTC and FTDO defaults
@@ -17,6 +17,7 @@ from quadsil.control.ftdo import FtdoGains
 from quadsil.control.ftstc import FtstcGains
 from quadsil.control.ismc import IsmcGains
 from quadsil.control.laws import ControllerKind
+from quadsil.control.rfbl import RfblGains, pdfl_gains
 from quadsil.control.tsc import TscGains
 
 #: Gains chosen for the [20] baseline (axes z, phi, theta, psi, x, y): z, psi, x and y fitted
@@ -35,16 +36,21 @@ FTSTC_FITTED = FtstcGains(
 FTDO_DEFAULT = FtdoGains()
 
 
-def default_gains(kind: ControllerKind) -> IsmcGains | TscGains | FtstcGains:
-    """The default gains dataclass of a comparison controller."""
+def default_gains(kind: ControllerKind) -> RfblGains | IsmcGains | TscGains | FtstcGains:
+    """The default gains of a controller kind: the paper's table (Tables 18-20) as a dataclass,
+    the fitted [20] baseline for FTSTC."""
     kind = ControllerKind(kind)
+    if kind == ControllerKind.RFBL:
+        return RfblGains()
+    if kind == ControllerKind.PDFL:
+        return pdfl_gains()
     if kind == ControllerKind.ISMC:
         return IsmcGains()
     if kind == ControllerKind.TSC:
         return TscGains()
     if kind == ControllerKind.FTSTC:
         return FTSTC_FITTED
-    raise ValueError(f"no comparison gains for controller {kind.name.lower()}")
+    raise ValueError(f"no default gains for controller {kind.name.lower()}")
 
 
 def ftdo_gains_array(size: int) -> np.ndarray:

@@ -1,6 +1,6 @@
 """The paper's controllers used on sampled state: one update per new state sample.
 
-The offline runner (missions/offline_kernel.py) integrates the controller's integral states
+The offline runner (sim/offline_kernel.py) integrates the controller's integral states
 and the observer's states together with the plant by RK4, because the paper's controller is
 continuous-time. A controller on a real link only sees the state at sample instants, so
 :class:`DiscreteController` uses the same compiled kernels in discrete time:
@@ -45,7 +45,6 @@ from quadsil.control.laws import (
     observer_slots,
 )
 from quadsil.control.options import ControlOptions
-from quadsil.missions.references import N_REF, R_YAW
 from quadsil.model.paper_model import (
     D_X,
     D_Y,
@@ -56,6 +55,10 @@ from quadsil.model.paper_model import (
     U_FZ,
     ModelReading,
     translational_accel_model,
+)
+from quadsil.model.reference_layout import (
+    N_REF,
+    R_YAW,
 )
 
 #: The D_* axes a flight controller's observer estimates (module doc).

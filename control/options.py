@@ -12,7 +12,7 @@
   (direction kept; infinite by default = no limit, the paper's behaviour). With a tilt
   limit and a finite thrust_max_n it gives the vertical axis the thrust the horizontal
   request does not use (altitude priority), and it makes the vehicle's horizontal
-  acceleration obey the bound of quadsil/lower_bound.py (g tan tilt_max).
+  acceleration obey the bound of quadsil/analysis/lower_bound.py (g tan tilt_max).
 """
 
 from __future__ import annotations

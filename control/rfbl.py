@@ -29,7 +29,7 @@ edot there as in eq. 14). w'(e) edot feeds the curve's own deceleration forward,
 linear zone the closed loop is (p + c)(p + Kd) (with Kp = 0): position pole c, velocity
 pole Kd. Far from the target the request saturates at the tilt limit (bang), then rides
 the braking curve down (bang) and enters the linear zone: the shape of the time-optimal
-(and IAE-optimal) manoeuvre of quadsil/lower_bound.py.
+(and IAE-optimal) manoeuvre of quadsil/analysis/lower_bound.py.
 """
 
 from __future__ import annotations

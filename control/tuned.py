@@ -37,7 +37,7 @@ Everything the paper's structure offers, set for the physically coupled model of
   (paper-errata.md: poles at -10 rad/s) removes the harmonic disturbance after ~0.4 s.
 * **horizontal acceleration limit** (options.py, ``acc_h_max_m_s2`` = g tan 60 deg): the
   horizontal thrust acceleration never exceeds what the lower bound allows, so the x/y
-  indices are comparable with quadsil/lower_bound.py, and the vertical axis keeps the
+  indices are comparable with quadsil/analysis/lower_bound.py, and the vertical axis keeps the
   thrust the horizontal request does not use (altitude priority when the thrust limit
   binds, e.g. climbing to z^d while moving in x/y at t = 0).
 * **time-optimal-like position term** on x, y (and z), the extension documented in
@@ -48,7 +48,7 @@ Everything the paper's structure offers, set for the physically coupled model of
   the drag, xi/m, which helps braking. Far from the target the request saturates at the
   tilt limit; the clip keeps its direction, so x and y share the budget in proportion to
   their velocity errors (about sqrt(D_x) : sqrt(D_y) at the start of a move), close to the
-  optimum of quadsil/lower_bound.py.
+  optimum of quadsil/analysis/lower_bound.py.
 
 On smooth references (circle, eight, spiral) the errors stay in the linear zone, so the
 law there is PD + super-twisting with the poles above plus feed-forward.
@@ -61,9 +61,9 @@ import math
 from quadsil.control.nhdo import NhdoGains
 from quadsil.control.options import ControlOptions
 from quadsil.control.rfbl import RfblGains
-from quadsil.missions.references import Mission
 from quadsil.model.airframe import PaperParams
 from quadsil.model.paper_model import D_PHI, D_PSI, D_THETA, D_X, D_Y, D_Z, ModelReading
+from quadsil.model.reference_layout import Mission
 
 TILT_MAX_RAD = math.radians(60.0)
 THRUST_MAX_HOVER = 4.0

@@ -18,44 +18,29 @@ the R_* slots of a 12-vector for the compiled kernels.
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 
-R_X, R_Y, R_Z, R_VX, R_VY, R_VZ, R_AX, R_AY, R_AZ, R_YAW, R_YAWD, R_YAWDD = range(12)
-N_REF = 12
-
-
-class Mission(enum.IntEnum):
-    STEP = 0
-    CIRCLE = 1
-    EIGHT = 2
-    SQUARE = 3
-    SPIRAL = 4
-
-
-#: Mission name -> duration in seconds (paper-errata.md, "unstated conditions").
-DURATION_S = {
-    Mission.STEP: 20.0,
-    Mission.CIRCLE: 20.0,
-    Mission.EIGHT: 20.0,
-    Mission.SQUARE: 20.0,
-    Mission.SPIRAL: 60.0,
-}
-MISSION_NAMES = tuple(m.name.lower() for m in Mission)
-
-
-def mission_from_name(name: str) -> Mission:
-    """Mission by its CLI name; ValueError naming the bad value otherwise."""
-    try:
-        return Mission[name.strip().upper()]
-    except KeyError:
-        raise ValueError(
-            f"unknown mission {name!r} (choose from {', '.join(MISSION_NAMES)})"
-        ) from None
+from quadsil.model.reference_layout import (
+    DURATION_S,
+    N_REF,
+    R_AX,
+    R_AY,
+    R_AZ,
+    R_VX,
+    R_VY,
+    R_VZ,
+    R_X,
+    R_Y,
+    R_YAW,
+    R_YAWD,
+    R_YAWDD,
+    R_Z,
+    Mission,
+)
 
 
 @numba.njit(cache=True)

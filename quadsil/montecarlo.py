@@ -22,14 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
-from quadsil.missions.campaign import (
+from quadsil.sim.campaign import (
     NOISE_FIELDS,
     CampaignRun,
     VarySpec,
     campaign_runs,
     run_config,
 )
-from quadsil.missions.offline_kernel import TRACKED_AXES
+from quadsil.sim.offline_kernel import TRACKED_AXES
 
 log = logging.getLogger(__name__)
 
@@ -65,8 +65,8 @@ def one_numba_thread() -> None:
 
 def fly_chunk(chunk: Chunk) -> list[dict]:
     """Fly every run of a chunk in one batch (this runs in a worker)."""
-    from quadsil.missions.runner import run_batch
     from quadsil.offline import make_config
+    from quadsil.sim.runner import run_batch
 
     kill = os.environ.get(FAULT_KILL_RUN_ENV)
     if kill and any(run_id == kill for run_id, _, _ in chunk.runs):

@@ -14,16 +14,22 @@ import numpy as np
 from quadsil.control.laws import ControllerKind, ObserverKind, controller_from_name
 from quadsil.control.options import ControlOptions
 from quadsil.errors import UsageError
-from quadsil.missions.offline_kernel import TRACKED_AXES
-from quadsil.missions.references import Mission, mission_from_name
-from quadsil.missions.runner import RunConfig, RunResult
 from quadsil.model.paper_model import AXIS_NAMES, N_STATE, ModelReading
-from quadsil.rundir import RunDirectory
+from quadsil.model.reference_layout import (
+    Mission,
+    mission_from_name,
+)
+from quadsil.runtime.rundir import RunDirectory
+from quadsil.sim.offline_kernel import TRACKED_AXES
+from quadsil.sim.runner import (
+    RunConfig,
+    RunResult,
+)
 from quadsil.vehicle.disturbances import DisturbanceSpecError, parse_disturbance_spec
 
 MODEL_NAMES = ("paper", "physical", "flight")
-#: Models flown by missions/runner.py (the paper's Euler model); "flight" is the 6-DOF flight
-#: model with the PX4-like inner loop (missions/flight_runner.py, :func:`make_flight_config`).
+#: Models flown by sim/runner.py (the paper's Euler model); "flight" is the 6-DOF flight
+#: model with the PX4-like inner loop (sim/flight_runner.py, :func:`make_flight_config`).
 RUNNER_MODELS = ("paper", "physical")
 GAINS_NAMES = ("paper", "tuned", "sil")
 OBSERVER_NAMES = ("auto", "nhdo", "ftdo", "none")
@@ -127,7 +133,7 @@ def make_flight_config(
     """A FlightRunConfig (``--model flight``) from CLI-style names: the same mission,
     controller, gains, observer and disturbance choices as :func:`make_config` (which checks
     them), flown on the flight airframe ``airframe``."""
-    from quadsil.missions.flight_runner import FlightRunConfig
+    from quadsil.sim.flight_runner import FlightRunConfig
     from quadsil.vehicle.flight_vehicle import FLIGHT_AIRFRAMES
 
     if airframe not in FLIGHT_AIRFRAMES:
@@ -212,7 +218,7 @@ def write_run(run_dir: RunDirectory, result: RunResult, plot: bool) -> None:
         run_dir.write_csv("timeseries.csv", time_series_columns(result))
     run_dir.write_json("indices.json", result_summary(result))
     if plot and result.t is not None and len(result.t) > 1:
-        from quadsil.plots import plot_run
+        from quadsil.analysis.plots import plot_run
 
         c = result.config
         plot_run(result, run_dir.path, f"{c.controller.name} / {c.mission.name.lower()}")

@@ -22,10 +22,9 @@ import tempfile
 import time
 from collections.abc import Callable, Generator
 
-from quadsil.bridge.autopilot.process import Autopilot
-from quadsil.bridge.autopilot.process import free_instance as _free_instance
-from quadsil.bridge.autopilot.process import port_free as _port_free  # noqa: F401 (used by other tests)
-from quadsil.control.quaternion import qangle_between
+from quadsil.autopilot.process import Autopilot
+from quadsil.autopilot.process import free_instance as _free_instance
+from quadsil.model.quaternion import qangle_between
 
 Scenario = Callable[[Autopilot], Generator[None, None, None]]
 

@@ -16,15 +16,17 @@ from dataclasses import replace
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.autopilot.core_api import (
-    LandedState,
-    MavResult,
+from quadsil.autopilot.flight.core_api import (
     MissionItem,
-    Px4Mode,
     Snapshot,
 )
-from quadsil.bridge.autopilot.endpoint import MavlinkEndpoint
-from quadsil.bridge.autopilot.params import ParamStore
+from quadsil.autopilot.flight.params import ParamStore
+from quadsil.autopilot.mavlink.endpoint import MavlinkEndpoint
+from quadsil.bridge.mavlink.px4_enums import (
+    LandedState,
+    MavResult,
+    Px4Mode,
+)
 
 LAT, LON, ALT = 47.397742, 8.545594, 488.0
 

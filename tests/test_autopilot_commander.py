@@ -7,10 +7,15 @@ import math
 
 import pytest
 
-from quadsil.bridge.autopilot.commander import Commander
-from quadsil.bridge.autopilot.core import FlightCore
-from quadsil.bridge.autopilot.core_api import LandedState, MavResult, MissionItem, Px4Mode
-from quadsil.bridge.autopilot.params import ParamStore
+from quadsil.autopilot.flight.commander import Commander
+from quadsil.autopilot.flight.core import FlightCore
+from quadsil.autopilot.flight.core_api import MissionItem
+from quadsil.autopilot.flight.params import ParamStore
+from quadsil.bridge.mavlink.px4_enums import (
+    LandedState,
+    MavResult,
+    Px4Mode,
+)
 
 ACC, TMP, DEN, UNS = (
     MavResult.ACCEPTED,

@@ -15,8 +15,11 @@ from autopilot_harness import (
     until,
 )
 
-from quadsil.bridge.autopilot.core_api import MavResult, Px4Mode
-from quadsil.control.quaternion import qfrom_euler
+from quadsil.bridge.mavlink.px4_enums import (
+    MavResult,
+    Px4Mode,
+)
+from quadsil.model.quaternion import qfrom_euler
 
 pytestmark = [pytest.mark.e2e]
 
@@ -156,7 +159,7 @@ def test_offboard_position_attitude_and_loss_failsafe():
 
 
 def test_square_mission_every_item_reached_then_return():
-    from quadsil.bridge.autopilot.core_api import MissionItem
+    from quadsil.autopilot.flight.core_api import MissionItem
     from quadsil.bridge.frames import ned_to_enu
 
     rec: dict = {}
@@ -259,7 +262,7 @@ def test_simulator_restart_starts_over():
 
     from autopilot_harness import free_instance, start_vehicle, stop_process
 
-    from quadsil.bridge.autopilot.process import Autopilot
+    from quadsil.autopilot.process import Autopilot
 
     def wait(cond, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s

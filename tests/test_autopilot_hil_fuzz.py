@@ -15,7 +15,7 @@ import pytest
 from autopilot_harness import free_instance
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.autopilot.process import Autopilot
+from quadsil.autopilot.process import Autopilot
 
 pytestmark = [pytest.mark.faults]
 

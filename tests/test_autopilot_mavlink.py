@@ -17,8 +17,8 @@ from autopilot_harness import free_instance, start_vehicle, stop_process, wait_l
 from endpoint_harness import Client
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.autopilot.core_api import Px4Mode
-from quadsil.bridge.autopilot.process import port_free
+from quadsil.autopilot.process import port_free
+from quadsil.bridge.mavlink.px4_enums import Px4Mode
 
 pytestmark = [pytest.mark.e2e]
 

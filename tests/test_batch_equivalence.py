@@ -15,10 +15,14 @@ from quadsil.control.laws import ControllerKind, ObserverKind
 from quadsil.control.options import ControlOptions
 from quadsil.control.tuned import tuned_config
 from quadsil.control.vector_math import sincos, vasin, vwrap_pi
-from quadsil.missions.offline_kernel import BLOCK
-from quadsil.missions.references import Mission
-from quadsil.missions.runner import RunConfig, run_batch, run_offline
 from quadsil.model.paper_model import ModelReading
+from quadsil.model.reference_layout import Mission
+from quadsil.sim.offline_kernel import BLOCK
+from quadsil.sim.runner import (
+    RunConfig,
+    run_batch,
+    run_offline,
+)
 from quadsil.vehicle.airframes.mambo import MAMBO
 
 DURATION_S = 1.5

@@ -21,10 +21,14 @@ from quadsil.control.ftstc import FtstcGains, ftstc_axis_law
 from quadsil.control.ismc import ISMC_TABLE19_AS_PRINTED, IsmcGains, ismc_axis_law
 from quadsil.control.laws import ControllerKind, ObserverKind
 from quadsil.control.options import ControlOptions
+from quadsil.control.rfbl import RfblGains, pdfl_gains
 from quadsil.control.tsc import TscGains, odd_power, tsc_axis_law
-from quadsil.missions.references import Mission
-from quadsil.missions.runner import RunConfig, run_offline
 from quadsil.model.paper_model import AXIS_NAMES, S_PSI, S_X, S_Y, S_Z, ModelReading
+from quadsil.model.reference_layout import Mission
+from quadsil.sim.runner import (
+    RunConfig,
+    run_offline,
+)
 
 INDICES = ("iae", "itae", "ise", "itse", "ts")
 COMPARISON = (ControllerKind.ISMC, ControllerKind.TSC, ControllerKind.FTSTC)
@@ -157,8 +161,8 @@ def test_default_gains_are_the_tables():
     tsc = default_gains(ControllerKind.TSC)
     assert tsc == TscGains() and tsc.w2[0] == 5.0 and tsc.t == (1000.0,) * 6
     assert isinstance(default_gains(ControllerKind.FTSTC), FtstcGains)
-    with pytest.raises(ValueError):
-        default_gains(ControllerKind.RFBL)
+    assert default_gains(ControllerKind.RFBL) == RfblGains()
+    assert default_gains(ControllerKind.PDFL) == pdfl_gains()
     assert ftdo_gains_array(18).shape == (18,)
     with pytest.raises(ValueError):
         FtdoGains().to_array(5)

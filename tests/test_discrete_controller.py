@@ -17,8 +17,7 @@ from quadsil.control.laws import ControllerKind, ObserverKind, observer_slots
 from quadsil.control.nhdo import NhdoGains
 from quadsil.control.options import ControlOptions
 from quadsil.control.rfbl import RfblGains
-from quadsil.missions.references import R_X, R_Y, R_YAW, R_Z, Mission, Reference
-from quadsil.missions.runner import RunConfig, run_offline
+from quadsil.missions.references import Reference
 from quadsil.model.paper_model import (
     S_PSI,
     S_X,
@@ -27,6 +26,17 @@ from quadsil.model.paper_model import (
     S_ZD,
     ModelReading,
     paper_derivatives,
+)
+from quadsil.model.reference_layout import (
+    R_X,
+    R_Y,
+    R_YAW,
+    R_Z,
+    Mission,
+)
+from quadsil.sim.runner import (
+    RunConfig,
+    run_offline,
 )
 from quadsil.vehicle.airframes.mambo import MAMBO
 from quadsil.vehicle.disturbances import parse_disturbance_spec

@@ -11,7 +11,7 @@ import pytest
 from endpoint_harness import Client, Loop, make_endpoint, pick_instance
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.autopilot.endpoint import instance_ports
+from quadsil.autopilot.mavlink.endpoint import instance_ports
 
 M = mavlink2
 INSTANCE = pick_instance()

@@ -8,7 +8,7 @@ from dataclasses import replace
 from endpoint_harness import Client
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.autopilot.udp_link import UdpLink
+from quadsil.autopilot.mavlink.udp_link import UdpLink
 
 M = mavlink2
 LOCAL, REMOTE = 18597, 14597  # outside every instance's port range
@@ -78,8 +78,8 @@ def test_signing_rejects_unsigned_and_accepts_signed():
 def test_fast_framing_is_byte_identical_to_pymavlink():
     from endpoint_harness import base_snapshot
 
-    from quadsil.bridge.autopilot.streams import StreamBuilder
-    from quadsil.bridge.autopilot.udp_link import frame_v2
+    from quadsil.autopilot.mavlink.streams import StreamBuilder
+    from quadsil.autopilot.mavlink.udp_link import frame_v2
 
     # with an EKF origin, so that every stream has something to send (GPS_GLOBAL_ORIGIN)
     snap = replace(base_snapshot(), extra={"ekf_origin": (47.397742, 8.545594, 488.0, 5_000_000)})

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 from endpoint_harness import Loop, make_endpoint, pick_instance
 
-from quadsil.bridge.autopilot.core_api import Px4Mode
+from quadsil.bridge.mavlink.px4_enums import Px4Mode
 
 INSTANCE = pick_instance()
 

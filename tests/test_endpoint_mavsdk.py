@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 from endpoint_harness import LAT, LON, Loop, make_endpoint, pick_instance
 
-from quadsil.bridge.autopilot.core_api import Px4Mode
-from quadsil.bridge.autopilot.endpoint import instance_ports
+from quadsil.autopilot.mavlink.endpoint import instance_ports
+from quadsil.bridge.mavlink.px4_enums import Px4Mode
 
 INSTANCE = pick_instance()
 SYSID = INSTANCE + 1

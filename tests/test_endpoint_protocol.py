@@ -14,9 +14,17 @@ import pytest
 from endpoint_harness import LAT, LON, Client, Loop, make_endpoint, pick_instance
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.autopilot.core_api import MissionItem, Px4Mode
-from quadsil.bridge.autopilot.endpoint import decode_px4_mode, instance_ports
-from quadsil.bridge.autopilot.params import ParamStore, ParamType, encode_wire
+from quadsil.autopilot.flight.core_api import MissionItem
+from quadsil.autopilot.flight.params import (
+    ParamStore,
+    ParamType,
+    encode_wire,
+)
+from quadsil.autopilot.mavlink.endpoint import (
+    decode_px4_mode,
+    instance_ports,
+)
+from quadsil.bridge.mavlink.px4_enums import Px4Mode
 
 INSTANCE = pick_instance()
 SYSID = INSTANCE + 1

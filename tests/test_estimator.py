@@ -19,14 +19,14 @@ import math
 
 import numpy as np
 
-from quadsil.bridge import frames
-from quadsil.bridge.autopilot.estimator import (
+from quadsil.autopilot.flight.estimator import (
     GRAVITY_M_S2,
     EstimatorConfig,
     GpsSample,
     SensorEstimator,
 )
-from quadsil.control.quaternion import qmul
+from quadsil.bridge import frames
+from quadsil.model.quaternion import qmul
 from quadsil.vehicle.sensors.barometer import isa_pressure_pa
 from quadsil.vehicle.sensors.magnetometer import (
     PX4_HOME_ALT_M,

@@ -41,7 +41,7 @@ from test_fly import (
 )
 from test_fly_signals import fly_into_mission
 
-from quadsil.bridge.offboard_node import log_columns
+from quadsil.bridge.offboard.offboard_node import log_columns
 
 pytestmark = [pytest.mark.faults, pytest.mark.e2e]
 M = mavlink2
@@ -58,7 +58,7 @@ PX4_OFFBOARD = 6 << 16
 NODE_SCRIPT = r"""
 import json, sys
 from pathlib import Path
-from quadsil.bridge.offboard_node import NodeConfig, OffboardNode
+from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
 from quadsil.offline import make_config, make_flight_config
 from quadsil.vehicle.flight_vehicle import flight_airframe
 instance, duration, out = int(sys.argv[1]), float(sys.argv[2]), Path(sys.argv[3])

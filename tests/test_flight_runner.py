@@ -1,4 +1,4 @@
-"""The offline flight-model run (missions/flight_runner.py) and ``quadsil sim --model flight``."""
+"""The offline flight-model run (sim/flight_runner.py) and ``quadsil sim --model flight``."""
 
 from __future__ import annotations
 
@@ -11,10 +11,14 @@ import numpy as np
 import pytest
 
 from quadsil.control.laws import ControllerKind
-from quadsil.missions.flight_runner import FlightRunConfig, run_flight
-from quadsil.missions.references import Mission, Reference
+from quadsil.missions.references import Reference
 from quadsil.model.paper_model import S_PHI, S_THETA, S_X, S_Y, S_Z
+from quadsil.model.reference_layout import Mission
 from quadsil.offline import make_flight_config
+from quadsil.sim.flight_runner import (
+    FlightRunConfig,
+    run_flight,
+)
 
 
 def _hover_reference(monkeypatch):

@@ -25,7 +25,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
-from quadsil.bridge.offboard_node import (
+from quadsil.bridge.offboard.offboard_node import (
     ThrustModel,
     flight_options,
     log_columns,
@@ -240,8 +240,8 @@ def test_fly_max_speed_is_repeatable(tmp_path):
     """Issue 5 point 2: with the offboard lockstep the same seed flies the same flight at any
     lockstep speed: two runs at --speed max and one paced at --speed 1 give the same indices
     to 1e-9 (bit for bit in practice), ODOMETRY at 250 Hz. This needs the node to handle one
-    message at a time (bridge/offboard_node.py ``_pump``) and the autopilot to apply each
-    answer at the step after its sample, whatever the timing (bridge/autopilot/endpoint.py
+    message at a time (bridge/offboard/offboard_node.py ``_pump``) and the autopilot to apply each
+    answer at the step after its sample, whatever the timing (autopilot/mavlink/endpoint.py
     ``_receive_lockstep``)."""
     i = _free_instance()
     runs = []
@@ -354,7 +354,7 @@ def test_rfbl_attitude_observer_uses_the_applied_torque():
     attitude error must not wind up the NHDO's d_hat or the super-twisting integral."""
     from types import SimpleNamespace
 
-    from quadsil.bridge.autopilot.rfbl_attitude import RfblAttitude
+    from quadsil.autopilot.flight.rfbl_attitude import RfblAttitude
 
     r = RfblAttitude("iris")
     est = SimpleNamespace(q=(1.0, 0.0, 0.0, 0.0), rate_frd=(0.0, 0.0, 0.0))

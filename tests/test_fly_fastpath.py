@@ -15,7 +15,12 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.offboard_node import CsvLog, NodeConfig, OffboardNode, fast_odometry
+from quadsil.bridge.offboard.offboard_node import (
+    CsvLog,
+    NodeConfig,
+    OffboardNode,
+    fast_odometry,
+)
 
 M = mavlink2
 

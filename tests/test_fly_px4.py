@@ -25,7 +25,12 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from quadsil.bridge.px4_sitl import PX4_BUILD_ENV, Px4Build, free_instance, instance_is_free
+from quadsil.bridge.px4.sitl import (
+    PX4_BUILD_ENV,
+    Px4Build,
+    free_instance,
+    instance_is_free,
+)
 
 pytestmark = [pytest.mark.px4, pytest.mark.e2e]
 

@@ -15,7 +15,10 @@ import pytest
 from autopilot_harness import wait_line
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.hil_peer import HilPeer, constant_policy
+from quadsil.bridge.simulator_link.hil_peer import (
+    HilPeer,
+    constant_policy,
+)
 
 
 def _start(args: list[str], tmp_path) -> tuple[subprocess.Popen, int]:

@@ -20,9 +20,21 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.hil_messages import FIELDS_BARO, FIELDS_IMU, FIELDS_MAG
-from quadsil.bridge.hil_peer import HilPeer, constant_policy
-from quadsil.bridge.hil_server import ClockMode, HilConfig, HilServer, ServerStop
+from quadsil.bridge.simulator_link.hil_messages import (
+    FIELDS_BARO,
+    FIELDS_IMU,
+    FIELDS_MAG,
+)
+from quadsil.bridge.simulator_link.hil_peer import (
+    HilPeer,
+    constant_policy,
+)
+from quadsil.bridge.simulator_link.hil_server import (
+    ClockMode,
+    HilConfig,
+    HilServer,
+    ServerStop,
+)
 from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
 from quadsil.vehicle.ground import ContactState
 
@@ -256,7 +268,7 @@ def test_two_lockstep_runs_give_byte_identical_streams():
 
 
 def test_time_moves_only_on_actuator_answers(caplog):
-    caplog.set_level(logging.WARNING, logger="quadsil.bridge.hil_server")
+    caplog.set_level(logging.WARNING, logger="quadsil.bridge.simulator_link.hil_server")
     v = make_vehicle()
     with serving(v, stall_timeout_s=0.2) as srv:
         peer = HilPeer(srv.port)
@@ -312,7 +324,7 @@ def _frame_v2(msgid: int, payload: bytes, seq: int, crc_ok: bool = True) -> byte
 
 
 def test_bad_input_10000_frames_leave_it_running(caplog):
-    caplog.set_level(logging.WARNING, logger="quadsil.bridge.hil_server")
+    caplog.set_level(logging.WARNING, logger="quadsil.bridge.simulator_link.hil_server")
     rng = np.random.default_rng(11)
     with serving(stall_timeout_s=5.0) as srv:
         # peers that connect and vanish, some mid-frame
@@ -408,7 +420,7 @@ def collect_after(peer: HilPeer, mav, n: int, policy):
 
 
 def test_realtime_holds_last_command_on_actuator_timeout(caplog):
-    caplog.set_level(logging.WARNING, logger="quadsil.bridge.hil_server")
+    caplog.set_level(logging.WARNING, logger="quadsil.bridge.simulator_link.hil_server")
     v = make_vehicle()
     with serving(v, mode=ClockMode.REALTIME, actuator_timeout_s=0.1) as srv:
         _, peer = collect(srv.port, 100, constant_policy([0.5] * 4, True))
@@ -487,7 +499,7 @@ def test_new_autopilot_while_armed_rejoins_in_lockstep(caplog):
     """The autopilot leaves mid-flight and another connects: the vehicle does not step on
     the armed command left behind while the newcomer is slow to answer (a loaded machine);
     it waits up to rejoin_wait_s, then boot-paces as for PX4 and says so."""
-    caplog.set_level(logging.WARNING, logger="quadsil.bridge.hil_server")
+    caplog.set_level(logging.WARNING, logger="quadsil.bridge.simulator_link.hil_server")
     v = make_vehicle()
     hover = hover_in_air(v)
     with serving(v, rejoin_wait_s=0.8) as srv:

@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.hil_messages import decode_actuator_frame, frame_v2
+from quadsil.bridge.simulator_link.hil_messages import (
+    decode_actuator_frame,
+    frame_v2,
+)
 
 
 class _Sink:

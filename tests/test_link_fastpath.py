@@ -13,8 +13,16 @@ import socket
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.autopilot.udp_link import MAX_BATCH_BYTES, UdpLink, decode_v2
-from quadsil.bridge.offboard_node import NodeConfig, OffboardNode, frames_v2
+from quadsil.autopilot.mavlink.udp_link import (
+    MAX_BATCH_BYTES,
+    UdpLink,
+    decode_v2,
+)
+from quadsil.bridge.offboard.offboard_node import (
+    NodeConfig,
+    OffboardNode,
+    frames_v2,
+)
 
 M = mavlink2
 
@@ -172,9 +180,15 @@ def _snapshots(rng: np.random.Generator, n: int):
 
 
 def test_stream_packers_give_pymavlinks_payload():
-    from quadsil.bridge.autopilot.streams import MSG_ID, StreamBuilder
-    from quadsil.bridge.autopilot.udp_link import frame_v2, payload_of
-    from quadsil.bridge.mavlink_v2 import frame_payload_v2
+    from quadsil.autopilot.mavlink.streams import (
+        MSG_ID,
+        StreamBuilder,
+    )
+    from quadsil.autopilot.mavlink.udp_link import (
+        frame_v2,
+        payload_of,
+    )
+    from quadsil.bridge.mavlink.mavlink_v2 import frame_payload_v2
 
     sb = StreamBuilder(uid_base=1, unix_epoch_start_usec=0)
     packed = [name for name, mid in MSG_ID.items() if sb.packer(mid) is not None]
@@ -194,9 +208,9 @@ def test_stream_packers_give_pymavlinks_payload():
 
 
 def test_odometry_view_is_the_snapshots(tmp_path):
-    from quadsil.bridge.autopilot.core import FlightCore
-    from quadsil.bridge.autopilot.params import ParamStore
-    from quadsil.bridge.autopilot.streams import StreamBuilder
+    from quadsil.autopilot.flight.core import FlightCore
+    from quadsil.autopilot.flight.params import ParamStore
+    from quadsil.autopilot.mavlink.streams import StreamBuilder
 
     core = FlightCore(ParamStore(9, tmp_path), 9)
     sb = StreamBuilder(uid_base=1, unix_epoch_start_usec=0)

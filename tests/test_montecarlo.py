@@ -8,8 +8,12 @@ import json
 import pytest
 
 from quadsil.control.laws import ControllerKind
-from quadsil.missions.campaign import VarySpecError, draw_values, parse_vary_spec
 from quadsil.montecarlo import FAULT_KILL_RUN_ENV, read_rows, run_campaign
+from quadsil.sim.campaign import (
+    VarySpecError,
+    draw_values,
+    parse_vary_spec,
+)
 
 SPEC = "dist.amp=uniform:0.05:0.3,dist.phase=uniform:0:6.28,mass=normal:0:0.1,x0=normal:0:0.2"
 INDEX_KEYS = ("x_iae", "y_iae", "z_iae", "yaw_iae", "x_ise", "z_itse")

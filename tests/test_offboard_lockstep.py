@@ -1,4 +1,4 @@
-"""The endpoint's offboard lockstep (bridge/autopilot/endpoint.py): the API link waits, bounded,
+"""The endpoint's offboard lockstep (autopilot/mavlink/endpoint.py): the API link waits, bounded,
 for the offboard client's answer to each ODOMETRY, and only when switched on.
 
 The endpoint runs with real sockets; the flight core is the test double
@@ -16,9 +16,12 @@ import pytest
 from endpoint_harness import Client, FakeCore, pick_instance
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.autopilot.core_api import Px4Mode
-from quadsil.bridge.autopilot.endpoint import MavlinkEndpoint, instance_ports
-from quadsil.bridge.autopilot.params import ParamStore
+from quadsil.autopilot.flight.params import ParamStore
+from quadsil.autopilot.mavlink.endpoint import (
+    MavlinkEndpoint,
+    instance_ports,
+)
+from quadsil.bridge.mavlink.px4_enums import Px4Mode
 
 M = mavlink2
 STEP_USEC = 4000
@@ -185,9 +188,16 @@ def test_node_that_dies_still_trips_the_offboard_loss_failsafe(tmp_path):
     import subprocess
     import sys
 
-    from quadsil.bridge.autopilot.process import free_instance, port_free
-    from quadsil.bridge.offboard_node import FlightStatus, NodeConfig, OffboardNode
-    from quadsil.missions.references import Mission
+    from quadsil.autopilot.process import (
+        free_instance,
+        port_free,
+    )
+    from quadsil.bridge.offboard.offboard_node import (
+        FlightStatus,
+        NodeConfig,
+        OffboardNode,
+    )
+    from quadsil.model.reference_layout import Mission
 
     i = free_instance(5)
     if i is None or not port_free(14540 + i, __import__("socket").SOCK_DGRAM):

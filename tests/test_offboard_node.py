@@ -17,8 +17,12 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
-from quadsil.bridge.offboard_node import FlightStatus, NodeConfig, OffboardNode
-from quadsil.missions.references import Mission
+from quadsil.bridge.offboard.offboard_node import (
+    FlightStatus,
+    NodeConfig,
+    OffboardNode,
+)
+from quadsil.model.reference_layout import Mission
 
 M = mavlink2
 OFFBOARD = 6 << 16

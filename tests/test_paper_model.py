@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from quadsil.missions.references import DURATION_S, Mission, Reference, mission_from_name
+from quadsil.missions.references import Reference
 from quadsil.model.mixer import mixer_matrix, rotor_speeds
 from quadsil.model.paper_model import (
     N_AXES,
@@ -25,6 +25,11 @@ from quadsil.model.paper_model import (
     U_TTHETA,
     ModelReading,
     paper_derivatives,
+)
+from quadsil.model.reference_layout import (
+    DURATION_S,
+    Mission,
+    mission_from_name,
 )
 from quadsil.vehicle.airframes.mambo import MAMBO
 from quadsil.vehicle.disturbances import DisturbanceSpecError, parse_disturbance_spec

@@ -32,7 +32,8 @@ import psutil
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.px4_sitl import (
+from quadsil.analysis.truth_analysis import load_truth
+from quadsil.bridge.px4.sitl import (
     PX4_BUILD_ENV,
     Px4Build,
     Px4Sitl,
@@ -43,7 +44,6 @@ from quadsil.bridge.px4_sitl import (
     hil_port,
     instance_is_free,
 )
-from quadsil.truth_analysis import load_truth
 
 logger = logging.getLogger(__name__)
 

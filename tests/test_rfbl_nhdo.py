@@ -11,9 +11,13 @@ import pytest
 from quadsil.control.laws import ControllerKind, ObserverKind
 from quadsil.control.nhdo import NhdoGains
 from quadsil.control.options import ControlOptions
-from quadsil.missions.references import Mission
-from quadsil.missions.runner import RunConfig, run_batch, run_offline
 from quadsil.model.paper_model import AXIS_NAMES, ModelReading
+from quadsil.model.reference_layout import Mission
+from quadsil.sim.runner import (
+    RunConfig,
+    run_batch,
+    run_offline,
+)
 
 TABLES = json.loads(resources.files("quadsil").joinpath("data/paper_tables.json").read_text())[
     "tables"

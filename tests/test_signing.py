@@ -15,9 +15,15 @@ import pytest
 from endpoint_harness import Client, FakeCore, Loop, pick_instance
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.autopilot.endpoint import MavlinkEndpoint, instance_ports
-from quadsil.bridge.autopilot.params import ParamStore, ParamType
-from quadsil.bridge.signing import (
+from quadsil.autopilot.flight.params import (
+    ParamStore,
+    ParamType,
+)
+from quadsil.autopilot.mavlink.endpoint import (
+    MavlinkEndpoint,
+    instance_ports,
+)
+from quadsil.bridge.mavlink.signing import (
     RejectionAnnouncer,
     enable_signing,
     load_signing_key,

@@ -1,5 +1,5 @@
 """Real-time swarm: missed-deadline accounting (bridge/deadlines.py), the shared-process
-real-time host (bridge/realtime_host.py) and ``quadsil up --vehicles 2 --realtime``'s
+real-time host (bridge/simulator_link/realtime_host.py) and ``quadsil up --vehicles 2 --realtime``'s
 per-vehicle deadline report.
 
 Nothing here asserts that no deadline was missed (that depends on the machine's load, and is
@@ -22,11 +22,18 @@ import psutil
 import pytest
 from autopilot_harness import stop_process
 
-from quadsil.bridge.autopilot.process import port_free
+from quadsil.autopilot.process import port_free
 from quadsil.bridge.deadlines import DeadlineMonitor, format_summary, summary, window
-from quadsil.bridge.hil_peer import HilPeer, constant_policy
-from quadsil.bridge.hil_server import ClockMode, HilConfig, HilServer
-from quadsil.bridge.realtime_host import RealtimeHost
+from quadsil.bridge.simulator_link.hil_peer import (
+    HilPeer,
+    constant_policy,
+)
+from quadsil.bridge.simulator_link.hil_server import (
+    ClockMode,
+    HilConfig,
+    HilServer,
+)
+from quadsil.bridge.simulator_link.realtime_host import RealtimeHost
 from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
 
 P = 0.004

@@ -7,8 +7,11 @@ import sys
 
 import pytest
 
-from quadsil.bridge.telemetry_schema import Topic
-from quadsil.bridge.zenoh_telemetry import parse_rate_items, with_rate_overrides
+from quadsil.bridge.zenoh.telemetry import (
+    parse_rate_items,
+    with_rate_overrides,
+)
+from quadsil.bridge.zenoh.telemetry_schema import Topic
 
 
 def test_items_parse_and_apply_only_to_the_topics_a_process_publishes():

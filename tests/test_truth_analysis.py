@@ -1,4 +1,4 @@
-"""quadsil/truth_analysis.py on a synthetic run directory whose figures are known exactly: the
+"""quadsil/analysis/truth_analysis.py on a synthetic run directory whose figures are known exactly: the
 vehicle's truth is a sine per axis, the logged estimate is the truth moved by a constant
 (the EKF origin's offset), and the reference is the truth plus a known error."""
 
@@ -7,7 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from quadsil.truth_analysis import AXES, analyse
+from quadsil.analysis.truth_analysis import (
+    AXES,
+    analyse,
+)
 
 DT = 0.004
 T_END = 10.0

@@ -1,5 +1,5 @@
 """The tuned RFBL+NHDO configuration (control/tuned.py) and the step-cell lower bound
-(quadsil/lower_bound.py): issue 2, "what it must show", point 3."""
+(quadsil/analysis/lower_bound.py): issue 2, "what it must show", point 3."""
 
 from __future__ import annotations
 
@@ -10,9 +10,7 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from quadsil.control.rfbl import RfblGains, braking_velocity
-from quadsil.control.tuned import tuned_config
-from quadsil.lower_bound import (
+from quadsil.analysis.lower_bound import (
     STEP_MISSIONS,
     BoundProblem,
     climb_bound,
@@ -20,9 +18,15 @@ from quadsil.lower_bound import (
     solve,
     step_lower_bounds,
 )
-from quadsil.missions.references import Mission
-from quadsil.missions.runner import RunConfig, run_batch, run_offline
+from quadsil.control.rfbl import RfblGains, braking_velocity
+from quadsil.control.tuned import tuned_config
 from quadsil.model.paper_model import ModelReading
+from quadsil.model.reference_layout import Mission
+from quadsil.sim.runner import (
+    RunConfig,
+    run_batch,
+    run_offline,
+)
 from quadsil.vehicle.airframes.mambo import MAMBO
 
 PUBLISHED = json.loads(resources.files("quadsil").joinpath("data", "paper_tables.json").read_text())

@@ -14,9 +14,17 @@ import psutil
 import pytest
 from up_harness import running_up
 
-from quadsil.bridge.autopilot.process import port_free
-from quadsil.bridge.telemetry_schema import DEFAULT_RATES_HZ, Topic, topic_key, vehicle_name
-from quadsil.bridge.zenoh_session import loopback_endpoint, open_session
+from quadsil.autopilot.process import port_free
+from quadsil.bridge.zenoh.session import (
+    loopback_endpoint,
+    open_session,
+)
+from quadsil.bridge.zenoh.telemetry_schema import (
+    DEFAULT_RATES_HZ,
+    Topic,
+    topic_key,
+    vehicle_name,
+)
 
 pytestmark = [pytest.mark.e2e]
 
@@ -105,7 +113,10 @@ def test_up_two_vehicles_binds_only_loopback(tmp_path):
 def test_up_missions_zenoh_serves_status_and_leaves_the_api_port_free(tmp_path):
     """``--missions zenoh``: the mission queryables answer (idle) and UDP 14540+i stays free
     for MAVSDK scripts between flights (the service binds it only while a mission flies)."""
-    from quadsil.bridge.zenoh_client import NoServerError, Vehicle
+    from quadsil.bridge.zenoh.client import (
+        NoServerError,
+        Vehicle,
+    )
 
     with up_with(tmp_path, ("--missions", "zenoh")) as (i, _p, _children):
         v = Vehicle(vehicle_name(i), loopback_endpoint(ZENOH_PORT))

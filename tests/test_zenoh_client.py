@@ -12,11 +12,21 @@ import time
 import pytest
 from zenoh_harness import wait_until
 
-from quadsil.bridge import telemetry_schema as ts
-from quadsil.bridge.zenoh_client import MissionError, Vehicle
-from quadsil.bridge.zenoh_missions import MissionServer, MissionState
-from quadsil.bridge.zenoh_session import free_tcp_port, loopback_endpoint, open_session
-from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
+from quadsil.bridge.zenoh import telemetry_schema as ts
+from quadsil.bridge.zenoh.client import (
+    MissionError,
+    Vehicle,
+)
+from quadsil.bridge.zenoh.mission_service import (
+    MissionServer,
+    MissionState,
+)
+from quadsil.bridge.zenoh.session import (
+    free_tcp_port,
+    loopback_endpoint,
+    open_session,
+)
+from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
 
 STEP_S = 0.004
 

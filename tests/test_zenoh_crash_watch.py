@@ -6,10 +6,14 @@ from __future__ import annotations
 import pytest
 from zenoh_harness import wait_until
 
-from quadsil.bridge import telemetry_schema as ts
-from quadsil.bridge.offboard_node import NodeConfig
-from quadsil.bridge.zenoh_offboard import OffboardMissionService
-from quadsil.bridge.zenoh_session import free_tcp_port, loopback_endpoint, open_session
+from quadsil.bridge.offboard.offboard_node import NodeConfig
+from quadsil.bridge.zenoh import telemetry_schema as ts
+from quadsil.bridge.zenoh.offboard import OffboardMissionService
+from quadsil.bridge.zenoh.session import (
+    free_tcp_port,
+    loopback_endpoint,
+    open_session,
+)
 
 
 def _truth(t: float, contact: str, reason: str | None) -> bytes:

@@ -13,8 +13,15 @@ import pytest
 from autopilot_harness import free_instance
 from zenoh_sil_harness import PortTakenError, sil_processes
 
-from quadsil.bridge.zenoh_client import MissionError, Vehicle
-from quadsil.bridge.zenoh_session import free_tcp_port, loopback_endpoint, open_session
+from quadsil.bridge.zenoh.client import (
+    MissionError,
+    Vehicle,
+)
+from quadsil.bridge.zenoh.session import (
+    free_tcp_port,
+    loopback_endpoint,
+    open_session,
+)
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 

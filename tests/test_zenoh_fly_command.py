@@ -25,8 +25,12 @@ from autopilot_harness import free_instance
 from up_harness import instances_free, running_up
 from zenoh_harness import started, wait_until
 
-from quadsil.bridge import telemetry_schema as ts
-from quadsil.bridge.zenoh_session import free_tcp_port, loopback_endpoint, open_session
+from quadsil.bridge.zenoh import telemetry_schema as ts
+from quadsil.bridge.zenoh.session import (
+    free_tcp_port,
+    loopback_endpoint,
+    open_session,
+)
 
 pytestmark = [pytest.mark.e2e]
 
@@ -134,7 +138,10 @@ def test_fly_circle_publishes_every_topic_at_its_rate(tmp_path):
 
 
 def _wait_idle(session, name: str, proc: subprocess.Popen, timeout_s: float = 90.0) -> None:
-    from quadsil.bridge.zenoh_client import NoServerError, Vehicle
+    from quadsil.bridge.zenoh.client import (
+        NoServerError,
+        Vehicle,
+    )
 
     v = Vehicle(name, session=session)
 

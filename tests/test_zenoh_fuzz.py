@@ -18,16 +18,28 @@ import zenoh
 from up_harness import running_up
 from zenoh_harness import wait_until
 
-from quadsil.bridge.telemetry_schema import Topic, topic_key, vehicle_name
-from quadsil.bridge.zenoh_client import MissionError, NoServerError, Vehicle
-from quadsil.bridge.zenoh_missions import (
+from quadsil.bridge.zenoh.client import (
+    MissionError,
+    NoServerError,
+    Vehicle,
+)
+from quadsil.bridge.zenoh.mission_service import (
     MISSION_SCHEMA_VERSION,
     mission_key,
     parse_start,
     reference_in_key,
 )
-from quadsil.bridge.zenoh_session import free_tcp_port, loopback_endpoint, open_session
-from quadsil.missions.references import MISSION_NAMES
+from quadsil.bridge.zenoh.session import (
+    free_tcp_port,
+    loopback_endpoint,
+    open_session,
+)
+from quadsil.bridge.zenoh.telemetry_schema import (
+    Topic,
+    topic_key,
+    vehicle_name,
+)
+from quadsil.model.reference_layout import MISSION_NAMES
 
 pytestmark = [pytest.mark.e2e]
 
@@ -376,7 +388,10 @@ def _fuzz(tmp_path, capfd, session, extra) -> None:
 def test_parser_refuses_with_a_reason(payload, reason):
     """The defects the fuzz found, without processes: each is a RequestError (an error
     reply), not a RecursionError/OverflowError (an "internal error" and a traceback)."""
-    from quadsil.bridge.zenoh_missions import RequestError, parse_reference
+    from quadsil.bridge.zenoh.mission_service import (
+        RequestError,
+        parse_reference,
+    )
 
     with pytest.raises(RequestError, match=reason):
         parse_start(payload)
@@ -411,8 +426,8 @@ class _CountingHandler:
 def test_wildcard_queries_neither_start_nor_stop(selector):
     """A wildcard reaches start, stop and status: only status answers (with its own key, so
     zenoh keeps the three replies apart); the handler never sees a start or stop."""
-    from quadsil.bridge.zenoh_missions import MissionServer
-    from quadsil.bridge.zenoh_session import SessionMode
+    from quadsil.bridge.zenoh.mission_service import MissionServer
+    from quadsil.bridge.zenoh.session import SessionMode
 
     endpoint = loopback_endpoint(free_tcp_port())
     session = open_session(listen=[endpoint])

@@ -11,9 +11,22 @@ import numpy as np
 import pytest
 from zenoh_harness import wait_until
 
-from quadsil.bridge.zenoh_client import MissionError, NoServerError, Vehicle
-from quadsil.bridge.zenoh_missions import MissionServer, MissionState, mission_key
-from quadsil.bridge.zenoh_session import SessionMode, free_tcp_port, loopback_endpoint, open_session
+from quadsil.bridge.zenoh.client import (
+    MissionError,
+    NoServerError,
+    Vehicle,
+)
+from quadsil.bridge.zenoh.mission_service import (
+    MissionServer,
+    MissionState,
+    mission_key,
+)
+from quadsil.bridge.zenoh.session import (
+    SessionMode,
+    free_tcp_port,
+    loopback_endpoint,
+    open_session,
+)
 
 MISSIONS = ("step", "circle", "eight", "square", "spiral", "external")
 
@@ -216,9 +229,16 @@ def test_no_server_is_a_clear_error():
 
 
 def test_external_reference_holds_and_extrapolates_the_latest_sample():
-    from quadsil.bridge.zenoh_missions import parse_reference
-    from quadsil.bridge.zenoh_offboard import MAX_EXTRAPOLATION_S, ExternalReference
-    from quadsil.missions.references import R_VX, R_X, R_Z
+    from quadsil.bridge.zenoh.mission_service import parse_reference
+    from quadsil.bridge.zenoh.offboard import (
+        MAX_EXTRAPOLATION_S,
+        ExternalReference,
+    )
+    from quadsil.model.reference_layout import (
+        R_VX,
+        R_X,
+        R_Z,
+    )
 
     ext = ExternalReference(10.0)
     ext.t0_fn = lambda: 100.0  # mission t = 0 at vehicle time 100 s

@@ -10,14 +10,14 @@ import time
 import pytest
 from zenoh_harness import started, wait_until
 
-from quadsil.bridge import telemetry_schema as ts
-from quadsil.bridge.zenoh_session import (
+from quadsil.bridge.zenoh import telemetry_schema as ts
+from quadsil.bridge.zenoh.session import (
     SessionMode,
     free_tcp_port,
     loopback_endpoint,
     open_session,
 )
-from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
+from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
 
 QUADSIL = [sys.executable, "-m", "quadsil"]
 

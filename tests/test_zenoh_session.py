@@ -8,7 +8,7 @@ import pytest
 import zenoh
 from zenoh_harness import wait_until
 
-from quadsil.bridge.zenoh_session import (
+from quadsil.bridge.zenoh.session import (
     DEFAULT_ENDPOINT,
     EndpointError,
     SessionMode,

@@ -10,9 +10,17 @@ import numpy as np
 import pytest
 from zenoh_harness import started, subscriber_cmd, wait_until
 
-from quadsil.bridge import telemetry_schema as ts
-from quadsil.bridge.zenoh_session import free_tcp_port, loopback_endpoint, open_session
-from quadsil.bridge.zenoh_telemetry import RateLimiter, TelemetryPublisher, parse_rates
+from quadsil.bridge.zenoh import telemetry_schema as ts
+from quadsil.bridge.zenoh.session import (
+    free_tcp_port,
+    loopback_endpoint,
+    open_session,
+)
+from quadsil.bridge.zenoh.telemetry import (
+    RateLimiter,
+    TelemetryPublisher,
+    parse_rates,
+)
 
 RATES = {
     ts.Topic.TRUTH: 100.0,
@@ -148,7 +156,7 @@ def test_subscriber_in_another_process_sees_every_topic_at_its_rate(tmp_path):
 def test_builders_convert_ned_frd_to_enu_flu():
     from types import SimpleNamespace
 
-    from quadsil.bridge.autopilot.core_api import LandedState
+    from quadsil.bridge.mavlink.px4_enums import LandedState
 
     snap = SimpleNamespace(
         q_ned_frd=(1.0, 0.0, 0.0, 0.0),  # level, nose north
@@ -176,7 +184,7 @@ def test_offboard_state_from_the_paper_state():
     from types import SimpleNamespace
 
     from quadsil.bridge import frames
-    from quadsil.bridge.zenoh_offboard import TelemetryNode
+    from quadsil.bridge.zenoh.offboard import TelemetryNode
     from quadsil.model import paper_model as pm
 
     x = np.zeros(pm.N_STATE)
@@ -193,7 +201,7 @@ def test_offboard_state_from_the_paper_state():
 #: A subscriber process that reads one sample per 50 ms (a script stuck in its callback).
 SLOW_SUBSCRIBER = """
 import sys, time, threading, signal
-from quadsil.bridge.zenoh_session import SessionMode, open_session
+from quadsil.bridge.zenoh.session import SessionMode, open_session
 s = open_session(mode=SessionMode.CLIENT, connect=[sys.argv[1]])
 done = threading.Event()
 signal.signal(signal.SIGTERM, lambda *_: done.set())

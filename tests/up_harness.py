@@ -16,7 +16,7 @@ from collections.abc import Iterator
 import psutil
 from autopilot_harness import stop_process
 
-from quadsil.bridge.autopilot.process import port_free
+from quadsil.autopilot.process import port_free
 
 #: Wall time ``quadsil up`` gets to have every process serving (imports on a loaded machine).
 START_TIMEOUT_S = 90.0

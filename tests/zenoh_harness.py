@@ -63,7 +63,10 @@ def subscriber_cmd(connect: str, key: str, out: Path) -> list[str]:
 
 
 def main() -> int:
-    from quadsil.bridge.zenoh_session import SessionMode, open_session
+    from quadsil.bridge.zenoh.session import (
+        SessionMode,
+        open_session,
+    )
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--connect", required=True)

@@ -35,7 +35,10 @@ def sil_processes(session, endpoint: str, params, instances, pace: str | None = 
     """Start vehicle, autopilot and offboard harness processes for each instance; yields the
     vehicle names once every mission server answers. A process that exits early (another
     program took one of its ports between the check and the bind) fails the attempt."""
-    from quadsil.bridge.zenoh_client import NoServerError, Vehicle
+    from quadsil.bridge.zenoh.client import (
+        NoServerError,
+        Vehicle,
+    )
 
     extra = () if pace is None else ("--pace", pace)
     with contextlib.ExitStack() as stack:
@@ -73,9 +76,13 @@ class PortTakenError(RuntimeError):
 
 
 def _vehicle(args, session, stop: threading.Event) -> None:
-    from quadsil.bridge.hil_server import ClockMode, HilConfig, HilServer
-    from quadsil.bridge.telemetry_sources import vehicle_step_hook
-    from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
+    from quadsil.bridge.simulator_link.hil_server import (
+        ClockMode,
+        HilConfig,
+        HilServer,
+    )
+    from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
+    from quadsil.bridge.zenoh.telemetry_sources import vehicle_step_hook
     from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
 
     vehicle = FlightVehicle(FlightVehicleConfig(airframe=flight_airframe("iris"), seed=args.seed))
@@ -95,9 +102,9 @@ def _vehicle(args, session, stop: threading.Event) -> None:
 
 
 def _autopilot(args, session, stop: threading.Event) -> None:
-    from quadsil.bridge.autopilot.process import Autopilot
-    from quadsil.bridge.telemetry_sources import autopilot_step_hook
-    from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
+    from quadsil.autopilot.process import Autopilot
+    from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
+    from quadsil.bridge.zenoh.telemetry_sources import autopilot_step_hook
 
     ap = Autopilot(
         instance=args.instance, params_dir=args.params_dir, airframe="iris", pace=args.pace
@@ -113,10 +120,10 @@ def _autopilot(args, session, stop: threading.Event) -> None:
 
 
 def _offboard(args, session, stop: threading.Event) -> None:
-    from quadsil.bridge.offboard_node import NodeConfig
-    from quadsil.bridge.zenoh_missions import MissionServer
-    from quadsil.bridge.zenoh_offboard import OffboardMissionService
-    from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
+    from quadsil.bridge.offboard.offboard_node import NodeConfig
+    from quadsil.bridge.zenoh.mission_service import MissionServer
+    from quadsil.bridge.zenoh.offboard import OffboardMissionService
+    from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
     from quadsil.vehicle.flight_vehicle import flight_airframe
 
     pub = TelemetryPublisher(
@@ -140,8 +147,8 @@ def _offboard(args, session, stop: threading.Event) -> None:
 
 
 def main() -> int:
-    from quadsil.bridge.telemetry_schema import vehicle_name
-    from quadsil.bridge.zenoh_session import open_process_session
+    from quadsil.bridge.zenoh.session import open_process_session
+    from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
 
     ap = argparse.ArgumentParser()
     ap.add_argument("role", choices=("vehicle", "autopilot", "offboard"))

@@ -2,7 +2,7 @@
 
 One object, no network and no clock: ``step(dt_s, motor_cmds, armed)`` advances the physics
 by dt_s of simulated time and returns the sensor readings that became due. The HIL server
-(``quadsil.bridge.hil_server``) wraps it for PX4 SITL or the embedded autopilot; an offline
+(``quadsil.bridge.simulator_link.hil_server``) wraps it for PX4 SITL or the embedded autopilot; an offline
 runner can drive it directly with the same physics.
 
 Time is kept in integer microseconds (``time_us``, from 0 at reset) so that sensor schedules

@@ -1,8 +1,8 @@
 """Collective thrust in newtons <-> PX4's normalised thrust, and the paper-model parameters of a
 flight airframe: what a controller built on the paper's model needs to fly a real airframe.
 
-Moved from bridge/offboard_node.py so that the offboard node (SIL) and the offline flight
-runner (missions/flight_runner.py) use one mapping. Pure functions of the airframe file.
+Moved from bridge/offboard/offboard_node.py so that the offboard node (SIL) and the offline flight
+runner (sim/flight_runner.py) use one mapping. Pure functions of the airframe file.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ class ThrustModel:
     """Collective thrust in newtons <-> PX4's normalised thrust, through the airframe's rotors.
 
     With no torque demand PX4's allocator (and the embedded autopilot's,
-    control/px4_allocation.py) puts every motor at the commanded collective thrust t
+    autopilot/flight/control_allocator.py) puts every motor at the commanded collective thrust t
     (THR_MDL_FAC = 0, px4-mavlink.md C3); the vehicle turns motor command u into a rotor speed
     by its ESC mapping (iris, Gazebo-classic: omega = 100 + 1000 u rad/s, A10) and each rotor
     gives T = k omega^2. Hence, for n rotors,

@@ -28,7 +28,8 @@ import numpy as np
 
 from quadsil.bridge.frames import enu_to_ned, ned_to_enu, wrap_pi
 from quadsil.control.indices import indices_of_signal
-from quadsil.missions.references import Reference, mission_from_name
+from quadsil.missions.references import Reference
+from quadsil.model.reference_layout import mission_from_name
 
 log = logging.getLogger(__name__)
 

@@ -11,8 +11,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 
-from quadsil.bridge.zenoh_client import Vehicle
-from quadsil.bridge.zenoh_session import DEFAULT_ENDPOINT, SessionMode, open_session
+from quadsil.bridge.zenoh.client import Vehicle
+from quadsil.bridge.zenoh.session import (
+    DEFAULT_ENDPOINT,
+    SessionMode,
+    open_session,
+)
 
 
 async def _fly_all(names: list[str], session, duration_s: float | None) -> list[dict]:

@@ -10,8 +10,11 @@ from __future__ import annotations
 import argparse
 import logging
 
-from quadsil.bridge.zenoh_client import MissionError, Vehicle
-from quadsil.bridge.zenoh_session import DEFAULT_ENDPOINT
+from quadsil.bridge.zenoh.client import (
+    MissionError,
+    Vehicle,
+)
+from quadsil.bridge.zenoh.session import DEFAULT_ENDPOINT
 
 log = logging.getLogger(__name__)
 

@@ -14,8 +14,11 @@ from __future__ import annotations
 import argparse
 import math
 
-from quadsil.bridge.zenoh_client import MissionError, Vehicle
-from quadsil.bridge.zenoh_session import DEFAULT_ENDPOINT
+from quadsil.bridge.zenoh.client import (
+    MissionError,
+    Vehicle,
+)
+from quadsil.bridge.zenoh.session import DEFAULT_ENDPOINT
 
 LEAD_S = 0.04
 W = 0.3  # rad/s

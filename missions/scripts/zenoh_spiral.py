@@ -5,7 +5,7 @@
 
 from __future__ import annotations
 
-from quadsil.bridge.zenoh_session import DEFAULT_ENDPOINT
+from quadsil.bridge.zenoh.session import DEFAULT_ENDPOINT
 from quadsil.missions.scripts.zenoh_common import fly_mission, main
 
 MISSION = "spiral"

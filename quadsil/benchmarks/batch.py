@@ -1,7 +1,7 @@
 """``quadsil bench batch``: vehicle-steps per second of the batched offline loop.
 
 N vehicles (default 1,000) fly the 20 s circle with RFBL+NHDO, RK4 at 1 kHz, each with its
-own disturbance amplitude, in one call of the compiled batch loop (missions/offline_kernel.py:
+own disturbance amplitude, in one call of the compiled batch loop (sim/offline_kernel.py:
 structure-of-arrays blocks of vehicles, SIMD over the vehicles of a block, blocks in parallel
 on every core); the baseline is N = 1 in the same process. Compilation is excluded by a
 warm-up. Besides the wall-clock rate it prints the rate per CPU-second of this process and
@@ -17,8 +17,8 @@ from dataclasses import replace
 
 from quadsil.benchmarks.common import add_json_option, write_json_atomic
 from quadsil.errors import UsageError
-from quadsil.missions.runner import run_batch
 from quadsil.offline import make_config
+from quadsil.sim.runner import run_batch
 
 TARGET = 2.0e6
 

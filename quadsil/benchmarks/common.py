@@ -8,7 +8,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from quadsil.rundir import write_json_atomic
+from quadsil.runtime.rundir import write_json_atomic
 
 __all__ = ["add_json_option", "host_loop_s", "work_directory", "write_json_atomic"]
 

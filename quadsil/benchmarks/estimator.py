@@ -1,6 +1,6 @@
 """``quadsil bench estimator``: the embedded autopilot's two estimator outputs compared on the
 paper's missions. The default is PX4's output predictor. ``QS_EKF_KIN_OUT=1`` is the
-kinematically consistent output (bridge/autopilot/estimator.py).
+kinematically consistent output (autopilot/flight/estimator.py).
 
 Each mission is flown twice, with the same seed, by the real command: ``python -m quadsil fly
 <mission> --speed max --no-zenoh --no-plot``, the second time with ``--param
@@ -8,7 +8,7 @@ QS_EKF_KIN_OUT=1``. It is lockstep, so the figures do not depend on the machine'
 mission and output, and per axis, it prints:
 
 * ``SIL/offline``: the node's IAE over the offline IAE, the ratio ``quadsil fly`` prints;
-* ``IAE truth``: the IAE of the vehicle's true position (``quadsil/truth_analysis.py``);
+* ``IAE truth``: the IAE of the vehicle's true position (``quadsil/analysis/truth_analysis.py``);
 * the estimate's position and velocity error against the truth (rms);
 * ``mismatch``: its velocity against the derivative of its position (rms, 1 s average).
 
@@ -26,11 +26,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+from quadsil.analysis.truth_analysis import (
+    AXES,
+    analyse,
+)
 from quadsil.benchmarks.common import add_json_option, work_directory, write_json_atomic
 from quadsil.benchmarks.fly import _free_instance
 from quadsil.errors import UsageError
-from quadsil.missions.references import MISSION_NAMES
-from quadsil.truth_analysis import AXES, analyse
+from quadsil.model.reference_layout import MISSION_NAMES
 
 #: (label, extra quadsil fly arguments) of the two outputs; the first is the baseline.
 OUTPUTS = (("px4", ()), ("consistent", ("--param", "QS_EKF_KIN_OUT=1")))

@@ -167,7 +167,10 @@ class _CpuSampler(threading.Thread):
 def _free_instance() -> int | None:
     import socket
 
-    from quadsil.bridge.autopilot.process import free_instance, port_free
+    from quadsil.autopilot.process import (
+        free_instance,
+        port_free,
+    )
 
     first = 0
     while first <= 9:

@@ -1,6 +1,6 @@
 """``quadsil bench hil``: HIL steps per second in lockstep against a minimal answering peer.
 
-The vehicle's HIL server runs in this process; the peer (``quadsil.bridge.hil_peer``, a
+The vehicle's HIL server runs in this process; the peer (``quadsil.bridge.simulator_link.hil_peer``, a
 pymavlink TCP client that answers every HIL_SENSOR with a HIL_ACTUATOR_CONTROLS, as PX4
 does) runs in a second interpreter, so the figure includes both MAVLink ends, the loopback
 TCP round trip and the physics and sensors of every step (the vehicle hovers at 10 m on
@@ -29,7 +29,10 @@ STEP_S = 0.004  # one HIL step at 250 Hz
 
 
 def _peer_main(port: int, hover: float, lean: bool = True) -> None:
-    from quadsil.bridge.hil_peer import HilPeer, constant_policy
+    from quadsil.bridge.simulator_link.hil_peer import (
+        HilPeer,
+        constant_policy,
+    )
 
     peer = HilPeer(port, constant_policy([hover] * 4, True))
     try:
@@ -41,7 +44,10 @@ def _peer_main(port: int, hover: float, lean: bool = True) -> None:
 
 def measure(steps: int, airframe: str = "iris", seed: int = 0, peer_kind: str = "lean") -> dict:
     """Run ``steps`` lockstep HIL steps against a peer process; returns the figures."""
-    from quadsil.bridge.hil_server import HilConfig, HilServer
+    from quadsil.bridge.simulator_link.hil_server import (
+        HilConfig,
+        HilServer,
+    )
     from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
 
     af = flight_airframe(airframe)

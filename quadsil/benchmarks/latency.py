@@ -1,7 +1,7 @@
 """``quadsil bench latency``: Zenoh telemetry latency between two processes.
 
 A publisher interpreter plays ``--vehicles`` vehicles (default 4) whose ``truth`` topic is
-published through :class:`~quadsil.bridge.zenoh_telemetry.TelemetryPublisher` at ``--rate``
+published through :class:`~quadsil.bridge.zenoh.telemetry.TelemetryPublisher` at ``--rate``
 Hz (default 250) of simulated time, paced on the wall clock (real time, as ``quadsil up``
 runs); every message carries, for this benchmark only, ``wall_ns``: the wall clock
 (``time.time_ns``, one clock for every process of the host) when the sample was produced,
@@ -40,7 +40,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _truth_payload(k: int, vehicle: int) -> dict:
-    from quadsil.bridge import telemetry_schema as ts
+    from quadsil.bridge.zenoh import telemetry_schema as ts
 
     a = 0.5 * k * 0.004
     v3 = (math.cos(a) + vehicle, math.sin(a), 1.0)
@@ -60,9 +60,12 @@ def _truth_payload(k: int, vehicle: int) -> dict:
 
 def _publisher_main(endpoint: str, vehicles: int, rate_hz: float, duration_s: float) -> None:
     """The publishing process (run by :func:`measure` in its own interpreter)."""
-    from quadsil.bridge import telemetry_schema as ts
-    from quadsil.bridge.zenoh_session import ANY_LOOPBACK_PORT, open_session
-    from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
+    from quadsil.bridge.zenoh import telemetry_schema as ts
+    from quadsil.bridge.zenoh.session import (
+        ANY_LOOPBACK_PORT,
+        open_session,
+    )
+    from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
 
     session = open_session(listen=[ANY_LOOPBACK_PORT], connect=[endpoint])
     try:
@@ -103,7 +106,11 @@ def _publisher_main(endpoint: str, vehicles: int, rate_hz: float, duration_s: fl
 
 
 def measure(vehicles: int = 4, rate_hz: float = 250.0, duration_s: float = 20.0) -> dict:
-    from quadsil.bridge.zenoh_session import free_tcp_port, loopback_endpoint, open_session
+    from quadsil.bridge.zenoh.session import (
+        free_tcp_port,
+        loopback_endpoint,
+        open_session,
+    )
 
     endpoint = loopback_endpoint(free_tcp_port())
     session = open_session(listen=[endpoint])

@@ -44,8 +44,11 @@ def _cpu(p: psutil.Process) -> float:
 def run(args: argparse.Namespace) -> int:
     if not args.duration > 0:
         raise UsageError("--duration must be positive")
-    from quadsil.bridge.autopilot.core_api import Px4Mode
-    from quadsil.bridge.autopilot.process import Autopilot, free_instance
+    from quadsil.autopilot.process import (
+        Autopilot,
+        free_instance,
+    )
+    from quadsil.bridge.mavlink.px4_enums import Px4Mode
 
     if args.instance is None:
         args.instance = free_instance()

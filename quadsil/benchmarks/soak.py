@@ -8,7 +8,7 @@ with the offboard lockstep (``quadsil autopilot --offboard-lockstep``; ``up`` ha
 held by this process. Unlike ``up``, the mission service holds the API link's port (UDP
 14540+i) between flights, so that no other program on the machine takes it. This process
 is the client: it flies ``--mission`` (the circle) again and again through the mission
-queryable (:class:`quadsil.bridge.zenoh_client.Vehicle`), each flight with a fresh offboard
+queryable (:class:`quadsil.bridge.zenoh.client.Vehicle`), each flight with a fresh offboard
 node (connect, OFFBOARD, arm, mission, land), until ``--sim-minutes`` of the vehicle's
 simulated time have passed, and subscribes to every topic of the vehicle so the telemetry
 flows end to end.
@@ -94,12 +94,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def _node_main(instance: int, endpoint: str, airframe: str) -> None:
     """The mission server of ``quadsil up --missions zenoh`` in its own process, on the
     mesh at ``endpoint``, until SIGTERM."""
-    from quadsil.bridge.offboard_node import NodeConfig
-    from quadsil.bridge.telemetry_schema import vehicle_name
-    from quadsil.bridge.zenoh_missions import MissionServer
-    from quadsil.bridge.zenoh_offboard import OffboardMissionService
-    from quadsil.bridge.zenoh_session import open_process_session
-    from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
+    from quadsil.bridge.offboard.offboard_node import NodeConfig
+    from quadsil.bridge.zenoh.mission_service import MissionServer
+    from quadsil.bridge.zenoh.offboard import OffboardMissionService
+    from quadsil.bridge.zenoh.session import open_process_session
+    from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
+    from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
     from quadsil.commands.up import MISSION_RATES
     from quadsil.vehicle.flight_vehicle import flight_airframe
 
@@ -134,7 +134,7 @@ def _node_main(instance: int, endpoint: str, airframe: str) -> None:
 
 
 def _instance_free(i: int) -> bool:
-    from quadsil.bridge.autopilot.process import port_free
+    from quadsil.autopilot.process import port_free
 
     return port_free(4560 + i, socket.SOCK_STREAM) and all(
         port_free(base + i, socket.SOCK_DGRAM) for base in (18570, 14580, 14540)
@@ -320,7 +320,7 @@ def missed_steps(vehicle_stats: dict, autopilot_log: str) -> dict:
 
 # --------------------------------------------------------------------------- run
 def _wait_server(vehicle, procs: dict, timeout_s: float) -> None:
-    from quadsil.bridge.zenoh_client import NoServerError
+    from quadsil.bridge.zenoh.client import NoServerError
 
     deadline = time.monotonic() + timeout_s
     while True:
@@ -339,7 +339,7 @@ def _wait_server(vehicle, procs: dict, timeout_s: float) -> None:
 
 def _settle(vehicle) -> None:
     """After a failed flight: stop a mission still running and wait until it has ended."""
-    from quadsil.bridge.zenoh_client import MissionError
+    from quadsil.bridge.zenoh.client import MissionError
 
     with contextlib.suppress(MissionError):
         vehicle.stop()
@@ -353,9 +353,16 @@ def soak(sim_minutes: float, mission: str, out: Path, instance: int, airframe: s
     """Run the soak (module doc); the figures as a dict."""
     import psutil
 
-    from quadsil.bridge.telemetry_schema import vehicle_name
-    from quadsil.bridge.zenoh_client import MissionError, Vehicle
-    from quadsil.bridge.zenoh_session import free_tcp_port, loopback_endpoint, open_session
+    from quadsil.bridge.zenoh.client import (
+        MissionError,
+        Vehicle,
+    )
+    from quadsil.bridge.zenoh.session import (
+        free_tcp_port,
+        loopback_endpoint,
+        open_session,
+    )
+    from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
     from quadsil.commands.up import stop_all
 
     out.mkdir(parents=True, exist_ok=True)
@@ -514,7 +521,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--sim-minutes must cover the warm-up and one window")
     if not args.sample_s > 0:
         raise UsageError("--sample-s must be positive")
-    from quadsil.missions.references import mission_from_name
+    from quadsil.model.reference_layout import mission_from_name
     from quadsil.vehicle.flight_vehicle import FLIGHT_AIRFRAMES
 
     try:

@@ -86,7 +86,7 @@ def _counts(text: str) -> list[int]:
 
 def _free_first(start: int, n: int) -> int | None:
     """The first instance from ``start`` with n consecutive instances whose ports are free."""
-    from quadsil.bridge.autopilot.process import port_free
+    from quadsil.autopilot.process import port_free
 
     def free(i: int) -> bool:
         return (port_free(4560 + i, socket.SOCK_STREAM)
@@ -185,7 +185,7 @@ def _stop(proc: subprocess.Popen) -> None:
 def measure(n: int, args: argparse.Namespace, work: Path) -> dict:
     """One swarm of ``n``: start, take off, measure the window, stop. Returns its figures."""
     from quadsil.bridge.deadlines import summary, window
-    from quadsil.realtime_report import DeadlineReports
+    from quadsil.runtime.realtime_report import DeadlineReports
 
     first = _free_first(args.first_instance, n)
     if first is None:

@@ -53,7 +53,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="in lockstep, wait (at most 1 s wall per sample) for the offboard client's answer "
         "to each ODOMETRY on the API link, so that offboard flights repeat bit for bit; off "
-        "by default (PX4 has no such wait); see bridge/autopilot/endpoint.py",
+        "by default (PX4 has no such wait); see autopilot/mavlink/endpoint.py",
     )
     add_signing_argument(p)
     add_zenoh_argument(p)
@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if args.hil_port is not None and not 1 <= args.hil_port <= 65535:
         raise UsageError("--hil-port must be between 1 and 65535")
     signing_key = signing_key_from(args)
-    from quadsil.bridge.autopilot.process import Autopilot
+    from quadsil.autopilot.process import Autopilot
 
     try:
         ap = Autopilot(
@@ -93,9 +93,9 @@ def run(args: argparse.Namespace) -> int:
         ap.close()
         raise
     if zs is not None:
-        from quadsil.bridge.telemetry_schema import vehicle_name
-        from quadsil.bridge.telemetry_sources import autopilot_step_hook
-        from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
+        from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
+        from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
+        from quadsil.bridge.zenoh.telemetry_sources import autopilot_step_hook
 
         # setpoint 0: the offboard node owns it; truth and actuators are the vehicle's
         zp = TelemetryPublisher(zs, vehicle_name(args.instance), rates)

@@ -3,17 +3,17 @@
 Starts the vehicle (``quadsil vehicle``, HIL on TCP 127.0.0.1:4560+i) and the autopilot (the
 embedded one, ``quadsil autopilot``, or real PX4 SITL from ``QUADSIL_PX4_BUILD`` with
 ``--autopilot px4``) as processes, flies the mission with the offboard node
-(bridge/offboard_node.py, API link UDP 127.0.0.1:14540+i) in this process, stops every process
+(bridge/offboard/offboard_node.py, API link UDP 127.0.0.1:14540+i) in this process, stops every process
 it started (by pid; also on Ctrl-C, SIGTERM or failure), and prints the SIL indices beside
 the offline run of the same mission, controller and gains on the same airframe physics
-(missions/flight_runner.py: the flight model with the PX4-like inner loop, ideal state, no
+(sim/flight_runner.py: the flight model with the PX4-like inner loop, ideal state, no
 link; ``quadsil sim --model flight``) and, for reference, the paper model's figure
-(missions/runner.py).
+(sim/runner.py).
 
 Clock (``--speed``): ``max`` (default) is lockstep as fast as the machine goes; ``N`` is
 lockstep held at N x real time (the autopilot paces its answers); ``realtime`` steps the
 vehicle on the wall clock. In both lockstep modes the embedded autopilot runs with the offboard
-lockstep (``quadsil autopilot --offboard-lockstep``, bridge/autopilot/endpoint.py): it waits
+lockstep (``quadsil autopilot --offboard-lockstep``, autopilot/mavlink/endpoint.py): it waits
 (bounded) for the node's answer to each ODOMETRY before it steps on, so the node is inside the
 vehicle <-> autopilot loop and the same seed gives the same flight at any speed; ODOMETRY then
 comes at 250 Hz. Real PX4 has no such wait (its setpoints land at whichever step they reach).
@@ -96,11 +96,11 @@ import sys
 import time
 from pathlib import Path
 
-from quadsil import fly_telemetry
 from quadsil.commands.signing_args import add_signing_argument, signing_key_from
 from quadsil.control.laws import CONTROLLER_NAMES
 from quadsil.errors import UsageError
-from quadsil.missions.references import MISSION_NAMES
+from quadsil.model.reference_layout import MISSION_NAMES
+from quadsil.runtime import fly_telemetry
 
 #: Instances a fly run may use (the embedded autopilot supports 0..9).
 MAX_INSTANCE = 9
@@ -250,7 +250,7 @@ def parse_params(items: list[str], autopilot: str, instance: int) -> dict[str, f
             raise UsageError(f"--param wants NAME=VALUE with a finite number, got {item!r}")
         out[name] = int(value) if value.is_integer() else value
     if autopilot == "embedded" and out:
-        from quadsil.bridge.autopilot.params import ParamStore
+        from quadsil.autopilot.flight.params import ParamStore
 
         store = ParamStore(instance, None)
         for name, value in out.items():
@@ -261,7 +261,7 @@ def parse_params(items: list[str], autopilot: str, instance: int) -> dict[str, f
 
 
 def _write_embedded_params(params: dict[str, float], directory: Path, instance: int) -> Path:
-    """The embedded autopilot's persisted-parameter file (bridge/autopilot/params.py format)."""
+    """The embedded autopilot's persisted-parameter file (autopilot/flight/params.py format)."""
     import json
 
     directory.mkdir(parents=True, exist_ok=True)
@@ -271,7 +271,7 @@ def _write_embedded_params(params: dict[str, float], directory: Path, instance: 
 
 
 class _CrashWatch:
-    """Follows the vehicle's log for its crash report (bridge/hil_server.py logs
+    """Follows the vehicle's log for its crash report (bridge/simulator_link/hil_server.py logs
     ``vehicle crashed (<reason>) at t=<s> s`` when the body hits the ground too hard, flips or
     diverges; the vehicle process goes on with a motionless body), so that quadsil fly stops
     at the crash instead of flying the rest of the mission into the ground."""
@@ -311,7 +311,7 @@ def _table(sil: dict, offline: dict, paper: dict | None = None,
            floor: dict | None = None) -> str:
     """SIL vs offline (flight model) per axis, with the paper model's IAE and the sensors'
     floor (:func:`sensor_floor`) beside them."""
-    from quadsil.missions.offline_kernel import TRACKED_AXES
+    from quadsil.sim.offline_kernel import TRACKED_AXES
 
     lines = [f"{'axis':<5}{'IAE SIL':>11}{'IAE offline':>13}{'SIL/offline':>13}{'IAE paper':>11}"
              f"{'floor':>9}{'ISE SIL':>10}{'RMS SIL':>10}{'max SIL':>10}"]
@@ -347,8 +347,8 @@ def _plots(csv_path: Path, offline, out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from quadsil.analysis.truth_analysis import load_timeseries
     from quadsil.model.paper_model import S_PSI, S_X, S_Y, S_Z
-    from quadsil.truth_analysis import load_timeseries
 
     data = load_timeseries(csv_path)
     if data.size < 2:
@@ -387,12 +387,18 @@ def _plots(csv_path: Path, offline, out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from quadsil.bridge.offboard_node import FlightStatus, NodeConfig
+    from quadsil.bridge.offboard.offboard_node import (
+        FlightStatus,
+        NodeConfig,
+    )
     from quadsil.commands.up import stop_all
-    from quadsil.missions.flight_runner import run_flight
-    from quadsil.missions.runner import run_offline
     from quadsil.offline import default_out_dir, make_config, make_flight_config
-    from quadsil.rundir import RunDirectory, write_json_atomic
+    from quadsil.runtime.rundir import (
+        RunDirectory,
+        write_json_atomic,
+    )
+    from quadsil.sim.flight_runner import run_flight
+    from quadsil.sim.runner import run_offline
     from quadsil.vehicle.disturbances import parse_disturbance_spec
     from quadsil.vehicle.flight_vehicle import FLIGHT_AIRFRAMES, flight_airframe
 
@@ -463,7 +469,7 @@ def run(args: argparse.Namespace) -> int:
         "mission_start_autopilot_s": start_at_s, "vehicle_disturbance": vehicle_disturbance,
         "autopilot_params": args.params,
     })  # fmt: skip
-    tel = fly_telemetry.FlyTelemetry(args)  # Zenoh telemetry (quadsil/fly_telemetry.py)
+    tel = fly_telemetry.FlyTelemetry(args)  # Zenoh telemetry (quadsil/runtime/fly_telemetry.py)
     node = tel.node(node_cfg, signing_key=signing_key)
     try:
         node.open()  # bind the API port first: a busy port fails before anything starts
@@ -512,7 +518,10 @@ def run(args: argparse.Namespace) -> int:
             procs.append((name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=fh,
                                                  stderr=subprocess.STDOUT)))
         if args.autopilot == "px4":
-            from quadsil.bridge.px4_sitl import Px4SitlError, start_px4_sitl
+            from quadsil.bridge.px4.sitl import (
+                Px4SitlError,
+                start_px4_sitl,
+            )
 
             try:
                 px4 = start_px4_sitl(instance=args.instance, airframe=args.airframe,
@@ -635,7 +644,7 @@ def _ended(signals: list[int], result, lost: set[str], final: dict) -> str:
     """The manifest's ``"ended"``: sigint / sigterm, diverged / crashed (the vehicle's
     state), autopilot lost (its process died, PX4 exited or its link went silent), vehicle
     lost, completed, else the flight's status (failed when it never started)."""
-    from quadsil.bridge.offboard_node import FlightStatus
+    from quadsil.bridge.offboard.offboard_node import FlightStatus
 
     if signals:
         return "sigint" if signals[0] == signal.SIGINT else "sigterm"

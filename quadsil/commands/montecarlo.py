@@ -9,8 +9,7 @@ from pathlib import Path
 
 from quadsil.control.laws import controller_from_name
 from quadsil.errors import UsageError
-from quadsil.missions.campaign import VarySpecError, parse_vary_spec
-from quadsil.missions.references import mission_from_name
+from quadsil.model.reference_layout import mission_from_name
 from quadsil.montecarlo import (
     format_summary,
     plot_distributions,
@@ -19,7 +18,14 @@ from quadsil.montecarlo import (
     summarise,
 )
 from quadsil.offline import make_config
-from quadsil.rundir import RunDirectory, write_json_atomic
+from quadsil.runtime.rundir import (
+    RunDirectory,
+    write_json_atomic,
+)
+from quadsil.sim.campaign import (
+    VarySpecError,
+    parse_vary_spec,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

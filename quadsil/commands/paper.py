@@ -5,8 +5,17 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from quadsil.paper_report import format_report, run_all, summaries, write_figures
-from quadsil.rundir import RunDirectory, write_json_atomic, write_text_atomic
+from quadsil.analysis.paper_report import (
+    format_report,
+    run_all,
+    summaries,
+    write_figures,
+)
+from quadsil.runtime.rundir import (
+    RunDirectory,
+    write_json_atomic,
+    write_text_atomic,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -27,7 +27,7 @@ DEFAULT_KEY = "quadsil/**"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from quadsil.bridge.zenoh_session import DEFAULT_ENDPOINT
+    from quadsil.bridge.zenoh.session import DEFAULT_ENDPOINT
 
     p = sub.add_parser("record", help="record Zenoh telemetry to JSON-lines files")
     p.add_argument("--connect", default=DEFAULT_ENDPOINT, help="endpoint of a quadsil session")
@@ -42,7 +42,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def file_for(out: Path, key: str) -> Path:
     """Where a message on ``key`` goes (``out/<vehicle>/<topic>.jsonl``)."""
-    from quadsil.bridge.telemetry_schema import split_key
+    from quadsil.bridge.zenoh.telemetry_schema import split_key
 
     parts = split_key(key)
     if parts is None:
@@ -64,7 +64,11 @@ def _line(key: str, data: bytes) -> str:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from quadsil.bridge.zenoh_session import EndpointError, SessionMode, open_session
+    from quadsil.bridge.zenoh.session import (
+        EndpointError,
+        SessionMode,
+        open_session,
+    )
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError("--duration must be positive")

@@ -18,7 +18,7 @@ from quadsil.errors import UsageError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from quadsil.bridge.zenoh_session import DEFAULT_ENDPOINT
+    from quadsil.bridge.zenoh.session import DEFAULT_ENDPOINT
 
     p = sub.add_parser("router", help="run a Zenoh router (sessions on several machines)")
     p.add_argument(
@@ -36,7 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from quadsil.bridge.zenoh_session import (
+    from quadsil.bridge.zenoh.session import (
         DEFAULT_ENDPOINT,
         EndpointError,
         SessionMode,

@@ -1,7 +1,7 @@
 """The ``--signing-key FILE`` option shared by ``quadsil autopilot``, ``up`` and ``fly``.
 
 The file holds the MAVLink 2 signing secret: 32 raw bytes or 64 hex characters (see
-:mod:`quadsil.bridge.signing`). With it the autopilot's GCS and API links sign their output and
+:mod:`quadsil.bridge.mavlink.signing`). With it the autopilot's GCS and API links sign their output and
 drop unsigned or wrongly signed input (PX4's MAV_SIGN_CFG=2); the offboard node signs too.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from quadsil.bridge.signing import load_signing_key
+from quadsil.bridge.mavlink.signing import load_signing_key
 from quadsil.errors import UsageError
 
 

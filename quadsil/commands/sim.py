@@ -1,7 +1,7 @@
 """``quadsil sim <mission>``: fly a paper mission offline and report the indices.
 
 Ctrl-C and SIGTERM: the manifest records ``"ended": "sigint"`` / ``"sigterm"`` and the command
-exits with 128 + the signal number. The offline run is one compiled call (missions/runner.py),
+exits with 128 + the signal number. The offline run is one compiled call (sim/runner.py),
 which a signal cannot cut short: the signal takes effect when it returns, and an interrupted
 run keeps no samples (the time series is written after the run, atomically).
 """
@@ -17,8 +17,7 @@ from pathlib import Path
 
 from quadsil.control.laws import CONTROLLER_NAMES
 from quadsil.errors import UsageError
-from quadsil.missions.references import MISSION_NAMES
-from quadsil.missions.runner import run_offline
+from quadsil.model.reference_layout import MISSION_NAMES
 from quadsil.offline import (
     GAINS_NAMES,
     MODEL_NAMES,
@@ -29,7 +28,11 @@ from quadsil.offline import (
     result_summary,
     write_run,
 )
-from quadsil.rundir import RunDirectory, write_json_atomic
+from quadsil.runtime.rundir import (
+    RunDirectory,
+    write_json_atomic,
+)
+from quadsil.sim.runner import run_offline
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
@@ -133,9 +136,12 @@ def run(args: argparse.Namespace) -> int:
 
 def run_flight_model(args: argparse.Namespace) -> int:
     """``--model flight``: the 6-DOF flight model with the PX4-like inner loop, ideal state
-    (missions/flight_runner.py), the offline counterpart of ``quadsil fly``."""
-    from quadsil.missions.flight_runner import run_flight, summary
+    (sim/flight_runner.py), the offline counterpart of ``quadsil fly``."""
     from quadsil.offline import make_flight_config
+    from quadsil.sim.flight_runner import (
+        run_flight,
+        summary,
+    )
 
     if args.dt != 1e-3:
         raise UsageError("--dt does not apply to --model flight (250 Hz, as SIL)")

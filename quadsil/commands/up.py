@@ -37,8 +37,12 @@ from quadsil.commands.vehicle import (
     telemetry_rates,
 )
 from quadsil.errors import UsageError
-from quadsil.fly_telemetry import endpoint_arg
-from quadsil.realtime_report import DeadlineReports, format_lines, report_path
+from quadsil.runtime.fly_telemetry import endpoint_arg
+from quadsil.runtime.realtime_report import (
+    DeadlineReports,
+    format_lines,
+    report_path,
+)
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +84,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--per-process", type=int, default=1, metavar="K",
         help="real time: host K vehicles in one process and their K autopilots in another "
-             "(one wake-up per step for K; python -m quadsil.swarm_host; no logs, Zenoh or "
+             "(one wake-up per step for K; python -m quadsil.runtime.swarm_host; no logs, Zenoh or "
              "signing there yet); default 1: two processes per vehicle",
     )  # fmt: skip
     p.add_argument(
@@ -196,13 +200,13 @@ def _host_commands(args: argparse.Namespace, params_dir: Path) -> list[tuple[str
     groups = [(i, min(k, end - i)) for i in range(first, end, k)]
     out = []
     for i, n in groups:
-        cmd = [sys.executable, "-m", "quadsil.swarm_host", "vehicles", "--first", str(i),
+        cmd = [sys.executable, "-m", "quadsil.runtime.swarm_host", "vehicles", "--first", str(i),
                "--count", str(n), "--airframe", args.airframe, "--seed", str(args.seed + i - first)]
         if args.deadline_dir is not None:
             cmd += ["--deadline-dir", str(args.deadline_dir)]
         out.append((f"vehicles {i}..{i + n - 1}", cmd))
     for i, n in groups:
-        cmd = [sys.executable, "-m", "quadsil.swarm_host", "autopilots", "--first", str(i),
+        cmd = [sys.executable, "-m", "quadsil.runtime.swarm_host", "autopilots", "--first", str(i),
                "--count", str(n), "--airframe", args.airframe, "--estimator", args.estimator,
                "--attitude-controller", args.attitude_controller, "--params-dir", str(params_dir)]
         out.append((f"autopilots {i}..{i + n - 1}", cmd))
@@ -211,7 +215,7 @@ def _host_commands(args: argparse.Namespace, params_dir: Path) -> list[tuple[str
 
 def _check_ports(first: int, n: int) -> None:
     """Fail early, with the port named, if an instance's ports are taken."""
-    from quadsil.bridge.autopilot.process import port_free
+    from quadsil.autopilot.process import port_free
 
     for i in range(first, first + n):
         for port, kind, what in (
@@ -231,12 +235,12 @@ class _Missions:
 
     def __init__(self, instances: range, airframe: str, connect: str | None = None,
                  rates: dict | None = None) -> None:
-        from quadsil.bridge.offboard_node import NodeConfig
-        from quadsil.bridge.telemetry_schema import vehicle_name
-        from quadsil.bridge.zenoh_missions import MissionServer
-        from quadsil.bridge.zenoh_offboard import OffboardMissionService
-        from quadsil.bridge.zenoh_session import open_process_session
-        from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
+        from quadsil.bridge.offboard.offboard_node import NodeConfig
+        from quadsil.bridge.zenoh.mission_service import MissionServer
+        from quadsil.bridge.zenoh.offboard import OffboardMissionService
+        from quadsil.bridge.zenoh.session import open_process_session
+        from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
+        from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
         from quadsil.vehicle.flight_vehicle import flight_airframe
 
         self.session = open_process_session(connect=connect)

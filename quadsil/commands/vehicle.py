@@ -341,7 +341,10 @@ def add_telemetry_rate_argument(p: argparse.ArgumentParser) -> None:
 def telemetry_rates(args: argparse.Namespace, base: dict) -> dict:
     """This process's topic rates: ``base`` with ``--telemetry-rate`` applied to the topics it
     publishes (UsageError naming a bad item)."""
-    from quadsil.bridge.zenoh_telemetry import parse_rate_items, with_rate_overrides
+    from quadsil.bridge.zenoh.telemetry import (
+        parse_rate_items,
+        with_rate_overrides,
+    )
 
     try:
         return with_rate_overrides(base, parse_rate_items(getattr(args, "telemetry_rate", [])))
@@ -358,7 +361,10 @@ def open_zenoh(endpoint: str | None):
     """The process's Zenoh session for ``--zenoh`` (None: off); UsageError on a bad endpoint."""
     if endpoint is None:
         return None
-    from quadsil.bridge.zenoh_session import EndpointError, open_process_session
+    from quadsil.bridge.zenoh.session import (
+        EndpointError,
+        open_process_session,
+    )
 
     try:
         return open_process_session(connect=endpoint or None)
@@ -368,7 +374,11 @@ def open_zenoh(endpoint: str | None):
 
 def run(args: argparse.Namespace) -> int:
     from quadsil.bridge.deadlines import format_summary, summary
-    from quadsil.bridge.hil_server import ClockMode, HilConfig, HilServer
+    from quadsil.bridge.simulator_link.hil_server import (
+        ClockMode,
+        HilConfig,
+        HilServer,
+    )
     from quadsil.vehicle.flight_vehicle import (
         FlightVehicle,
         FlightVehicleConfig,
@@ -422,9 +432,12 @@ def run(args: argparse.Namespace) -> int:
     hook, zp = recorder, None
     zs = open_zenoh(args.zenoh)
     if zs is not None:
-        from quadsil.bridge.telemetry_schema import vehicle_name
-        from quadsil.bridge.telemetry_sources import chain, vehicle_step_hook
-        from quadsil.bridge.zenoh_telemetry import TelemetryPublisher
+        from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
+        from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
+        from quadsil.bridge.zenoh.telemetry_sources import (
+            chain,
+            vehicle_step_hook,
+        )
 
         # the vehicle knows truth and the commands it applies; the rest is the autopilot's
         zp = TelemetryPublisher(zs, vehicle_name(args.instance), rates)

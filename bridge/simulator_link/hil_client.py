@@ -1,0 +1,220 @@
+"""The autopilot's side of the simulator link: a TCP client of the vehicle's HIL server,
+as PX4's ``simulator_mavlink`` (px4-mavlink.md A1, A2, A8 and section 8).
+
+* Connects to 127.0.0.1:4560+instance, retrying until the simulator listens (PX4 retries
+  every 0.5 ms; we retry every ``retry_s`` while the caller keeps its GCS links alive).
+* MAVLink 2 (``pymavlink.dialects.v20.common``), system id instance+1, component 1.
+* On connect: one HEARTBEAT (autopilot PX4) and one COMMAND_LONG SET_MESSAGE_INTERVAL
+  (HIL_STATE_QUATERNION, 5000 us), then one HIL_ACTUATOR_CONTROLS per sensor step
+  (time_usec echoing the sensor's, mode 1 or 129, flags 1 = lockstep, controls[0..3] =
+  motors 1..4 in [0, 1], zero while disarmed).
+* Malformed frames (bad CRC, garbage) are logged (rate-limited) and ignored.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import socket
+import struct
+import time
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from quadsil.bridge.simulator_link.hil_codec import (
+    HilEncoder,
+    HilParser,
+)
+
+log = logging.getLogger(__name__)
+
+HIL_BASE_PORT = 4560
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP = 1
+HIL_STATE_QUATERNION_INTERVAL_US = 5000
+SEND_TIMEOUT_S = 1.0  # a simulator that takes nothing for this long counts as gone
+
+
+def _timeval(seconds: float) -> bytes:
+    """A struct timeval for SO_RCVTIMEO / SO_SNDTIMEO (at least 1 us: 0 means forever)."""
+    usec = max(1, int(round(seconds * 1e6)))
+    return struct.pack("@ll", usec // 1_000_000, usec % 1_000_000)
+
+
+class HilClient:
+    """One TCP connection to a vehicle's HIL server."""
+
+    def __init__(
+        self,
+        instance: int = 0,
+        host: str = "127.0.0.1",
+        port: int | None = None,
+        want_groundtruth: bool = True,
+    ) -> None:
+        self.instance = instance
+        self.host = host
+        self.port = HIL_BASE_PORT + instance if port is None else port
+        self.system_id = instance + 1
+        self.sock: socket.socket | None = None
+        self._mav = self._new_mav()
+        wanted = {mavlink2.MAVLINK_MSG_ID_HIL_SENSOR, mavlink2.MAVLINK_MSG_ID_HIL_GPS}
+        if want_groundtruth:
+            wanted.add(mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION)
+        self._wanted = wanted
+        self._parser = HilParser(wanted)
+        self._enc = HilEncoder(self.system_id)
+        self.bad_frames = 0
+        self._bad_logged = 0.0
+        self.sent_actuators = 0
+        self._zeros12 = [0.0] * 12
+
+    def _new_mav(self) -> mavlink2.MAVLink:
+        mav = mavlink2.MAVLink(None, srcSystem=self.system_id, srcComponent=1)
+        mav.robust_parsing = True
+        return mav
+
+    @property
+    def connected(self) -> bool:
+        return self.sock is not None
+
+    def try_connect(self) -> bool:
+        """One connection attempt; True when connected (then HEARTBEAT + interval request sent)."""
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        s.settimeout(0.5)
+        try:
+            s.connect((self.host, self.port))
+        except OSError:
+            s.close()
+            return False
+        # Blocking, with the receive timeout kept by the kernel (SO_RCVTIMEO, see poll) and a
+        # send timeout of 1 s: a receive or a send is then one system call per step.
+        s.settimeout(None)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, _timeval(SEND_TIMEOUT_S))
+        self._rcvtimeo = None
+        self.sock = s
+        self._mav = self._new_mav()
+        self._parser = HilParser(self._wanted)
+        log.info("connected to simulator on %s:%d", self.host, self.port)
+        self._send(
+            self._mav.heartbeat_encode(
+                mavlink2.MAV_TYPE_GENERIC, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 0
+            )
+        )
+        self._send(
+            self._mav.command_long_encode(
+                0,
+                0,
+                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                0,
+                float(mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION),
+                float(HIL_STATE_QUATERNION_INTERVAL_US),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            )
+        )
+        return self.sock is not None
+
+    def connect(self, keep_going, on_wait=None, retry_s: float = 0.05) -> bool:
+        """Retry until connected or ``keep_going()`` is False; ``on_wait()`` runs between tries."""
+        logged = False
+        while keep_going():
+            if self.try_connect():
+                return True
+            if not logged:
+                log.info("waiting for simulator to accept connection on TCP port %d", self.port)
+                logged = True
+            if on_wait is not None:
+                on_wait()
+            time.sleep(retry_s)
+        return False
+
+    def close(self) -> None:
+        if self.sock is not None:
+            try:
+                self.sock.close()
+            finally:
+                self.sock = None
+
+    def _lost(self, why: str) -> None:
+        log.warning("simulator link lost (%s)", why)
+        self.close()
+
+    def _send(self, msg) -> None:
+        self._send_bytes(msg.pack(self._mav))
+
+    def _send_bytes(self, data: bytes) -> None:
+        if self.sock is None:
+            return
+        try:
+            # Blocks at most SEND_TIMEOUT_S while the kernel buffer is full (the simulator
+            # not reading), then raises EAGAIN: the link counts as lost.
+            self.sock.sendall(data)
+        except OSError as exc:
+            self._lost(str(exc))
+
+    def poll(self, timeout_s: float) -> list:
+        """Messages received within ``timeout_s`` (empty on timeout or when disconnected).
+
+        One recv() on the blocking socket with the kernel's receive timeout set to
+        ``timeout_s`` (changed only when the caller's timeout changes; 0 reads without
+        waiting): the same wait as select() and a read, in one system call per step.
+        """
+        s = self.sock
+        if s is None:
+            return []
+        try:
+            if timeout_s > 0.0:
+                if timeout_s != self._rcvtimeo:
+                    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(timeout_s))
+                    self._rcvtimeo = timeout_s
+                data = s.recv(65536)
+            else:
+                data = s.recv(65536, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError, TimeoutError):
+            return []
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
+                return []
+            self._lost(str(exc))
+            return []
+        if not data:
+            self._lost("closed by the simulator")
+            return []
+        p = self._parser
+        before = p.bad_frames + p.bad_bytes
+        msgs = p.feed(data)
+        if p.bad_frames + p.bad_bytes != before:
+            self._bad(p.last_error)
+        return msgs
+
+    def _bad(self, why: str) -> None:
+        self.bad_frames = self._parser.bad_frames
+        now = time.monotonic()
+        if now - self._bad_logged > 1.0:
+            self._bad_logged = now
+            log.warning(
+                "malformed data on the HIL link ignored (%s); %d bad frames, %d stray bytes",
+                why,
+                self._parser.bad_frames,
+                self._parser.bad_bytes,
+            )
+
+    def send_actuators(self, time_usec: int, motors, armed: bool) -> None:
+        """HIL_ACTUATOR_CONTROLS answering the sensor step at ``time_usec``."""
+        if armed:
+            controls = [min(1.0, max(0.0, float(u))) for u in motors] + self._zeros12
+            mode = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_SAFETY_ARMED
+        else:
+            controls = [0.0] * 16
+            mode = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        self._send_bytes(
+            self._enc.actuator_controls(
+                int(time_usec), controls[:16], mode, HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+            )
+        )
+        self.sent_actuators += 1

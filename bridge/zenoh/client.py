@@ -1,0 +1,376 @@
+"""The Python client of quadsil's Zenoh interface (docs/telemetry.md).
+
+    from quadsil.bridge.zenoh.client import Vehicle
+
+    with Vehicle("v0") as v:                      # client session to tcp/127.0.0.1:7447
+        v.fly("circle")                           # start, wait for "completed"
+        for msg in v.telemetry("state", limit=10):  # sync iterator of decoded messages
+            print(msg["t"], msg["pos_enu_m"])
+
+    async with Vehicle("v1") as v:                # asyncio
+        await v.afly("eight")
+        async for msg in v.atelemetry("tracking"):
+            ...
+
+Waiting is paced on telemetry (simulated) time: :meth:`Vehicle.fly` asks for the mission
+status each time the vehicle's simulated clock has advanced by ``poll_sim_s`` (read from the
+``status`` and ``events`` topics), and its timeout is in simulated seconds, so a run at 20x
+real time is waited for exactly as one at 1x. Without telemetry it falls back to asking once
+per wall second (the status reply carries ``t`` too). A wall-clock ``stall_s`` only guards
+against a vehicle whose clock stopped.
+
+Every request raises :class:`MissionError` with the server's reason on an error reply, and
+:class:`NoServerError` when no mission server answers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import queue
+import time
+from collections.abc import AsyncIterator, Iterator
+from typing import Any
+
+import zenoh
+
+from quadsil.bridge.zenoh.mission_service import (
+    EXTERNAL,
+    JSON_ENCODING,
+    MissionState,
+    Request,
+    mission_key,
+    reference_in_key,
+    reference_payload,
+)
+from quadsil.bridge.zenoh.session import (
+    DEFAULT_ENDPOINT,
+    SessionMode,
+    open_session,
+)
+from quadsil.bridge.zenoh.telemetry_schema import (
+    SchemaError,
+    Topic,
+    decode,
+    topic_key,
+)
+
+log = logging.getLogger(__name__)
+
+#: Simulated seconds allowed beyond a mission's own duration (take-off, settling, landing).
+FLY_MARGIN_S = 60.0
+
+
+class MissionError(RuntimeError):
+    """A mission request was refused or a mission failed; ``reason`` says why."""
+
+    def __init__(self, reason: str, status: dict | None = None) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.status = status
+
+
+class NoServerError(MissionError):
+    """Nobody answered on ``quadsil/<vehicle>/mission/*``."""
+
+
+def _topic_name(topic: Topic | str) -> str:
+    return topic.value if isinstance(topic, Topic) else str(topic)
+
+
+def mission_duration_s(mission: str, params: dict[str, Any]) -> float | None:
+    """A paper mission's duration (missions.references), or params["duration_s"]."""
+    if "duration_s" in params:
+        return float(params["duration_s"])
+    from quadsil.model.reference_layout import (
+        DURATION_S,
+        mission_from_name,
+    )
+
+    try:
+        return DURATION_S[mission_from_name(mission)]
+    except ValueError:
+        return None
+
+
+class Vehicle:
+    """One vehicle's mission interface and telemetry (module doc).
+
+    ``session`` shares an open session (several vehicles in one script); otherwise a client
+    session to ``connect`` is opened and closed with the vehicle.
+    """
+
+    def __init__(
+        self,
+        name: str = "v0",
+        connect: str = DEFAULT_ENDPOINT,
+        *,
+        session: zenoh.Session | None = None,
+        timeout_s: float = 5.0,
+        allow_remote: bool = False,
+    ) -> None:
+        self.name = name
+        self.timeout_s = float(timeout_s)
+        self._own_session = session is None
+        if session is None:
+            try:
+                session = open_session(
+                    mode=SessionMode.CLIENT, connect=[connect], allow_remote=allow_remote
+                )
+            except zenoh.ZError as exc:
+                raise NoServerError(
+                    f"no quadsil Zenoh session at {connect} (is `quadsil up` running?): {exc}"
+                ) from None
+        self.session = session
+        self._ref_pub: zenoh.Publisher | None = None
+        self._closed = False
+
+    # ------------------------------------------------------------------ requests
+    def _request(self, request: Request, body: dict | None = None) -> dict:
+        key = mission_key(self.name, request)
+        payload = None if body is None else json.dumps(body, allow_nan=False).encode()
+        replies = self.session.get(key, payload=payload, timeout=self.timeout_s)
+        for reply in replies:
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+            err = reply.err.payload.to_bytes()
+            try:
+                reason = json.loads(err).get("error", err.decode(errors="replace"))
+            except (ValueError, AttributeError):
+                reason = err.decode(errors="replace")
+            raise MissionError(f"{self.name} {request.value}: {reason}")
+        raise NoServerError(
+            f"no answer on {key} within {self.timeout_s:g} s (is the vehicle's offboard node up?)"
+        )
+
+    def start(self, mission: str, **params: Any) -> dict:
+        """Start ``mission`` (a name or "external") with parameters; the status after."""
+        return self._request(Request.START, {"mission": mission, **params})
+
+    def stop(self) -> dict:
+        return self._request(Request.STOP)
+
+    def status(self) -> dict:
+        """{"state", "mission", "t", ...} (module zenoh_missions)."""
+        return self._request(Request.STATUS)
+
+    def start_external(self, **params: Any) -> dict:
+        """Start following samples sent with :meth:`send_reference`."""
+        return self.start(EXTERNAL, **params)
+
+    def send_reference(self, sample: Any) -> None:
+        """Send one reference sample (a ReferenceSample or its dict) to ``reference/in``."""
+        if self._ref_pub is None:
+            self._ref_pub = self.session.declare_publisher(
+                reference_in_key(self.name),
+                encoding=JSON_ENCODING,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+        body = reference_payload(sample)
+        self._ref_pub.put(json.dumps(body, allow_nan=False).encode())
+
+    # ------------------------------------------------------------------ waiting
+    def wait(
+        self,
+        states: tuple[MissionState, ...] = (MissionState.COMPLETED, MissionState.FAILED),
+        timeout_sim_s: float | None = None,
+        poll_sim_s: float = 0.5,
+        stall_s: float = 20.0,
+    ) -> dict:
+        """Wait until the mission state is one of ``states``; the last status.
+
+        ``timeout_sim_s`` counts simulated seconds from now (TimeoutError when exceeded);
+        ``stall_s`` wall seconds without the simulated clock advancing raise TimeoutError.
+        """
+        wanted = {s.value for s in states}
+        wake: queue.SimpleQueue[tuple[float, bool]] = queue.SimpleQueue()
+        events_key = topic_key(self.name, Topic.EVENTS)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                t = json.loads(sample.payload.to_bytes()).get("t")
+            except (ValueError, AttributeError):
+                return
+            if isinstance(t, (int, float)) and math.isfinite(t):
+                wake.put((float(t), str(sample.key_expr) == events_key))
+
+        subs = [
+            self.session.declare_subscriber(topic_key(self.name, topic), on_sample)
+            for topic in (Topic.STATUS, Topic.EVENTS)
+        ]
+        try:
+            status = self.status()
+            t0 = float(status.get("t") or 0.0)
+            last_t, last_query_t, last_advance = t0, t0, time.monotonic()
+            while status.get("state") not in wanted:
+                try:
+                    t, is_event = wake.get(timeout=1.0)
+                    if not is_event and last_query_t <= t < last_t + poll_sim_s:
+                        continue
+                except queue.Empty:
+                    pass
+                status = self.status()
+                t = float(status.get("t") or last_t)
+                last_query_t = t
+                if t > last_t:
+                    last_t, last_advance = t, time.monotonic()
+                elif time.monotonic() - last_advance > stall_s:
+                    raise TimeoutError(
+                        f"{self.name}: simulated time stalled at {last_t:.3f} s for {stall_s} s"
+                    )
+                if timeout_sim_s is not None and last_t - t0 > timeout_sim_s:
+                    raise TimeoutError(
+                        f"{self.name}: mission not {'/'.join(sorted(wanted))} after "
+                        f"{timeout_sim_s:g} simulated seconds (state {status.get('state')})"
+                    )
+            return status
+        finally:
+            for s in subs:
+                s.undeclare()
+
+    def fly(
+        self,
+        mission: str,
+        *,
+        timeout_sim_s: float | None = None,
+        poll_sim_s: float = 0.5,
+        stall_s: float = 20.0,
+        **params: Any,
+    ) -> dict:
+        """Start ``mission`` and wait until it completes; the final status.
+
+        MissionError if it is refused or ends "failed". The default timeout is the mission's
+        duration plus :data:`FLY_MARGIN_S` simulated seconds.
+        """
+        self.start(mission, **params)
+        if timeout_sim_s is None:
+            duration = mission_duration_s(mission, params)
+            timeout_sim_s = None if duration is None else duration + FLY_MARGIN_S
+        status = self.wait(timeout_sim_s=timeout_sim_s, poll_sim_s=poll_sim_s, stall_s=stall_s)
+        if status.get("state") == MissionState.FAILED.value:
+            raise MissionError(
+                f"{self.name}: mission {mission} failed: {status.get('reason', '')}", status
+            )
+        return status
+
+    async def afly(self, mission: str, **kwargs: Any) -> dict:
+        """:meth:`fly` for asyncio (runs in a worker thread, the loop stays free)."""
+        return await asyncio.to_thread(self.fly, mission, **kwargs)
+
+    # ------------------------------------------------------------------ telemetry
+    def telemetry(
+        self,
+        topic: Topic | str,
+        timeout_s: float | None = None,
+        limit: int | None = None,
+        maxsize: int = 10_000,
+        latest: bool = False,
+    ) -> Iterator[dict]:
+        """Decoded messages of ``quadsil/<vehicle>/<topic>`` as they come (sync).
+
+        Stops after ``limit`` messages; TimeoutError after ``timeout_s`` wall seconds without
+        one. Messages of another schema major version are skipped (logged). When more than
+        ``maxsize`` wait unread, the newest are dropped. With ``latest``, only the newest
+        message is kept: a slow reader skips what it missed instead of falling behind (what
+        a loop that answers telemetry with setpoints wants).
+        """
+        q: queue.Queue[bytes] = queue.Queue(1 if latest else maxsize)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            data = sample.payload.to_bytes()
+            while True:
+                try:
+                    q.put_nowait(data)
+                    return
+                except queue.Full:
+                    if not latest:
+                        return
+                    with contextlib.suppress(queue.Empty):
+                        q.get_nowait()
+
+        sub = self.session.declare_subscriber(topic_key(self.name, _topic_name(topic)), on_sample)
+        n = 0
+        try:
+            while limit is None or n < limit:
+                try:
+                    data = q.get(timeout=timeout_s)
+                except queue.Empty:
+                    raise TimeoutError(
+                        f"no {_topic_name(topic)} message from {self.name} in {timeout_s} s"
+                    ) from None
+                try:
+                    msg = decode(data)
+                except SchemaError as exc:
+                    log.warning("%s %s: %s", self.name, _topic_name(topic), exc)
+                    continue
+                n += 1
+                yield msg
+        finally:
+            sub.undeclare()
+
+    async def atelemetry(
+        self,
+        topic: Topic | str,
+        timeout_s: float | None = None,
+        limit: int | None = None,
+        maxsize: int = 10_000,
+    ) -> AsyncIterator[dict]:
+        """``async for`` variant of :meth:`telemetry`."""
+        loop = asyncio.get_running_loop()
+        q: asyncio.Queue[bytes] = asyncio.Queue(maxsize)
+
+        def put(data: bytes) -> None:
+            with contextlib.suppress(asyncio.QueueFull):
+                q.put_nowait(data)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            data = sample.payload.to_bytes()
+            with contextlib.suppress(RuntimeError):  # loop closed
+                loop.call_soon_threadsafe(put, data)
+
+        sub = self.session.declare_subscriber(topic_key(self.name, _topic_name(topic)), on_sample)
+        n = 0
+        try:
+            while limit is None or n < limit:
+                try:
+                    data = await asyncio.wait_for(q.get(), timeout_s)
+                except TimeoutError:
+                    raise TimeoutError(
+                        f"no {_topic_name(topic)} message from {self.name} in {timeout_s} s"
+                    ) from None
+                try:
+                    msg = decode(data)
+                except SchemaError as exc:
+                    log.warning("%s %s: %s", self.name, _topic_name(topic), exc)
+                    continue
+                n += 1
+                yield msg
+        finally:
+            sub.undeclare()
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self._ref_pub is not None:
+            with contextlib.suppress(zenoh.ZError):
+                self._ref_pub.undeclare()
+            self._ref_pub = None
+        if self._own_session:
+            self.session.close()
+
+    def __enter__(self) -> Vehicle:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    async def __aenter__(self) -> Vehicle:
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        self.close()

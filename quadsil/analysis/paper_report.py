@@ -1,0 +1,323 @@
+"""The paper report: every mission with every controller, side by side with Tables 1-16.
+
+Runs the paper reading (eq. 2 literally, no feed-forward; paper-errata.md) for the paper's
+four controllers, plus two RFBL+NHDO columns on the physical model (eq. 1): the paper's gains
+with feed-forward, and the tuned configuration. Published values are package data
+(``quadsil/data/paper_tables.json``); cells that cannot match carry the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from quadsil.offline import make_config, result_summary
+from quadsil.sim.runner import (
+    RunResult,
+    run_offline,
+)
+
+#: The paper's table rows, in its order (the [20] baseline is ``ftstc``).
+PAPER_CONTROLLERS = ("rfbl", "ftstc", "ismc", "tsc")
+CONTROLLER_LABELS = {"rfbl": "RFBL", "ftstc": "Controller in [20]", "ismc": "ISMC", "tsc": "TSC"}
+MISSIONS = ("step", "circle", "eight", "square", "spiral")
+#: (mission, axis) of Tables 1..16.
+TABLES = (
+    ("step", "x"), ("step", "y"), ("step", "z"), ("step", "yaw"),
+    ("circle", "x"), ("circle", "y"), ("circle", "z"),
+    ("eight", "x"), ("eight", "y"), ("eight", "z"),
+    ("square", "x"), ("square", "y"), ("square", "z"),
+    ("spiral", "x"), ("spiral", "y"), ("spiral", "z"),
+)
+INDICES = ("iae", "itae", "ise", "itse", "ts")
+
+#: Known reasons a published cell differs: (controller, mission, axes, indices) -> reason;
+#: each pattern field is "*" (anything) or a "|"-separated list of values. First match wins.
+KNOWN_DIFFERENCES: tuple[tuple[tuple[str, str, str, str], str], ...] = (
+    (("rfbl", "circle", "z", "ise"),
+     "Table 7 misprint: 0.2301 printed, 0.2031 reproduced (digits swapped)"),
+    (("rfbl", "square", "y", "ise|itse"),
+     "Table 12 RFBL y: our y error is the published one scaled by about 1.012 (ISE/ITSE "
+     "+2.2 %) while x and z of the same run agree within 0.5 %; not closed by any reading"),
+    (("ismc", "step", "yaw", "ise"),
+     "Table 4 ISMC yaw ISE 3.609 is copied from Table 3 (impossible for an error that small)"),
+    (("ismc", "*", "x|y", "*"),
+     "ISMC x/y: Table 19 prints k_px = k_py = 2, which is 1.5-5.5x off; k = 4 (the k_phi, "
+     "k_theta value of the next row) reproduces every cell within 2.4 %"),
+    (("ismc", "*", "yaw", "itae|itse|ts"),
+     "ISMC yaw ITAE/ITSE/ts cannot be reproduced from Table 19 (errata)"),
+    (("tsc", "*", "z|yaw", "*"),
+     "TSC z/yaw ITAE is 27-39 % off in the errata's independent reproduction"),
+    (("ftstc", "step", "z", "*"),
+     "Table 3's [20] z never settles in the published run (IAE 4.9, no ts); in the shared "
+     "cascade z is decoupled from the x/y steps, so this row cannot be reproduced"),
+    (("ftstc", "*", "*", "*"),
+     "the controller of [20] is not specified in the paper; ours is a finite-time "
+     "super-twisting controller with a Levant-type observer from the literature"),
+)
+
+
+def known_difference(controller: str, mission: str, axis: str, index: str) -> str | None:
+    for pattern, reason in KNOWN_DIFFERENCES:
+        values = (controller, mission, axis, index)
+        if all(p == "*" or v in p.split("|") for p, v in zip(pattern, values)):
+            return reason
+    return None
+
+
+def published_tables() -> dict:
+    text = resources.files("quadsil").joinpath("data/paper_tables.json").read_text()
+    return json.loads(text)["tables"]
+
+
+@dataclass
+class Cell:
+    controller: str
+    mission: str
+    axis: str
+    index: str
+    published: float | None
+    ours: float | None
+
+    @property
+    def ratio(self) -> float | None:
+        if self.published in (None, 0) or self.ours is None or math.isnan(self.ours):
+            return None
+        return self.ours / self.published
+
+
+def _progress(k: int, n: int, label: str) -> None:
+    sys.stderr.write(f"\r[{k}/{n}] {label:<40}")
+    sys.stderr.flush()
+    if k == n:
+        sys.stderr.write("\n")
+
+
+def run_all(with_tuned: bool = True, log_every: int = 10) -> dict[tuple[str, str, str], RunResult]:
+    """All runs of the report: (column, controller, mission) -> result."""
+    plan: list[tuple[str, str, str, dict]] = []
+    for controller in PAPER_CONTROLLERS:
+        for mission in MISSIONS:
+            plan.append(("paper", controller, mission, {"controller": controller}))
+    for mission in MISSIONS:
+        plan.append(("physical", "rfbl", mission, {"model": "physical", "feedforward": True}))
+        if with_tuned:
+            plan.append(("tuned", "rfbl", mission, {"gains": "tuned"}))
+    results = {}
+    for k, (column, controller, mission, kwargs) in enumerate(plan, 1):
+        _progress(k, len(plan), f"{column}: {controller} {mission}")
+        config = make_config(mission=mission, log_every=log_every, **kwargs)
+        results[(column, controller, mission)] = run_offline(config)
+    return results
+
+
+def cells(results: dict) -> list[Cell]:
+    tables = published_tables()
+    out = []
+    for mission, axis in TABLES:
+        for controller in PAPER_CONTROLLERS:
+            published = tables.get(controller, {}).get(mission, {}).get(axis, {})
+            ours = results[("paper", controller, mission)].axes[axis]
+            for index in INDICES:
+                if index not in published and index != "ts":
+                    continue
+                if index == "ts" and "ts" not in published:
+                    continue
+                out.append(Cell(controller, mission, axis, index, published.get(index),
+                                ours.get(index)))
+    return out
+
+
+def checks(all_cells: list[Cell]) -> list[tuple[str, bool, str]]:
+    """The acceptance criteria of the report: (criterion, passed, detail)."""
+
+    def within(selected: list[Cell], tol: float) -> tuple[bool, str]:
+        bad = [c for c in selected if c.ratio is not None and abs(c.ratio - 1) > tol]
+        detail = ", ".join(f"{c.mission}/{c.axis}/{c.index} x{c.ratio:.3f}" for c in bad[:6])
+        return not bad, detail or f"{len(selected)} cells"
+
+    rfbl = [c for c in all_cells if c.controller == "rfbl"
+            and not known_difference(c.controller, c.mission, c.axis, c.index)]
+    ismc_z = [c for c in all_cells if c.controller == "ismc" and c.axis == "z"]
+    tsc_xy = [c for c in all_cells if c.controller == "tsc" and c.axis in ("x", "y")]
+    out = []
+    for name, selected, tol in (
+        ("every RFBL cell and settling time within 2 % (misprints excluded)", rfbl, 0.02),
+        ("ISMC z within 2 %", ismc_z, 0.02),
+        ("TSC x/y within 10 %", tsc_xy, 0.10),
+    ):
+        passed, detail = within(selected, tol)
+        out.append((name, passed, detail))
+    return out
+
+
+def _lower_bound(mission: str, axis: str) -> float | None:
+    """The joint physical lower bound of a step cell's IAE (quadsil/analysis/lower_bound.py)."""
+    if mission not in ("step", "square") or axis not in ("x", "y"):
+        return None
+    from quadsil.analysis.lower_bound import step_lower_bounds
+    from quadsil.model.reference_layout import mission_from_name
+
+    return float(step_lower_bounds(mission_from_name(mission))["joint"][axis])
+
+
+def _fmt(v: float | None) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float) and math.isnan(v):
+        return "never"
+    return f"{v:.4g}"
+
+
+def format_report(results: dict) -> str:
+    all_cells = cells(results)
+    lines = ["# quadsil paper report: Tables 1-16 reproduced", "",
+             "Paper reading (eq. 2 literally, no feed-forward), Mambo of Table 17, RK4 at 1 ms, "
+             "disturbance 0.1 sin 2t on every axis. Each cell: published / ours (ratio). "
+             "Columns 'physical' and 'tuned' are RFBL+NHDO on the physical model (eq. 1) with "
+             "the paper's gains + feed-forward, and with the tuned configuration.", ""]
+    by_key = {(c.controller, c.mission, c.axis, c.index): c for c in all_cells}
+    notes: dict[str, int] = {}
+    for number, (mission, axis) in enumerate(TABLES, 1):
+        lines.append(f"## Table {number}: {mission}, {axis} axis")
+        idx = [i for i in INDICES if any((c, mission, axis, i) in by_key
+                                         for c in PAPER_CONTROLLERS)]
+        lines.append("| controller | " + " | ".join(i.upper() if i != "ts" else "ts (s)"
+                                                    for i in idx) + " |")
+        lines.append("|---|" + "---|" * len(idx))
+        for controller in PAPER_CONTROLLERS:
+            row = [CONTROLLER_LABELS[controller]]
+            for i in idx:
+                cell = by_key.get((controller, mission, axis, i))
+                if cell is None:
+                    row.append("-")
+                    continue
+                text = f"{_fmt(cell.published)} / {_fmt(cell.ours)}"
+                if cell.ratio is not None:
+                    text += f" ({cell.ratio:.3f})"
+                reason = known_difference(controller, mission, axis, i)
+                if reason and (cell.ratio is None or abs(cell.ratio - 1) > 0.02):
+                    note = notes.setdefault(reason, len(notes) + 1)
+                    text += f" [{note}]"
+                row.append(text)
+            lines.append("| " + " | ".join(row) + " |")
+        for column in ("physical", "tuned"):
+            key = (column, "rfbl", mission)
+            if key in results:
+                a = results[key].axes[axis]
+                row = [f"RFBL {column}"] + [_fmt(a.get(i)) for i in idx]
+                lines.append("| " + " | ".join(row) + " |")
+        bound = _lower_bound(mission, axis)
+        if bound is not None:
+            tuned = results.get(("tuned", "rfbl", mission))
+            text = f"{bound:.4g}"
+            if tuned is not None:
+                text += f" (tuned / bound {tuned.axes[axis]['iae'] / bound:.3f})"
+            lines.append("| physical lower bound (IAE; x and y share a 60 deg tilt budget) | "
+                         + text + " |" + " |" * (len(idx) - 1))
+        lines.append("")
+    lines.append("## Peaks (RFBL+NHDO)")
+    lines.append("| mission | column | tilt (deg) | thrust min..max (x hover) | torque max (N m) |")
+    lines.append("|---|---|---|---|---|")
+    for mission in MISSIONS:
+        for column in ("paper", "physical", "tuned"):
+            key = (column, "rfbl", mission)
+            if key in results:
+                pk = results[key].peaks
+                lines.append(f"| {mission} | {column} | {pk['tilt_deg']:.1f} | "
+                             f"{pk['thrust_min_hover']:.2f}..{pk['thrust_max_hover']:.2f} | "
+                             f"{pk['torque_max_nm']:.3g} |")
+    lines.append("")
+    if notes:
+        lines.append("## Cells that differ, and why")
+        for reason, number in notes.items():
+            lines.append(f"[{number}] {reason}")
+        lines.append("")
+    lines.append("## Checks")
+    for name, passed, detail in checks(all_cells):
+        lines.append(f"- {'PASS' if passed else 'FAIL'}: {name} ({detail})")
+    return "\n".join(lines) + "\n"
+
+
+def summaries(results: dict) -> list[dict]:
+    out = []
+    for (column, _controller, _mission), result in results.items():
+        s = result_summary(result)
+        s["column"] = column
+        out.append(s)
+    return out
+
+
+def write_figures(results: dict, out_dir: Path) -> list[Path]:
+    """Section IV's figures: tracking per mission for the four controllers, and the
+    disturbance estimates of the NHDO (RFBL) and of [20]'s observer."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from quadsil.model.paper_model import AXIS_NAMES, S_X, S_Y, S_Z
+    from quadsil.model.reference_layout import (
+        R_X,
+        R_Y,
+        R_Z,
+    )
+
+    paths = []
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for mission in MISSIONS:
+        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+        ref = results[("paper", "rfbl", mission)]
+        for axis, s, rr, label in zip(axes, (S_X, S_Y, S_Z), (R_X, R_Y, R_Z), ("x", "y", "z")):
+            axis.plot(ref.t, ref.reference[:, rr], "k--", lw=1, label="reference")
+            for controller in PAPER_CONTROLLERS:
+                res = results[("paper", controller, mission)]
+                axis.plot(res.t, res.state[:, s], lw=1, label=CONTROLLER_LABELS[controller])
+            axis.set_ylabel(f"{label} (m)")
+            axis.grid(alpha=0.3)
+        axes[0].legend(fontsize=7, ncol=5)
+        axes[0].set_title(f"{mission} (paper reading)")
+        axes[-1].set_xlabel("t (s)")
+        fig.tight_layout()
+        path = out_dir / f"tracking_{mission}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    inputs = ("Fz (N)", "tau_phi (N m)", "tau_theta (N m)", "tau_psi (N m)")
+    for mission in MISSIONS:  # the control-action figures (Figs. 10-11, 13-14, 16-17, ...)
+        fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
+        for k, (axis, label) in enumerate(zip(axes, inputs)):
+            for controller in PAPER_CONTROLLERS:
+                res = results[("paper", controller, mission)]
+                axis.plot(res.t, res.u[:, k], lw=0.8, label=CONTROLLER_LABELS[controller])
+            axis.set_ylabel(label)
+            axis.grid(alpha=0.3)
+        axes[0].legend(fontsize=7, ncol=4)
+        axes[0].set_title(f"control action, {mission} (paper reading)")
+        axes[-1].set_xlabel("t (s)")
+        fig.tight_layout()
+        path = out_dir / f"control_{mission}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    fig, axes = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
+    nhdo = results[("paper", "rfbl", "circle")]
+    ftdo = results[("paper", "ftstc", "circle")]
+    for k, axis in enumerate(axes.ravel()):
+        axis.plot(nhdo.t, nhdo.d[:, k], "k--", lw=1, label="d")
+        axis.plot(nhdo.t, nhdo.d_hat[:, k], lw=1, label="NHDO")
+        axis.plot(ftdo.t, ftdo.d_hat[:, k], lw=1, label="FTDO of [20]")
+        axis.set_ylabel(AXIS_NAMES[k])
+        axis.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("disturbance estimation (Figs. 3-8), circle")
+    fig.tight_layout()
+    path = out_dir / "disturbance_estimation.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    paths.append(path)
+    return paths

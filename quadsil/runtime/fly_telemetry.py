@@ -1,0 +1,194 @@
+"""Zenoh telemetry of ``quadsil fly`` (issue 5: fly starts the publisher; issue 6 point 1).
+
+Every part of the flight publishes what it alone knows on ``quadsil/v<i>/<topic>``
+(docs/telemetry.md), the same split as ``quadsil up``:
+
+* the vehicle process (``quadsil vehicle --zenoh EP``): ``truth`` and ``actuators``;
+* the embedded autopilot (``quadsil autopilot --zenoh EP``): ``state``, ``status`` and the
+  arming/mode/failsafe ``events``;
+* the offboard node in the fly process (:class:`FlyNode`, a
+  :class:`~quadsil.bridge.zenoh.offboard.TelemetryNode`): ``reference``, ``setpoint`` (source
+  "offboard") and ``tracking`` (errors, true d, d_hat) on every state sample it answers, and
+  the ``mission`` events (running, completed/failed). With PX4 SITL it also publishes
+  ``state`` and ``status`` from the API link (ODOMETRY, HEARTBEAT); the vehicle still
+  publishes truth.
+
+All three are peers of one loopback mesh. The fly process opens its session first: by
+default it listens on tcp/127.0.0.1:7447 (or joins the session holding it); with
+``--zenoh-listen EP`` it listens on EP; with ``--zenoh-connect EP`` it connects to EP (a
+router, ``quadsil up``, a subscriber's peer session) from a free loopback port. The children
+connect to the same endpoint. Multicast scouting stays off (bridge/zenoh/session.py).
+
+Cost: nothing extra crosses MAVLink. Each process publishes from the step it already runs,
+after that step's answer has gone out (rate-limited on simulated time; nothing is built for
+a topic nobody subscribes to), and puts from a sender thread, so a slow subscriber never
+slows the flight; the figures are in docs/telemetry.md ("Cost").
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from collections.abc import Iterable
+
+from quadsil.commands.vehicle import (
+    add_telemetry_rate_argument,
+    telemetry_rate_args,
+    telemetry_rates,
+)
+
+log = logging.getLogger(__name__)
+
+#: Topics the offboard node publishes in ``quadsil fly`` (0: another process owns it).
+NODE_RATES = {"truth": 0.0, "actuators": 0.0, "state": 0.0, "status": 0.0}
+NODE_RATES_PX4 = {"truth": 0.0, "actuators": 0.0}
+#: The children that take ``--zenoh ENDPOINT`` (names as in fly's process list).
+CHILDREN = ("vehicle", "autopilot")
+
+
+def endpoint_arg(text: str) -> str:
+    """argparse type: a loopback tcp endpoint (bridge/zenoh/session.py's rules)."""
+    from quadsil.bridge.zenoh.session import (
+        EndpointError,
+        validate_endpoint,
+    )
+
+    try:
+        return validate_endpoint(text)
+    except EndpointError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """``--no-zenoh`` | ``--zenoh-listen EP`` | ``--zenoh-connect EP`` (loopback tcp only)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--no-zenoh", dest="zenoh", action="store_false",
+        help="no Zenoh telemetry (default: on, quadsil/v<i>/** on tcp/127.0.0.1:7447)",
+    )  # fmt: skip
+    g.add_argument("--zenoh-listen", type=endpoint_arg, default=None, metavar="ENDPOINT",
+                   help="listen for Zenoh sessions on ENDPOINT (tcp/127.0.0.1:PORT) "
+                        "instead of 7447")
+    g.add_argument("--zenoh-connect", type=endpoint_arg, default=None, metavar="ENDPOINT",
+                   help="join the Zenoh session (router, quadsil up, ...) at ENDPOINT "
+                        "(tcp/127.0.0.1:PORT) instead of listening on 7447")
+    add_telemetry_rate_argument(p)
+
+
+def _flynode_class():
+    """:class:`FlyNode`, defined on first use (zenoh and the node load lazily)."""
+    from quadsil.bridge.zenoh import telemetry_schema as ts
+    from quadsil.bridge.zenoh.offboard import TelemetryNode
+
+    class FlyNode(TelemetryNode):
+        """The fly run's offboard node; publishes nothing until :meth:`FlyTelemetry.open`
+        gives it a publisher. Adds the ``mission`` events to TelemetryNode's topics."""
+
+        def _now(self) -> float:
+            s = self.last_sample
+            return s.time_usec * 1e-6 if s is not None else 0.0
+
+        def _mission_step(self, sample) -> None:
+            first = self.t0_usec is None
+            super()._mission_step(sample)
+            if first and self.t0_usec is not None and self.publisher is not None:
+                self.publisher.event(self._now(), "mission", f"{self.mission_name} running",
+                                     data={"state": "running"})  # fmt: skip
+
+        def fly(self):
+            result = super().fly()
+            if self.publisher is not None:
+                state = "completed" if result.ok else "failed"
+                text = f"{self.mission_name} {state}" + (
+                    f": {result.reason}" if result.reason else "")  # fmt: skip
+                sev = ts.Severity.INFO if result.ok else ts.Severity.WARNING
+                self.publisher.event(self._now(), "mission", text, sev, {"state": state})
+            return result
+
+    return FlyNode
+
+
+class FlyTelemetry:
+    """The Zenoh side of one ``quadsil fly`` run (module doc); inert with ``--no-zenoh``.
+
+    Use: ``tel = FlyTelemetry(args)``; ``node = tel.node(cfg, ...)`` (the offboard node);
+    ``tel.open()`` before the children start; ``tel.commands(cmds)`` adds ``--zenoh EP`` to
+    the vehicle's and autopilot's command lines; ``tel.close()`` after the node is done.
+    """
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        from quadsil.bridge.zenoh.session import DEFAULT_ENDPOINT
+        from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
+
+        self.enabled = bool(getattr(args, "zenoh", True))
+        self.listen = getattr(args, "zenoh_listen", None)
+        self.connect = getattr(args, "zenoh_connect", None)
+        self.px4 = getattr(args, "autopilot", "embedded") == "px4"
+        # the node's topics with --telemetry-rate applied (a bad item: UsageError, before
+        # anything starts); the children get the items on their command lines
+        self.rates = (telemetry_rates(args, NODE_RATES_PX4 if self.px4 else NODE_RATES)
+                      if self.enabled else {})
+        self.child_rate_args = telemetry_rate_args(args)
+        self.vehicle = vehicle_name(getattr(args, "instance", 0))
+        #: Where the children connect: the mesh this process is part of.
+        self.endpoint = self.connect or self.listen or DEFAULT_ENDPOINT
+        self.session = None
+        self.publisher = None
+        self._node = None
+
+    def node(self, config, **kwargs):
+        """The offboard node of the run (an OffboardNode that can publish)."""
+        self._node = _flynode_class()(config, None, with_state=self.px4, **kwargs)
+        return self._node
+
+    def open(self) -> None:
+        """Open the session and the node's publisher (no-op with ``--no-zenoh``). A session
+        that cannot be opened (e.g. ``--zenoh-listen`` on a taken port) is logged and the
+        flight goes on without telemetry."""
+        if not self.enabled or self.session is not None:
+            return
+        import zenoh
+
+        from quadsil.bridge.zenoh.session import (
+            open_process_session,
+            open_session,
+        )
+        from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
+
+        try:
+            if self.listen is not None:
+                self.session = open_session(listen=[self.listen])
+            else:
+                self.session = open_process_session(connect=self.connect)
+        except (zenoh.ZError, OSError, ValueError) as exc:
+            log.error("Zenoh telemetry off: cannot open the session at %s: %s",
+                      self.endpoint, exc)  # fmt: skip
+            self.enabled = False
+            return
+        # with PX4 the node also tells state and status (no embedded autopilot hook)
+        self.publisher = TelemetryPublisher(self.session, self.vehicle, self.rates)
+        if self._node is not None:
+            self._node.publisher = self.publisher
+        log.info("Zenoh telemetry: quadsil/%s/** (mesh at %s)", self.vehicle, self.endpoint)
+
+    def commands(
+        self, cmds: Iterable[tuple[str, list[str]]]
+    ) -> list[tuple[str, list[str]]]:
+        """``cmds`` with ``--zenoh ENDPOINT`` added to the vehicle's and autopilot's."""
+        out = []
+        for name, cmd in cmds:
+            if self.enabled and name in CHILDREN:
+                cmd = [*cmd, "--zenoh", self.endpoint, *self.child_rate_args]
+            out.append((name, cmd))
+        return out
+
+    def close(self) -> None:
+        """Undeclare the publisher and close the session (idempotent)."""
+        if self._node is not None:
+            self._node.publisher = None
+        if self.publisher is not None:
+            self.publisher.close()
+            self.publisher = None
+        if self.session is not None:
+            self.session.close()
+            self.session = None

@@ -1,0 +1,192 @@
+"""Monte Carlo campaigns: what varies, how it is drawn, and the runs it makes.
+
+A campaign flies one mission with one or more controllers ``n`` times each; run ``j`` of a
+campaign draws its values from its own random stream (``SeedSequence(seed).spawn``-style:
+the stream of run j depends only on the seed and j), so a campaign is reproducible from
+``(seed, spec)`` however it is split, scheduled or resumed, and every controller flies the
+same ``n`` draws.
+
+Vary spec (terms separated by ``,``; each ``FIELD=DIST``)::
+
+    dist.amp=uniform:0.05:0.3     amplitude of the harmonic disturbance on every axis
+    dist.freq=uniform:1:4         its frequency, rad/s (the observer keeps its own model)
+    dist.phase=uniform:0:6.2832   its phase, rad
+    mass=normal:0:0.1             relative error of the flying mass (the controller and
+                                  observer keep the nominal model)
+    inertia=uniform:-0.2:0.2      relative error of Ix, Iy, Iz (one draw for all three)
+    x0=normal:0:0.2               initial position offset, m (x, y, z drawn separately;
+                                  z is kept >= 0)
+    yaw0=uniform:-0.5:0.5         initial yaw, rad
+    noise.pos_m=uniform:0:0.02    measurement-noise std of x, y, z, m
+    noise.vel_m_s=const:0.05      ... of their rates, m/s
+    noise.att_rad=const:0.002     ... of phi, theta, psi, rad
+    noise.rate_rad_s=const:0.01   ... of their rates, rad/s
+
+DIST is ``uniform:LOW:HIGH``, ``normal:MEAN:STD`` or ``const:VALUE``. Fields not given keep
+the paper's values (0.1 sin 2t, nominal Mambo, at rest at the origin, no noise).
+
+Sensor noise: the controller and the observer see the state plus white Gaussian noise of
+the drawn std per group (sim/offline_kernel.py: one draw per state and step, held over
+the step); the plant and the indices use the true state. Each run's noise comes from its own
+stream (``noise.seed``, derived from the campaign seed and the run index like the other
+draws), so a run is reproducible and every controller meets the same noise. A std cannot be
+negative: noise fields take ``uniform`` with LOW >= 0 or ``const`` >= 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from quadsil.control.laws import ControllerKind
+from quadsil.model.airframe import PaperParams
+from quadsil.model.paper_model import N_STATE, S_PSI, S_X, S_Y, S_Z
+from quadsil.model.reference_layout import Mission
+from quadsil.sim.offline_kernel import NOISE_GROUPS
+from quadsil.sim.runner import RunConfig
+from quadsil.vehicle.disturbances import parse_finite
+
+NOISE_FIELDS = tuple(f"noise.{group}" for group in NOISE_GROUPS)
+FIELDS = ("dist.amp", "dist.freq", "dist.phase", "mass", "inertia", "x0", "yaw0") + NOISE_FIELDS
+DISTRIBUTIONS = ("uniform", "normal", "const")
+_DEFAULTS = {"dist.amp": 0.1, "dist.freq": 2.0, "dist.phase": 0.0, "mass": 0.0,
+             "inertia": 0.0, "x0": 0.0, "yaw0": 0.0, **{f: 0.0 for f in NOISE_FIELDS}}
+#: Stream of a run's noise seed: SeedSequence([seed, run index, _NOISE_STREAM]).
+_NOISE_STREAM = 1
+
+
+class VarySpecError(ValueError):
+    """A vary spec that cannot be used; the message names the bad field."""
+
+
+@dataclass(frozen=True)
+class Draw:
+    field: str
+    distribution: str
+    a: float
+    b: float = 0.0
+
+    def sample(self, rng: np.random.Generator, size: int | None = None) -> float | np.ndarray:
+        if self.distribution == "uniform":
+            return rng.uniform(self.a, self.b, size)
+        if self.distribution == "normal":
+            return rng.normal(self.a, self.b, size)
+        return self.a if size is None else np.full(size, self.a)
+
+
+@dataclass(frozen=True)
+class VarySpec:
+    text: str
+    draws: tuple[Draw, ...]
+
+    def as_dict(self) -> dict:
+        return {d.field: f"{d.distribution}:{d.a:g}:{d.b:g}" for d in self.draws}
+
+
+def _number(text: str, field: str) -> float:
+    return parse_finite(text, f"vary field {field!r}", VarySpecError)
+
+
+def parse_vary_spec(text: str | None) -> VarySpec:
+    """Parse a vary spec; VarySpecError naming the first bad field otherwise."""
+    draws: list[Draw] = []
+    seen: set[str] = set()
+    for raw in (text or "").split(","):
+        term = raw.strip()
+        if not term:
+            continue
+        field, sep, body = term.partition("=")
+        field = field.strip()
+        if not sep:
+            raise VarySpecError(f"vary term {term!r} lacks FIELD=DIST")
+        if field not in FIELDS:
+            raise VarySpecError(f"unknown vary field {field!r} (choose from {', '.join(FIELDS)})")
+        if field in seen:
+            raise VarySpecError(f"vary field {field!r} given twice")
+        seen.add(field)
+        parts = [p.strip() for p in body.split(":")]
+        dist = parts[0]
+        if dist not in DISTRIBUTIONS:
+            raise VarySpecError(f"vary field {field!r}: unknown distribution {dist!r}")
+        args = [_number(p, field) for p in parts[1:]]
+        expected = 1 if dist == "const" else 2
+        if len(args) != expected:
+            raise VarySpecError(f"vary field {field!r}: {dist} needs {expected} number(s)")
+        if dist == "uniform" and args[1] < args[0]:
+            raise VarySpecError(f"vary field {field!r}: uniform needs LOW <= HIGH")
+        if dist == "normal" and args[1] < 0:
+            raise VarySpecError(f"vary field {field!r}: normal needs STD >= 0")
+        if field in NOISE_FIELDS and (dist == "normal" or args[0] < 0):
+            raise VarySpecError(f"vary field {field!r}: a noise std takes uniform with "
+                                "LOW >= 0 or const >= 0")
+        draws.append(Draw(field, dist, *args))
+    return VarySpec(text=text or "", draws=tuple(draws))
+
+
+def draw_values(spec: VarySpec, seed: int, run_index: int) -> dict[str, float]:
+    """The values of run ``run_index`` (its own stream: depends on seed and index only)."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, run_index]))
+    values = dict(_DEFAULTS)
+    values.update({"x0.x": 0.0, "x0.y": 0.0, "x0.z": 0.0})
+    for draw in spec.draws:
+        if draw.field == "x0":
+            xyz = draw.sample(rng, 3)
+            values["x0.x"], values["x0.y"], values["x0.z"] = (float(v) for v in xyz)
+        else:
+            values[draw.field] = float(draw.sample(rng))
+    values.pop("x0")
+    if any(d.field in NOISE_FIELDS for d in spec.draws):
+        # its own stream, so adding noise leaves a campaign's other draws as they were
+        noise = np.random.SeedSequence([seed, run_index, _NOISE_STREAM])
+        values["noise.seed"] = int(noise.generate_state(1, np.uint64)[0] >> np.uint64(1))
+    return values
+
+
+def _plant(nominal: PaperParams, values: dict[str, float]) -> PaperParams | None:
+    mass, inertia = values["mass"], values["inertia"]
+    if mass == 0.0 and inertia == 0.0:
+        return None
+    if 1.0 + mass <= 0.05 or 1.0 + inertia <= 0.05:
+        raise VarySpecError("vary fields mass/inertia drew a relative error at or below -95 %")
+    return replace(
+        nominal,
+        mass_kg=nominal.mass_kg * (1.0 + mass),
+        ixx_kg_m2=nominal.ixx_kg_m2 * (1.0 + inertia),
+        iyy_kg_m2=nominal.iyy_kg_m2 * (1.0 + inertia),
+        izz_kg_m2=nominal.izz_kg_m2 * (1.0 + inertia),
+    )
+
+
+def run_config(base: RunConfig, values: dict[str, float]) -> RunConfig:
+    """The base configuration with one run's drawn values applied."""
+    x0 = np.zeros(N_STATE)
+    x0[S_X], x0[S_Y] = values["x0.x"], values["x0.y"]
+    x0[S_Z] = max(0.0, values["x0.z"])
+    x0[S_PSI] = values["yaw0"]
+    disturbance = (f"all=harmonic:{values['dist.amp']!r}:{values['dist.freq']!r}:"
+                   f"{values['dist.phase']!r}")
+    noise_std = tuple(float(values.get(f, 0.0)) for f in NOISE_FIELDS)
+    return replace(base, disturbance=disturbance, plant=_plant(base.airframe, values),
+                   x0=tuple(float(v) for v in x0), log_every=0, noise_std=noise_std,
+                   noise_seed=int(values.get("noise.seed", 0)))
+
+
+@dataclass(frozen=True)
+class CampaignRun:
+    run_id: str
+    index: int
+    controller: ControllerKind
+    values: dict
+
+
+def campaign_runs(controllers: list[ControllerKind], n: int, spec: VarySpec,
+                  seed: int) -> list[CampaignRun]:
+    """Every run of a campaign: each controller flies draws 0..n-1."""
+    draws = [draw_values(spec, seed, j) for j in range(n)]
+    return [CampaignRun(f"{c.name.lower()}-{j:06d}", j, c, draws[j])
+            for c in controllers for j in range(n)]
+
+
+def mission_name(mission: Mission) -> str:
+    return mission.name.lower()

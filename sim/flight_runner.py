@@ -1,0 +1,380 @@
+"""The offline flight-model run: the SIL chain of ``quadsil fly`` in one loop, with ideal state
+and no link, so that SIL / offline measures what sensors, estimation and MAVLink cost.
+
+What flies (the same code as in SIL wherever the SIL part is pure):
+
+* the vehicle: vehicle/flight_vehicle.py (quaternion 6-DOF rigid body, rotor dynamics and
+  speed limits, ESC map, ground contact), the airframe's file (iris by default), the paper's
+  disturbance given as a spec in mission time; its truth is the state (no sensors, no
+  estimator, no link, no delay);
+* the position/altitude controller: control/discrete.py ``DiscreteController`` updated once per
+  state sample, at the rate SIL samples (125 Hz: the offboard node asks ODOMETRY at 250 Hz,
+  the embedded autopilot serves its links at 125 Hz), with the offboard node's
+  thrust limits, tilt clip (control/flight_setpoint.py ``flight_options``), thrust mapping
+  (vehicle/thrust_model.py) and level-until-lift-off rule (``FlightSetpointLaw``);
+* the inner loop: the embedded autopilot's PX4-like attitude P (autopilot/flight/attitude_control.py), rate
+  PID (autopilot/flight/rate_control.py) and allocation (autopilot/flight/control_allocator.py) at 250 Hz with their
+  default (PX4) gains and the iris CA geometry, the rate integrator frozen until a land
+  detector like the autopilot's (autopilot/flight/commander.py: 0.5 m above the arming point,
+  or climbing faster than 0.5 m/s with thrust above 0.2, for 0.1 s) says "in the air".
+
+The run starts as SIL's does: the vehicle at rest on the ground at the origin, armed with the
+rotors at their idle speed (SIL arms one second before t = 0 and streams zero thrust), and the
+mission reference from t = 0 (the climb from the ground is part of the step). One step: the
+truth at t_k is the sample, the controller answers it, the inner loop turns the setpoint into
+motor commands, the vehicle advances 4 ms with them (the inner loop runs every 4 ms, the
+controller every ``controller_every`` steps, holding its setpoint in between). The indices use
+the same accumulators as the other runners (control/indices.py) on the controller's samples,
+t = 0 .. duration, as the offboard node does.
+
+Deterministic: no noise (the vehicle's sensors are not read), no clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from quadsil.autopilot.flight.attitude_control import (
+    AttitudeControl,
+    AttitudeGains,
+)
+from quadsil.autopilot.flight.control_allocator import (
+    Allocation,
+    RotorGeometry,
+)
+from quadsil.autopilot.flight.rate_control import (
+    RateControl,
+    RateGains,
+)
+from quadsil.control.discrete import FLIGHT_ESTIMATED_AXES, DiscreteController
+from quadsil.control.flight_setpoint import FlightSetpointLaw, flight_options
+from quadsil.control.indices import (
+    A_BAND,
+    N_ACC,
+    SETTLING_BAND,
+    indices_add,
+    indices_result,
+    indices_start,
+)
+from quadsil.control.laws import ControllerKind, ObserverKind
+from quadsil.control.options import ControlOptions
+from quadsil.missions.references import Reference
+from quadsil.model.paper_model import (
+    N_STATE,
+    S_PHI,
+    S_PHID,
+    S_PSI,
+    S_PSID,
+    S_THETA,
+    S_THETAD,
+    S_X,
+    S_XD,
+    S_Y,
+    S_YD,
+    S_Z,
+    S_ZD,
+    ModelReading,
+)
+from quadsil.model.quaternion import (
+    euler_rates_zyx,
+    flu_to_frd_xyz,
+    q_ned_frd_from_enu_flu,
+    qeuler,
+    qfrom_euler,
+    wrap_pi,
+)
+from quadsil.model.reference_layout import (
+    N_REF,
+    R_X,
+    R_Y,
+    R_YAW,
+    R_Z,
+    Mission,
+)
+from quadsil.vehicle.disturbances import parse_disturbance_spec
+from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
+from quadsil.vehicle.ground import ContactState
+from quadsil.vehicle.thrust_model import ThrustModel, paper_params_for
+
+log = logging.getLogger(__name__)
+
+TRACKED_AXES = ("x", "y", "z", "yaw")
+#: Axes with a constant reference per mission (settling time applies), as sim/runner.py.
+CONSTANT_AXES = {
+    Mission.STEP: ("z", "yaw"),
+    Mission.CIRCLE: ("z", "yaw"),
+    Mission.EIGHT: ("z", "yaw"),
+    Mission.SQUARE: ("z", "yaw"),
+    Mission.SPIRAL: ("yaw",),
+}
+#: Land detector of the embedded autopilot (autopilot/flight/commander.py, LNDMC_ALT_GND).
+IN_AIR_HEIGHT_M = 0.5
+IN_AIR_CLIMB_M_S = 0.5
+IN_AIR_THRUST = 0.2
+IN_AIR_HOLD_S = 0.1
+CRASH_TILT_RAD = math.radians(80.0)  # as the offboard node's NodeConfig.crash_tilt_rad
+DIVERGED_ERROR_M = 50.0  # as NodeConfig.diverged_error_m
+
+
+@dataclass(frozen=True)
+class FlightRunConfig:
+    """One offline flight on the flight model (the manifest records every field)."""
+
+    mission: Mission = Mission.CIRCLE
+    controller: ControllerKind = ControllerKind.RFBL
+    observer: ObserverKind = ObserverKind.NHDO
+    gains: object | None = None  # None: the paper's table for the controller
+    gains_label: str = "paper"
+    observer_gains: np.ndarray | None = None  # None: NHDO defaults
+    options: ControlOptions | None = None  # flight_options() is applied on top
+    reading: ModelReading = ModelReading.PHYSICAL
+    airframe: str = "iris"
+    disturbance: str = "paper"  # spec in mission time (vehicle/disturbances.py)
+    duration_s: float | None = None  # None: the mission's duration
+    dt_s: float = 0.004  # inner-loop and physics period (250 Hz, the autopilot's step)
+    #: Inner-loop steps per state sample: the embedded autopilot serves ODOMETRY at 125 Hz of
+    #: its time (tests/test_fly.py), so the offboard node's controller runs every 2nd step.
+    controller_every: int = 2
+    printed_circle: bool = False
+    log_every: int = 1  # samples per logged row; 0: no time series
+    attitude_gains: AttitudeGains = field(default_factory=AttitudeGains)
+    rate_gains: RateGains = field(default_factory=RateGains)
+
+    @property
+    def duration(self) -> float:
+        if self.duration_s is not None:
+            return float(self.duration_s)
+        return Reference(self.mission, self.printed_circle).duration_s
+
+
+@dataclass
+class FlightRunResult:
+    """Indices per tracked axis (as ``quadsil sim --json``), peaks, status, time series."""
+
+    config: FlightRunConfig
+    axes: dict[str, dict]
+    peaks: dict[str, float]
+    status: str  # completed, crashed, diverged
+    reason: str
+    t_end_s: float
+    wall_s: float
+    hover_thrust: float
+    t: np.ndarray | None = None
+    state: np.ndarray | None = None  # S_* slots (ENU, ZYX Euler), as the paper model's
+    reference: np.ndarray | None = None  # R_* slots
+    setpoint: np.ndarray | None = None  # phi_sp, theta_sp, psi_sp (rad), thrust (0..1)
+    motors: np.ndarray | None = None  # motor commands 0..1
+    d_hat: np.ndarray | None = None
+
+    @property
+    def diverged(self) -> bool:
+        return self.status != "completed"
+
+
+def state_from_truth(x: list[float], out: np.ndarray) -> tuple[float, ...]:
+    """The paper model's 12-state (S_* slots) of the rigid body's state list x (ENU position,
+    ENU velocity, FLU->ENU quaternion, FLU body rates), written into ``out``; returns the
+    quaternion. The same quantities the offboard node builds from ODOMETRY."""
+    q = (x[6], x[7], x[8], x[9])
+    phi, theta, psi = qeuler(q)
+    phid, thetad, psid = euler_rates_zyx(phi, theta, (x[10], x[11], x[12]))
+    out[S_X], out[S_Y], out[S_Z] = x[0], x[1], x[2]
+    out[S_XD], out[S_YD], out[S_ZD] = x[3], x[4], x[5]
+    out[S_PHI], out[S_THETA], out[S_PSI] = phi, theta, psi
+    out[S_PHID], out[S_THETAD], out[S_PSID] = phid, thetad, psid
+    return q
+
+
+def _resolve_gains(config: FlightRunConfig) -> object:
+    if config.gains is not None:
+        return config.gains
+    from quadsil.control.comparison import default_gains
+
+    return default_gains(config.controller)
+
+
+def run_flight(config: FlightRunConfig) -> FlightRunResult:
+    """Fly one mission on the flight model (see the module doc)."""
+    if not (config.dt_s > 0 and math.isfinite(config.dt_s)):
+        raise ValueError(f"step must be positive, got {config.dt_s!r}")
+    if config.controller_every < 1:
+        raise ValueError("controller_every must be >= 1")
+    duration = config.duration
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ValueError(f"duration must be positive, got {duration!r}")
+    af = flight_airframe(config.airframe)
+    tm = ThrustModel.from_airframe(af)
+    options = flight_options(config.options, *tm.limits_n())
+    obs_gains = config.observer_gains
+    if obs_gains is None:
+        from quadsil.control.nhdo import NhdoGains
+
+        obs_gains = NhdoGains().to_array()
+    controller = DiscreteController(
+        config.controller, _resolve_gains(config), options, config.observer, obs_gains,
+        paper_params_for(af).to_array(), config.reading, FLIGHT_ESTIMATED_AXES,
+    )  # fmt: skip
+    law = FlightSetpointLaw(controller, tm.normalised)
+    reference = Reference(config.mission, config.printed_circle)
+    spec = parse_disturbance_spec(config.disturbance)
+    vehicle = FlightVehicle(FlightVehicleConfig(airframe=af), disturbance=spec)
+    # Armed and idling on the ground, as SIL at t = 0 (the node arms 1 s before it).
+    idle = af.motor.reference_speed(0.0)
+    vehicle.rotors.speed_rad_s[:] = [idle] * vehicle.rotors.n
+    # PX4's CA geometry for iris/x500, as the embedded autopilot (core._airframe_defaults).
+    geom = RotorGeometry() if config.airframe in ("iris", "x500") else _geometry_of(af)
+    attctl = AttitudeControl(config.attitude_gains)
+    ratectl = RateControl(config.rate_gains)
+    alloc = Allocation(geom)
+
+    dt = config.dt_s
+    every = config.controller_every
+    n_steps = int(round(duration / (dt * every))) * every
+    log_every = config.log_every
+    n_log = n_steps // every // log_every + 1 if log_every > 0 else 0
+    t_log = np.zeros(n_log)
+    x_log = np.zeros((n_log, N_STATE))
+    r_log = np.zeros((n_log, N_REF))
+    sp_log = np.zeros((n_log, 4))
+    m_log = np.zeros((n_log, 4))
+    dh_log = np.zeros((n_log, 6))
+    acc = np.zeros((len(TRACKED_AXES), N_ACC))
+    x12 = np.zeros(N_STATE)
+    body = vehicle.body
+    q = state_from_truth(body.x, x12)
+    r0 = reference.vector(0.0)
+    for a, e in enumerate(_errors(x12, r0)):
+        indices_start(acc[a], SETTLING_BAND * abs(e))
+    law.start(x12)
+    landed = True
+    air_since: float | None = None
+    z_arm = x12[S_Z]
+    peak_tilt = 0.0
+    thr_min, thr_max = math.inf, -math.inf
+    status, reason = "completed", ""
+    t = 0.0
+    k_done = -1
+    wall0 = time.perf_counter()
+    for k in range(n_steps + 1):
+        t = k * dt
+        q = state_from_truth(body.x, x12)
+        sample = k % every == 0
+        if sample:
+            r = reference.vector(t)
+            sp = law.update(t, x12, r)
+            err = _errors(x12, r)
+            for a in range(len(TRACKED_AXES)):
+                indices_add(acc[a], t, err[a])
+            k_done = k
+            fz = sp.output.thrust_n
+            thr_min, thr_max = min(thr_min, fz), max(thr_max, fz)
+        tilt = math.acos(max(-1.0, min(1.0, math.cos(x12[S_PHI]) * math.cos(x12[S_THETA]))))
+        peak_tilt = max(peak_tilt, tilt)
+        # The inner loop (NED/FRD, as in the autopilot).
+        q_ned = q_ned_frd_from_enu_flu(*q)
+        q_sp_ned = q_ned_frd_from_enu_flu(*qfrom_euler(*sp.attitude_rad))
+        rate_frd = flu_to_frd_xyz(body.x[10], body.x[11], body.x[12])
+        if landed:
+            climbing = body.x[5] > IN_AIR_CLIMB_M_S and sp.thrust_norm > IN_AIR_THRUST
+            if x12[S_Z] - z_arm > IN_AIR_HEIGHT_M or climbing:
+                if air_since is None:
+                    air_since = t
+                elif t - air_since > IN_AIR_HOLD_S:
+                    landed = False
+            else:
+                air_since = None
+        rate_sp = attctl.update(q_ned, q_sp_ned)
+        torque = ratectl.update(rate_frd, rate_sp, dt, landed, alloc.sat_pos, alloc.sat_neg)
+        motors = alloc.allocate(torque, sp.thrust_norm)
+        if sample and log_every > 0 and (k // every) % log_every == 0:
+            i = k // every // log_every
+            t_log[i] = t
+            x_log[i] = x12
+            r_log[i] = r
+            sp_log[i] = (*sp.attitude_rad, sp.thrust_norm)
+            m_log[i] = motors
+            dh_log[i] = sp.output.d_hat
+        if tilt > CRASH_TILT_RAD or vehicle.contact is ContactState.CRASHED:
+            status, reason = "crashed", f"vehicle tilted or crashed at t = {t:.2f} s"
+            break
+        if sample and (max(abs(e) for e in err[:3]) > DIVERGED_ERROR_M
+                       or not np.all(np.isfinite(x12))):
+            status = "diverged"
+            reason = f"tracking error above {DIVERGED_ERROR_M:g} m at t = {t:.2f} s"
+            break
+        if sample and not all(map(math.isfinite, (fz, *sp.attitude_rad))):
+            status = "diverged"
+            reason = f"controller output not finite at t = {t:.2f} s"
+            break
+        if k == n_steps:
+            break
+        vehicle.step(dt, motors, armed=True)
+    wall = time.perf_counter() - wall0
+    t_end = k_done * dt
+    constant = CONSTANT_AXES[config.mission]
+    axes = {
+        name: indices_result(acc[a], t_end if status != "completed" else duration,
+                             name in constant and acc[a, A_BAND] > 0.0)
+        for a, name in enumerate(TRACKED_AXES)
+    }  # fmt: skip
+    weight = af.mass_kg * af.gravity_m_s2
+    peaks = {
+        "tilt_deg": math.degrees(peak_tilt),
+        "thrust_min_hover": thr_min / weight,
+        "thrust_max_hover": thr_max / weight,
+    }
+    result = FlightRunResult(config, axes, peaks, status, reason, t_end, wall, tm.hover)
+    if log_every > 0:
+        n = k_done // every // log_every + 1
+        result.t, result.state, result.reference = t_log[:n], x_log[:n], r_log[:n]
+        result.setpoint, result.motors, result.d_hat = sp_log[:n], m_log[:n], dh_log[:n]
+    if status != "completed":
+        log.warning("flight model run %s: %s", status, reason)
+    return result
+
+
+def _errors(x: np.ndarray, r: np.ndarray) -> tuple[float, float, float, float]:
+    """Tracking errors x, y, z (m) and yaw (rad, wrapped), as the offboard node's."""
+    return (
+        float(x[S_X] - r[R_X]),
+        float(x[S_Y] - r[R_Y]),
+        float(x[S_Z] - r[R_Z]),
+        wrap_pi(float(x[S_PSI] - r[R_YAW])),
+    )
+
+
+def _geometry_of(af) -> RotorGeometry:
+    """CA geometry from the airframe's rotors (FLU -> FRD), as core._airframe_defaults."""
+    px, py, km = [], [], []
+    for rotor in af.rotors:
+        p = flu_to_frd_xyz(*rotor.position_flu_m)
+        px.append(float(p[0]))
+        py.append(float(p[1]))
+        km.append(0.05 * int(rotor.spin))
+    return RotorGeometry(tuple(px), tuple(py), tuple(km))
+
+
+def summary(result: FlightRunResult) -> dict:
+    """The machine-readable result (``quadsil sim --model flight --json``)."""
+    c = result.config
+    return {
+        "mission": c.mission.name.lower(),
+        "controller": c.controller.name.lower(),
+        "model": "flight",
+        "airframe": c.airframe,
+        "gains": c.gains_label,
+        "observer_kind": c.observer.name.lower(),
+        "disturbance": c.disturbance,
+        "axes": result.axes,
+        "peaks": result.peaks,
+        "status": result.status,
+        "reason": result.reason,
+        "t_end_s": result.t_end_s,
+        "wall_s": result.wall_s,
+        "hover_thrust": result.hover_thrust,
+    }
