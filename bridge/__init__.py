@@ -1,2 +1,2 @@
-"""Everything on a network: the HIL link, the embedded autopilot, the offboard node,
-MAVLink link helpers, frame conversions and Zenoh telemetry."""
+"""The links between the parts: the simulator link, the offboard node, Zenoh, the PX4 SITL
+launcher, MAVLink framing and signing, and the one frame-conversion module."""

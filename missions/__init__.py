@@ -1,1 +1,1 @@
-"""The paper's missions (references), the offline runner and example scripts."""
+"""What to fly: the paper's reference trajectories and the example scripts that fly them."""

@@ -1,1 +1,2 @@
-"""TODO"""
+"""The offline simulator: the compiled kernel, the runners on the paper, physical and flight
+models, and Monte Carlo campaigns. No network."""

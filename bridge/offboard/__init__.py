@@ -1,1 +1,1 @@
-"""TODO"""
+"""The offboard node: a controller flying a mission through an autopilot's API link."""

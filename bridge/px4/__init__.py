@@ -1,1 +1,1 @@
-"""TODO"""
+"""Real PX4 SITL on loopback: start, wait for, and stop a PX4 build."""

@@ -1,1 +1,1 @@
-"""TODO"""
+"""quadsil over Zenoh: sessions, telemetry, the mission service and its Python client."""

@@ -1,1 +1,2 @@
-"""TODO"""
+"""What the command line reports: the paper report, the physical lower bound, the truth
+analysis of a SIL run, and plots."""
