@@ -1,26 +1,15 @@
 """The Python client of quadsil's Zenoh interface (docs/telemetry.md).
 
-    from quadsil.bridge.zenoh.client import Vehicle
-
     with Vehicle("v0") as v:                      # client session to tcp/127.0.0.1:7447
         v.fly("circle")                           # start, wait for "completed"
-        for msg in v.telemetry("state", limit=10):  # sync iterator of decoded messages
+        for msg in v.telemetry("state", limit=10):  # decoded messages; atelemetry for asyncio
             print(msg["t"], msg["pos_enu_m"])
 
-    async with Vehicle("v1") as v:                # asyncio
-        await v.afly("eight")
-        async for msg in v.atelemetry("tracking"):
-            ...
-
-Waiting is paced on telemetry (simulated) time: :meth:`Vehicle.fly` asks for the mission
-status each time the vehicle's simulated clock has advanced by ``poll_sim_s`` (read from the
-``status`` and ``events`` topics), and its timeout is in simulated seconds, so a run at 20x
-real time is waited for exactly as one at 1x. Without telemetry it falls back to asking once
-per wall second (the status reply carries ``t`` too). A wall-clock ``stall_s`` only guards
-against a vehicle whose clock stopped.
-
-Every request raises :class:`MissionError` with the server's reason on an error reply, and
-:class:`NoServerError` when no mission server answers.
+:meth:`Vehicle.fly` waits on simulated time: it asks for the mission status each time the
+simulated clock (``status``/``events`` topics) has advanced by ``poll_sim_s``, or once per wall
+second without telemetry; its timeout is in simulated seconds, so any real-time factor waits
+alike. A wall-clock ``stall_s`` guards against a stopped clock. Requests raise
+:class:`MissionError` on an error reply and :class:`NoServerError` when nobody answers.
 """
 
 from __future__ import annotations
@@ -94,6 +83,36 @@ def mission_duration_s(mission: str, params: dict[str, Any]) -> float | None:
         return DURATION_S[mission_from_name(mission)]
     except ValueError:
         return None
+
+
+class _TopicReader:
+    """What :meth:`Vehicle.telemetry` and :meth:`Vehicle.atelemetry` do with each payload:
+    decode it, skip (and log) one of another schema, count towards ``limit``."""
+
+    def __init__(
+        self, vehicle: str, topic: Topic | str, timeout_s: float | None, limit: int | None
+    ) -> None:
+        self.vehicle = vehicle
+        self.topic = _topic_name(topic)
+        self.timeout_s = timeout_s
+        self.limit = limit
+        self.n = 0
+
+    def more(self) -> bool:
+        return self.limit is None or self.n < self.limit
+
+    def timed_out(self) -> TimeoutError:
+        return TimeoutError(f"no {self.topic} message from {self.vehicle} in {self.timeout_s} s")
+
+    def take(self, data: bytes) -> dict | None:
+        """The decoded message, or None when it is skipped."""
+        try:
+            msg = decode(data)
+        except SchemaError as exc:
+            log.warning("%s %s: %s", self.vehicle, self.topic, exc)
+            return None
+        self.n += 1
+        return msg
 
 
 class Vehicle:
@@ -291,25 +310,16 @@ class Vehicle:
                     with contextlib.suppress(queue.Empty):
                         q.get_nowait()
 
-        sub = self.session.declare_subscriber(topic_key(self.name, _topic_name(topic)), on_sample)
-        n = 0
-        try:
-            while limit is None or n < limit:
+        reader = _TopicReader(self.name, topic, timeout_s, limit)
+        with self._subscribed(topic, on_sample):
+            while reader.more():
                 try:
                     data = q.get(timeout=timeout_s)
                 except queue.Empty:
-                    raise TimeoutError(
-                        f"no {_topic_name(topic)} message from {self.name} in {timeout_s} s"
-                    ) from None
-                try:
-                    msg = decode(data)
-                except SchemaError as exc:
-                    log.warning("%s %s: %s", self.name, _topic_name(topic), exc)
-                    continue
-                n += 1
-                yield msg
-        finally:
-            sub.undeclare()
+                    raise reader.timed_out() from None
+                msg = reader.take(data)
+                if msg is not None:
+                    yield msg
 
     async def atelemetry(
         self,
@@ -331,23 +341,23 @@ class Vehicle:
             with contextlib.suppress(RuntimeError):  # loop closed
                 loop.call_soon_threadsafe(put, data)
 
-        sub = self.session.declare_subscriber(topic_key(self.name, _topic_name(topic)), on_sample)
-        n = 0
-        try:
-            while limit is None or n < limit:
+        reader = _TopicReader(self.name, topic, timeout_s, limit)
+        with self._subscribed(topic, on_sample):
+            while reader.more():
                 try:
                     data = await asyncio.wait_for(q.get(), timeout_s)
                 except TimeoutError:
-                    raise TimeoutError(
-                        f"no {_topic_name(topic)} message from {self.name} in {timeout_s} s"
-                    ) from None
-                try:
-                    msg = decode(data)
-                except SchemaError as exc:
-                    log.warning("%s %s: %s", self.name, _topic_name(topic), exc)
-                    continue
-                n += 1
-                yield msg
+                    raise reader.timed_out() from None
+                msg = reader.take(data)
+                if msg is not None:
+                    yield msg
+
+    @contextlib.contextmanager
+    def _subscribed(self, topic: Topic | str, on_sample: Any) -> Iterator[None]:
+        """``quadsil/<vehicle>/<topic>`` subscribed to ``on_sample`` for the with-block."""
+        sub = self.session.declare_subscriber(topic_key(self.name, _topic_name(topic)), on_sample)
+        try:
+            yield
         finally:
             sub.undeclare()
 
