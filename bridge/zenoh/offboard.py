@@ -1,21 +1,18 @@
-"""The offboard node behind the Zenoh mission interface (an adapter, bridge/offboard/offboard_node.py
-is unchanged).
+"""The offboard node behind the Zenoh mission interface (an adapter around
+:mod:`quadsil.bridge.offboard.offboard_node`).
 
-:class:`OffboardMissionService` implements :class:`~quadsil.bridge.zenoh.mission_service.
-MissionHandler`: every accepted ``start`` flies the mission with a fresh
-:class:`~quadsil.bridge.offboard.offboard_node.OffboardNode` (connect, OFFBOARD, arm, mission, land) in
-a worker thread, so a vehicle brought up by ``quadsil up`` can fly one mission after the
-other; the service binds the API link's UDP port (14540+i) once and lends it to each node.
-``stop`` aborts the flight through the node's ``abort_check`` (the autopilot's offboard
-loss failsafe then takes over). States: ``starting`` until the node is in its mission phase,
+:class:`OffboardMissionService` implements
+:class:`~quadsil.bridge.zenoh.mission_service.MissionHandler`: every accepted ``start`` flies
+the mission with a fresh :class:`~quadsil.bridge.offboard.offboard_node.OffboardNode`
+(connect, OFFBOARD, arm, mission, land) in a worker thread, on the API link's UDP port
+(14540+i), bound once and lent to each node. ``stop`` aborts through the node's
+``abort_check`` (the autopilot's offboard-loss failsafe takes over). States: ``starting``,
 ``running``, then ``completed`` or ``failed`` (with the node's reason).
 
-:class:`TelemetryNode` is the node publishing ``reference``, ``setpoint`` (source
-"offboard") and ``tracking`` (errors, d_hat, true d when the disturbance is known) on the
-autopilot's clock, one sample per state sample, rate-limited by the publisher.
-
-The ``external`` mission (``{"mission": "external", "duration_s": S}``) flies the samples
-received on ``reference/in`` (:class:`ExternalReference`), then lands like any mission.
+:class:`TelemetryNode` also publishes ``reference``, ``setpoint`` (source "offboard") and
+``tracking`` on the autopilot's clock. The ``external`` mission
+(``{"mission": "external", "duration_s": S}``) flies the samples received on ``reference/in``
+(:class:`ExternalReference`), then lands like any mission.
 """
 
 from __future__ import annotations
@@ -42,7 +39,7 @@ from quadsil.bridge.zenoh.mission_service import (
     MissionState,
 )
 from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
-from quadsil.missions.references import ReferenceSample
+from quadsil.missions.references import Reference, ReferenceSample
 from quadsil.model.paper_model import AXIS_NAMES, S_PSI, S_X, S_XD, S_Y, S_YD, S_Z, S_ZD
 from quadsil.model.reference_layout import (
     N_REF,
@@ -119,17 +116,9 @@ class ExternalReference:
         out[R_YAWDD] = s.yaw_acc_rad_s2
         return out
 
-    def at(self, t: float) -> ReferenceSample:
-        r = self.vector(t)
-        return ReferenceSample(
-            t=float(t),
-            pos_enu_m=r[R_X : R_Z + 1].copy(),
-            vel_enu_m_s=r[R_VX : R_VZ + 1].copy(),
-            acc_enu_m_s2=r[R_AX : R_AZ + 1].copy(),
-            yaw_rad=float(r[R_YAW]),
-            yaw_rate_rad_s=float(r[R_YAWD]),
-            yaw_acc_rad_s2=float(r[R_YAWDD]),
-        )
+    #: A ReferenceSample from :meth:`vector`, built exactly as a paper mission's (the same
+    #: function: it needs only ``vector``).
+    at = Reference.at
 
 
 class TelemetryNode(OffboardNode):
