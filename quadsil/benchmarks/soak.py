@@ -100,7 +100,7 @@ def _node_main(instance: int, endpoint: str, airframe: str) -> None:
     from quadsil.bridge.zenoh.session import open_process_session
     from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
     from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
-    from quadsil.commands.up import MISSION_RATES
+    from quadsil.runtime.zenoh_options import MISSION_RATES
     from quadsil.vehicle.flight_vehicle import flight_airframe
 
     logging.basicConfig(level=logging.WARNING,
@@ -363,7 +363,7 @@ def soak(sim_minutes: float, mission: str, out: Path, instance: int, airframe: s
         open_session,
     )
     from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
-    from quadsil.commands.up import stop_all
+    from quadsil.runtime.processes import stop_all
 
     out.mkdir(parents=True, exist_ok=True)
     endpoint = loopback_endpoint(free_tcp_port())

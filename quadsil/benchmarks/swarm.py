@@ -289,10 +289,10 @@ def run(args: argparse.Namespace) -> int:
     if args.per_process < 1:
         raise UsageError("--per-process must be at least 1")
     if args.priority is not None:
-        from quadsil.commands.up import _priority
+        from quadsil.runtime.processes import parse_priority
 
         try:
-            _priority(args.priority)
+            parse_priority(args.priority)
         except argparse.ArgumentTypeError as exc:
             raise UsageError(f"--priority: {exc}") from None
     runs = []

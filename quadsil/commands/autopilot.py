@@ -11,9 +11,9 @@ import logging
 import signal
 from pathlib import Path
 
-from quadsil.commands.signing_args import add_signing_argument, signing_key_from
-from quadsil.commands.vehicle import add_zenoh_argument, open_zenoh, telemetry_rates
 from quadsil.errors import UsageError
+from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
+from quadsil.runtime.zenoh_options import add_zenoh_argument, open_zenoh, telemetry_rates
 
 log = logging.getLogger(__name__)
 

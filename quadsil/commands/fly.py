@@ -96,11 +96,11 @@ import sys
 import time
 from pathlib import Path
 
-from quadsil.commands.signing_args import add_signing_argument, signing_key_from
 from quadsil.control.laws import CONTROLLER_NAMES
 from quadsil.errors import UsageError
 from quadsil.model.reference_layout import MISSION_NAMES
 from quadsil.runtime import fly_telemetry
+from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
 
 #: Instances a fly run may use (the embedded autopilot supports 0..9).
 MAX_INSTANCE = 9
@@ -391,8 +391,8 @@ def run(args: argparse.Namespace) -> int:
         FlightStatus,
         NodeConfig,
     )
-    from quadsil.commands.up import stop_all
     from quadsil.offline import default_out_dir, make_config, make_flight_config
+    from quadsil.runtime.processes import stop_all
     from quadsil.runtime.rundir import (
         RunDirectory,
         write_json_atomic,

@@ -19,7 +19,6 @@ between flights. The default ``--missions none`` leaves 14540+i to MAVSDK script
 from __future__ import annotations
 
 import argparse
-import contextlib
 import logging
 import os
 import signal
@@ -30,18 +29,20 @@ import tempfile
 import time
 from pathlib import Path
 
-from quadsil.commands.signing_args import add_signing_argument, signing_key_from
-from quadsil.commands.vehicle import (
-    add_telemetry_rate_argument,
-    telemetry_rate_args,
-    telemetry_rates,
-)
 from quadsil.errors import UsageError
 from quadsil.runtime.fly_telemetry import endpoint_arg
+from quadsil.runtime.processes import parse_priority, raise_priority, stop_all
 from quadsil.runtime.realtime_report import (
     DeadlineReports,
     format_lines,
     report_path,
+)
+from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
+from quadsil.runtime.zenoh_options import (
+    MISSION_RATES,
+    add_telemetry_rate_argument,
+    telemetry_rate_args,
+    telemetry_rates,
 )
 
 log = logging.getLogger(__name__)
@@ -88,7 +89,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
              "signing there yet); default 1: two processes per vehicle",
     )  # fmt: skip
     p.add_argument(
-        "--priority", type=_priority, default=None, metavar="fifo:N|nice:N",
+        "--priority", type=parse_priority, default=None, metavar="fifo:N|nice:N",
         help="real time: once a vehicle and its autopilot are in their loops, run them with "
              "SCHED_FIFO priority N (1..99) or nice N (-20..19), so that other work on the "
              "machine delays their steps less (needs root or CAP_SYS_NICE; default: unchanged)",
@@ -166,33 +167,6 @@ def _zenoh_args(args: argparse.Namespace) -> list[str]:
     return (["--zenoh", ep] if ep else ["--zenoh"]) + telemetry_rate_args(args)
 
 
-def _priority(text: str) -> tuple[str, int]:
-    """``fifo:N`` or ``nice:N`` (argparse type)."""
-    kind, _, value = text.partition(":")
-    try:
-        n = int(value)
-    except ValueError:
-        n = None
-    if kind == "fifo" and n is not None and 1 <= n <= 99:
-        return kind, n
-    if kind == "nice" and n is not None and -20 <= n <= 19:
-        return kind, n
-    raise argparse.ArgumentTypeError(f"want fifo:1..99 or nice:-20..19, got {text!r}")
-
-
-def _raise_priority(procs: list[tuple[str, subprocess.Popen]], priority: tuple[str, int]) -> None:
-    """Give ``procs`` the ``--priority`` (logs once if the system refuses)."""
-    kind, n = priority
-    for name, p in procs:
-        try:
-            if kind == "fifo":
-                os.sched_setscheduler(p.pid, os.SCHED_FIFO, os.sched_param(n))
-            else:
-                os.setpriority(os.PRIO_PROCESS, p.pid, n)
-        except (OSError, AttributeError) as exc:
-            log.warning("cannot set %s %s priority %d: %s", name, kind, n, exc)
-
-
 def _host_commands(args: argparse.Namespace, params_dir: Path) -> list[tuple[str, list[str]]]:
     """``--per-process K``: groups of K vehicles / K autopilots per process."""
     first, k = args.first_instance, args.per_process
@@ -263,31 +237,6 @@ class _Missions:
             server.close()
             pub.close()
         self.session.close()
-
-
-#: Topics of the offboard mission service in ``up --missions zenoh``.
-MISSION_RATES = {"reference": 50.0, "setpoint": 50.0, "tracking": 50.0, "truth": 0.0,
-                 "state": 0.0, "status": 0.0, "actuators": 0.0}
-
-
-def stop_all(procs: list[tuple[str, subprocess.Popen]], timeout_s: float = 5.0) -> None:
-    """SIGTERM every process we started (by pid), wait, SIGKILL the ones that stay."""
-    for _name, p in reversed(procs):
-        if p.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(p.pid, signal.SIGTERM)
-    deadline = time.monotonic() + timeout_s
-    for name, p in procs:
-        try:
-            p.wait(max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            log.warning("%s (pid %d) did not stop: killing it", name, p.pid)
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(p.pid, signal.SIGKILL)
-            try:  # a loaded machine can take seconds to reap a killed process
-                p.wait(10.0)
-            except subprocess.TimeoutExpired:
-                log.error("%s (pid %d) still there 10 s after SIGKILL", name, p.pid)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -403,7 +352,7 @@ def _prioritise_running(procs, reports: DeadlineReports, done: set[int], args) -
         if g in done or any(reports.read(i) is None for i in instances):
             continue
         done.add(g)
-        _raise_priority([procs[g], procs[n_groups + g]], args.priority)
+        raise_priority([procs[g], procs[n_groups + g]], args.priority)
 
 
 def _print_report(title: str, summaries: dict) -> None:

@@ -31,7 +31,7 @@ import argparse
 import logging
 from collections.abc import Iterable
 
-from quadsil.commands.vehicle import (
+from quadsil.runtime.zenoh_options import (
     add_telemetry_rate_argument,
     telemetry_rate_args,
     telemetry_rates,

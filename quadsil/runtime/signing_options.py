@@ -1,8 +1,9 @@
 """The ``--signing-key FILE`` option shared by ``quadsil autopilot``, ``up`` and ``fly``.
 
 The file holds the MAVLink 2 signing secret: 32 raw bytes or 64 hex characters (see
-:mod:`quadsil.bridge.mavlink.signing`). With it the autopilot's GCS and API links sign their output and
-drop unsigned or wrongly signed input (PX4's MAV_SIGN_CFG=2); the offboard node signs too.
+:mod:`quadsil.bridge.mavlink.signing`). With it the autopilot's GCS and API links sign their
+output and drop unsigned or wrongly signed input (PX4's MAV_SIGN_CFG=2); the offboard node
+signs too.
 """
 
 from __future__ import annotations
