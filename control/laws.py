@@ -36,6 +36,9 @@ class ObserverKind(enum.IntEnum):
 
 
 CONTROLLER_NAMES = tuple(k.name.lower() for k in ControllerKind)
+# The kinds as plain ints, frozen by numba as constants in the dispatch below.
+_ISMC, _TSC, _FTSTC = int(ControllerKind.ISMC), int(ControllerKind.TSC), int(ControllerKind.FTSTC)
+_NHDO, _FTDO = int(ObserverKind.NHDO), int(ObserverKind.FTDO)
 #: Controller-state slots the per-axis laws may use (3 per axis).
 N_LAW_STATES = 18
 #: Total controller-state size (laws + the cascade's attitude-reference filter).
@@ -70,11 +73,11 @@ def axis_law(
     cs: np.ndarray, csdot: np.ndarray,
 ) -> float:
     """Desired acceleration of one axis by the law of ``kind`` (before subtracting d_hat)."""
-    if kind == 2:  # ISMC (ismc.py)
+    if kind == _ISMC:  # ismc.py
         return ismc_axis_law(axis, e, edot, acc_ref, gains, cs, csdot)
-    if kind == 3:  # TSC (tsc.py)
+    if kind == _TSC:  # tsc.py
         return tsc_axis_law(axis, e, edot, acc_ref, gains, cs, csdot)
-    if kind == 4:  # FTSTC, the [20] baseline (ftstc.py)
+    if kind == _FTSTC:  # the [20] baseline (ftstc.py)
         return ftstc_axis_law(axis, e, edot, acc_ref, gains, cs, csdot)
     # RFBL and PDFL (the same law with k1 = k2 = 0).
     return rfbl_axis_law(axis, e, edot, acc_ref, gains, cs, csdot)
@@ -85,9 +88,9 @@ def observer_estimate(
     kind: int, x: np.ndarray, ob: np.ndarray, gains: np.ndarray, dhat: np.ndarray
 ) -> None:
     """The disturbance estimate (D_* order) from the observer state; zero without one."""
-    if kind == 1:  # NHDO
+    if kind == _NHDO:
         nhdo_estimate(x, ob, gains, dhat)
-    elif kind == 2:  # FTDO, the [20] baseline's observer (ftdo.py)
+    elif kind == _FTDO:  # the [20] baseline's observer (ftdo.py)
         ftdo_estimate(x, ob, gains, dhat)
     else:
         for k in range(dhat.shape[0]):
@@ -102,7 +105,7 @@ def observer_derivative(
     """The observer-state derivative given the model accelerations a(x, u)."""
     for k in range(obdot.shape[0]):
         obdot[k] = 0.0
-    if kind == 1:  # NHDO
+    if kind == _NHDO:
         nhdo_derivative(x, ob, acc_model, gains, obdot)
-    elif kind == 2:  # FTDO
+    elif kind == _FTDO:
         ftdo_derivative(x, ob, acc_model, gains, obdot)

@@ -67,7 +67,13 @@ from quadsil.control.indices import (
     indices_step,
 )
 from quadsil.control.ismc import G_C1, G_C2, G_K, ismc_core
-from quadsil.control.laws import N_CONTROLLER_STATES, N_GAINS_MAX, N_OBSERVER_STATES
+from quadsil.control.laws import (
+    N_CONTROLLER_STATES,
+    N_GAINS_MAX,
+    N_OBSERVER_STATES,
+    ControllerKind,
+    ObserverKind,
+)
 from quadsil.control.nhdo import nhdo_axis_derivative
 from quadsil.control.options import (
     N_OPTIONS,
@@ -168,8 +174,14 @@ N_NOISE = 4
 _NOISE_GROUP_OF = np.array([0, 1, 2, 3, 2, 3, 2, 3, 0, 1, 0, 1])  # S_* order
 N_OBS_GAINS = 18
 N_DIST = N_AXES * MAX_TERMS * 4
-_KIND_RFBL, _KIND_PDFL, _KIND_ISMC, _KIND_TSC, _KIND_FTSTC = range(5)
-_OBS_NONE, _OBS_NHDO, _OBS_FTDO = range(3)
+# The kinds as plain ints (control/laws.py's enums), frozen by numba as constants.
+_KIND_RFBL = int(ControllerKind.RFBL)
+_KIND_PDFL = int(ControllerKind.PDFL)
+_KIND_ISMC = int(ControllerKind.ISMC)
+_KIND_TSC = int(ControllerKind.TSC)
+_KIND_FTSTC = int(ControllerKind.FTSTC)
+_OBS_NHDO = int(ObserverKind.NHDO)
+_OBS_FTDO = int(ObserverKind.FTDO)
 _OUTER_AXES = np.array([D_Z, D_X, D_Y])  # cascade.py step 1 order
 _ATTITUDE_AXES = np.array([D_PHI, D_THETA, D_PSI])  # step 5
 
