@@ -1,8 +1,8 @@
-"""The autopilot's side of the simulator link: a TCP client of the vehicle's HIL server,
-as PX4's ``simulator_mavlink`` (px4-mavlink.md A1, A2, A8 and section 8).
+"""The autopilot's side of the simulator link: a TCP client of the vehicle's HIL server, as
+PX4 src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp is (docs/hil-step.md).
 
-* Connects to 127.0.0.1:4560+instance, retrying until the simulator listens (PX4 retries
-  every 0.5 ms; we retry every ``retry_s`` while the caller keeps its GCS links alive).
+* Connects to 127.0.0.1:4560+instance, retrying every ``retry_s`` until the simulator listens
+  (the caller keeps its GCS links alive meanwhile).
 * MAVLink 2 (``pymavlink.dialects.v20.common``), system id instance+1, component 1.
 * On connect: one HEARTBEAT (autopilot PX4) and one COMMAND_LONG SET_MESSAGE_INTERVAL
   (HIL_STATE_QUATERNION, 5000 us), then one HIL_ACTUATOR_CONTROLS per sensor step

@@ -1,13 +1,13 @@
-"""A fast MAVLink 2 codec for the three HIL messages the autopilot reads and the one it sends.
+"""The autopilot end's MAVLink 2 codec of the simulator link: it parses the vehicle's
+HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION and packs HIL_ACTUATOR_CONTROLS (the vehicle
+end's codec is :mod:`~quadsil.bridge.simulator_link.hil_messages`, the other direction).
 
-pymavlink builds a message object per frame and parses byte by byte (px4-mavlink.md E2);
-at 250 Hz lockstep and well over 10x real time that is a measurable share of the step. This
-codec frames the TCP byte stream itself, checks the CRC (X.25/MCRF4XX with each message's
-CRC_EXTRA: ``bridge/mavlink_v2.mavlink_crc``, with pymavlink's message definitions) and unpacks
-HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION with precompiled ``struct`` formats (MAVLink 2
-truncates trailing zero bytes, so payloads are zero-padded first). Other valid frames are
-skipped; invalid bytes (bad CRC, unknown ids, MAVLink 1) are counted and skipped one byte at
-a time until the stream is in sync again. HIL_ACTUATOR_CONTROLS is packed the same way.
+:class:`HilParser` frames the TCP byte stream itself without a pymavlink message object per
+frame, checks the CRC (:func:`quadsil.bridge.mavlink.mavlink_v2.mavlink_crc` with pymavlink's
+CRC extras) and unpacks with pymavlink's ``struct`` layouts (MAVLink 2 truncates trailing
+zeros, so payloads are zero-padded first). Other valid frames are skipped; invalid bytes (bad
+CRC, unknown ids, MAVLink 1) are counted and skipped one byte at a time until in sync again.
+Frames are packed by :func:`quadsil.bridge.mavlink.mavlink_v2.frame_payload_v2`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from types import SimpleNamespace
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.mavlink.mavlink_v2 import mavlink_crc
+from quadsil.bridge.mavlink.mavlink_v2 import frame_payload_v2, mavlink_crc
 
 STX_V2 = 0xFD
 HEADER_LEN = 10  # STX, len, incompat, compat, seq, sysid, compid, msgid x3
@@ -132,26 +132,10 @@ class HilEncoder:
     """Packs HIL_ACTUATOR_CONTROLS frames (MAVLink 2, unsigned) for one system id."""
 
     def __init__(self, system_id: int, component_id: int = 1) -> None:
-        self.sysid = system_id & 0xFF
-        self.compid = component_id & 0xFF
-        self.seq = 0
+        self.mav = mavlink2.MAVLink(
+            None, srcSystem=system_id & 0xFF, srcComponent=component_id & 0xFF
+        )
 
     def actuator_controls(self, time_usec: int, controls, mode: int, flags: int) -> bytes:
-        payload = _ACT_STRUCT.pack(time_usec, flags, *controls, mode).rstrip(b"\x00") or b"\x00"
-        header = bytes(
-            (
-                STX_V2,
-                len(payload),
-                0,
-                0,
-                self.seq,
-                self.sysid,
-                self.compid,
-                _ACT_ID & 0xFF,
-                (_ACT_ID >> 8) & 0xFF,
-                _ACT_ID >> 16,
-            )
-        )
-        self.seq = (self.seq + 1) & 0xFF
-        crc = mavlink_crc(header[1:] + payload, _ACT.crc_extra)
-        return header + payload + bytes((crc & 0xFF, crc >> 8))
+        payload = _ACT_STRUCT.pack(time_usec, flags, *controls, mode)
+        return frame_payload_v2(self.mav, _ACT_ID, _ACT.crc_extra, payload)

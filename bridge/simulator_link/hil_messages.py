@@ -1,24 +1,18 @@
-"""MAVLink encoding of the flight vehicle's sensors and truth for PX4's simulator link.
+"""The vehicle end's MAVLink codec of the simulator link: it packs the flight vehicle's
+sensors and truth and decodes a lone HIL_ACTUATOR_CONTROLS frame (the autopilot end's codec is
+:mod:`~quadsil.bridge.simulator_link.hil_codec`, the other direction). Fields: docs/hil-step.md.
 
-What goes into each message and why is in shared/reference/px4-mavlink.md part A:
+* HIL_SENSOR (107), ``id`` 0: accel/gyro FRD every IMU step (fields_updated 63), + 448 when
+  the mag sample is new, + 6656 (abs_pressure, pressure_alt, temperature) when the baro
+  sample is new. Pressure in hPa.
+* HIL_GPS (113): ``time_usec`` in UTC Unix microseconds, eph/epv as accuracy in cm, velocities
+  in cm/s NED, cog in cdeg.
+* HIL_STATE_QUATERNION (115): truth, attitude FRD->NED, rates FRD, velocity cm/s NED,
+  acceleration NED in m/s^2 * 1000. HEARTBEAT at 1 Hz (PX4 ignores it).
 
-* HIL_SENSOR (107), ``id`` 0 (drives PX4's clock): accel/gyro FRD every IMU step
-  (fields_updated 7 | 56 = 63), + 448 when the mag sample is new, + 6656 (abs_pressure,
-  pressure_alt, temperature) when the baro sample is new (A3, A4). Pressure in hPa.
-* HIL_GPS (113): ``time_usec`` in UTC Unix microseconds (PX4 copies it into time_utc_usec),
-  eph/epv as *accuracy in cm* (never 65535), velocities in cm/s NED, cog in cdeg (A6).
-* HIL_STATE_QUATERNION (115): ground truth, attitude FRD->NED, rates FRD, velocity cm/s NED,
-  acceleration NED in m/s^2 * 1000 (the de-facto unit, A7).
-* HEARTBEAT: ignored by PX4 (A2), sent at 1 Hz like the reference simulators.
-
-Frames are converted only through ``quadsil.bridge.frames``. Integer fields are clamped to
-their wire range so that an extreme state (an impact spike) never breaks packing.
-
-Packing: the 250 Hz messages are framed here with pymavlink's own payload layouts
-(``MAVLink_<msg>_message.unpacker``), CRC extras and CRC function, byte for byte what
-``MAVLink.send`` produces (pinned by a test), without building a message object per frame:
-that halves the cost of the two per-step messages. :func:`decode_actuator_frame` is the
-matching fast path for a lone incoming HIL_ACTUATOR_CONTROLS frame.
+Frames are converted only through ``quadsil.bridge.frames``; integer fields are clamped to
+their wire range. The 250 Hz messages are framed by ``quadsil.bridge.mavlink.mavlink_v2`` with
+pymavlink's payload layouts, byte for byte what ``MAVLink.send`` produces (pinned by a test).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """A minimal scripted autopilot for the HIL link: connects to the vehicle's TCP port and
 answers every HIL_SENSOR (id 0) with one HIL_ACTUATOR_CONTROLS echoing its time_usec, as PX4
-SITL does in lockstep (px4-mavlink.md section 8: mode 1 disarmed / 129 armed, flags 1).
+SITL does in lockstep (mode 1 disarmed / 129 armed, flags 1; docs/hil-step.md).
 
 Used by ``quadsil bench hil`` and the HIL tests; the command for each answer comes from a
 policy ``(sensor_msg) -> (controls, armed)``. It is a real MAVLink peer over a real socket.
@@ -117,62 +117,73 @@ class HilPeer:
         time_usec and id of each HIL_SENSOR (no CRC check): the cheapest possible answering
         autopilot, so that a benchmark measures the vehicle rather than the peer. Answers are
         packed by pymavlink. ``messages`` counts message ids."""
-        if self.sock is None:
-            self.connect()
-        sock = self.sock
-        sock.settimeout(timeout_s)
-        res = PeerResult()
-        counts = res.messages
         buf = bytearray()
-        t0 = time.perf_counter()
-        try:
-            while res.answers < max_answers:
-                try:
-                    data = sock.recv(65536)
-                except (TimeoutError, OSError):
+
+        def on_data(data: bytes, res: PeerResult, out: list[bytes]) -> None:
+            nonlocal buf
+            counts = res.messages
+            buf += data
+            i = 0
+            n = len(buf)
+            while True:
+                j = buf.find(b"\xfd", i)
+                if j < 0 or n - j < 12:
                     break
-                if not data:
+                plen = buf[j + 1]
+                flen = 12 + plen + (13 if buf[j + 2] & 1 else 0)
+                if n - j < flen:
                     break
-                buf += data
-                i = 0
-                n = len(buf)
-                out = []
-                while True:
-                    j = buf.find(b"\xfd", i)
-                    if j < 0 or n - j < 12:
-                        break
-                    plen = buf[j + 1]
-                    flen = 12 + plen + (13 if buf[j + 2] & 1 else 0)
-                    if n - j < flen:
-                        break
-                    mid = buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
-                    counts[mid] = counts.get(mid, 0) + 1
-                    # HIL_SENSOR: time_usec first; id (last byte) is trimmed away when 0.
-                    if mid == MSG_HIL_SENSOR and (plen <= 64 or buf[j + 74] == 0):
-                        res.sensors += 1
-                        t = int.from_bytes(buf[j + 10 : j + 18], "little")
-                        res.last_sensor_time_usec = t
-                        if res.answers < max_answers:
-                            out.append(self.answer(_Stamp(t)))
-                            res.answers += 1
-                    i = j + flen
-                del buf[:i]
-                if out:
-                    sock.sendall(b"".join(out))
-        finally:
-            res.elapsed_s = time.perf_counter() - t0
-        return res
+                mid = buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
+                counts[mid] = counts.get(mid, 0) + 1
+                # HIL_SENSOR: time_usec first; id (last byte) is trimmed away when 0.
+                if mid == MSG_HIL_SENSOR and (plen <= 64 or buf[j + 74] == 0):
+                    t = int.from_bytes(buf[j + 10 : j + 18], "little")
+                    self._sensor(_Stamp(t), res, out, max_answers)
+                i = j + flen
+            del buf[:i]
+
+        return self._answer_loop(max_answers, timeout_s, on_data)
 
     def run(self, max_answers: int, timeout_s: float = 30.0) -> PeerResult:
         """Answer up to ``max_answers`` sensors; returns early if the link closes or times out
         (``timeout_s`` of wall time without any data)."""
+        parse = self._mav.parse_buffer
+
+        def on_data(data: bytes, res: PeerResult, out: list[bytes]) -> None:
+            if self.record:
+                res.raw += data
+            counts = res.messages
+            for m in parse(data) or ():
+                name = m.get_type()
+                counts[name] = counts.get(name, 0) + 1
+                if self.keep is not None:
+                    self.keep(m)
+                if m.get_msgId() == MSG_HIL_SENSOR and m.id == 0:
+                    self._sensor(m, res, out, max_answers)
+
+        return self._answer_loop(max_answers, timeout_s, on_data)
+
+    def _sensor(self, msg, res: PeerResult, out: list[bytes], max_answers: int) -> None:
+        """Count a HIL_SENSOR (id 0) and answer it while answers are due."""
+        res.sensors += 1
+        res.last_sensor_time_usec = msg.time_usec
+        if res.answers < max_answers:
+            out.append(self.answer(msg))
+            res.answers += 1
+
+    def _answer_loop(
+        self,
+        max_answers: int,
+        timeout_s: float,
+        on_data: Callable[[bytes, PeerResult, list[bytes]], None],
+    ) -> PeerResult:
+        """Receive until ``max_answers`` answers are sent, the link closes or ``timeout_s``
+        passes without data; ``on_data`` handles each chunk and appends the answers to send."""
         if self.sock is None:
             self.connect()
         sock = self.sock
         sock.settimeout(timeout_s)
         res = PeerResult()
-        counts = res.messages
-        parse = self._mav.parse_buffer
         t0 = time.perf_counter()
         try:
             while res.answers < max_answers:
@@ -182,24 +193,8 @@ class HilPeer:
                     break
                 if not data:
                     break
-                if self.record:
-                    res.raw += data
-                msgs = parse(data)
-                if not msgs:
-                    continue
-                out = []
-                for m in msgs:
-                    mid = m.get_msgId()
-                    name = m.get_type()
-                    counts[name] = counts.get(name, 0) + 1
-                    if self.keep is not None:
-                        self.keep(m)
-                    if mid == MSG_HIL_SENSOR and m.id == 0:
-                        res.sensors += 1
-                        res.last_sensor_time_usec = m.time_usec
-                        if res.answers < max_answers:
-                            out.append(self.answer(m))
-                            res.answers += 1
+                out: list[bytes] = []
+                on_data(data, res, out)
                 if out:
                     sock.sendall(b"".join(out))
         finally:

@@ -1,47 +1,18 @@
 """The HIL server: the flight vehicle on PX4's simulator link (TCP 127.0.0.1:4560+i).
 
-It behaves towards PX4 SITL's ``simulator_mavlink`` (or quadsil's embedded autopilot) as
-Gazebo-classic's ``mavlink_interface`` and jMAVSim do (shared/reference/px4-mavlink.md A1-A13,
-section 8):
+It is the vehicle end PX4 src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp
+connects to (docs/hil-step.md): TCP server, TCP_NODELAY, MAVLink 2. Every step it sends
+HIL_SENSOR, HIL_GPS when a fix is due, HIL_STATE_QUATERNION (truth) and a 1 Hz HEARTBEAT, with
+``time_usec`` the simulated clock; it takes HIL_ACTUATOR_CONTROLS (armed = mode & 128,
+controls[0..3] -> motors 1..4 clamped to [0, 1], non-finite ones ignored). On disconnect it
+accepts the next autopilot; the vehicle keeps its state and time.
 
-* It is the TCP server; the autopilot connects (PX4 retries every 0.5 ms). TCP_NODELAY on the
-  connection, SO_REUSEADDR on the listen socket, MAVLink 2, any system/component id accepted.
-  On disconnect it keeps listening and accepts the next autopilot with a fresh lockstep state;
-  the vehicle keeps its physical state and simulated time goes on increasing.
-* Every step it sends HIL_SENSOR (id 0; fields_updated = 63, +448 with a new mag sample,
-  +6656 with a new baro sample), HIL_GPS when a fix is due, HIL_STATE_QUATERNION (truth) and a
-  1 Hz HEARTBEAT (simulated time). ``time_usec`` is the simulated clock (first message at one
-  step, strictly increasing); HIL_GPS carries UTC (``utc_start_usec`` + simulated time).
-* HIL_ACTUATOR_CONTROLS: armed = mode & 128; controls[0..3] -> motors 1..4 clamped to [0, 1];
-  a message with non-finite controls is logged and its controls ignored.
-
-Clock modes (:class:`ClockMode`):
-
-* LOCKSTEP: until the first HIL_ACTUATOR_CONTROLS the sensors stream at real-time pace (PX4
-  boots on the wall clock and needs sensors before it answers; racing ahead made EKF2 miss
-  data, section 8). From the first answer on, after sending the sensors for t_k it waits for
-  an answer with time_usec >= t_k, then steps the physics once with that command. It never
-  advances time on its own: without answers it waits, logs the stall every
-  ``stall_timeout_s`` and resumes when answers come.
-  An autopilot that connects while the vehicle is armed (the previous one left mid-flight)
-  first gets ``rejoin_wait_s`` of wall time to answer the first sensors before boot pacing
-  starts: boot pacing steps the physics on the held, armed command of the autopilot that
-  left, as many steps as the wall clock allows, so a run's outcome would depend on the load.
-  The embedded autopilot answers the first sensor step at once and rejoins in lockstep.
-  With ``lockstep_pace`` N the server also holds the wall clock to at most N x real time
-  once answers come (it waits, never bursts after a slow stretch). PX4 SITL paces nothing
-  itself; driven free-running instead (REALTIME at N x), a PX4 that fell behind got the
-  sensors in bursts, and EKF2's accelerometer bias ran to its limit at rest ("High
-  Accelerometer Bias", arming refused) in the flights where most steps missed their
-  deadline (21-54 % missed against 0.5-4 % in the good ones).
-* REALTIME: steps on the wall clock (``speed`` times real time) with the latest command; if
-  no answer came for ``actuator_timeout_s`` it holds the last command and reports it (never
-  silently zero thrust).
-
-Malformed input (random bytes, bad CRC, unknown ids, NaN) is counted, logged at a limited
-rate and ignored. The server reads the wall clock only for pacing and timeouts; nothing of
-the wall clock reaches the stream in lockstep, so two runs with the same seed and answers
-produce the same bytes.
+:class:`ClockMode` LOCKSTEP: sensors at real-time pace until the first answer (boot), then one
+physics step per answer with time_usec >= the sensors' t_k; it never advances time on its own
+(``lockstep_pace`` N caps it at N x real time; ``rejoin_wait_s`` for an autopilot joining an
+armed vehicle). REALTIME: steps on the wall clock (``speed`` x) with the latest command,
+holding the last one after ``actuator_timeout_s``. Malformed input is counted and ignored; in
+lockstep nothing of the wall clock reaches the stream (same seed and answers, same bytes).
 """
 
 from __future__ import annotations
@@ -192,6 +163,37 @@ class _Limited:
 
 class _LinkClosedError(Exception):
     """The autopilot's connection ended."""
+
+
+class RealtimeClock:
+    """The REALTIME loop's clock: step k released at r_0 + k P and due at r_0 + (k+1) P, on
+    absolute monotonic times (one sleep a step, no drift, no busy wait)."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.release = time.monotonic()
+        self.deadline = self.release + period_s
+
+    def wait(self) -> tuple[float, tuple[float, int] | None]:
+        """Sleep until the current step's deadline; (woken at, None or (late s, periods
+        skipped) when the loop was more than ``REANCHOR_S`` behind and re-anchored)."""
+        deadline = self.release + self.period_s
+        now = time.monotonic()
+        if deadline > now:
+            time.sleep(deadline - now)
+            now = time.monotonic()
+        late = now - deadline
+        behind = None
+        if late > REANCHOR_S:
+            skipped = int(late / self.period_s)
+            deadline += skipped * self.period_s
+            behind = (late, skipped)
+        self.deadline = deadline
+        return now, behind
+
+    def advance(self) -> None:
+        """The next step is released at this one's deadline."""
+        self.release = self.deadline
 
 
 class HilServer:
@@ -569,39 +571,54 @@ class HilServer:
 
     # ------------------------------------------------------------------ real time
     def _serve_realtime(self, conn: socket.socket) -> ServerStop | None:
-        """REALTIME: one step per period on absolute monotonic deadlines, one wake-up each.
+        """REALTIME: one step per period of :class:`RealtimeClock`, one wake-up each.
 
-        Step k is released at r_k = r_0 + k P (P = step / speed) and due at r_k + P. At its
-        release the loop sends the sensors (:meth:`rt_release`), then sleeps until the
-        deadline (clock_nanosleep on an absolute time: no drift, no busy wait), takes every
-        answer waiting in the socket (non-blocking; the kernel's receive timestamp,
-        SO_TIMESTAMPNS, says when each arrived) and integrates the step with the latest
-        command (:meth:`rt_due`). Deadlines are accounted in :attr:`deadlines`
+        At a step's release the loop sends the sensors (:meth:`rt_release`); at its deadline
+        it takes every answer waiting in the socket (non-blocking; the kernel's receive
+        timestamp, SO_TIMESTAMPNS, says when each arrived) and integrates the step with the
+        latest command (:meth:`rt_due`). Deadlines are accounted in :attr:`deadlines`
         (:mod:`quadsil.bridge.deadlines`): a step whose answer is not in by its deadline is
-        counted missed; a loop ``REANCHOR_S`` behind re-anchors its clock and counts the
-        skipped periods missed. :class:`quadsil.bridge.simulator_link.realtime_host.RealtimeHost` runs the
-        same two calls for several vehicles on one clock.
+        counted missed, and so are the periods a re-anchored clock skipped (:meth:`rt_skip`).
+        :class:`~quadsil.bridge.simulator_link.realtime_host.RealtimeHost` drives several
+        servers on one clock through :meth:`rt_connect` and :meth:`rt_step`.
         """
-        c = self.config
-        period = self.step_s / c.speed
         self.rt_attach(conn)
+        clock = RealtimeClock(self.step_s / self.config.speed)
         stop = self._stop
-        monotonic = time.monotonic
-        release = monotonic()
         while not stop.is_set():
-            self.rt_release(conn, release)
-            deadline = release + period
-            now = monotonic()
-            if deadline > now:
-                time.sleep(deadline - now)
-                now = monotonic()
-            late = now - deadline
-            if late > REANCHOR_S:
-                deadline += self.rt_skip(late, period)
-            if self.rt_due(conn, now, deadline):
+            self.rt_release(conn, clock.release)
+            now, behind = clock.wait()
+            if behind is not None:
+                self.rt_skip(*behind)
+            if self.rt_due(conn, now, clock.deadline):
                 return ServerStop.MAX_STEPS
-            release = deadline
+            clock.advance()
         return None
+
+    def rt_connect(self, release: float) -> socket.socket | None:
+        """Realtime, for a host of several servers: accept a waiting autopilot (no wait),
+        attach it and send its first sensors at ``release``; None when there is none."""
+        conn = self._accept(0.0)
+        if conn is None:
+            return None
+        self.rt_attach(conn)
+        try:
+            self.rt_release(conn, release)
+        except _LinkClosedError:
+            self._drop(conn)
+            return None
+        return conn
+
+    def rt_step(self, conn: socket.socket, now: float, deadline: float) -> bool:
+        """Realtime, for a host: the step due at ``deadline`` (:meth:`rt_due`), then the
+        release of the next (:meth:`rt_release`). False when the link closed (it is dropped)."""
+        try:
+            self.rt_due(conn, now, deadline)
+            self.rt_release(conn, deadline)
+        except _LinkClosedError:
+            self._drop(conn)
+            return False
+        return True
 
     def rt_attach(self, conn: socket.socket) -> None:
         """Realtime: a new connection (non-blocking, receive timestamps, fresh accounting)."""
@@ -636,13 +653,11 @@ class HilServer:
             self.on_deadline_report(self.deadlines.to_json())
         return self.config.max_steps is not None and self.stats.steps >= self.config.max_steps
 
-    def rt_skip(self, late_s: float, period_s: float) -> float:
-        """Realtime, ``late_s`` behind: the periods skipped (counted missed) as seconds."""
-        skipped = int(late_s / period_s)
+    def rt_skip(self, late_s: float, skipped: int) -> None:
+        """Realtime, ``late_s`` behind: ``skipped`` periods are counted missed."""
         self.deadlines.skipped(skipped)
         self._warn.warn("rt_late", "real-time loop %.2f s behind: %d periods skipped (counted "
                         "missed), clock re-anchored", late_s, skipped)
-        return skipped * period_s
 
     def _take_answers(self, conn: socket.socket, stamped: bool) -> None:
         """Read (without waiting) and handle everything the autopilot sent; account answers."""

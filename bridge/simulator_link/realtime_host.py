@@ -1,21 +1,16 @@
 """Several real-time vehicles, or several autopilots, in one process on one scheduler.
 
-Why: at 250 Hz a process that sleeps between steps pays for every wake-up (the scheduler, a
-timer, cold caches of the interpreter's code and data after other processes ran): measured
-on the project's 2-core VM, the vehicle's step costs ~45 us of CPU in a hot loop and ~130 us
-when it sleeps 4 ms between steps, while 8 vehicles stepped after one wake-up cost ~60 us
-each. ``quadsil up --realtime --per-process K`` therefore hosts K vehicles in one process
-(:class:`RealtimeHost`) and their K autopilots in another (:func:`run_autopilots`). Nothing
-else changes: every vehicle keeps its own HIL server (TCP 127.0.0.1:4560+i), every autopilot
-its own HIL client and MAVLink links (UDP 18570+i, 14580+i), real MAVLink over real sockets;
-only the processes' wake-ups are shared.
+``quadsil up --realtime --per-process K`` hosts K vehicles in one process
+(:class:`RealtimeHost`) and their K autopilots in another (:func:`run_autopilots`), so that
+one wake-up serves K steps (why: docs/hil-step.md). Nothing else changes: every vehicle keeps
+its own HIL server (TCP 127.0.0.1:4560+i), every autopilot its own HIL client and MAVLink
+links (UDP 18570+i, 14580+i), real MAVLink over real sockets; only the wake-ups are shared.
 
-:class:`RealtimeHost` runs the pieces of :meth:`HilServer._serve_realtime
-<quadsil.bridge.simulator_link.hil_server.HilServer._serve_realtime>` for all its vehicles on one clock:
-sleep until the common absolute deadline, then vehicle by vehicle take the answers and
-integrate the step (``rt_due``) and send the next sensors (``rt_release``). Every vehicle
-keeps its own deadline accounting, measured from the nominal release, so the time the
-host spends on the vehicles before it is part of a vehicle's response time.
+:class:`RealtimeHost` runs the single-vehicle REALTIME loop's pieces for all its vehicles on
+one :class:`~quadsil.bridge.simulator_link.hil_server.RealtimeClock`: sleep until the common
+deadline, then vehicle by vehicle take the answers, integrate the step and send the next
+sensors (``HilServer.rt_step``). Every vehicle keeps its own deadline accounting, measured
+from the nominal release, so the time spent on the vehicles before it counts in its response.
 """
 
 from __future__ import annotations
@@ -27,11 +22,7 @@ import threading
 import time
 from collections.abc import Sequence
 
-from quadsil.bridge.simulator_link.hil_server import (
-    REANCHOR_S,
-    HilServer,
-    _LinkClosedError,
-)
+from quadsil.bridge.simulator_link.hil_server import HilServer, RealtimeClock
 
 log = logging.getLogger(__name__)
 
@@ -63,53 +54,27 @@ class RealtimeHost:
         conns: list = [None] * len(servers)
         for s in servers:
             s.bind()
-        period = self.period_s
-        monotonic = time.monotonic
-        release = monotonic()
+        clock = RealtimeClock(self.period_s)
         next_accept = 0.0
         try:
             while not self._stop.is_set():
-                if release >= next_accept:
-                    next_accept = release + CONNECT_PERIOD_S
+                if clock.release >= next_accept:
+                    next_accept = clock.release + CONNECT_PERIOD_S
                     for k, s in enumerate(servers):
                         if conns[k] is None:
-                            conns[k] = self._attach(s, release)
-                deadline = release + period
-                now = monotonic()
-                if deadline > now:
-                    time.sleep(deadline - now)
-                    now = monotonic()
-                late = now - deadline
-                if late > REANCHOR_S:
-                    skipped = [s.rt_skip(late, period) for k, s in enumerate(servers) if conns[k]]
-                    deadline += skipped[0] if skipped else int(late / period) * period
+                            conns[k] = s.rt_connect(clock.release)
+                now, behind = clock.wait()
+                if behind is not None:
+                    for k, s in enumerate(servers):
+                        if conns[k]:
+                            s.rt_skip(*behind)
                 for k, s in enumerate(servers):
-                    conn = conns[k]
-                    if conn is None:
-                        continue
-                    try:
-                        s.rt_due(conn, now, deadline)
-                        s.rt_release(conn, deadline)
-                    except _LinkClosedError:
-                        s._drop(conn)
+                    if conns[k] is not None and not s.rt_step(conns[k], now, clock.deadline):
                         conns[k] = None
-                release = deadline
+                clock.advance()
         finally:
             for s in servers:
                 s.close()
-
-    @staticmethod
-    def _attach(s: HilServer, release: float):
-        conn = s._accept(0.0)
-        if conn is None:
-            return None
-        s.rt_attach(conn)
-        try:
-            s.rt_release(conn, release)
-        except _LinkClosedError:
-            s._drop(conn)
-            return None
-        return conn
 
 
 def run_autopilots(autopilots: Sequence, stop: threading.Event) -> None:
