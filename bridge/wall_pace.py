@@ -2,8 +2,8 @@
 
 Used where a lockstep loop must not outrun a real-time factor: the embedded autopilot's
 ``--pace N`` (it delays each HIL answer) and the vehicle's ``--pace N`` for PX4 SITL, which
-paces nothing itself (bridge/simulator_link/hil_server.py). Waits only: a loop that is behind is never made
-to burst. More than ``MAX_LAG_S`` behind (a slow stretch, a stall, a restarted clock) the
+paces nothing itself (:mod:`quadsil.bridge.simulator_link.hil_server`). Waits only: a loop that
+is behind is never made to burst. More than ``MAX_LAG_S`` behind (a slow stretch, a stall, a restarted clock) the
 schedule restarts from now.
 """
 

@@ -1,44 +1,21 @@
-"""Start and stop a real PX4 SITL build on loopback, as PX4's own ``make px4_sitl none_iris`` does.
+"""Start and stop a real PX4 SITL build on loopback, as PX4's ``make px4_sitl none_iris`` does.
 
-The build directory is named by the environment variable ``QUADSIL_PX4_BUILD``: the folder
-that holds ``bin/px4`` and ``etc/`` (for instance ``PX4-Autopilot/build/px4_sitl_default``).
-quadsil never builds PX4; see the README section "Testing against real PX4 SITL".
+The build is named by ``QUADSIL_PX4_BUILD`` (the folder holding ``bin/px4`` and ``etc/``);
+quadsil never builds PX4 (README, "Testing against real PX4 SITL"). :func:`start_px4_sitl` runs
+``px4 -d -i I -w WORKDIR BUILD/etc`` (a fresh WORKDIR: stock parameters) with airframe 10016
+``none_iris`` and no ``PX4_SIM_HOSTNAME``/``PX4_SIM_HOST_ADDR``, so PX4 (ROMFS
+init.d-posix/px4-rc.simulator) connects as TCP client to 127.0.0.1:4560+I in lockstep; its
+MAVLink links (px4-rc.mavlink) are GCS UDP 18570+I -> 14550 and API 14580+I -> 14540+I, and
+it binds its UDP ports on 0.0.0.0 (PX4's own ``Mavlink::init_udp``, see ``PX4_UDP_PORTS``).
+One server per instance per machine (``/tmp/px4_lock-I``): :func:`free_instance` picks one.
+The variables that would point PX4 elsewhere or change stock parameters (``PX4_SIM_*``,
+``PX4_PARAM_*``) are removed unless passed explicitly. Details: docs/px4-behaviour.md.
 
-What PX4 does when started this way (read from PX4's ``platforms/posix/src/px4/common/main.cpp``
-and ``ROMFS/px4fmu_common/init.d-posix/{rcS,px4-rc.simulator,px4-rc.mavlinksim,px4-rc.mavlink}``):
-
-* ``px4 -d -i I -w WORKDIR BUILD/etc`` runs the server without its interactive shell (``-d``),
-  as instance ``I``, in ``WORKDIR`` (it links ``WORKDIR/etc`` to ``BUILD/etc`` and keeps its
-  parameters, dataman and logs there). A fresh working directory therefore means stock
-  parameters. PX4 allows one server per instance on the machine: it holds an ``fcntl`` lock
-  on ``/tmp/px4_lock-I`` and a Unix socket ``/tmp/px4-sock-I``.
-* ``PX4_SYS_AUTOSTART`` selects the airframe; 10016 ``none_iris`` is PX4's generic Iris quad
-  (the same geometry and defaults as 10015 ``gazebo-classic_iris``) flown by an external
-  simulator through ``simulator_mavlink``.
-* With neither ``PX4_SIM_HOSTNAME`` nor ``PX4_SIM_HOST_ADDR`` set, the script runs
-  ``simulator_mavlink start -c 4560+I``: PX4 connects as TCP client to 127.0.0.1:4560+I and
-  retries until the simulator listens. The stock SITL build is lockstep: PX4's clock is the
-  simulator's HIL_SENSOR.time_usec.
-* MAVLink links (``px4-rc.mavlink``): GCS from UDP 18570+I to 127.0.0.1:14550, API/offboard
-  from 14580+I to 127.0.0.1:14540+I, payload 14280+I -> 14030+I, gimbal 13030+I -> 13280+I.
-  PX4 sends only to 127.0.0.1 and broadcast stays off, but its ``Mavlink::init_udp`` binds
-  those four local UDP ports on INADDR_ANY (0.0.0.0) with no option to change it; that is
-  PX4's behaviour, not ours (see ``PX4_UDP_PORTS``).
-
-Use (the vehicle may start before or after PX4; PX4 keeps retrying its connection)::
-
-    i = free_instance()                       # 0 unless another PX4/vehicle holds its ports
-    # ... start ``quadsil vehicle --instance i --lockstep`` ...
-    px4 = start_px4_sitl(instance=i, run_dir=run_dir)   # QUADSIL_PX4_BUILD; log px4-<i>.log
+    px4 = start_px4_sitl(instance=i, run_dir=run_dir)   # vehicle: quadsil vehicle --lockstep
     try:
-        px4.wait_ready(timeout_s=120.0)       # connected, rcS done, "Ready for takeoff!"
-        ...                                   # MAVLink: bind 127.0.0.1:api_port(i)
+        px4.wait_ready(timeout_s=120.0)                 # connected, "Ready for takeoff!"
     finally:
-        px4.stop()                            # SIGTERM, then SIGKILL, by pid
-
-The launcher removes the environment variables that would point PX4 elsewhere
-(``PX4_SIM_HOSTNAME``, ``PX4_SIM_HOST_ADDR``) or change stock parameters (``PX4_PARAM_*``,
-``PX4_SIM_SPEED_FACTOR``) unless the caller passes them explicitly.
+        px4.stop()                                      # SIGTERM, then SIGKILL, by pid
 """
 
 from __future__ import annotations

@@ -1,32 +1,18 @@
 """The mission interface over Zenoh (docs/telemetry.md, "Missions").
 
-Queryables on ``quadsil/<vehicle>/mission/``:
+Queryables on ``quadsil/<vehicle>/mission/``: ``start`` (payload ``{"mission": NAME,
+...parameters}``, or ``"external"`` to follow ``reference/in``; replies the status after),
+``stop`` (the handler decides how) and ``status`` (``{"state": "idle"|"starting"|"running"|
+"completed"|"failed", "mission", "t", ...}``). A subscriber on ``reference/in`` takes external
+samples (``{"t", "pos_enu_m", "vel_enu_m_s"?, ...}``, world ENU, SI, missing derivatives zero)
+as :class:`quadsil.missions.references.ReferenceSample`; malformed ones are counted and dropped.
 
-* ``start`` — payload ``{"mission": NAME, ...parameters}`` or ``{"mission": "external"}``
-  (the vehicle then follows ``reference/in``); the reply is the status after the start;
-* ``stop`` — ends the running mission (the handler decides how: hold, land);
-* ``status`` — ``{"state": "idle"|"starting"|"running"|"completed"|"failed", "mission", "t",
-  ...}``.
-
-And a subscriber on ``quadsil/<vehicle>/reference/in``: external reference samples
-``{"t", "pos_enu_m", "vel_enu_m_s"?, "acc_enu_m_s2"?, "yaw_rad"?, "yaw_rate_rad_s"?,
-"yaw_acc_rad_s2"?}`` (world ENU, SI; missing derivatives are zero), handed to the handler as
-:class:`quadsil.missions.references.ReferenceSample`.
-
-Replies are JSON objects with ``"schema": "quadsil.mission/1"``. Bad input — malformed JSON,
-not an object, no or a non-string mission, parameters of a wrong type or not finite, or a
-``ValueError`` from the handler (unknown mission, vehicle not ready, already running) — gets
-``reply_err`` with ``{"schema", "request", "error": reason}`` and does not reach (or change)
-the handler's state; so do JSON nested too deeply, integers beyond the float range and
-parameters nesting lists deeper than :data:`MAX_PARAM_DEPTH`. ``start`` and ``stop`` answer
-only a query for their own key: a wildcard query (``quadsil/v0/**``, ``.../mission/*``) gets
-``reply_err`` from both and a status from ``status``. Replies carry the queryable's own key
-(so zenoh does not consolidate the three replies to a wildcard into one). Malformed
-reference samples are counted, logged and dropped.
-
-The :class:`MissionHandler` (the offboard node) is called either from zenoh's threads, one
-call at a time under the server's lock (default), or, with ``poll_mode=True``, only from the
-owner's thread inside :meth:`MissionServer.poll` — the choice for a single-threaded loop.
+Replies are JSON with ``"schema": "quadsil.mission/1"``, carrying the queryable's own key. Bad
+input (malformed or too deep JSON, wrong or non-finite parameters, a handler ``ValueError``)
+gets ``reply_err`` ``{"schema", "request", "error"}`` and leaves the handler's state alone;
+``start``/``stop`` refuse wildcard queries. The :class:`MissionHandler` is called from zenoh's
+threads one call at a time (default) or, with ``poll_mode=True``, only inside
+:meth:`MissionServer.poll` on the owner's thread.
 """
 
 from __future__ import annotations

@@ -1,28 +1,18 @@
-"""The one place that builds Zenoh session configurations (shared/DESIGN.md, "Zenoh keys").
-
-Every quadsil Zenoh session is made here, so the network rules hold everywhere:
+"""The one place that builds Zenoh session configurations (docs/telemetry.md).
 
 * multicast scouting is always disabled (no discovery traffic leaves the host);
-* every endpoint is ``tcp/127.0.0.1:<port>`` unless ``allow_remote=True`` is passed
-  explicitly (a router that spans machines, docs/telemetry.md);
-* gossip scouting stays on for peers and routers: it is unicast over the links a session
-  already has and lets the peers that connected to one listener find each other's loopback
-  listeners (zenoh-python 1.x, shared/reference/px4-mavlink.md D3). Peers that publish must
-  therefore listen themselves (``tcp/127.0.0.1:0`` picks a free port), otherwise a peer that
-  connected elsewhere never receives their data (measured with 1.10.2).
+* every endpoint is ``tcp/127.0.0.1:<port>`` unless ``allow_remote=True`` is passed;
+* gossip scouting stays on (unicast over existing links), so peers that connected to one
+  listener find each other's loopback listeners; peers that publish must therefore listen
+  themselves (``tcp/127.0.0.1:0`` picks a free port).
 
-Roles (:class:`SessionMode`):
-
-* ``peer`` listening on ``tcp/127.0.0.1:7447`` is the default session of a quadsil process;
-  :func:`open_process_session` falls back to "listen on a free loopback port and connect to
-  7447" when another process already holds 7447, so N processes form one mesh;
-* ``client`` is what scripts use (:mod:`quadsil.bridge.zenoh.client`, ``quadsil record``):
-  it connects to one endpoint and fails fast when nobody is there;
-* ``router`` (``quadsil router``) forwards between sessions and, with ``allow_remote``, between
-  machines; ``zenohd`` is not needed.
-
-Sessions must be closed explicitly (``session.close()`` or ``with``): an interpreter that
-exits with open sessions can hang in zenoh's teardown (measured with 1.10.2).
+Roles (:class:`SessionMode`): ``peer`` listening on ``tcp/127.0.0.1:7447`` is a quadsil
+process's session (:func:`open_process_session` listens on a free port and connects to 7447
+when another process holds it, so N processes form one mesh); ``client`` is what scripts use
+(:mod:`quadsil.bridge.zenoh.client`, ``quadsil record``), failing fast when nobody is there;
+``router`` (``quadsil router``) forwards between sessions (and machines with
+``allow_remote``). Sessions must be closed explicitly (``close()`` or ``with``): an
+interpreter exiting with open sessions can hang in zenoh's teardown.
 """
 
 from __future__ import annotations

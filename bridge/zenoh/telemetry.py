@@ -1,27 +1,16 @@
 """Telemetry out: one :class:`TelemetryPublisher` per vehicle on ``quadsil/<vehicle>/<topic>``.
 
-Rates are limited per topic on **simulated** time (the ``t`` given with every sample), so a
-run at 20x real time publishes the same samples as at 1x: a topic at f Hz is sent at the
-first call with ``t >= t_due``, then ``t_due`` advances by exactly 1/f (no drift, so the
-average rate is f whatever the step; jitter is one step). A jump ahead of more than one
-period (a pause, a restart) or back in time restarts the schedule at ``t``.
+Rates are limited per topic on simulated time (the ``t`` of every sample), so any real-time
+factor publishes the same samples: a topic at f Hz is sent at the first call with
+``t >= t_due``, then ``t_due`` advances by exactly 1/f; a jump of more than a period (or back)
+restarts the schedule at ``t``. ``events`` are not rate limited. A topic no subscriber
+matches is neither built (payloads may be zero-argument callables) nor serialised.
 
-It is cheap when nobody listens: every publisher has a matching listener, and a sample of a
-topic no subscriber matches is not built (payloads may be given as zero-argument callables)
-and not serialised. ``events`` are sent on every call, not rate limited.
-
-The simulation never waits for a subscriber. A sample is built and encoded in the caller's
-step (it must read the state of that step), then handed to a sender thread that puts it:
-a put can wait (zenoh waits up to 1 ms before dropping a DROP sample on a congested link,
-up to 5 s on a BLOCK one; measured with a subscriber that reads slowly, the step loop's
-puts stretched a 5 s mission from 1 s to 11-20 s of wall time), the hand-over never does.
-When more than :data:`MAX_PENDING` messages wait for the sender (a subscriber that does
-not keep up), new ones are dropped and counted (``dropped``), whatever their topic.
-High-rate topics use congestion control DROP (a slow subscriber loses samples); status and
-events use BLOCK (delivered to a subscriber that is merely slow).
-
-Called from one thread (the process's step loop); the matching flags are updated from
-zenoh's threads, which only ever store a bool.
+The simulation never waits for a subscriber: a sample is built and encoded in the caller's
+step, then handed to a sender thread that puts it (a put can wait, the hand-over never does;
+why: docs/telemetry.md). Beyond :data:`MAX_PENDING` waiting messages new ones are dropped and
+counted (``dropped``). High-rate topics use congestion control DROP, status and events BLOCK.
+Called from one thread (the step loop); zenoh's threads only store the matching flags.
 """
 
 from __future__ import annotations

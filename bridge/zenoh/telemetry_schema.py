@@ -3,7 +3,7 @@
 Every message is a JSON object on ``quadsil/<vehicle>/<topic>`` with ``"schema"``
 (:data:`SCHEMA_VERSION`), ``"t"`` (simulated seconds) and the topic's fields. World frame ENU
 (x east, y north, z up), body frame FLU, quaternions (w, x, y, z) rotating body vectors into the
-world, ZYX Euler angles, SI units; names carry the frame and unit (shared/DESIGN.md).
+world, ZYX Euler angles, SI units; names carry the frame and unit (docs/telemetry.md).
 
 Versioning: ``quadsil.telemetry/<major>``. Adding a field keeps the major number (readers
 ignore fields they do not know); removing or renaming a field, or changing its unit, frame or
