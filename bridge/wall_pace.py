@@ -1,10 +1,10 @@
 """Holding simulated time to at most N x the wall clock (lockstep pacing).
 
-Used where a lockstep loop must not outrun a real-time factor: the embedded autopilot's
-``--pace N`` (it delays each HIL answer) and the vehicle's ``--pace N`` for PX4 SITL, which
-paces nothing itself (:mod:`quadsil.bridge.simulator_link.hil_server`). Waits only: a loop that
-is behind is never made to burst. More than ``MAX_LAG_S`` behind (a slow stretch, a stall, a restarted clock) the
-schedule restarts from now.
+Used where a lockstep loop must not outrun a real-time factor: the embedded autopilot's ``--pace
+N`` (it delays each HIL answer) and the vehicle's ``--pace N`` for PX4 SITL, which paces nothing
+itself (:mod:`quadsil.bridge.simulator_link.hil_server`). Waits only: a loop that is behind is
+never made to burst. More than ``MAX_LAG_S`` behind (a slow stretch, a stall, a restarted clock)
+the schedule restarts from now.
 """
 
 from __future__ import annotations

@@ -7,9 +7,9 @@ trailing newline allowed), e.g. made with ``python -c "import os; print(os.urand
 
 Policy with a key set: PX4's ``MAV_SIGN_CFG = 2`` ("always require"), i.e. every unsigned or
 wrongly signed frame is dropped, read-only requests and heartbeats included, except
-RADIO_STATUS, ADSB_VEHICLE and COLLISION, which PX4 always accepts unsigned
-(PX4's signing control in src/modules/mavlink). Signatures, timestamps (10 us units since
-2015-01-01) and replay protection are pymavlink's (``MAVLink.check_signature``: per stream ``(link_id, sysid,
+RADIO_STATUS, ADSB_VEHICLE and COLLISION, which PX4 always accepts unsigned (PX4's signing
+control in src/modules/mavlink). Signatures, timestamps (10 us units since 2015-01-01) and
+replay protection are pymavlink's (``MAVLink.check_signature``: per stream ``(link_id, sysid,
 compid)`` a timestamp not newer than the last accepted one is rejected; a new stream is accepted
 if its timestamp is at most 60 s behind the receiver's own).
 """
