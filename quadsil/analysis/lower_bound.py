@@ -1,69 +1,18 @@
 """The physical lower bound on the x/y IAE of the step missions (multi-step and square).
 
-No controller on the physical model (eq. 1) with the tilt limited to ``tilt_max`` from
-vertical and altitude held can do better than a point mass whose horizontal acceleration is
-bounded by ``g tan(tilt_max)`` (about 17 m/s^2 for 60 deg) and that has attitude for free:
+No controller on the physical model (eq. 1) with the tilt limited to ``tilt_max`` and
+altitude held beats a point mass whose horizontal acceleration is bounded by
+``g tan(tilt_max)``, with the true drag (Table 17) and the paper's disturbance. Minimising
+IAE over the mission is then a linear program on a time grid: input held per interval,
+drag and harmonic disturbance integrated exactly, |e| by epigraph variables, the disc
+|a| <= a_max relaxed to a circumscribed polygon. The mass has no preview of the reference:
+it is at rest on the previous target at every switch (``at_rest_before_steps``).
 
-    xddot = a_x - (xi_x / m) xdot + d_x(t),   yddot = a_y - (xi_y / m) ydot + d_y(t),
-    |(a_x, a_y)| <= a_max,   x(0) = y(0) = xdot(0) = ydot(0) = 0,
-
-with the true drag (xi/m = 0.075/0.063 1/s, Table 17) and the paper's disturbance
-d = 0.1 sin(2t) (section IV.A). Minimising IAE = int |q - q^d| dt over the mission is a
-linear program on a time grid:
-
-* the input is held over each grid interval and the drag and the harmonic disturbance are
-  integrated exactly (matrix exponential of the dynamics augmented with the disturbance's
-  exosystem), so the state-space equalities are exact at the grid points;
-* |e_k| is bounded by an epigraph variable (e_k >= +-(q_k - q^d_k)), the objective is the
-  trapezoidal rule on e_k;
-* the disc |a| <= a_max is replaced by a circumscribed regular polygon (a relaxation of the
-  feasible set, so the LP optimum stays below the disc's optimum); per axis it is just the
-  bound |a_x| <= a_max.
-
-The vehicle has no preview of the reference (a mission gives q^d and its derivatives at t
-only), so by default the point mass may not anticipate a step either: it is at rest on the
-previous target at every switch (``at_rest_before_steps``; the steps are 2.5-5 s apart, so
-an optimal mass has settled by then). Without that constraint the LP moves the mass before
-the step and halves the bound (multi-step joint about 1.18/0.70): not a bound for a
-controller without preview.
-
-Two formulations:
-
-* ``per_axis``: minimise IAE_x alone, the whole budget on x (y free), likewise IAE_y. Each
-  is a bound for its own axis taken alone, but the two cannot be reached together;
-* ``joint``: minimise IAE_x + IAE_y under the shared vector constraint (x and y share one
-  tilt budget, as on the vehicle); the result reports each axis at that optimum. This is
-  the bound that applies to a real vehicle.
-
-Values (60 deg, 10 ms grid, 64-gon; cached in quadsil/data/lower_bounds.json by
-``python -m quadsil.analysis.lower_bound --write``, about 40 s):
-
-========  ===============  ====================================
-mission   per_axis x / y   joint x / y (sum)
-========  ===============  ====================================
-step      1.683 / 1.215    1.959 / 1.484 (3.443)
-square    2.158 / 1.437    2.158 / 1.437 (3.595)
-========  ===============  ====================================
-
-In the square mission x and y never move at the same time, so both formulations agree; in
-the multi-step mission they move together and the shared budget costs 0.28 on x and 0.27
-on y. The joint sum is robust (5 ms, 10 ms, 20 ms grids and 32/64-gons agree within
-0.05 %); its split between x and y is nearly flat (x between 1.94 and 1.96 for the same
-sum), so the sum is the sharper comparison.
-
-In the first multi-step segment (t <= 5 s) the vehicle also climbs 2 m from the ground,
-which the altitude-holding bound leaves out: braking a climb with thrust >= 0 leaves no
-horizontal authority. :func:`climb_bound` solves that segment in 3-D (tilt cone, thrust
-<= 4 x hover, horizontal thrust acceleration <= g tan 60 deg; 10 ms, 64-gon, ~1-3 min):
-x + y + z >= 1.853 (x 0.808, y 0.366, z 0.680 at the optimum), against 0.796 + 0.328 for
-x + y alone with altitude held.
-
-The errata's "about 1.94/1.47 (multi-step) and 2.13/1.42 (square)" are this ``joint``,
-no-preview formulation evaluated with the reference sampled at the grid points (trapezoid
-on r(t_k)), which on a 10 ms grid gives 1.936/1.475 and 2.128/1.417: that quadrature
-misses D h / 2 of error per step of size D (the reference switches just after t_k), so it
-drifts with the grid (5 ms: 1.941/1.485, 2.143/1.427). Here the interval after a switch
-is integrated against the new value, which removes the drift.
+Two formulations: ``per_axis`` (the whole budget on one axis) and ``joint`` (x and y share
+one tilt budget, as on the vehicle: the bound for a real vehicle). :func:`climb_bound`
+solves the first multi-step segment, which also climbs, in 3-D. The values are cached in
+quadsil/data/lower_bounds.json by ``python -m quadsil.analysis.lower_bound --write``; the
+derivation and the figures are in docs/paper-reading.md.
 """
 
 from __future__ import annotations

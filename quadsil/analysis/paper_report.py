@@ -1,9 +1,9 @@
 """The paper report: every mission with every controller, side by side with Tables 1-16.
 
-Runs the paper reading (eq. 2 literally, no feed-forward; paper-errata.md) for the paper's
-four controllers, plus two RFBL+NHDO columns on the physical model (eq. 1): the paper's gains
-with feed-forward, and the tuned configuration. Published values are package data
-(``quadsil/data/paper_tables.json``); cells that cannot match carry the reason.
+Runs the paper reading (eq. 2 literally, no feed-forward; docs/paper-reading.md) for the
+paper's four controllers, plus two RFBL+NHDO columns on the physical model (eq. 1): the
+paper's gains with feed-forward, and the tuned configuration. Published values are package
+data (``quadsil/data/paper_tables.json``); cells that cannot match carry the reason.
 """
 
 from __future__ import annotations

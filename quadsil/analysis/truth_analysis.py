@@ -1,22 +1,16 @@
 """A ``quadsil fly`` run against the vehicle's own truth: where the vehicle really was, and
 how good the estimate the offboard node flew on was.
 
-The node's indices (``quadsil fly``'s SIL column) are computed on the state it receives, the
-autopilot's estimate, as a flight log would give them. The vehicle logs its true state every
-step (``vehicle/steps_*.npz``: ENU position and velocity from its home). Both are in the
-paper's frame, ENU (x east, y north, z up), but the estimate's origin is the autopilot's EKF
-origin, its first GPS fix, a few centimetres from the vehicle's home. The truth is aligned on
-the mean of estimate - truth over the mission, so the figures here leave out a constant error
-(that origin's) and measure the part that varies.
+The node's indices are computed on the autopilot's estimate; the vehicle logs its true state
+every step (``vehicle/steps_*.npz``). Both are ENU in the paper's frame, but the estimate's
+origin is the EKF's first GPS fix, so the truth is aligned on the mean of estimate - truth
+over the mission and the figures measure the part of the error that varies.
 
-Per axis (x, y, z), over the mission phase:
-
-* ``iae_estimate``: sum |ref - estimate| dt, the node's IAE recomputed on its logged samples;
-* ``iae_truth``: sum |ref - truth| dt, the truth aligned as above;
-* ``pos_error_rms_m``, ``vel_error_rms_m_s``: estimate - truth (position aligned);
-* ``kinematic_mismatch_rms_m_s``: the estimate's own velocity against the derivative of its
-  own position, averaged over 1 s (``v - dp/dt``). A PD loop on such an estimate settles where
-  ``kp e = -kd (v - dp/dt)`` (autopilot/flight/estimator.py, QS_EKF_KIN_OUT).
+Per axis (x, y, z), over the mission phase: ``iae_estimate`` (the node's IAE recomputed),
+``iae_truth`` (on the aligned truth), ``pos_error_rms_m`` and ``vel_error_rms_m_s``
+(estimate - truth), and ``kinematic_mismatch_rms_m_s``: the estimate's velocity against the
+derivative of its own position, averaged over 1 s (autopilot/flight/estimator.py,
+QS_EKF_KIN_OUT).
 """
 
 from __future__ import annotations

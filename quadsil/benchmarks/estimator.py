@@ -2,20 +2,14 @@
 paper's missions. The default is PX4's output predictor. ``QS_EKF_KIN_OUT=1`` is the
 kinematically consistent output (autopilot/flight/estimator.py).
 
-Each mission is flown twice, with the same seed, by the real command: ``python -m quadsil fly
-<mission> --speed max --no-zenoh --no-plot``, the second time with ``--param
-QS_EKF_KIN_OUT=1``. It is lockstep, so the figures do not depend on the machine's load. Per
-mission and output, and per axis, it prints:
-
-* ``SIL/offline``: the node's IAE over the offline IAE, the ratio ``quadsil fly`` prints;
-* ``IAE truth``: the IAE of the vehicle's true position (``quadsil/analysis/truth_analysis.py``);
-* the estimate's position and velocity error against the truth (rms);
-* ``mismatch``: its velocity against the derivative of its position (rms, 1 s average).
-
-Under each mission, the consistent output's truth IAE over the default's (the baseline run in
-the same command). ``--consistent-param NAME=VALUE`` adds a parameter to the consistent
-output's flights (its time constants: QS_EKF_KIN_TAUP, QS_EKF_KIN_TAUV). ``--json FILE``
-writes ``{"missions": {mission: {output: {...}}}}``.
+Each mission is flown twice, with the same seed, by the real command (``python -m quadsil fly
+<mission> --speed max --no-zenoh --no-plot``), the second time with ``--param
+QS_EKF_KIN_OUT=1``; lockstep, so the figures do not depend on the machine's load. Per mission,
+output and axis it prints SIL/offline, the IAE of the true position
+(quadsil/analysis/truth_analysis.py), the estimate's position and velocity error against the
+truth and its kinematic mismatch, then the consistent output's truth IAE over the default's.
+``--consistent-param NAME=VALUE`` adds a parameter to the consistent output's flights;
+``--json FILE`` writes ``{"missions": {mission: {output: {...}}}}``.
 """
 
 from __future__ import annotations

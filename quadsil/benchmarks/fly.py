@@ -1,31 +1,17 @@
-"""``quadsil bench fly``: the wall time of ``quadsil fly <mission> --speed max`` (issue 5.5).
+"""``quadsil bench fly``: the wall time of ``quadsil fly <mission> --speed max``.
 
 Runs the real command (``python -m quadsil fly <mission> --speed max --no-plot``: vehicle,
-embedded autopilot with the offboard lockstep and the offboard node, three processes)
-``--repeat`` times and reports, per run and as best and median:
+embedded autopilot with the offboard lockstep and the offboard node) ``--repeat`` times and
+reports, per run and as best and median: ``wall_s`` (the flight phase as the node measures
+it; target :data:`TARGET_WALL_S` for the 20 s circle), ``sim_s`` and ``rtf``; ``startup_s``,
+split into ``connect_s`` and ``premission_s`` from the stamps of the run's link.tlog, and
+``after_s``; the CPU seconds of each process during the flight phase and per 4 ms step
+(psutil); ``host_loop_s`` (the host's speed just before the run,
+``benchmarks.common.host_loop_s``) and ``wall_per_loop`` = wall_s / host_loop_s, the figure
+to compare between hours when the host's speed changes.
 
-* ``wall_s``: wall time of the flight phase, mission t = 0 to the end of the mission, as the
-  offboard node measures it (the ``wall_s`` of ``quadsil fly --json``), and ``sim_s`` flown
-  in it; ``rtf`` = sim_s / wall_s. Target for the 20 s circle: <= 2 s (>= 10x real time).
-* ``startup_s``: from launching ``quadsil fly`` to the mission's t = 0, split into
-  ``connect_s`` (interpreters, imports, compiled kernels, up to the first frame the node
-  logs from the autopilot) and ``premission_s`` (from there to t = 0: the vehicle's
-  connection and the fixed 15 s of autopilot time before the mission, in lockstep), both
-  from the stamps of the run's link.tlog (each frame's Unix time); ``after_s``: landing,
-  the offline comparison runs and exit.
-* CPU seconds of each process (fly = the node's process, autopilot, vehicle) during the
-  flight phase and per 4 ms step, from psutil samples every 20 ms interpolated at the
-  flight's ends: what the machine's other load changes least.
-* ``host_loop_s``: the host's speed just before the run, the best of three wall times of a
-  fixed 3 M-iteration Python loop (``benchmarks.common.host_loop_s``, in a function: about
-  0.075 s when this host runs at its usual speed, against 0.17-0.23 s for the same loop at
-  a module's top level, as bench/README.md's "loop s" column was timed), and
-  ``wall_per_loop`` = wall_s / host_loop_s, the flight's wall time in units of that loop:
-  the figure to compare between hours when the host's speed changes.
-
-Extra ``quadsil fly`` options go in ``--fly-args`` (e.g. ``--fly-args=--no-zenoh``: with
-the ``=``, as argparse reads a separate value that starts with ``--`` as an option). Prints the
-figures; ``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
+Extra ``quadsil fly`` options go in ``--fly-args`` (``--fly-args=--no-zenoh``, with the
+``=``). ``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
 """
 
 from __future__ import annotations
@@ -50,7 +36,7 @@ from quadsil.benchmarks.common import (
 )
 from quadsil.errors import UsageError
 
-TARGET_WALL_S = 2.0  # issue 5.5: the 20 s circle in at most 2 s of wall time
+TARGET_WALL_S = 2.0  # the 20 s circle in at most 2 s of wall time
 STEP_S = 0.004  # one lockstep step (250 Hz)
 SAMPLE_S = 0.02  # psutil sampling period
 _ODOMETRY_ID = 331

@@ -1,15 +1,13 @@
 """``quadsil bench hil``: HIL steps per second in lockstep against a minimal answering peer.
 
-The vehicle's HIL server runs in this process; the peer (``quadsil.bridge.simulator_link.hil_peer``, a
-pymavlink TCP client that answers every HIL_SENSOR with a HIL_ACTUATOR_CONTROLS, as PX4
-does) runs in a second interpreter, so the figure includes both MAVLink ends, the loopback
-TCP round trip and the physics and sensors of every step (the vehicle hovers at 10 m on
-the hover command, so the rigid body is integrated every step). By default the peer is "lean": it
-reads only the framing and HIL_SENSOR's time_usec (PX4's C parser costs next to nothing, a
-full pymavlink decode of every message costs the peer ~20 us/step); ``--peer full`` decodes
-everything. Every step carries HIL_SENSOR and HIL_STATE_QUATERNION, plus HIL_GPS at 10 Hz
-and HEARTBEAT at 1 Hz. Target: >= 4,000 steps/s (16x real time at
-250 Hz) on a 2-core machine.
+The vehicle's HIL server runs in this process; the peer
+(``quadsil.bridge.simulator_link.hil_peer``, a pymavlink TCP client that answers every
+HIL_SENSOR with a HIL_ACTUATOR_CONTROLS, as PX4 does) runs in a second interpreter, so the
+figure includes both MAVLink ends, the loopback TCP round trip and the physics and sensors of
+every step (the vehicle hovers at 10 m). By default the peer is "lean": it reads only the
+framing and HIL_SENSOR's time_usec, as PX4's C parser costs next to nothing; ``--peer full``
+decodes everything. Every step carries HIL_SENSOR and HIL_STATE_QUATERNION, plus HIL_GPS at
+10 Hz and HEARTBEAT at 1 Hz. Target: >= 4,000 steps/s (16x real time at 250 Hz).
 """
 
 from __future__ import annotations

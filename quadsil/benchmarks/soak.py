@@ -1,38 +1,18 @@
-"""``quadsil bench soak``: a long flight at ``--speed max`` with Zenoh telemetry on (issue 8, 4).
+"""``quadsil bench soak``: a long flight at ``--speed max`` with Zenoh telemetry on.
 
-The processes of ``quadsil up --missions zenoh`` (vehicle, embedded autopilot, and the mission
-server with its offboard node and telemetry publisher), run as ``quadsil fly --speed max``
-runs them: the vehicle in unpaced lockstep (``quadsil vehicle --lockstep``), the autopilot
-with the offboard lockstep (``quadsil autopilot --offboard-lockstep``; ``up`` has no
-``--speed max``), every process publishing its telemetry on a private loopback Zenoh mesh
-held by this process. Unlike ``up``, the mission service holds the API link's port (UDP
-14540+i) between flights, so that no other program on the machine takes it. This process
-is the client: it flies ``--mission`` (the circle) again and again through the mission
-queryable (:class:`quadsil.bridge.zenoh.client.Vehicle`), each flight with a fresh offboard
-node (connect, OFFBOARD, arm, mission, land), until ``--sim-minutes`` of the vehicle's
-simulated time have passed, and subscribes to every topic of the vehicle so the telemetry
-flows end to end.
+Runs the processes of ``quadsil up --missions zenoh`` as ``quadsil fly --speed max`` runs
+them (vehicle in unpaced lockstep, autopilot with the offboard lockstep) on a private
+loopback Zenoh mesh, the mission service holding the API port between flights. As the
+client, it flies ``--mission`` again and again through the mission queryable
+(:class:`quadsil.bridge.zenoh.client.Vehicle`) until ``--sim-minutes`` of simulated time
+have passed, subscribed to every topic of the vehicle.
 
-Every ``--sample-s`` wall seconds it records, per process (psutil), the resident memory, the
-open file descriptors and the threads, beside the vehicle's simulated time. Figures:
-
-* RSS growth: the largest RSS in the last ``--window-sim-minutes`` against the largest in the
-  same window just after ``--warmup-sim-minutes`` (imports, compiled kernels and caches are
-  in place by then), and the slope of a straight line through the samples after warm-up;
-* FD growth: the same two windows, largest open descriptor count;
-* missed lockstep steps: from the vehicle's HIL statistics (its manifest): steps whose
-  actuator answer did not come within the stall timeout (``stalls``), steps taken on a
-  held command before lockstep engaged while armed (``held_boot_steps``), and sensor steps
-  left without an answer (steps after the first answer minus answers); and, for the
-  offboard part of the lockstep, the autopilot's "offboard lockstep: no answer" reports
-  (an ODOMETRY sample the node did not answer within 1 s wall).
-
-Pass: RSS growth < 10 % for every product process, no FD growth, 0 missed steps, every
-flight completed, the whole simulated time flown. A crash (the vehicle's truth says
-"crashed", which the mission service itself does not check) ends the soak: the vehicle
-cannot take off again. The telemetry of every failed flight is kept in ``--out`` as
-``flight-NNN.jsonl``, and each flight's start/end yaw and the estimator's yaw error at its
-start are printed (``--estimator truth`` takes the EKF out of the loop).
+Every ``--sample-s`` wall seconds it records each process's RSS, open descriptors and threads
+(psutil). Pass: RSS growth below :data:`MAX_RSS_GROWTH` for every product process, no
+FD growth, no missed lockstep step (the vehicle's HIL statistics and the autopilot's
+"offboard lockstep: no answer" reports), every flight completed, the whole simulated time
+flown. A crash ends the soak. The telemetry of every failed flight is kept in ``--out`` as
+``flight-NNN.jsonl``.
 """
 
 from __future__ import annotations
@@ -59,7 +39,7 @@ from quadsil.errors import UsageError
 
 log = logging.getLogger(__name__)
 
-#: Pass criteria (issue 8, point 4).
+#: Pass criteria (module doc).
 MAX_RSS_GROWTH = 0.10
 #: Processes the pass criteria apply to (this process, the client, is measured too).
 PRODUCT = ("vehicle", "autopilot", "node")

@@ -1,21 +1,15 @@
 """``quadsil bench swarm``: the largest swarm that stays in real time at 250 Hz.
 
 For N = 1, 2, 4, 6, 8, 10, 12, ... (``--vehicles``) it starts ``quadsil up --vehicles N
---realtime`` on free instances (from ``--first-instance`` up, so the usual 0..9 stay free
-for other work), takes every vehicle off to MIS_TAKEOFF_ALT over MAVLink (arm + takeoff on
-each autopilot's API link, UDP 14580+i), lets them hover and measures a ``--window`` of
-wall time: every vehicle's missed deadlines (:mod:`quadsil.bridge.deadlines`: a step
-misses when the autopilot's answer to its sensors is not in before the next step), and the
-CPU time per step of the vehicle and autopilot processes. A swarm is in real time when
-fewer than ``--threshold`` (1 %) of all its steps missed; the figure is the largest N that
-was. It stops after the first N that is not (``--keep-going`` tries the rest).
-``--per-process K`` and ``--priority fifo:N`` are passed to ``quadsil up`` (shared processes,
-SCHED_FIFO for the swarm's processes; see its help).
-
-Prints one line per N and with ``--json FILE`` writes ``{"max_realtime_vehicles", "runs":
-[...per N...], ...}``. The machine's other load changes the wall-clock figures (not the
-CPU per step much); the JSON records the load average and the CPU the benchmark's processes
-did not use (``others_cpu_cores``) during each window.
+--realtime`` on free instances (from ``--first-instance`` up), takes every vehicle off to
+MIS_TAKEOFF_ALT over MAVLink, lets them hover and measures a ``--window`` of wall time: every
+vehicle's missed deadlines (:mod:`quadsil.bridge.deadlines`) and the CPU time per step of the
+vehicle and autopilot processes. A swarm is in real time when fewer than ``--threshold`` of
+its steps missed; the figure is the largest N that was. It stops after the first N that is
+not (``--keep-going`` tries the rest). ``--per-process K`` and ``--priority fifo:N`` are
+passed to ``quadsil up``. Prints one line per N; ``--json FILE`` writes
+``{"max_realtime_vehicles", "runs": [...per N...], ...}`` with the load average and the CPU
+the benchmark's processes did not use (``others_cpu_cores``) during each window.
 """
 
 from __future__ import annotations

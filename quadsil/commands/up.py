@@ -2,18 +2,16 @@
 
 Starts N ``quadsil vehicle`` processes (instance i listens on TCP 127.0.0.1:4560+i) and N
 ``quadsil autopilot`` processes connected to them, prints the MAVLink ports for ground
-stations and scripts, and stays up. Real time by default (people and MAVSDK scripts drive it
-at their pace, and time-based behaviour such as auto-disarm happens when they expect it);
-``--speed N`` runs the vehicles in lockstep at N x real time. On Ctrl-C/SIGTERM, or when one
-of the processes dies, it stops every process it started, by pid.
+stations and scripts, and stays up: in real time by default, in lockstep at N x real time
+with ``--speed N``. On Ctrl-C/SIGTERM, or when one of the processes dies, it stops every
+process it started, by pid.
 
 Zenoh telemetry is on by default (``--no-zenoh`` turns it off): every vehicle publishes
 ``quadsil/v<i>/truth`` and ``actuators``, every autopilot ``state``, ``status`` and ``events``,
-on one loopback mesh (the first process listens on tcp/127.0.0.1:7447, the others join it).
-``--missions zenoh`` also serves the Zenoh mission interface (``quadsil/v<i>/mission/*``,
-``reference/in``) from this process, one offboard mission service per vehicle; it binds the
-API link's port (UDP 14540+i) only while a mission flies, so MAVSDK scripts can use it
-between flights. The default ``--missions none`` leaves 14540+i to MAVSDK scripts entirely.
+on one loopback mesh (tcp/127.0.0.1:7447 unless ``--zenoh-connect``). ``--missions zenoh``
+also serves the Zenoh mission interface (``quadsil/v<i>/mission/*``) from this process, one
+offboard mission service per vehicle, which binds UDP 14540+i only while a mission flies; the
+default ``--missions none`` leaves 14540+i to MAVSDK scripts.
 """
 
 from __future__ import annotations

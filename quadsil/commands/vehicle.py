@@ -1,30 +1,16 @@
 """``quadsil vehicle``: the simulated airframe alone, serving PX4's simulator link.
 
-Ready for PX4 SITL: ``quadsil vehicle --airframe iris --instance 0 --lockstep`` listens on
-TCP 127.0.0.1:4560, which PX4's ``simulator_mavlink`` (airframe 10016 none_iris, started with
-``PX4_SIM_MODEL=none_iris``) connects to. It logs, incrementally, to its run directory:
-
-* ``manifest.json``: airframe (all parameters), seed, instance, mode, home, disturbance,
-  versions; rewritten at the end with the link statistics and how the run ended;
-* ``steps_NNNNN.npz``: one row per HIL step (truth, IMU as sent, commands applied next);
-* ``mag_NNNNN.npz``, ``baro_NNNNN.npz``, ``gps_NNNNN.npz``: one row per new sample.
-
-Each chunk (2500 steps = 10 s) is written atomically when full and at exit, and the chunk
-being filled is rewritten (atomically, same name) once a second of wall time, so a run killed
-with SIGKILL keeps all but its last second of wall time. SIGINT/SIGTERM stop the server
-cleanly. A chunk that cannot be written (a full disk) is reported once and recording stops;
-the flight goes on.
-The manifest's ``"ended"`` says why the vehicle stopped (``stopped``, ``max_steps`` or
-``diverged``).
-
-A state that stops being finite (or leaves the ground's limits, vehicle/ground.py
-``CrashReason.DIVERGED``) ends the run: the simulation means nothing from then on, so the
-server stops and the manifest records ``"ended": "diverged"``.
-
-Fault injection (tests): ``--inject-nan-at S`` sets the whole rigid-body state to NaN at the
-first step at or after S seconds of simulated time (the divergence path above, end to end).
-Its default comes from the environment variable ``QUADSIL_INJECT_NAN_AT``, so that a vehicle
-started by another command (``quadsil fly``, ``quadsil up``) can be given the fault too.
+``quadsil vehicle --airframe iris --instance 0 --lockstep`` listens on TCP 127.0.0.1:4560,
+which PX4 SITL's ``simulator_mavlink`` (``PX4_SIM_MODEL=none_iris``) connects to. It logs
+to its run directory ``manifest.json`` (airframe, seed, instance, mode, home, disturbance,
+versions; rewritten at the end with the link statistics and ``"ended"``: ``stopped``,
+``max_steps`` or ``diverged``) and numbered npz chunks: ``steps_NNNNN`` (one row per HIL
+step: truth, IMU as sent, commands applied next), ``mag_``, ``baro_``, ``gps_`` (one row per
+new sample). A full chunk is written atomically, and the chunk being filled is rewritten once
+a second of wall time, so a run killed with SIGKILL keeps all but its last second; a chunk
+that cannot be written stops recording, not the flight. A state that stops being finite (or
+leaves the ground's limits) ends the run as ``diverged``. ``--inject-nan-at S`` (tests, default
+``$QUADSIL_INJECT_NAN_AT``) sets the state to NaN at S s of simulated time.
 """
 
 from __future__ import annotations

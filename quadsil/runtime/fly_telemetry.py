@@ -1,28 +1,16 @@
-"""Zenoh telemetry of ``quadsil fly`` (issue 5: fly starts the publisher; issue 6 point 1).
+"""Zenoh telemetry of ``quadsil fly``: the options, and the offboard node's publisher.
 
 Every part of the flight publishes what it alone knows on ``quadsil/v<i>/<topic>``
-(docs/telemetry.md), the same split as ``quadsil up``:
-
-* the vehicle process (``quadsil vehicle --zenoh EP``): ``truth`` and ``actuators``;
-* the embedded autopilot (``quadsil autopilot --zenoh EP``): ``state``, ``status`` and the
-  arming/mode/failsafe ``events``;
-* the offboard node in the fly process (:class:`FlyNode`, a
-  :class:`~quadsil.bridge.zenoh.offboard.TelemetryNode`): ``reference``, ``setpoint`` (source
-  "offboard") and ``tracking`` (errors, true d, d_hat) on every state sample it answers, and
-  the ``mission`` events (running, completed/failed). With PX4 SITL it also publishes
-  ``state`` and ``status`` from the API link (ODOMETRY, HEARTBEAT); the vehicle still
-  publishes truth.
+(docs/telemetry.md), the same split as ``quadsil up``: the vehicle process ``truth`` and
+``actuators``; the embedded autopilot ``state``, ``status`` and ``events``; the offboard node
+in the fly process (:class:`FlyNode`) ``reference``, ``setpoint``, ``tracking`` and the
+``mission`` events, and with PX4 SITL also ``state`` and ``status`` from the API link.
 
 All three are peers of one loopback mesh. The fly process opens its session first: by
-default it listens on tcp/127.0.0.1:7447 (or joins the session holding it); with
-``--zenoh-listen EP`` it listens on EP; with ``--zenoh-connect EP`` it connects to EP (a
-router, ``quadsil up``, a subscriber's peer session) from a free loopback port. The children
-connect to the same endpoint. Multicast scouting stays off (bridge/zenoh/session.py).
-
-Cost: nothing extra crosses MAVLink. Each process publishes from the step it already runs,
-after that step's answer has gone out (rate-limited on simulated time; nothing is built for
-a topic nobody subscribes to), and puts from a sender thread, so a slow subscriber never
-slows the flight; the figures are in docs/telemetry.md ("Cost").
+default on tcp/127.0.0.1:7447 (or joining the session there), on EP with ``--zenoh-listen
+EP``, or connecting to EP with ``--zenoh-connect EP``; the children connect to the same
+endpoint. Each process publishes from the step it already runs, after that step's answer has
+gone out, through a sender thread, so a slow subscriber never slows the flight.
 """
 
 from __future__ import annotations
