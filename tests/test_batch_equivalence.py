@@ -1,4 +1,4 @@
-"""Issue 7, point 1: row i of a batch equals the single-vehicle run with the same parameters
+"""Row i of a batch equals the single-vehicle run with the same parameters
 and seed (indices to 1e-9), for every controller; and the vectorisable math the batched
 loop uses (control/vector_math.py) against libm."""
 

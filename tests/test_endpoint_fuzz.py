@@ -1,5 +1,5 @@
 """10,000 random and mutated MAVLink frames at each UDP port of the endpoint leave it running
-and answering (issue 4, item 5). Seeded: the same frames every run."""
+and answering. Seeded: the same frames every run."""
 
 from __future__ import annotations
 

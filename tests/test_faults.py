@@ -1,4 +1,4 @@
-"""The fault suite (issue 8 point 5, ``pytest -m faults``; part of the normal suite): real
+"""The fault suite (``pytest -m faults``; part of the normal suite): real
 processes on loopback, real faults.
 
 * HIL link cut and restored: a TCP proxy between the vehicle and the autopilot drops the

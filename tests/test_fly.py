@@ -41,7 +41,7 @@ from quadsil.vehicle.airframes.iris import IRIS
 
 def test_thrust_model_iris():
     tm = ThrustModel.from_airframe(IRIS)
-    # hover: m g / 4 = k w^2, w = 100 + 1000 u (px4-mavlink.md A10: u ~ 0.71)
+    # hover: m g / 4 = k w^2, w = 100 + 1000 u (PX4's Gazebo iris: u ~ 0.71)
     w = math.sqrt(IRIS.mass_kg * IRIS.gravity_m_s2 / 4 / 5.84e-6)
     assert tm.hover == pytest.approx((w - 100.0) / 1000.0, rel=1e-9)
     assert 0.70 < tm.hover < 0.71
@@ -237,7 +237,7 @@ def test_fly_circle_short_completes(tmp_path):
 
 @pytest.mark.e2e
 def test_fly_max_speed_is_repeatable(tmp_path):
-    """Issue 5 point 2: with the offboard lockstep the same seed flies the same flight at any
+    """Repeatability: with the offboard lockstep the same seed flies the same flight at any
     lockstep speed: two runs at --speed max and one paced at --speed 1 give the same indices
     to 1e-9 (bit for bit in practice), ODOMETRY at 250 Hz. This needs the node to handle one
     message at a time (bridge/offboard/offboard_node.py ``_pump``) and the autopilot to apply each

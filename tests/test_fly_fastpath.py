@@ -1,4 +1,4 @@
-"""The offboard node's fast paths (issue 5.5, speed) give exactly what pymavlink gives.
+"""The offboard node's fast paths (for speed) give exactly what pymavlink gives.
 
 ``fast_odometry`` decodes the 250 Hz ODOMETRY without pymavlink's byte-by-byte parser; the
 setpoint is packed with ``struct`` and framed by ``mavlink_v2.frame_payload_v2`` instead of

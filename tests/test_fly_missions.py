@@ -1,30 +1,20 @@
-"""Issue 5, point 1: the five paper missions fly end to end with RFBL+NHDO (``--gains sil``, the
-default) against the embedded autopilot with sensor noise and the real estimator (``--estimator
-ekf``, the default), full length at ``--speed max``, and the SIL IAE of every axis is within
-1.5x of the offline IAE of the same mission on the same flight physics (``quadsil fly --json``:
-``sil`` against ``offline``, the flight-model run), plus the sensors' floor.
+"""The five paper missions fly end to end with RFBL+NHDO (``--gains sil``, the default) against
+the embedded autopilot with sensor noise and the real estimator (``--estimator ekf``), full
+length at ``--speed max``; the SIL IAE of every axis is within ``1.5 * offline + floor`` (yaw:
+1.5x), offline being the same mission on the same flight physics (``quadsil fly --json``).
 
-The floor (``quadsil fly``'s ``floor`` column, ``sensor_floor`` in its JSON,
-vehicle/sensors/estimation_floor.py): ``T E|n|`` of the best position estimate the vehicle's
-sensors allow, 0.18 m s horizontally and 0.17 m s vertically over 20 s. Any estimator's error
-makes IAE(estimate - ref) + IAE(truth - ref) at least this. Where an offline error is near
-or below it, 1.5x alone is a statement about the noise's seed, not about the loop: over seeds
-0-4, the circle's y is 1.18-1.92x offline, the eight's y 1.00-1.77x, the spiral's y
-1.96-2.59x and z 3.85-5.56x, while every axis whose offline IAE is well above the floor
-stays at 0.99-1.36x (bench/README.md, "SIL/offline over seeds"). So the bound is
-``1.5 * offline + floor`` on x, y and z (yaw: 1.5x): the excess the link, the inner loop and
-the estimator may add is half the offline error plus at most the least error the sensors
-force on any estimate. Over those 25 flights the largest SIL IAE was 0.86 of that bound
-(circle y, seed 4); the axes with a large offline error are at 0.60-0.73 of it, as 1.5x
-alone would put them.
+The floor (``sensor_floor`` in fly's JSON, vehicle/sensors/estimation_floor.py) is ``T E|n|``
+of the best position estimate the vehicle's sensors allow, 0.18 m s horizontally and 0.17 m s
+vertically over 20 s. Where an offline error is near or below it, 1.5x alone is a statement
+about the noise's seed, not the loop: over seeds 0-4 the circle's y is 1.18-1.92x offline, the
+spiral's y 1.96-2.59x and z 3.85-5.56x, while every axis well above the floor stays at
+0.99-1.36x (bench/README.md, "SIL/offline over seeds"; largest cell 0.86 of the bound).
 
 The spiral is also flown with the kinematically consistent output (``--param
-QS_EKF_KIN_OUT=1``): within the same bound, and closer to offline on y and z than the
-default output (``test_spiral_consistent_output``). The default's spiral y and z keep their
-seed-0 regression bounds (``SPIRAL_REGRESSION``).
-The five flights run two at a time (the spiral first): a lockstep flight is the same at any
-load, and one flight keeps about one core busy (its three processes take turns), so two share
-the machine's two cores without changing a figure.
+QS_EKF_KIN_OUT=1``): within the same bound and closer to offline on y and z
+(``test_spiral_consistent_output``); the default's spiral y and z keep their seed-0 regression
+bounds (``SPIRAL_REGRESSION``). The flights run two at a time (a lockstep flight is the same
+at any load, and one flight keeps about one core busy).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue 8 point 3, no data loss: ``quadsil fly`` (a real subprocess) stopped by SIGINT or
+"""No data loss: ``quadsil fly`` (a real subprocess) stopped by SIGINT or
 SIGTERM mid-flight, or losing its autopilot to SIGKILL mid-flight, leaves a run directory with
 a valid manifest that says how the run ended, and every state sample up to the fault; an
 interrupted ``quadsil sim`` records ``"ended": "sigint"``.

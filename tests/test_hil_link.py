@@ -1,7 +1,7 @@
 """The HIL server on a real loopback TCP socket against scripted pymavlink peers.
 
-Issue 3, "What it must show" points 1 (sensors and actuators on the wire), 2 (determinism,
-time only moves on actuator answers) and 5 (bad input). The server runs in a thread of the
+Sensors and actuators on the wire, determinism (time only moves on actuator answers) and
+bad input. The server runs in a thread of the
 test process; every test stops it and joins the thread.
 """
 
@@ -201,7 +201,7 @@ def test_known_motor_command_gives_thrust_and_yaw_torque():
 
 
 def test_ccw_pair_stronger_yaws_clockwise_positive_frd():
-    # px4-mavlink.md section 8: CCW motors (0, 1) stronger -> gyro z in FRD positive.
+    # PX4's motor numbering: CCW motors (0, 1) stronger -> gyro z in FRD positive.
     v = make_vehicle()
     u = hover_in_air(v)
     with serving(v) as srv:

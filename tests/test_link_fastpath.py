@@ -1,4 +1,4 @@
-"""The autopilot's MAVLink link fast paths (issue 5.5, speed) give exactly what pymavlink gives.
+"""The autopilot's MAVLink link fast paths (for speed) give exactly what pymavlink gives.
 
 ``udp_link.decode_v2`` decodes the offboard setpoints without pymavlink's byte-wise parser;
 ``UdpLink.begin_batch``/``flush`` send one poll's frames as few datagrams; the offboard node

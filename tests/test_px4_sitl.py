@@ -55,7 +55,7 @@ HOLD_S = 30.0
 HOLD_TOL_M = 0.3
 REACHED_TOL_M = 0.05
 #: After disarming: PX4 time watched on the ground, and the largest error of PX4's altitude
-#: estimate against the vehicle's truth from touchdown on (px4-findings.md finding 1).
+#: estimate against the vehicle's truth from touchdown on (PX4 must see the landing).
 GROUND_S = 5.0
 GROUND_ALT_TOL_M = 0.2
 #: Wall-clock bound for each phase (lockstep: PX4's clock only moves with the vehicle).
@@ -384,7 +384,7 @@ def test_px4_takeoff_hold_land(
                 mavlink2.MAV_CMD_NAV_TAKEOFF, nan, 0.0, 0.0, nan, nan, nan, nan
             ),
         )
-        # PX4 ends its takeoff slightly low and creeps up in Hold (px4-mavlink.md section 8):
+        # PX4 ends its takeoff slightly low and creeps up in Hold:
         # the climb is done when Hold has brought it to within REACHED_TOL_M of the target.
         t_climb = link.wait(
             "climb to 2.5 m in Hold",

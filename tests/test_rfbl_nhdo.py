@@ -22,7 +22,7 @@ from quadsil.sim.runner import (
 TABLES = json.loads(resources.files("quadsil").joinpath("data/paper_tables.json").read_text())[
     "tables"
 ]
-#: Published cells known to be misprinted (paper-errata.md).
+#: Published cells known to be misprinted (docs/paper-reading.md).
 MISPRINTS = {("circle", "z", "ise")}
 #: Cells reproduced within 2.5 % but not 2 %: Table 12's RFBL y (square). The y error of our
 #: run is the published one scaled by about 1.012 (IAE, ITAE +1.2 %, ISE, ITSE +2.2 %) while

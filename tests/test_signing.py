@@ -1,4 +1,4 @@
-"""MAVLink 2 signing (issue 8 point 1) on the autopilot's GCS and API links.
+"""MAVLink 2 signing on the autopilot's GCS and API links.
 
 The flight core is the test double ``endpoint_harness.FakeCore``; endpoint, sockets, framing
 and pymavlink's signing are the real ones. With a key, both links sign everything they send

@@ -1,5 +1,5 @@
 """The tuned RFBL+NHDO configuration (control/tuned.py) and the step-cell lower bound
-(quadsil/analysis/lower_bound.py): issue 2, "what it must show", point 3."""
+(quadsil/analysis/lower_bound.py): the tuned step cells against the bound."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ from quadsil.vehicle.airframes.mambo import MAMBO
 
 PUBLISHED = json.loads(resources.files("quadsil").joinpath("data", "paper_tables.json").read_text())
 RFBL = PUBLISHED["tables"]["rfbl"]
-#: Step cells must be within this factor of the joint lower bound (issue 2, point 3).
+#: Step cells must be within this factor of the joint lower bound.
 STEP_FACTOR = 1.10
 #: The lower bounds of the lower_bound.py docstring (joint formulation, no preview).
 DOC_BOUNDS = {

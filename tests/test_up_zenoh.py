@@ -1,6 +1,6 @@
 """``quadsil up`` with its Zenoh telemetry (on by default): a client session receives truth,
 state and status of the vehicle at their rates on simulated time; and every socket that
-``quadsil up --vehicles 2`` and its processes open is on 127.0.0.1 (issue 8, point 2)."""
+``quadsil up --vehicles 2`` and its processes open is on 127.0.0.1."""
 
 from __future__ import annotations
 

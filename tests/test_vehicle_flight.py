@@ -34,7 +34,7 @@ def hover_in_air(v: FlightVehicle, z: float = 10.0) -> float:
 
 
 def test_iris_matches_gazebo_hover_point():
-    # px4-mavlink.md A10: iris hovers at u ~ 0.71, thrust/weight ~ 1.86.
+    # PX4's Gazebo iris hovers at u ~ 0.71, thrust/weight ~ 1.86.
     assert IRIS.hover_command() == pytest.approx(0.705, abs=0.005)
     assert IRIS.thrust_to_weight() == pytest.approx(1.86, abs=0.02)
     assert [r.spin for r in IRIS.rotors] == [Spin.CCW, Spin.CCW, Spin.CW, Spin.CW]
@@ -246,7 +246,7 @@ def _touchdown(v: FlightVehicle, vz_m_s: float, steps: int = 150):
 
 
 def test_touchdown_is_felt_by_the_accelerometer():
-    # px4-findings.md finding 1: the IMU must see the contact force that stops the descent.
+    # As in PX4 SITL, the IMU must see the contact force that stops the descent.
     v = make(seed=4)
     acc, imu = _touchdown(v, -0.7)
     assert v.contact is ContactState.LANDED and v.crash_reason is CrashReason.NONE

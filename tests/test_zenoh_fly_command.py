@@ -1,4 +1,4 @@
-"""Zenoh telemetry from the real commands (issue 6 points 1 and 4).
+"""Zenoh telemetry from the real commands.
 
 * ``quadsil fly circle`` (vehicle, embedded autopilot and offboard node as the command starts
   them) publishes every topic of ``quadsil/v<i>/**``; a subscriber in the test process (not

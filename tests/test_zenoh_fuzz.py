@@ -1,4 +1,4 @@
-"""Zenoh mission API fuzz (issue 8, point 6): against a real ``quadsil up --missions zenoh``,
+"""Zenoh mission API fuzz: against a real ``quadsil up --missions zenoh``,
 10,000 random and malformed requests to ``quadsil/v<i>/mission/{start,stop,status}`` and
 malformed samples on ``reference/in`` (seeded). Every start and stop gets exactly one error
 reply with a reason (never an "internal error"), every status a valid status; the vehicle is

@@ -7,7 +7,7 @@
 Each is the real part (HilServer + FlightVehicle in lockstep, the embedded Autopilot loop,
 the offboard node behind the mission server) with a TelemetryPublisher on its step hook,
 exactly the lines proposed for the ``--zenoh`` option of ``quadsil vehicle`` / ``autopilot``
-/ ``fly`` (report of issue 6). Each runs until SIGTERM.
+/ ``fly``. Each runs until SIGTERM.
 """
 
 from __future__ import annotations
