@@ -2,7 +2,7 @@
 
 Fx, Fy of eq. (22) already include m/Fz, so they are the horizontal components of the unit
 thrust direction R e3 = (cphi sth cpsi + sphi spsi, cphi sth spsi - sphi cpsi, cphi cth) of
-eq. (1). Inverting exactly (paper-errata.md):
+eq. (1). Inverting exactly (docs/paper-reading.md):
 
     phi_des   = asin(Fx sin psi - Fy cos psi)
     theta_des = asin((Fx cos psi + Fy sin psi) / cos phi_des)

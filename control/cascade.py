@@ -13,7 +13,7 @@
    eq. (11) (roll row with (Iy - Iz)/Ix as the errata corrects). I_r terms are left out of
    the cancellation (I_r = 0 in every airframe the paper gives).
 
-In the paper reading no reference derivatives are fed forward (paper-errata.md).
+In the paper reading no reference derivatives are fed forward (docs/paper-reading.md).
 """
 
 from __future__ import annotations

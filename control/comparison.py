@@ -1,7 +1,7 @@
 """Default gains of the comparison controllers (ISMC, TSC, the [20] baseline) and of the
 finite-time disturbance observer, for the runner (sim/runner.py).
 
-ISMC and TSC take the paper's Tables 19 and 20 (errata readings, paper-errata.md; ISMC with
+ISMC and TSC take the paper's Tables 19 and 20 (errata readings, docs/paper-reading.md; ISMC with
 k_px = k_py = 4, see ismc.py). The paper gives no gains for [20]; the FTSTC and FTDO defaults
 below were chosen to reproduce its published rows in Tables 1-16 as closely as the structure
 allows: with them every [20] cell is within 0.90-1.13 of the published value except Table 3's

@@ -1,29 +1,18 @@
-"""The paper's controllers used on sampled state: one update per new state sample.
+"""The paper's controllers on sampled state: one update per new state sample.
 
-The offline runner (sim/offline_kernel.py) integrates the controller's integral states
-and the observer's states together with the plant by RK4, because the paper's controller is
-continuous-time. A controller on a real link only sees the state at sample instants, so
-:class:`DiscreteController` uses the same compiled kernels in discrete time:
+:class:`DiscreteController` runs the compiled kernels the offline loop integrates by RK4
+(sim/offline_kernel.py) in discrete time. At sample k (t_k, x_k, r_k):
 
-* at sample k (time t_k, state x_k, reference r_k) the controller and observer states are
-  first advanced from t_{k-1} to t_k by forward Euler with the derivatives computed at
-  sample k-1 (eq. 24 for the NHDO, the super-twisting integrals of eqs. 13/22);
-* then d_hat_k comes from the observer state (eq. 25), and ``cascade_eval`` gives the thrust
-  Fz (eq. 11), the virtual inputs Fx, Fy (eq. 22), the desired roll/pitch (eq. 3 corrected)
-  and the torques;
-* the derivatives for the next interval are computed with the model accelerations a(x_k, u_k)
-  of eqs. (6)-(9), (21) (``translational_accel_model``), as the observer needs them.
+* the controller and observer states are advanced from t_{k-1} to t_k by forward Euler with
+  the derivatives of sample k-1 (eq. 24 for the NHDO, the integrals of eqs. 13/22);
+* d_hat_k comes from the observer state (eq. 25), and ``cascade_eval`` gives Fz (eq. 11),
+  Fx, Fy (eq. 22), the desired roll/pitch (eq. 3 corrected) and the torques;
+* the derivatives for the next interval use the model accelerations a(x_k, u_k) of eqs.
+  (6)-(9), (21) (``translational_accel_model``).
 
-For flight, only Fz and the desired attitude (phi_des, theta_des, psi^d) are used: the
-autopilot's attitude loop tracks the attitude setpoint, so the torques stay internal. The
-observer of an attitude axis would then integrate eq. (24) with torques nobody applied (the
-inner loop's are unknown here), and its d_hat wanders without meaning (psi reached +-1000 in a
-60 s flight); ``estimated_axes`` limits the observer to the axes the flight uses (z, x, y):
-the others keep zero observer state and d_hat = 0, as with no observer. The outer loops read
-only d_hat of z, x and y, and each axis's observer is independent, so this changes nothing
-they compute.
-The sampling interval comes from the sample times, so the same sequence of samples always
-gives the same outputs (no clock is read here).
+``estimated_axes`` limits the observer to the axes a flight uses (z, x, y: an autopilot
+flies the attitude, so the torques are never applied); the others keep d_hat = 0. The
+interval comes from the sample times: the same samples give the same outputs (no clock).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """From a paper controller's output to an attitude + thrust setpoint for a real vehicle.
 
-The pure part of what the offboard node (bridge/offboard/offboard_node.py) does on every state sample,
-shared with the offline flight runner (sim/flight_runner.py) so both fly the same law:
+The pure part of what the offboard node (bridge/offboard/offboard_node.py) does on every state
+sample, shared with the offline flight runner (sim/flight_runner.py) so both fly the same law:
 
 1. the controller (control/discrete.py) gives Fz (eq. 11) and the desired roll/pitch (eq. 3
    corrected, tilt clipped to ``FLIGHT_TILT_MAX_RAD`` through :func:`flight_options`) and the

@@ -1,29 +1,15 @@
 """The finite-time disturbance observer of the paper's reference [20], one per axis.
 
-The paper gives no equations for it (paper-errata.md); this is the higher-order
-sliding-mode disturbance observer built on Levant's arbitrary-order robust exact
-differentiator: A. Levant (2003), "Higher-order sliding modes, differentiation and
-output-feedback control", Int. J. Control 76(9-10), 924-941, in its recursive form for
-n = 2, used as a disturbance observer by Y. B. Shtessel, I. A. Shkolnikov and A. Levant
-(2007), "Smooth second-order sliding modes: missile guidance application", Automatica
-43(8), 1470-1476 (the same observer appears in quadrotor work as the "finite-time
-disturbance observer", e.g. J. Yang, S. Li, J. Su, X. Yu (2013), Automatica 49(7),
-2287-2291).
-
-For an axis with velocity w and dynamics wdot = a(x, u) + d (a known, the model
-acceleration), with the observer state (z0, z1, z2) estimating (w, d, ddot):
+The paper gives no equations for it (docs/paper-reading.md); this is the higher-order
+sliding-mode observer on Levant's robust exact differentiator (Levant 2003, Int. J. Control
+76(9-10); Shtessel, Shkolnikov, Levant 2007, Automatica 43(8)). For an axis with velocity w,
+wdot = a(x, u) + d (a the model acceleration), state (z0, z1, z2) estimating (w, d, ddot):
 
     z0' = nu0 + a,   nu0 = -lambda0 L^(1/3) |z0 - w|^(2/3) sign(z0 - w) + z1
     z1' = nu1,       nu1 = -lambda1 L^(1/2) |z1 - nu0|^(1/2) sign(z1 - nu0) + z2
-    z2' = -lambda2 L sign(z2 - nu1)
-    d_hat = z1
+    z2' = -lambda2 L sign(z2 - nu1),   d_hat = z1
 
-Exact after a finite time if |dddot| <= L. The paper's disturbance 0.1 sin(2t) has
-|dddot| <= 0.4. The coefficients (lambda0, lambda1, lambda2) = (2, 1.5, 1.1), top equation
-first, follow the sequence 1.1, 1.5, 2, 3, 5, 8 that Levant (2003) lists from the lowest
-level up (recalled, not checked against the paper's text here; later works use 3 for the
-top level of a second-order differentiator); L is the tuning knob.
-
+exact after a finite time if |dddot| <= L; (lambda0, lambda1, lambda2) = (2, 1.5, 1.1).
 Packed gains (size >= 9): ``[0:6]`` L per axis (D_* order), ``[6:9]`` lambda0..lambda2.
 Observer state: ``ob[3*axis .. 3*axis + 2]`` = (z0, z1, z2).
 """

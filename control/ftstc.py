@@ -1,34 +1,18 @@
 """The baseline of the paper's reference [20]: a finite-time super-twisting controller.
 
-The paper names [20] ("a finite-time supertwisting controller with a high-order finite time
-disturbance observer") but gives neither its equations nor its gains (paper-errata.md), so
-this is an implementation from the literature, per feedback-linearised axis (the shared
-cascade of cascade.py supplies the linearisation and subtracts the disturbance estimate,
-which comes from the finite-time observer of ftdo.py):
+The paper gives neither its equations nor its gains (docs/paper-reading.md); this is the
+literature's form, per feedback-linearised axis (cascade.py linearises and subtracts d_hat
+from ftdo.py):
 
-* sliding variable: the nonsingular terminal sliding surface of Feng, Yu and Man (2002),
-  "Non-singular terminal sliding mode control of rigid manipulators", Automatica 38(12),
-  2159-2167:  s = e + (1/beta) sig(edot)^gamma, sig(a)^r = |a|^r sign(a). On s = 0,
-  edot = -sig(beta e)^(1/gamma): for 1 < gamma < 2 (gamma = p/q, p and q odd, as in Feng et
-  al.) e reaches zero in finite time; gamma = 1 is the linear surface s = e + edot / beta; and
-  0 < gamma < 1 gives a power-rate surface (fast far from zero, an algebraic tail near it),
-  which is what the published z rows of [20] show (see the notes). The law below has no
-  singular term for any 0 < gamma < 2 (only sig(edot)^(2 - gamma) appears).
-* equivalent control of the same paper: v_eq = qddot^d - (beta/gamma)
-  sig(edot)^(2 - gamma), which makes sdot = (gamma/beta) |edot|^(gamma - 1) (v_r + d~);
-* reaching law: the super-twisting algorithm of Levant (1993), "Sliding order and sliding
-  accuracy in sliding mode control", Int. J. Control 58(6), 1247-1263, in the form used for
-  quadrotor attitude by Derafa, Benallegue and Fridman (2012), J. Franklin Inst. 349(2),
-  685-699:  v_r = -k1 |s|^(1/2) sign(s) - k2 int sign(s) dt (finite-time convergence of s for
-  k1, k2 large enough against the residual disturbance d~ after the observer's
-  compensation; Moreno and Osorio 2012, IEEE TAC 57(4), 1035-1040, give the Lyapunov proof).
+* nonsingular terminal sliding surface (Feng, Yu, Man 2002, Automatica 38(12)):
+  s = e + (1/beta) sig(edot)^gamma, sig(a)^r = |a|^r sign(a), 0 < gamma < 2;
+* its equivalent control v_eq = qddot^d - (beta/gamma) sig(edot)^(2 - gamma);
+* super-twisting reaching law (Levant 1993, Int. J. Control 58(6); Moreno, Osorio 2012,
+  IEEE TAC 57(4)): v_r = -k1 sig(s)^(1/2) - k2 int sign(s) dt;
 
-So the desired acceleration of one axis is
-
-    v = qddot^d - (beta/gamma) sig(edot)^(2 - gamma) - k1 sig(s)^(1/2) - k2 int sign(s) dt.
-
-The gains (comparison.py) are chosen to reproduce the published rows of [20] in Tables 1-16
-as well as this structure allows (see comparison.py).
+so v = qddot^d - (beta/gamma) sig(edot)^(2 - gamma) - k1 sig(s)^(1/2) - k2 int sign(s) dt.
+The gains (comparison.py) reproduce the published rows of [20] in Tables 1-16 as well as
+this structure allows.
 """
 
 from __future__ import annotations

@@ -1,29 +1,17 @@
 """Integral Sliding Mode Control per axis, section III.C, eqs. (30)-(38), errata applied.
 
 For every axis (z, phi, theta, psi, x, y) with e1 = q - q^d, e2 = qdot - qdot^d and the
-integral states e3 = int e1 dt, e4 = int e2 dt, the sliding surface is eq. (30)
+integral states e3 = int e1 dt, e4 = int e2 dt, the surface of eq. (30) and sdot = -k |s|^0.5
+sign(s) give the desired acceleration of eqs. (35)/(36):
 
     s = c1 e1 + e2 + c2 e3 + e4,
-    sdot = c1 e2 + (qddot - qddot^d) + c2 e1 + e2                      (eqs. 31, 32)
-
-and imposing sdot = -k |s|^0.5 sign(s) gives the desired acceleration of eq. (35)/(36)
-
     v = qddot^d - k |s|^0.5 sign(s) - c1 e2 - c2 e1 - e2,
 
-which the shared cascade (cascade.py) turns into thrust and torques by feedback
-linearisation and from which it subtracts the disturbance estimate once. The errata
-(paper-errata.md) corrections this implements: eq. (33)'s stray leading minus is dropped
-(eq. 35's form is used for every axis), eq. (34)'s missing xddot^d is restored, and eq. (36)'s
-drag term is cancelled (+xi_x/m x10, done by the cascade's eq. 22 form). Table 19 lists
-c1_psi and c2_psi twice and no c_phi; the reading c1_phi = 8, c2_phi = 3, c2_psi = 1 matches
-the published yaw best.
-
-Table 19 prints k_px = k_py = 2; with that value the published x/y rows (Tables 1, 2, 5, 6,
-8, 9, 11, 12, 14, 15) come out 1.5-5.5x too large, while k_px = k_py = 4 (the value the next
-row gives k_phi, k_theta) reproduces every one of their cells within 2.5 % (a grid search
-over k, c1, c2 in {1, 2, 3, 4, 8, 10} puts (4, 10, 3) first by a factor of 40 in the summed
-squared log ratios). The defaults use k_px = k_py = 4;
-``ISMC_TABLE19_AS_PRINTED`` keeps the printed value.
+which cascade.py turns into thrust and torques, subtracting the disturbance estimate once.
+Corrections (docs/paper-reading.md): eq. (33)'s leading minus dropped, eq. (34)'s xddot^d
+restored, eq. (36)'s drag cancelled by the cascade; Table 19's duplicated rows read as
+c1_phi = 8, c2_phi = 3, c2_psi = 1. The defaults use k_px = k_py = 4 (the reading that
+reproduces the published x/y rows); ``ISMC_TABLE19_AS_PRINTED`` keeps the printed 2.
 """
 
 from __future__ import annotations

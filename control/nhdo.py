@@ -8,7 +8,7 @@ and phase: xi' = A xi, d = C xi, A = [[0, w], [-w, 0]], C = [1, 0]. With p(x) = 
     z' = (A - L C) z + A L v - L (C L v + a),      xi_hat = z + L v,   d_hat = C xi_hat
 
 and the estimation error obeys e' = (A - L C) e (eq. 27). L places both eigenvalues of
-A - L C at -lambda: L1 = 2 lambda, L2 = (lambda^2 - w^2) / w (paper-errata.md: about
+A - L C at -lambda: L1 = 2 lambda, L2 = (lambda^2 - w^2) / w (docs/paper-reading.md: about
 -10 rad/s for w = 2 rad/s, L = (20, 48)). The paper gives no observer gain.
 """
 

@@ -1,35 +1,19 @@
 """Robust Feedback Linearization: PD plus super-twisting on each feedback-linearised axis.
 
-For every axis (z, phi, theta, psi, x, y) with error e = q - q^d and rate error
-edot = qdot - qdot^d, eqs. (12)-(14) and (22)-(23) give the new input
+For every axis (z, phi, theta, psi, x, y) with e = q - q^d, edot = qdot - qdot^d, eqs.
+(12)-(14) and (22)-(23) give
 
     v = qddot^d - Kp e - Kd edot - k1 |s|^0.5 sign(s) - k2 int sign(s) dt,   s = c e + edot
 
-which the feedback linearisation of eq. (11)/(22) turns into thrust and torques (see
-cascade.py). The disturbance estimate is subtracted once (eq. 28/29; eq. 11 subtracts it a
-second time, which the errata corrects). Table 18 gives the gains. PD feedback
-linearisation (``pdfl``) is the same law with k1 = k2 = 0.
+which cascade.py turns into thrust and torques (eq. 11/22), subtracting the disturbance
+estimate once (eq. 28/29). Table 18 gives the gains; ``pdfl`` is the law with k1 = k2 = 0.
 
-Extension (not in the paper; off by default, so the paper's law is unchanged): a
-time-optimal-like position term for the tuned configuration (control/tuned.py). With
-``a_brake > 0`` on an axis, the position error sets a velocity command w(e) and the PD and
-super-twisting act on the velocity error s = edot - w(e):
+Extension, off by default (``a_brake > 0``, control/tuned.py): the position error sets a
+velocity command w(e), the speed from which the axis stops at the target braking with
+a_brake + k_b |w| (|e| = D(|w|), D(u) = u / k_b - a_brake / k_b^2 ln(1 + k_b u / a_brake),
+u^2 / (2 a_brake) for k_b = 0), blended C1 with w = -c e near zero; then s = edot - w(e) and
 
-    v = qddot^d + w'(e) edot - Kp e - Kd s - k1 |s|^0.5 sign(s) - k2 int sign(s) dt
-
-w(e) is the speed from which the axis stops exactly at the target when it brakes with the
-net deceleration a_brake + k_b |w| (k_b = ``brake_drag``: the drag, xi/m, helps braking;
-the feedback linearisation cancels drag, so the thrust's share of braking stays a_brake):
-
-    |e| = D(|w|),   D(u) = u / k_b - a_brake / k_b^2 ln(1 + k_b u / a_brake)
-
-(D(u) = u^2 / (2 a_brake) for k_b = 0: the sqrt law), blended C1 with a linear zone
-w = -c e near zero (c: the position pole, the same c as the sliding surface, so s = c e +
-edot there as in eq. 14). w'(e) edot feeds the curve's own deceleration forward, so in the
-linear zone the closed loop is (p + c)(p + Kd) (with Kp = 0): position pole c, velocity
-pole Kd. Far from the target the request saturates at the tilt limit (bang), then rides
-the braking curve down (bang) and enters the linear zone: the shape of the time-optimal
-(and IAE-optimal) manoeuvre of quadsil/analysis/lower_bound.py.
+    v = qddot^d + w'(e) edot - Kp e - Kd s - k1 |s|^0.5 sign(s) - k2 int sign(s) dt.
 """
 
 from __future__ import annotations

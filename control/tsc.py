@@ -1,24 +1,17 @@
 """Terminal Synergetic Control per axis, section III.D, eqs. (39)-(47), errata applied.
 
 For every axis (z, phi, theta, psi, x, y) with e1 = q - q^d, e2 = qdot - qdot^d and the
-integral states I1 = int e1 dt, I2 = int e2 dt, the macro-variable of eq. (39) is
+integral states I1 = int e1 dt, I2 = int e2 dt (I^(p/q) = sign(I) |I|^(p/q), p, q odd), the
+macro-variable of eq. (39) and T zetadot + zeta = 0 (eq. 42) give eqs. (44)-(47):
 
     zeta = e1 + w1 I1^(p1/q1) + e2 + w2 I2^(p2/q2)
-
-with the real odd root for negative integrals, I^(p/q) = sign(I) |I|^(p/q) (p, q odd), so
-d/dt I^(p/q) = (p/q) e |I|^(p/q - 1). Imposing T zetadot + zeta = 0 (eq. 42) gives the
-desired acceleration of eqs. (44)-(47)
-
     v = qddot^d - zeta / T - e2 - w1 (p1/q1) e1 |I1|^(p1/q1 - 1)
                             - w2 (p2/q2) e2 |I2|^(p2/q2 - 1),
 
-which the shared cascade (cascade.py) feedback-linearises and from which it subtracts the
-disturbance estimate once. Errata corrections (paper-errata.md): eqs. (41), (44), (46), (47)
-write the state x4 / x2 / x10 where the velocity error e2 belongs (e1dot = e2); eq. (44)'s
-misplaced bracket (the whole right side is scaled by I_x, i.e. it is an acceleration law);
-eq. (47)'s zeta_x/m x10 is the drag term xi_x/m x10, cancelled by the cascade. Table 20's
-"2_{2z}" is w_2z = 5. With 1 < p/q < 2 the exponent p/q - 1 = 2/3 is non-negative, so the
-law is finite at I = 0 (no singularity at the start, where the integrals are zero).
+which cascade.py feedback-linearises, subtracting the disturbance estimate once.
+Corrections (docs/paper-reading.md): e2 where eqs. (41), (44), (46), (47) write a state,
+eq. (44) an acceleration law, eq. (47)'s drag cancelled by the cascade, Table 20's "2_{2z}"
+read as w_2z = 5. With 1 < p/q < 2 the law is finite at I = 0.
 """
 
 from __future__ import annotations

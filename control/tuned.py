@@ -1,57 +1,20 @@
-"""The tuned RFBL+NHDO configuration for the physical model (``--gains tuned``).
+"""The tuned RFBL+NHDO configuration for the physical model of eq. (1) (``--gains tuned``).
 
-Everything the paper's structure offers, set for the physically coupled model of eq. (1)
-(translation through the actual attitude) with the limits of a real vehicle:
+Everything the paper's structure offers, set with the limits of a real vehicle:
 
-* **feed-forward** of the reference's velocity and acceleration (errors against q^d, qdot^d,
-  qddot^d in every law);
-* **desired angles from the commanded thrust direction**: the exact inversion of
-  attitude_setpoint.py (eq. 3 corrected), tilt clipped at 60 deg from vertical (the clip
-  keeps the direction of the horizontal request), then a critically damped second-order
-  filter (``angle_filter_rad_s``) that gives the attitude loops consistent desired rates
-  and accelerations, fed forward;
-* **thrust never negative** (thrust_min_n = 0) and at most ``THRUST_MAX_HOVER`` x hover;
-* **time-scale separation** (pole placement on the feedback-linearised double integrators,
-  every loop with real poles; Kp = w^2, Kd = 2 w for a double pole at -w):
+* feed-forward of the reference's velocity and acceleration in every law;
+* desired angles by the exact inversion of attitude_setpoint.py (eq. 3 corrected), tilt
+  clipped at 60 deg, then a critically damped filter (``ANGLE_FILTER``) whose rates and
+  accelerations are fed forward;
+* thrust in [0, ``THRUST_MAX_HOVER`` x hover]; horizontal thrust acceleration at most
+  g tan 60 deg (options.py ``acc_h_max_m_s2``), the bound of quadsil/analysis/lower_bound.py;
+* time-scale separation by pole placement (Kp = w^2, Kd = 2 w for a double pole at -w):
+  ANGLE_FILTER > OMEGA_ATT > KV_POS (velocity) > C_POS (position) > OMEGA_OBSERVER (NHDO),
+  yaw at OMEGA_YAW; Table 18's super-twisting k1, k2 on every axis;
+* the time-optimal-like position term of control/rfbl.py on x, y, z, braking with the
+  fraction ``BRAKE_MARGIN`` of the deceleration the vehicle has.
 
-  ==================  ==============================  ===========
-  loop                poles                           rad/s
-  ==================  ==============================  ===========
-  desired-angle filt  double pole at -ANGLE_FILTER    300
-  attitude phi/theta  double pole at -OMEGA_ATT       200
-  yaw                 double pole at -OMEGA_YAW       30
-  x/y/z velocity      -KV_POS (Kd of the axis)        50
-  x/y/z position      -C_POS (c of the axis)          15
-  NHDO                double pole at -OMEGA_OBSERVER  10
-  ==================  ==============================  ===========
-
-  In the linear zone of the position term (control/rfbl.py) each translational axis is
-  (p + C_POS)(p + KV_POS) with Kp = 0. The attitude loop is four times faster than the
-  velocity loop it serves and 13 times faster than the position loop; from a request to
-  the tilt the filter and the loop add about 2/300 + 2/200 = 17 ms, which is what a step
-  of D metres pays as about D x 17 ms of IAE. The velocity loop is 3.3 times faster than
-  the position loop: each inner loop looks like a unit gain to the loop around it. A high
-  position pole keeps the linear zone small (e_j = a_brake / ((c - k_b) c), 7 cm on x/y),
-  so the approach is braking-limited, not exponential. The super-twisting terms keep Table
-  18's k1, k2 on every axis (they act on s, which the feedback keeps near zero); the NHDO
-  (paper-errata.md: poles at -10 rad/s) removes the harmonic disturbance after ~0.4 s.
-* **horizontal acceleration limit** (options.py, ``acc_h_max_m_s2`` = g tan 60 deg): the
-  horizontal thrust acceleration never exceeds what the lower bound allows, so the x/y
-  indices are comparable with quadsil/analysis/lower_bound.py, and the vertical axis keeps the
-  thrust the horizontal request does not use (altitude priority when the thrust limit
-  binds, e.g. climbing to z^d while moving in x/y at t = 0).
-* **time-optimal-like position term** on x, y (and z), the extension documented in
-  control/rfbl.py: outside a linear zone the position error sets the velocity from which
-  the axis can still stop with the braking deceleration a_brake + k_b |v|. The braking
-  budget is a fraction (``BRAKE_MARGIN``) of what the vehicle has: a_max = g tan 60 deg on
-  x and y (holding altitude), g on z going up (thrust >= 0: gravity is the only brake), and
-  the drag, xi/m, which helps braking. Far from the target the request saturates at the
-  tilt limit; the clip keeps its direction, so x and y share the budget in proportion to
-  their velocity errors (about sqrt(D_x) : sqrt(D_y) at the start of a move), close to the
-  optimum of quadsil/analysis/lower_bound.py.
-
-On smooth references (circle, eight, spiral) the errors stay in the linear zone, so the
-law there is PD + super-twisting with the poles above plus feed-forward.
+Why these poles, and what each choice costs, is in docs/paper-reading.md.
 """
 
 from __future__ import annotations
@@ -75,7 +38,7 @@ C_POS = 15.0  # rad/s, position pole of x, y, z
 BRAKE_MARGIN = 0.9  # share of the available braking deceleration the curve asks for
 Z_BRAKE_MARGIN = 0.9  # the same on z (going up, gravity is the brake)
 ACC_H_MAX_SCALE = 1.0  # horizontal thrust acceleration limit, in g tan(TILT_MAX)
-OMEGA_OBSERVER = 10.0  # rad/s, NHDO poles (paper-errata.md)
+OMEGA_OBSERVER = 10.0  # rad/s, NHDO poles (docs/paper-reading.md)
 
 
 def tuned_gains(airframe: PaperParams) -> RfblGains:

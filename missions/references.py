@@ -8,7 +8,7 @@ the R_* slots of a 12-vector for the compiled kernels.
   t = 5 s and 10 s (``0 < t <= 5`` holds the first value up to and including 5 s);
   z^d = 2, psi^d = pi/6. 20 s.
 * ``circle`` (IV.B.2): x^d = cos(0.5t), y^d = sin(0.5t), z^d = 1, psi^d = 0. 20 s. The paper
-  prints y^d = cos(0.5t) (a straight line); its tables are for sin (paper-errata.md). The
+  prints y^d = cos(0.5t) (a straight line); its tables are for sin (docs/paper-reading.md). The
   printed form is kept as the option ``printed_circle``.
 * ``eight`` (IV.B.3): x^d = cos(0.5t), y^d = cos(0.5t) sin(0.5t), z^d = 1.5, psi^d = 0. 20 s.
 * ``square`` (IV.B.4): x^d = 0 | 2 | 0 | 2 switching after 2.5, 10, 15 s; y^d = 0 | 2 | 0

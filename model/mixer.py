@@ -1,7 +1,7 @@
 """The X-configuration mixer of eq. (4), written z-up, and its proper inverse.
 
 The paper prints eq. (4) with NED thrust (-k_F) while its model is z-up, and its eq. (5) is
-not the inverse of (4) (paper-errata.md). Here, in the model's z-up frame, with the paper's
+not the inverse of (4) (docs/paper-reading.md). Here, in the model's z-up frame, with the paper's
 rotor numbering (read off the signs of eq. 4: rotor 1 rear-right, 2 front-right,
 3 front-left, 4 rear-left; rotors 1 and 3 spin one way, 2 and 4 the other) and a = l/sqrt 2:
 

@@ -6,7 +6,7 @@ State (the paper's x1..x12, world z-up, ZYX Euler angles):
 where Fx, Fy are the virtual inputs of eq. (22). Disturbances are accelerations per axis
 ``[d_z, d_phi, d_theta, d_psi, d_x, d_y]`` (``D_*`` slots), added as in eq. (1).
 
-Two readings (paper-errata.md):
+Two readings (docs/paper-reading.md):
 
 * ``PHYSICAL`` — eq. (1): x and y accelerate through the actual attitude,
   ``xddot = (cos phi sin theta cos psi + sin phi sin psi) Fz/m - xi_x xdot/m + d_x``.

@@ -8,7 +8,7 @@ inner loop, control/px4_*.py) and the offline flight runner can use them; bridge
 takes its scalar ZYX/wrap helpers and the scalar ENU/FLU <-> NED/FRD closed forms from here
 too (one copy). ``bridge/frames.py`` stays the place bridge code converts frames through; the
 two closed forms at the end exist here only because control/ and missions/ may not import
-bridge/ (DESIGN.md) and the offline flight runner feeds the NED/FRD inner loop.
+bridge/ (docs/architecture.md) and the offline flight runner feeds the NED/FRD inner loop.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ class Mission(enum.IntEnum):
     SPIRAL = 4
 
 
-#: Mission name -> duration in seconds (paper-errata.md, "unstated conditions").
+#: Mission name -> duration in seconds (docs/paper-reading.md, "unstated conditions").
 DURATION_S = {
     Mission.STEP: 20.0,
     Mission.CIRCLE: 20.0,

@@ -1,36 +1,18 @@
 """Monte Carlo campaigns: what varies, how it is drawn, and the runs it makes.
 
-A campaign flies one mission with one or more controllers ``n`` times each; run ``j`` of a
-campaign draws its values from its own random stream (``SeedSequence(seed).spawn``-style:
-the stream of run j depends only on the seed and j), so a campaign is reproducible from
-``(seed, spec)`` however it is split, scheduled or resumed, and every controller flies the
-same ``n`` draws.
+A campaign flies one mission with one or more controllers ``n`` times each; run ``j`` draws
+from its own stream (depending only on the seed and j), so a campaign is reproducible from
+``(seed, spec)`` however it is split or resumed, and every controller meets the same draws.
 
-Vary spec (terms separated by ``,``; each ``FIELD=DIST``)::
-
-    dist.amp=uniform:0.05:0.3     amplitude of the harmonic disturbance on every axis
-    dist.freq=uniform:1:4         its frequency, rad/s (the observer keeps its own model)
-    dist.phase=uniform:0:6.2832   its phase, rad
-    mass=normal:0:0.1             relative error of the flying mass (the controller and
-                                  observer keep the nominal model)
-    inertia=uniform:-0.2:0.2      relative error of Ix, Iy, Iz (one draw for all three)
-    x0=normal:0:0.2               initial position offset, m (x, y, z drawn separately;
-                                  z is kept >= 0)
-    yaw0=uniform:-0.5:0.5         initial yaw, rad
-    noise.pos_m=uniform:0:0.02    measurement-noise std of x, y, z, m
-    noise.vel_m_s=const:0.05      ... of their rates, m/s
-    noise.att_rad=const:0.002     ... of phi, theta, psi, rad
-    noise.rate_rad_s=const:0.01   ... of their rates, rad/s
-
-DIST is ``uniform:LOW:HIGH``, ``normal:MEAN:STD`` or ``const:VALUE``. Fields not given keep
-the paper's values (0.1 sin 2t, nominal Mambo, at rest at the origin, no noise).
-
-Sensor noise: the controller and the observer see the state plus white Gaussian noise of
-the drawn std per group (sim/offline_kernel.py: one draw per state and step, held over
-the step); the plant and the indices use the true state. Each run's noise comes from its own
-stream (``noise.seed``, derived from the campaign seed and the run index like the other
-draws), so a run is reproducible and every controller meets the same noise. A std cannot be
-negative: noise fields take ``uniform`` with LOW >= 0 or ``const`` >= 0.
+Vary spec (terms separated by ``,``; each ``FIELD=DIST``): ``dist.amp``, ``dist.freq``
+(rad/s), ``dist.phase`` (rad) of the harmonic disturbance on every axis; ``mass`` and
+``inertia`` (relative errors of the plant; the controller keeps the nominal model);
+``x0`` (m, per axis, z >= 0), ``yaw0`` (rad); measurement-noise std ``noise.pos_m``,
+``noise.vel_m_s``, ``noise.att_rad``, ``noise.rate_rad_s`` (sim/offline_kernel.py: the
+controller and observer see the noisy state, the plant and indices the true one).
+DIST is ``uniform:LOW:HIGH``, ``normal:MEAN:STD`` or ``const:VALUE`` (noise: >= 0).
+Example: ``dist.amp=uniform:0.05:0.3,mass=normal:0:0.1``. Fields not given keep the
+paper's values (0.1 sin 2t, nominal Mambo, at rest at the origin, no noise).
 """
 
 from __future__ import annotations

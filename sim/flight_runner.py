@@ -1,33 +1,19 @@
-"""The offline flight-model run: the SIL chain of ``quadsil fly`` in one loop, with ideal state
-and no link, so that SIL / offline measures what sensors, estimation and MAVLink cost.
+"""The offline flight-model run: the SIL chain of ``quadsil fly`` in one loop, ideal state, no link.
 
-What flies (the same code as in SIL wherever the SIL part is pure):
+What flies is the SIL code wherever it is pure:
 
-* the vehicle: vehicle/flight_vehicle.py (quaternion 6-DOF rigid body, rotor dynamics and
-  speed limits, ESC map, ground contact), the airframe's file (iris by default), the paper's
-  disturbance given as a spec in mission time; its truth is the state (no sensors, no
-  estimator, no link, no delay);
-* the position/altitude controller: control/discrete.py ``DiscreteController`` updated once per
-  state sample, at the rate SIL samples (125 Hz: the offboard node asks ODOMETRY at 250 Hz,
-  the embedded autopilot serves its links at 125 Hz), with the offboard node's
-  thrust limits, tilt clip (control/flight_setpoint.py ``flight_options``), thrust mapping
-  (vehicle/thrust_model.py) and level-until-lift-off rule (``FlightSetpointLaw``);
-* the inner loop: the embedded autopilot's PX4-like attitude P (autopilot/flight/attitude_control.py), rate
-  PID (autopilot/flight/rate_control.py) and allocation (autopilot/flight/control_allocator.py) at 250 Hz with their
-  default (PX4) gains and the iris CA geometry, the rate integrator frozen until a land
-  detector like the autopilot's (autopilot/flight/commander.py: 0.5 m above the arming point,
-  or climbing faster than 0.5 m/s with thrust above 0.2, for 0.1 s) says "in the air".
+* the vehicle: vehicle/flight_vehicle.py (airframe file, iris by default) with the paper's
+  disturbance in mission time; its truth is the state (no sensors, estimator or delay);
+* the position/altitude controller: control/discrete.py every ``controller_every`` steps,
+  with control/flight_setpoint.py's limits, thrust map and level-until-lift-off rule;
+* the inner loop at 250 Hz: autopilot/flight/attitude_control.py, rate_control.py and
+  control_allocator.py with their PX4 default gains; the rate integrator frozen until a land
+  detector with autopilot/flight/commander.py's thresholds says "in the air".
 
-The run starts as SIL's does: the vehicle at rest on the ground at the origin, armed with the
-rotors at their idle speed (SIL arms one second before t = 0 and streams zero thrust), and the
-mission reference from t = 0 (the climb from the ground is part of the step). One step: the
-truth at t_k is the sample, the controller answers it, the inner loop turns the setpoint into
-motor commands, the vehicle advances 4 ms with them (the inner loop runs every 4 ms, the
-controller every ``controller_every`` steps, holding its setpoint in between). The indices use
-the same accumulators as the other runners (control/indices.py) on the controller's samples,
-t = 0 .. duration, as the offboard node does.
-
-Deterministic: no noise (the vehicle's sensors are not read), no clock.
+The run starts as SIL's: at rest on the ground at the origin, armed, rotors idling, the
+mission reference from t = 0. Each step the controller answers the truth at t_k (holding its
+setpoint in between), the inner loop makes motor commands, the vehicle advances ``dt_s``.
+Indices as the other runners (control/indices.py), t = 0 .. duration. Deterministic.
 """
 
 from __future__ import annotations
@@ -43,6 +29,7 @@ from quadsil.autopilot.flight.attitude_control import (
     AttitudeControl,
     AttitudeGains,
 )
+from quadsil.autopilot.flight.commander import CommanderParams
 from quadsil.autopilot.flight.control_allocator import (
     Allocation,
     RotorGeometry,
@@ -112,8 +99,8 @@ CONSTANT_AXES = {
     Mission.SQUARE: ("z", "yaw"),
     Mission.SPIRAL: ("yaw",),
 }
-#: Land detector of the embedded autopilot (autopilot/flight/commander.py, LNDMC_ALT_GND).
-IN_AIR_HEIGHT_M = 0.5
+#: In-air thresholds of the embedded autopilot's land detector (autopilot/flight/commander.py).
+IN_AIR_HEIGHT_M = CommanderParams.land_alt_gnd_m
 IN_AIR_CLIMB_M_S = 0.5
 IN_AIR_THRUST = 0.2
 IN_AIR_HOLD_S = 0.1

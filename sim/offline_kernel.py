@@ -1,32 +1,18 @@
 """The compiled offline loop: the paper model, a controller and an observer in one ODE.
 
-The controller is continuous-time in the paper, so its integral states and the observer's
-states are integrated together with the 12 plant states by fixed-step RK4 (the augmented
-state ``[x (12), controller (N_CONTROLLER_STATES), observer (N_OBSERVER_STATES)]``).
+The augmented state ``[x (12), controller (N_CONTROLLER_STATES), observer
+(N_OBSERVER_STATES)]`` is integrated by fixed-step RK4 (the paper's controller is
+continuous-time). The loop runs a batch of N vehicles (a single run is N = 1) in blocks of
+:data:`BLOCK` rows as structure of arrays; each step is a loop over the block's vehicles
+calling the scalar functions of control/ and model/, with no calls to libm (sin, cos from
+control/vector_math.py), allocations or branches on the vehicle, so it vectorises, and
+blocks run in parallel (``prange``). Every row goes through the same IEEE operations in the
+same order (no fastmath): row i of a batch equals the same run alone, bit for bit.
 
-The loop runs a batch of N vehicles; a single run is N = 1, so the batch and the single
-path are one implementation. Vehicles are processed in blocks of :data:`BLOCK` rows laid out
-as structure of arrays: every quantity of a block is one row of ``BLOCK`` doubles in a flat
-work array, and each step of the derivative is a loop over the vehicles of the block that
-calls the scalar functions of the control and vehicle modules (cascade.thrust_of, the
-per-axis ``*_core`` laws, paper_model.accelerations_of, ...). Those loops have no calls, no
-allocations and no branches on the vehicle, so LLVM turns them into SIMD code; sin, cos and
-asin come from control/vector_math.py for that reason. Blocks run in parallel on every core
-(``prange``; each thread owns contiguous blocks). A vehicle's result does not depend on its
-block or lane: every row goes through the same IEEE operations in the same order (no
-fastmath), so row i of a batch equals the same run alone, bit for bit.
-
-Per step, the reference (shared by the batch) is computed once per RK4 stage time; the
-disturbance once per distinct stage time (t, t + dt/2, t + dt, the last one reused as the
-next step's t).
-
-Optional measurement noise (``noise_std`` per state group: position, velocity, attitude,
-rate): each step draws white Gaussian noise per state from the row's own stream (SplitMix64
-seeded by ``noise_seed``, Box-Muller), held over the step; the controller and the observer
-see the measured state, the plant and the indices the true one.
-
-Indices are accumulated online (control/indices.py), so a batch needs no time-series logs;
-logs are kept every ``log_every`` steps when asked for.
+Per step, the reference is computed once per RK4 stage time, the disturbance once per
+distinct stage time. Optional measurement noise (``noise_std`` per group, SplitMix64 +
+Box-Muller per row from ``noise_seed``, held over the step) reaches the controller and
+observer only. Indices accumulate online (control/indices.py); logs every ``log_every``.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ frame; the rotor spin axis is body +z (up). A rotor's spin direction is the dire
 rotation *seen from above*: counter-clockwise (CCW) is a positive angular velocity about body
 +z, so its aerodynamic reaction torque on the body is about -z (FLU), i.e. +z in FRD — the
 convention of PX4's control allocator (``CA_ROTORn_KM`` > 0 for CCW) and of Gazebo's
-``gazebo_motor_model`` (``turningDirection ccw`` = +1). See px4-mavlink.md A9/A10.
+``gazebo_motor_model`` (``turningDirection ccw`` = +1).
 
 Rotor order is PX4's quad-X output order: index i is ``HIL_ACTUATOR_CONTROLS.controls[i]``,
 i.e. PX4 Motor(i+1). Every field carries its unit in the name or in the comment, and the

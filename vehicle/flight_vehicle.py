@@ -1,15 +1,11 @@
 """The flight vehicle: airframe + rigid body + rotors + ground + sensors + disturbances.
 
 One object, no network and no clock: ``step(dt_s, motor_cmds, armed)`` advances the physics
-by dt_s of simulated time and returns the sensor readings that became due. The HIL server
-(``quadsil.bridge.simulator_link.hil_server``) wraps it for PX4 SITL or the embedded autopilot; an offline
-runner can drive it directly with the same physics.
-
-Time is kept in integer microseconds (``time_us``, from 0 at reset) so that sensor schedules
-never drift. Each sensor is sampled when its period has elapsed; the frame returned by
-``step`` holds ``None`` for sensors that were not due. All randomness comes from one seed,
-split per sensor with ``numpy.random.SeedSequence.spawn``, so every sensor's noise sequence is
-independent of the others' rates.
+by dt_s of simulated time and returns the sensor readings that became due (``None`` for the
+others). The HIL server (bridge/simulator_link/hil_server.py) and the offline flight runner
+(sim/flight_runner.py) drive it. Time is integer microseconds (``time_us``, 0 at reset), so
+sensor schedules never drift; all randomness comes from one seed, split per sensor with
+``numpy.random.SeedSequence.spawn``.
 
 Example (hover, offline)::
 

@@ -1,47 +1,20 @@
 """Ground contact and crash detection for the 6-DOF body: compliant feet on a flat ground.
 
-The ground is the plane z = ``height_m`` (world ENU). The vehicle stands on feet (one under
-each rotor arm by default, in the body plane z = 0 of the centre of mass, which is taken as
-the bottom of the landing gear), so a vehicle resting with its rotors stopped has its body
-origin at z = height_m, level.
+The ground is the plane z = ``height_m`` (world ENU); the feet (one under each rotor arm by
+default) lie in the body plane z = 0, so a vehicle at rest stands level at z = height_m.
 
-Contact model (a penalty / Kelvin-Voigt contact, the kind Gazebo's ODE soft contact with
-``kp``/``kd`` computes; Gilardi and Sharf, "Literature survey of contact dynamics modelling",
-Mech. Mach. Theory 37 (2002) 1213-1239):
-
-* normal force per foot N = k d - c dz/dt (N >= 0, feet only push), d the compression of the
-  gear. The gear is preloaded: it starts to compress ``static_sag_m`` above the ground plane,
-  so under the full weight each foot is compressed by exactly the sag and the body origin sits
-  at height_m. k gives that sag under the weight; on compression c makes the vertical mode
-  critically damped (``damping_ratio`` 1): a touchdown at v is stopped within ~30 ms
-  (omega = sqrt(g / sag) ~ 50 rad/s for 4 mm) with a peak of ~2 v omega (~7 g at PX4's
-  0.7 m/s land speed, ~12 g at 1.5 m/s), so the accelerometer feels the touchdown as a short
-  pulse inside PX4's 16 g range. On extension the damping is ``rebound_damping_ratio`` times
-  critical, as a landing-gear strut damps its rebound stroke: with a one-sided (push-only)
-  force, linear damping alone would let the body bounce off with ~14 % of its speed;
-* friction per foot: a tangential spring-damper anchored where the foot touched down
-  (k_t = k, c_t = c), limited to the Coulomb cone |F_t| <= mu N; when the limit is reached the
-  anchor slides with the foot. This is static friction without creep: a landed vehicle under
-  a yaw torque or a side force below mu N stays put (elastic, sub-mm deflection) instead of
-  slowly sliding or spinning.
-
-The contact wrench depends on the state, so :meth:`Ground.wrench` is evaluated at every RK4
-stage (:meth:`quadsil.vehicle.rigid_body.RigidBody.step_with_wrench`), in sub-steps of at most
-``max_substep_s``; the friction anchors are updated between sub-steps. Far from the ground
-the plain RK4 step runs (no cost in flight).
-
-Rest: a landed body whose speeds stay below ``rest_speed_m_s`` / ``rest_rate_rad_s`` for
-``rest_time_s`` while the ground carries weight is put to rest: velocities exactly zero and
-the state frozen (no jitter, bit-identical steps, as a physics engine's sleeping body) until
-the applied force or torque changes by more than a small fraction of the weight (motors
-spinning up, a disturbance) - then it is integrated again. Lift-off needs no rule: when the
-thrust exceeds the weight the feet unload and leave the ground.
-
-Crashes (the body then stays where it hit, attitude kept, motionless, until reset):
-
-* HARD_IMPACT: vertical speed at touchdown (first foot contact) above ``crash_speed_m_s``;
-* FLIPPED: tilt from upright above ``max_tilt_deg`` while touching the ground;
-* DIVERGED: a non-finite or absurd state (numerical failure).
+* Normal force per foot (penalty / Kelvin-Voigt contact, as Gazebo's ODE soft contact):
+  N = k d - c dz/dt >= 0, preloaded so that the full weight compresses each foot by
+  ``static_sag_m``; critically damped on compression (``damping_ratio``), damped by
+  ``rebound_damping_ratio`` on extension.
+* Friction per foot: a spring-damper anchored where the foot touched, limited to the Coulomb
+  cone |F_t| <= mu N (static friction without creep; the anchor slides at the limit).
+* The wrench is evaluated at every RK4 stage (RigidBody.step_with_wrench) in sub-steps of at
+  most ``max_substep_s``; far from the ground the plain RK4 step runs.
+* Rest: a landed body slower than ``rest_speed_m_s`` / ``rest_rate_rad_s`` for
+  ``rest_time_s`` is frozen until the applied wrench changes by a fraction of the weight.
+* Crashes (the body then stays put until reset): HARD_IMPACT (touchdown faster than
+  ``crash_speed_m_s``), FLIPPED (tilt above ``max_tilt_deg`` on the ground), DIVERGED.
 """
 
 from __future__ import annotations

@@ -1,28 +1,19 @@
 """Quaternion 6-DOF rigid body in world ENU / body FLU, integrated with fixed-step RK4.
 
-State: position p and velocity v in world ENU (m, m/s), attitude quaternion
-q = (w, x, y, z) rotating body FLU vectors into world ENU, body rates w = (p, q, r) in FLU
-(rad/s). Equations (same physics as the paper's eq. (1) where they overlap):
+State: position p and velocity v in world ENU (m, m/s), attitude quaternion q = (w, x, y, z)
+rotating body FLU into world ENU, body rates w in FLU (rad/s). The physics of eq. (1):
 
     dp/dt = v
     m dv/dt = R(q) F_b - xi_lin * v + m (0, 0, -g) + m a_ext
     dq/dt = q * (0, w) / 2
     I dw/dt = tau_b - w x (I w) - w x (0, 0, h) - xi_ang * w
 
-F_b is the body force (rotor thrust along body +z, rotor drag), xi_lin the per-axis linear
-drag on the world velocity (the paper's xi_x, xi_y, xi_z), tau_b the body torque (rotor
-geometry and reaction torques, disturbances), h = I_r * sum(spin_i * omega_i) the rotors'
-angular momentum along body +z (its cross product is the paper's gyroscopic term
--I_r/I_x * theta_dot * omega_bar) and xi_ang the angular damping (xi_phi, xi_theta, xi_psi).
-With small angles, w = (phi_dot, theta_dot, psi_dot) and eq. (1) is recovered.
-
-The inputs F_b, a_ext, tau_b and h are held constant over one step (zero-order hold; the
-rotor model already averages its speed over the step); the velocity-dependent drag,
-damping, gyroscopic and Euler terms are evaluated at every RK4 stage. The quaternion is
-renormalised after every step. A state-dependent wrench (the ground contact of the feet) is
-added at every RK4 stage by :meth:`RigidBody.step_with_wrench`, in sub-steps; in flight the
-unrolled :meth:`RigidBody.step` runs alone. Everything is plain Python floats: at 13 states this is
-several times faster than NumPy small-array arithmetic, which matters in the 250 Hz HIL loop.
+with F_b the body force, xi_lin the paper's xi_x, xi_y, xi_z, tau_b the body torque,
+h = I_r sum(spin_i omega_i) the rotors' angular momentum (the gyroscopic term) and xi_ang
+the angular damping. F_b, a_ext, tau_b and h are held over a step; drag, damping and the
+gyroscopic and Euler terms are evaluated at every stage; q is renormalised every step.
+:meth:`RigidBody.step_with_wrench` adds a state-dependent wrench (ground contact) at every
+stage. Plain Python floats: faster than small NumPy arrays in the 250 Hz HIL loop.
 """
 
 from __future__ import annotations

@@ -20,8 +20,8 @@ class ThrustModel:
 
     With no torque demand PX4's allocator (and the embedded autopilot's,
     autopilot/flight/control_allocator.py) puts every motor at the commanded collective thrust t
-    (THR_MDL_FAC = 0, px4-mavlink.md C3); the vehicle turns motor command u into a rotor speed
-    by its ESC mapping (iris, Gazebo-classic: omega = 100 + 1000 u rad/s, A10) and each rotor
+    (THR_MDL_FAC = 0); the vehicle turns motor command u into a rotor speed
+    by its ESC mapping (iris, Gazebo-classic: omega = 100 + 1000 u rad/s) and each rotor
     gives T = k omega^2. Hence, for n rotors,
 
         t = u(omega),  omega = sqrt(Fz / (n k))   (u = MotorModel.command_for_speed),

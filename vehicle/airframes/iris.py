@@ -2,8 +2,7 @@
 
 PX4's SITL airframes 10015 (gazebo-classic_iris) and 10016 (none_iris) are tuned for this
 model, so PX4 flies it with its stock parameters. Every value below is from
-PX4/PX4-SITL_gazebo-classic ``models/iris/iris.sdf.jinja`` (tables in
-shared/reference/px4-mavlink.md A9/A10) unless marked otherwise.
+PX4/PX4-SITL_gazebo-classic ``models/iris/iris.sdf.jinja`` unless marked otherwise.
 
 Rotor positions are the SDF's rotor joint poses in body FLU (PX4's CA_ROTORn_PX/PY for 10015
 use slightly different numbers, (±0.1515, ±0.245 / ±0.1875) FRD, for allocation only; the
@@ -52,5 +51,5 @@ IRIS = FlightAirframe(
     motor=IRIS_MOTOR,
     linear_drag_n_s_m=(0.0, 0.0, 0.0),  # base_link has an empty <velocity_decay/>: none
     angular_damping_n_m_s_rad=(0.0, 0.0, 0.0),  # likewise none
-    source="PX4/PX4-SITL_gazebo-classic models/iris/iris.sdf.jinja (px4-mavlink.md A9/A10)",
+    source="PX4/PX4-SITL_gazebo-classic models/iris/iris.sdf.jinja",
 )

@@ -1,6 +1,6 @@
 """Parrot Mambo, as the paper models it (Table 17 of the RFBL+NHDO paper).
 
-Values marked "assumed" are not given in the paper; paper-errata.md says which reading
+Values marked "assumed" are not given in the paper; docs/paper-reading.md says which reading
 reproduces the published tables.
 """
 

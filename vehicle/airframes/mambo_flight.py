@@ -1,27 +1,16 @@
 """Parrot Mambo for the 6-DOF flight model.
 
-Rigid body: the paper's Table 17 (m = 0.063 kg, arm l = 0.062 m, Ix = 5.8286e-5,
-Iy = 7.1691e-5, Iz = 1e-4 kg m^2, translational damping xi_x = xi_y = xi_z = 0.075 N s/m).
+Rigid body: the paper's Table 17 (mass, arm, Ix, Iy, Iz, translational damping xi_x, xi_y,
+xi_z). Motor model: not the paper's kF = 0.01 N/(rad/s)^2, which is not physical
+(docs/paper-reading.md), but the Parrot minidrone model of Parrot-Developers/RollingSpiderEdu
+(``mdl_quadrotor.m``, ``quadEDT``): rotor radius r, air density rho, thrust coefficient Ct,
+torque coefficient Cq = Ct sqrt(Ct / 2) (the paper's "kM"), motor command c in [10, 500] with
+omega^2 = 13840.8 c; hence kF = Ct rho (pi r^2) r^2 and moment constant Cq r / Ct. The
+normalised command u in [0, 1] maps to c = 10 + 490 u (thrust linear in u).
 
-Motor model: the paper's kF = 0.01 N/(rad/s)^2 is not physical (hover at ~4 rad/s, see
-shared/reference/paper-errata.md). Instead this uses the Parrot minidrone model that the
-MathWorks/Parrot Simulink support package derives from, Parrot-Developers/RollingSpiderEdu
-(``MIT_MatlabToolbox/.../mdl_quadrotor.m`` and the ``quadEDT`` constants):
-rotor radius r = 0.033 m, air density rho = 1.184 kg/m^3, non-dimensional thrust coefficient
-Ct = 0.0107, torque coefficient Cq = Ct sqrt(Ct / 2) = 7.826e-4 (the paper's "kM" = 7.8263e-4
-is exactly this non-dimensional Cq), two blades of 0.375 g each; motor command c in [10, 500]
-gives omega^2 = 13840.8 c (``motorcommandToW2_gain``, saturation 10..500 in the flight
-controller). Hence
-  kF = Ct rho (pi r^2) r^2 = 4.72e-8 N/(rad/s)^2, moment constant = Cq r / Ct = 2.41e-3 m,
-  omega_max = sqrt(500 * 13840.8) = 2631 rad/s, hover omega ~ 1810 rad/s, T/W ~ 2.1.
-The normalised PX4 command u in [0, 1] is mapped onto c = 10 + 490 u, so thrust is linear
-in u (hover u ~ 0.46).
-
-Assumed (no source found): the rotor time constants, taken as Gazebo's motor-model defaults
-(1/80 s up, 1/40 s down); angular damping 0 (the paper's 0.075 N m s/rad on Iz = 1e-4 kg m^2
-would be a 1.3 ms time constant, not physical); rotor drag 0 (the paper's linear drag covers it).
-Rotor order and spin follow PX4's quad-X (controls[0..3]: front-right CCW, rear-left CCW,
-front-left CW, rear-right CW) so that PX4-style autopilots fly it unchanged.
+Assumed: rotor time constants as Gazebo's motor-model defaults, angular damping 0, rotor drag
+0. Rotor order and spin are PX4's quad-X (front-right CCW, rear-left CCW, front-left CW,
+rear-right CW), so PX4-style autopilots fly it unchanged.
 """
 
 from __future__ import annotations

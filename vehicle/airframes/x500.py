@@ -1,10 +1,10 @@
 """Holybro X500 as in PX4's new-Gazebo model (PX4/PX4-gazebo-models ``models/x500`` and
-``models/x500_base``; tables in shared/reference/px4-mavlink.md A9/A10).
+``models/x500_base``).
 
 PX4 flies the real x500 through ``gz_bridge``, not the MAVLink simulator API, with airframe
 4001 (gz_x500). Its ESC output is a rotor-speed command between ``SIM_GZ_EC_MIN`` 150 and
 ``SIM_GZ_EC_MAX`` 1000 rad/s; the mapping omega = 150 + 850 u used here assumes it is linear in
-the normalised output (unconfirmed, px4-mavlink.md section 7). With airframe 10016 (iris
+the normalised output (unconfirmed). With airframe 10016 (iris
 tuning) PX4 will fly it, but the iris is the airframe its stock parameters are tuned for.
 """
 
@@ -40,5 +40,5 @@ X500 = FlightAirframe(
         Rotor((-0.174, -0.174, 0.0), Spin.CW),  # rotor_3, rear right, Motor4
     ),
     motor=X500_MOTOR,
-    source="PX4/PX4-gazebo-models models/x500{,_base}/model.sdf (px4-mavlink.md A9/A10)",
+    source="PX4/PX4-gazebo-models models/x500{,_base}/model.sdf",
 )

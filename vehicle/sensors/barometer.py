@@ -1,9 +1,8 @@
 """Barometer: static pressure and temperature of the ISA standard atmosphere (troposphere).
 
 T = 288.15 K - 0.0065 K/m * h, p = 101325 Pa * (T / 288.15 K)^5.25588 at altitude h above
-mean sea level (the model of Gazebo's ``gazebo_barometer_plugin``, px4-mavlink.md A3: 955.98
-hPa and 11.8 degC at PX4's home altitude 488 m), plus white pressure noise (Gazebo: 1 Pa RMS)
-and an optional random-walk drift.
+mean sea level (the model of Gazebo's ``gazebo_barometer_plugin``), plus white pressure noise
+(Gazebo: 1 Pa RMS) and an optional random-walk drift.
 """
 
 from __future__ import annotations

@@ -1,30 +1,16 @@
 """The smallest position-estimation error the vehicle's sensors allow.
 
-Whatever estimator an autopilot runs, its position estimate can be no better than the
-optimal linear filter fed the same sensors. For white accelerometer noise and white GPS and
-barometer errors (the models in this package) that optimum is the Kalman filter of a double
-integrator per axis, states position, velocity and accelerometer bias, driven by the
-accelerometer and corrected by GPS position and velocity (10 Hz) and, vertically, the
-barometric height (50 Hz). Its error covariance settles into a periodic steady state over
-the sensors' common period; :func:`position_error_floor` returns the time-averaged standard
-deviation of the position error at the IMU's rate, which is what a controller reads.
+No estimator beats the optimal linear filter fed the same sensors. For white accelerometer
+noise and white GPS and barometer errors (this package's models) that is the Kalman filter
+of a double integrator per axis (position, velocity, accelerometer bias) driven by the
+accelerometer and corrected by GPS position and velocity and, vertically, the barometric
+height. Its covariance settles into a periodic steady state over the sensors' common period;
+:func:`position_error_floor` returns the time-averaged standard deviation of the position
+error at the IMU's rate.
 
-Why it matters: a controller tracks the estimate, so with the estimate's error
-``n = est - truth`` the two tracking errors satisfy ``|est - ref| + |truth - ref| >= |n|``
-at every instant, and over a flight of ``T`` seconds::
-
-    IAE(est - ref) + IAE(truth - ref) >= T * E|n| = T * sqrt(2 / pi) * sigma_n
-
-for any controller and any causal estimator using these sensors (``sigma_n`` >= this
-floor). Take a tracking error that the ideal-state offline run keeps below that, like the
-spiral's height. A SIL run that reads real sensors cannot match it on both errors at once.
-The estimate-based error can come close: the embedded autopilot's kinematically consistent
-output (QS_EKF_KIN_OUT) puts the spiral's z at 1.22x offline. The truth then carries the
-sensors' error. In the linear-Gaussian model the truth alone is bound. The error of the
-optimal estimate is independent of everything the controller knows and is symmetric, so
-``E|truth - ref| >= E|n|`` whatever the controller does.
-
-Pure math on the sensor parameters; no I/O.
+A controller tracks the estimate; with n = est - truth, over a flight of T seconds,
+``IAE(est - ref) + IAE(truth - ref) >= T sqrt(2 / pi) sigma_n`` for any controller and any
+causal estimator on these sensors. Pure math on the sensor parameters; no I/O.
 """
 
 from __future__ import annotations

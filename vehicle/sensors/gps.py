@@ -6,9 +6,8 @@ The HIL bridge turns the ENU position into latitude, longitude and altitude thro
 Errors: white position noise (horizontal / vertical sigma) plus an optional first-order
 Gauss-Markov position drift, white velocity noise, and an optional delay of whole samples.
 Reported accuracy eph/epv, fix type and satellite count are configuration: PX4's EKF2 starts
-GPS fusion only with eph <= 3 m, epv <= 5 m and >= 6 satellites (px4-mavlink.md A11); with
-0.3 m / 0.4 m and 10 satellites PX4 reported "Ready for takeoff" (section 8). Vertical noise of
-about 0.1 m held PX4's altitude within 0.05-0.08 m (section 8). Default rate 10 Hz.
+GPS fusion only with eph <= 3 m, epv <= 5 m and >= 6 satellites (docs/px4-behaviour.md).
+Default rate 10 Hz.
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
 """IMU: accelerometer (specific force) and gyroscope in body FLU.
 
 Specific force f = R^T (a - g_world) with g_world = (0, 0, -g): at rest on level ground the
-accelerometer reads (0, 0, +g) in FLU, i.e. (0, 0, -g) in FRD as PX4 expects (px4-mavlink.md
-A3). White noise of density N gives a per-sample standard deviation N / sqrt(dt) (as
-Gazebo's ``gazebo_imu_plugin``); the bias follows a random walk of density B:
-b += B sqrt(dt) n. Default densities are Gazebo-classic's iris values (px4-mavlink.md A12);
-they are well above one LSB of PX4's instance-0 quantisation (accel g/2048, gyro
-2000 deg/s / 32768), which PX4 needs to avoid STALE sensor failures (A11).
+accelerometer reads (0, 0, +g) in FLU, i.e. (0, 0, -g) in FRD as PX4 expects. White noise of
+density N gives a per-sample standard deviation N / sqrt(dt) (as Gazebo's
+``gazebo_imu_plugin``); the bias follows a random walk of density B: b += B sqrt(dt) n.
+Default densities are Gazebo-classic's iris values, well above one LSB of PX4's instance-0
+quantisation (accel g/2048, gyro 2000 deg/s / 32768), which PX4 needs to avoid STALE sensor
+failures (docs/px4-behaviour.md).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from quadsil.vehicle.sensors.noise import NormalBlock
 
 @dataclass(frozen=True)
 class ImuParams:
-    """IMU rates and noise (defaults: Gazebo-classic iris, px4-mavlink.md A12)."""
+    """IMU rates and noise (defaults: Gazebo-classic iris)."""
 
     rate_hz: float = 250.0  # Hz, PX4 SITL IMU_INTEG_RATE 250
     accel_noise_density: float = 6.37e-3  # m/s^2/sqrt(Hz) -> ~0.10 m/s^2 at 250 Hz

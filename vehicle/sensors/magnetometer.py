@@ -1,20 +1,12 @@
 """Magnetometer: the earth's field at home from the World Magnetic Model, in body FLU, with noise.
 
 PX4's EKF2 checks the measured field strength and inclination against its World Magnetic Model
-table at the GNSS position (``EKF2_MAG_CHK_STR`` 0.2 gauss, ``EKF2_MAG_CHK_INC``) and applies
-the model's declination to the heading, so the simulated field must be the WMM's at home
-(px4-mavlink.md A3, A11, section 8).
-
-The field is the WMM2025 main field (NOAA NCEI / BGS, valid 2025.0-2030.0) computed by NOAA's
-own Python implementation (PyPI ``wmm-calculator``, module ``wmm``) at the home latitude,
-longitude and altitude and at ``MagParams.decimal_year`` (default 2025.0, the model epoch: the
-vehicle reads no clock). At PX4's default home (Zurich, 47.397742 N 8.545594 E, 488 m) this is
-(0.21520, 0.01287, 0.43242) gauss NED: 0.483 G, inclination 63.50 deg, declination 3.42 deg.
-PX4's own table there (``src/lib/world_magnetic_model/geo_magnetic_tables.hpp``, WMM-2020 at
-2024.41 on a 10-degree grid, bilinear) gives 0.482 G, 63.16 deg, 3.41 deg, so the heading PX4
-derives from this field agrees with the truth within ~0.01 deg (the jMAVSim constant used
-before, 2.7 deg, was 0.7 deg off; a tilted dipole elsewhere up to 10-20 deg). The altitude is
-used as the height above the ellipsoid (the ~50 m geoid difference changes the field by < 0.01 %).
+table at the GNSS position (``EKF2_MAG_CHK_STR``, ``EKF2_MAG_CHK_INC``) and applies the
+model's declination to the heading, so the simulated field is the WMM's at home
+(docs/px4-behaviour.md): the WMM2025 main field computed by NOAA's own Python implementation
+(PyPI ``wmm-calculator``, module ``wmm``) at the home latitude, longitude and altitude (taken
+as height above the ellipsoid) and at ``MagParams.decimal_year`` (default the model epoch
+2025.0: the vehicle reads no clock).
 
 Noise: white, density N (gauss/sqrt(Hz)); bias: first-order Gauss-Markov with random-walk
 density B and correlation time tau (Gazebo ``gazebo_magnetometer_plugin`` model; iris values).
