@@ -9,12 +9,11 @@ never a traceback.
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
 import logging
 import sys
 
 from quadsil import __version__
+from quadsil.commands import add_parsers
 from quadsil.errors import UsageError
 
 #: Subcommands in the order ``quadsil --help`` lists them.
@@ -45,11 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"quadsil {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name in COMMANDS:
-        module_name = f"quadsil.commands.{name}"
-        if importlib.util.find_spec(module_name) is None:
-            continue
-        importlib.import_module(module_name).add_parser(sub)
+    add_parsers(sub, "quadsil.commands", COMMANDS)
     return parser
 
 

@@ -279,14 +279,8 @@ def write_figures(results: dict, out_dir: Path) -> list[Path]:
                 axis.plot(res.t, res.state[:, s], lw=1, label=CONTROLLER_LABELS[controller])
             axis.set_ylabel(f"{label} (m)")
             axis.grid(alpha=0.3)
-        axes[0].legend(fontsize=7, ncol=5)
-        axes[0].set_title(f"{mission} (paper reading)")
-        axes[-1].set_xlabel("t (s)")
-        fig.tight_layout()
-        path = out_dir / f"tracking_{mission}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        paths.append(path)
+        _label(axes, f"{mission} (paper reading)", ncol=5)
+        paths.append(_save(plt, fig, out_dir / f"tracking_{mission}.png"))
     inputs = ("Fz (N)", "tau_phi (N m)", "tau_theta (N m)", "tau_psi (N m)")
     for mission in MISSIONS:  # the control-action figures (Figs. 10-11, 13-14, 16-17, ...)
         fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
@@ -296,14 +290,8 @@ def write_figures(results: dict, out_dir: Path) -> list[Path]:
                 axis.plot(res.t, res.u[:, k], lw=0.8, label=CONTROLLER_LABELS[controller])
             axis.set_ylabel(label)
             axis.grid(alpha=0.3)
-        axes[0].legend(fontsize=7, ncol=4)
-        axes[0].set_title(f"control action, {mission} (paper reading)")
-        axes[-1].set_xlabel("t (s)")
-        fig.tight_layout()
-        path = out_dir / f"control_{mission}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        paths.append(path)
+        _label(axes, f"control action, {mission} (paper reading)", ncol=4)
+        paths.append(_save(plt, fig, out_dir / f"control_{mission}.png"))
     fig, axes = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
     nhdo = results[("paper", "rfbl", "circle")]
     ftdo = results[("paper", "ftstc", "circle")]
@@ -315,9 +303,20 @@ def write_figures(results: dict, out_dir: Path) -> list[Path]:
         axis.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle("disturbance estimation (Figs. 3-8), circle")
+    paths.append(_save(plt, fig, out_dir / "disturbance_estimation.png"))
+    return paths
+
+
+def _label(axes, title: str, ncol: int) -> None:
+    """Legend and title on the top axis, time on the bottom one."""
+    axes[0].legend(fontsize=7, ncol=ncol)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("t (s)")
+
+
+def _save(plt, fig, path: Path) -> Path:
+    """Lay ``fig`` out, write it to ``path`` (PNG, 100 dpi) and close it."""
     fig.tight_layout()
-    path = out_dir / "disturbance_estimation.png"
     fig.savefig(path, dpi=100)
     plt.close(fig)
-    paths.append(path)
-    return paths
+    return path

@@ -8,8 +8,8 @@ and with ``--json FILE`` writes them as one JSON object.
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
+
+from quadsil.commands import add_parsers
 
 BENCHMARKS = ("sim", "hil", "sil", "fly", "estimator", "batch", "swarm", "latency", "soak")
 
@@ -17,8 +17,4 @@ BENCHMARKS = ("sim", "hil", "sil", "fly", "estimator", "batch", "swarm", "latenc
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("bench", help="run a benchmark and print its figures")
     bench_sub = parser.add_subparsers(dest="benchmark", metavar="BENCHMARK", required=True)
-    for name in BENCHMARKS:
-        module_name = f"quadsil.benchmarks.{name}"
-        if importlib.util.find_spec(module_name) is None:
-            continue
-        importlib.import_module(module_name).add_parser(bench_sub)
+    add_parsers(bench_sub, "quadsil.benchmarks", BENCHMARKS)
