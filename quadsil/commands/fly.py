@@ -1,93 +1,25 @@
 """``quadsil fly <mission>``: the paper's controller flies a paper mission through real MAVLink.
 
 Starts the vehicle (``quadsil vehicle``, HIL on TCP 127.0.0.1:4560+i) and the autopilot (the
-embedded one, ``quadsil autopilot``, or real PX4 SITL from ``QUADSIL_PX4_BUILD`` with
-``--autopilot px4``) as processes, flies the mission with the offboard node
-(bridge/offboard/offboard_node.py, API link UDP 127.0.0.1:14540+i) in this process, stops every process
-it started (by pid; also on Ctrl-C, SIGTERM or failure), and prints the SIL indices beside
-the offline run of the same mission, controller and gains on the same airframe physics
-(sim/flight_runner.py: the flight model with the PX4-like inner loop, ideal state, no
-link; ``quadsil sim --model flight``) and, for reference, the paper model's figure
-(sim/runner.py).
+embedded one, ``quadsil autopilot``, or PX4 SITL from ``QUADSIL_PX4_BUILD`` with
+``--autopilot px4``) as processes, flies the mission with the offboard node (bridge/offboard/,
+API link UDP 127.0.0.1:14540+i) in this process, stops every process it started (by pid; also
+on Ctrl-C, SIGTERM or failure), and prints the SIL indices beside the offline run of the same
+mission on the same airframe physics (sim/flight_runner.py) and the paper model's (sim/runner.py).
 
-Clock (``--speed``): ``max`` (default) is lockstep as fast as the machine goes; ``N`` is
-lockstep held at N x real time (the autopilot paces its answers); ``realtime`` steps the
-vehicle on the wall clock. In both lockstep modes the embedded autopilot runs with the offboard
-lockstep (``quadsil autopilot --offboard-lockstep``, autopilot/mavlink/endpoint.py): it waits
-(bounded) for the node's answer to each ODOMETRY before it steps on, so the node is inside the
-vehicle <-> autopilot loop and the same seed gives the same flight at any speed; ODOMETRY then
-comes at 250 Hz. Real PX4 has no such wait (its setpoints land at whichever step they reach).
-
-With real PX4 SITL (``--autopilot px4``; read from PX4 main / v1.17 sources, measured against
-the build of /work/notes/px4-build.md) the node and the commands are the same; what differs:
-
-* **No offboard lockstep.** PX4's lockstep is vehicle <-> PX4 only (simulator_mavlink); its
-  MAVLink threads and the node are outside it, so a setpoint reaches PX4's
-  ``vehicle_attitude_setpoint`` whenever the node's answer and PX4's receiver thread get the
-  CPU. At ``--speed 1`` and ``2`` the delay from a state sample to PX4 publishing the answer
-  (matched in PX4's own ulog) was 0-4 ms median, 4-24 ms p90 on a 2-core machine shared with
-  other jobs (load 7-14), with spikes of 0.2-0.7 s while it was overloaded, which is where the
-  larger SIL/offline ratios with PX4 come from (one of ten 20 s runs crashed); unpaced (6-10x)
-  PX4 and the vehicle fill both cores, the delay grows to hundreds of ms and most flights
-  crash. So with PX4 ``--speed`` defaults to ``2``, and ``N`` means lockstep held to at most
-  N x real time by the vehicle (``quadsil vehicle --lockstep --pace N``): it waits for PX4's
-  answer every step, as Gazebo does, and PX4 paces nothing itself. Until 2026-12-21 ``N``
-  stepped the vehicle on the wall clock at N x (``--realtime --speed N``) with PX4 following.
-  A PX4 that fell behind then got its sensors in bursts. In the flights where 21-54 % of the
-  steps missed their deadline, EKF2's accelerometer bias ran to its limit at rest ("High
-  Accelerometer Bias", arming refused) and z tracked 2.3-5.3x offline. Paced lockstep flew
-  all five missions back to back with step, circle, eight and square z at 1.07-1.19x.
-  ``max`` (lockstep, unpaced) is allowed but only sensible on an idle machine. Runs with PX4
-  do not repeat bit for bit.
-* **State rate.** ODOMETRY (331) is asked for at 250 Hz (SET_MESSAGE_INTERVAL 4000 us; PX4's
-  stream honours it, mavlink_stream.cpp), but EKF2 publishes ``vehicle_odometry`` once per
-  filter update: EKF2_PREDICT_US 10 ms on the 4 ms SITL IMU gives 8 ms, so the node runs at
-  125 Hz (``--param EKF2_PREDICT_US=4000`` gives 250 Hz, but EKF2 then costs so much more
-  that PX4 could not hold 2x on the loaded test machine). ODOMETRY carries the velocity in
-  LOCAL_NED (child_frame_id), which the node accepts.
-* **Setpoint and thrust.** SET_ATTITUDE_TARGET with type_mask 7 (body rates ignored, so PX4
-  publishes an attitude setpoint and ``offboard_control_mode.attitude``;
-  mavlink_receiver.cpp handle_message_set_attitude_target), published by PX4 only while in
-  OFFBOARD; ``thrust`` becomes ``thrust_body[2] = -thrust`` for a multicopter. The newton ->
-  normalised map is the node's thrust model of the airframe's rotors (iris: hover 0.705):
-  PX4's control allocator (THR_MDL_FAC 0, the normalised mix puts every motor at the collective
-  thrust when no torque is asked) and pwm_out_sim pass it to HIL_ACTUATOR_CONTROLS, which the
-  vehicle's ESC map turns into rotor speed, the same chain as the embedded autopilot.
-  MPC_THR_HOVER (and PX4's hover-thrust estimator) belong to PX4's position controller and play
-  no part in offboard attitude control; they are not used.
-* **Inner loop.** PX4's mc_att_control (MC_ROLL_P/MC_PITCH_P 6.5, MC_YAW_P 2.8 with
-  MC_YAW_WEIGHT 0.4), mc_rate_control and control_allocator with MC_AIRMODE 0: at low
-  collective thrust roll/pitch authority shrinks to nothing (the desaturation lowers torque,
-  never raises thrust), as in the offline flight model's PX4-like loop; PX4 turns a yaw step
-  faster than the embedded loop, which briefly takes thrust from two motors.
-* **Modes, arming, landing.** OFFBOARD (DO_SET_MODE, main mode 6) after 0.5 s of setpoints
-  (PX4 needs >= 2 Hz and COM_OF_LOSS_T 1 s); SITL's rcS sets COM_RC_IN_MODE 1, so no RC is
-  needed to arm or fly offboard; arming by COMPONENT_ARM_DISARM; after the mission NAV_LAND
-  ("Landing at current position") and PX4's land detector disarms ("Disarmed by landing").
-  PX4's failure detector (FD_FAIL_P/R 60 deg) disarms on an attitude failure; the node then
-  reports "disarmed during the mission".
-* ``--param NAME=VALUE`` goes to PX4 as ``PX4_PARAM_NAME``; ``--attitude-controller``,
-  ``--estimator`` and ``--signing-key`` are the embedded autopilot's and refused with PX4.
-
-The mission's t = 0 is a fixed autopilot time (15 s), and the disturbance given to the vehicle
-is the spec shifted to vehicle time (:func:`shifted_spec`), so the SIL run and the offline run
-meet the same d(t) and the logged true d lines up with d_hat.
-
-A crash (a hard impact, a flip) ends the flight at the crash's simulated time: in lockstep
-the vehicle is started with ``--hold-on-crash`` and steps no more after it, so the time series,
-the indices and the tlog stop there. fly reads the vehicle's crash report within 0.1 s of wall
-time, stops everything and says so in one line.
-
-The run directory holds ``manifest.json`` (written first with ``"ended": "running"``, then
-with how the run ended), ``timeseries.csv`` (one row per state sample: reference, state,
-errors, setpoint, d_hat, true d, controller and observer states), ``link.tlog`` (the API
-link), ``indices.json``, PNG plots, the vehicle's own run directory and the processes' logs.
+``--speed``: ``max`` (lockstep, unpaced; the default), ``N`` (lockstep held at N x real time;
+with PX4 the vehicle paces and the default is 2) or ``realtime``. In lockstep the embedded
+autopilot waits for the node's answer to each ODOMETRY (``--offboard-lockstep``), so a seed
+repeats at any speed; what differs with PX4 SITL is in docs/px4-behaviour.md. A crash ends the
+flight at its simulated time. The run directory holds manifest.json, timeseries.csv, link.tlog,
+indices.json, PNG plots, the vehicle's run directory and the processes' logs.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import math
 import re
 import signal
@@ -95,12 +27,14 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from quadsil.control.laws import CONTROLLER_NAMES
 from quadsil.errors import UsageError
 from quadsil.model.reference_layout import MISSION_NAMES
 from quadsil.runtime import fly_telemetry
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
+from quadsil.runtime.zenoh_options import telemetry_rates
 
 #: Instances a fly run may use (the embedded autopilot supports 0..9).
 MAX_INSTANCE = 9
@@ -386,19 +320,49 @@ def _plots(csv_path: Path, offline, out: Path) -> None:
     plt.close(fig)
 
 
+@dataclasses.dataclass
+class _Plan:
+    """What a fly run flies, decided and validated before anything starts."""
+
+    speed: float | None
+    signing_key: bytes | None
+    offline_cfg: Any  # the paper model's configuration (sim/runner.py)
+    flight_cfg: Any  # the flight model's configuration (sim/flight_runner.py)
+    start_at_s: float | None
+    vehicle_disturbance: str
+    out: Path
+    node_cfg: Any
+    run_dir: Any
+
+
+@dataclasses.dataclass
+class _Outcome:
+    """How the flight ended, as the manifest and the report tell it."""
+
+    status: str
+    ended: str
+    failure: str
+    final: dict
+    write_errors: list[str]
+    total_wall: float
+
+
 def run(args: argparse.Namespace) -> int:
-    from quadsil.bridge.offboard.offboard_node import (
-        FlightStatus,
-        NodeConfig,
-    )
+    plan = _prepare(args)
+    flight = _Flight(args, plan)
+    flight.bind()
+    flight.fly()
+    outcome = _land(plan, flight)
+    summary, offline = _compare(args, plan, flight, outcome)
+    _write_results(args, plan, outcome, summary, offline)
+    return _report(args, plan, flight, outcome, summary)
+
+
+def _prepare(args: argparse.Namespace) -> _Plan:
+    """Check the options, build the offline and node configurations, open the run directory."""
+    from quadsil.bridge.offboard.offboard_node import NodeConfig
     from quadsil.offline import default_out_dir, make_config, make_flight_config
-    from quadsil.runtime.processes import stop_all
-    from quadsil.runtime.rundir import (
-        RunDirectory,
-        write_json_atomic,
-    )
-    from quadsil.sim.flight_runner import run_flight
-    from quadsil.sim.runner import run_offline
+    from quadsil.runtime.rundir import RunDirectory
     from quadsil.vehicle.disturbances import parse_disturbance_spec
     from quadsil.vehicle.flight_vehicle import FLIGHT_AIRFRAMES, flight_airframe
 
@@ -420,7 +384,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"unknown airframe {args.airframe!r} "
                          f"(choose from {', '.join(FLIGHT_AIRFRAMES)})")
     if args.zenoh:
-        fly_telemetry.telemetry_rates(args, {})  # a bad --telemetry-rate, before anything
+        telemetry_rates(args, {})  # a bad --telemetry-rate, before anything
     if args.gains == "auto":  # the Table 18 gains limit-cycle on a real inner loop
         from quadsil.control.laws import controller_from_name
         from quadsil.control.sil_gains import auto_gains_name
@@ -469,54 +433,100 @@ def run(args: argparse.Namespace) -> int:
         "mission_start_autopilot_s": start_at_s, "vehicle_disturbance": vehicle_disturbance,
         "autopilot_params": args.params,
     })  # fmt: skip
-    tel = fly_telemetry.FlyTelemetry(args)  # Zenoh telemetry (quadsil/runtime/fly_telemetry.py)
-    node = tel.node(node_cfg, signing_key=signing_key)
-    try:
-        node.open()  # bind the API port first: a busy port fails before anything starts
-    except OSError as exc:
-        run_dir.finish("failed", reason=f"cannot bind 127.0.0.1:{node.port}: {exc}")
-        raise UsageError(f"cannot bind the API port 127.0.0.1:{node.port}: {exc}") from None
-    procs: list[tuple[str, subprocess.Popen]] = []
-    px4 = None
-    logs = []
+    return _Plan(speed, signing_key, offline_cfg, flight_cfg, start_at_s, vehicle_disturbance,
+                 out, node_cfg, run_dir)
 
-    crash_watch = _CrashWatch(out / "vehicle.log")
 
-    def _abort_check() -> str | None:
-        crash = crash_watch.poll()
+class _Flight:
+    """The processes and the offboard node of one run: started, flown, stopped by pid."""
+
+    def __init__(self, args: argparse.Namespace, plan: _Plan) -> None:
+        self.args, self.plan = args, plan
+        self.tel = fly_telemetry.FlyTelemetry(args)  # Zenoh telemetry (runtime/fly_telemetry.py)
+        self.node = self.tel.node(plan.node_cfg, signing_key=plan.signing_key)
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+        self.px4 = None
+        self.logs: list = []
+        self.crash_watch = _CrashWatch(plan.out / "vehicle.log")
+        self.signals: list[int] = []  # the signals that ended the run (the first one counts)
+        self.stopping = False
+        self.result = None
+        self.failure = ""
+        self.lost: set[str] = set()
+        self.wall0 = 0.0
+
+    def bind(self) -> None:
+        """Bind the API port first: a busy port fails before anything starts."""
+        node = self.node
+        try:
+            node.open()
+        except OSError as exc:
+            self.plan.run_dir.finish("failed", reason=f"cannot bind 127.0.0.1:{node.port}: {exc}")
+            raise UsageError(f"cannot bind the API port 127.0.0.1:{node.port}: {exc}") from None
+
+    def _abort_check(self) -> str | None:
+        crash = self.crash_watch.poll()
         if crash:
             return f"the vehicle crashed ({crash})"
-        for name, p in procs:
+        for name, p in self.procs:
             rc = p.poll()
             if rc is not None:
                 return f"the {name} process exited with code {rc}"
-        if px4 is not None and not px4.running():
-            return f"PX4 SITL exited with code {px4.process.returncode}"
+        if self.px4 is not None and not self.px4.running():
+            return f"PX4 SITL exited with code {self.px4.process.returncode}"
         return None
 
-    signals: list[int] = []  # the signals that ended the run (the first one counts)
-
-    def _on_term(signum, _frame) -> None:
-        signals.append(signum)
-        if len(signals) == 1 and not stopping:
+    def _on_term(self, signum, _frame) -> None:
+        self.signals.append(signum)
+        if len(self.signals) == 1 and not self.stopping:
             raise KeyboardInterrupt  # once: a second signal must not cut the clean-up short
 
-    # Ctrl-C and SIGTERM end the flight the same way: stop everything, write the run directory
-    # (SIGINT explicitly, since a shell may start background jobs with SIGINT ignored).
-    stopping = False
-    old_handlers = {s: signal.signal(s, _on_term) for s in (signal.SIGTERM, signal.SIGINT)}
-    node.abort_check = _abort_check
-    wall0 = time.perf_counter()
-    result = None
-    failure = ""
-    try:
-        tel.open()
-        for name, cmd in tel.commands(_process_commands(args, out, speed,
-                                                        vehicle_disturbance)):
-            fh = open(out / f"{name}.log", "w")  # noqa: SIM115 - closed below
-            logs.append(fh)
-            procs.append((name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=fh,
-                                                 stderr=subprocess.STDOUT)))
+    def fly(self) -> None:
+        """Start the processes, fly the mission, stop everything (also on a signal)."""
+        from quadsil.runtime.processes import stop_all
+
+        # Ctrl-C and SIGTERM end the flight the same way: stop everything, write the run
+        # directory (SIGINT explicitly: a shell may start background jobs with SIGINT ignored).
+        old_handlers = {s: signal.signal(s, self._on_term) for s in (signal.SIGTERM,
+                                                                     signal.SIGINT)}
+        self.node.abort_check = self._abort_check
+        self.wall0 = time.perf_counter()
+        try:
+            self.tel.open()
+            self._start_processes()
+            if not self.failure:
+                a = self.args
+                print(f"quadsil fly: {a.mission} with {a.controller} on {a.airframe}, "
+                      f"{a.autopilot} autopilot, speed {a.speed}; run directory {self.plan.out}",
+                      flush=True)
+                self.result = self.node.fly()
+        except KeyboardInterrupt:
+            self.failure = "interrupted"
+        finally:
+            self.stopping = True
+            # the processes that exited before we stopped them
+            self.lost = {name for name, p in self.procs if p.poll() is not None}
+            self.node.close()
+            self.tel.close()
+            if self.px4 is not None:
+                with contextlib.suppress(Exception):
+                    self.px4.stop()
+            stop_all(self.procs)
+            for fh in self.logs:
+                fh.close()
+            for signum, handler in old_handlers.items():
+                signal.signal(signum, handler)
+
+    def _start_processes(self) -> None:
+        """The vehicle and embedded autopilot processes, or PX4 SITL (its failure: one line)."""
+        args, plan = self.args, self.plan
+        out = plan.out
+        for name, cmd in self.tel.commands(_process_commands(args, out, plan.speed,
+                                                             plan.vehicle_disturbance)):
+            fh = open(out / f"{name}.log", "w")  # noqa: SIM115 - closed by fly()
+            self.logs.append(fh)
+            self.procs.append((name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=fh,
+                                                      stderr=subprocess.STDOUT)))
         if args.autopilot == "px4":
             from quadsil.bridge.px4.sitl import (
                 Px4SitlError,
@@ -524,73 +534,69 @@ def run(args: argparse.Namespace) -> int:
             )
 
             try:
-                px4 = start_px4_sitl(instance=args.instance, airframe=args.airframe,
-                                     run_dir=out, params=args.params)
+                self.px4 = start_px4_sitl(instance=args.instance, airframe=args.airframe,
+                                          run_dir=out, params=args.params)
                 # started; readiness (pre-arm checks) is the node's to wait for, as with the
                 # embedded autopilot, so a denied arming reads the same
-                px4.wait_started(timeout_s=args.connect_timeout)
+                self.px4.wait_started(timeout_s=args.connect_timeout)
             except (Px4SitlError, OSError) as exc:
                 # one line here; PX4's last output is in px4-<i>.log of the run directory
-                failure = f"PX4 SITL: {str(exc).splitlines()[0].removesuffix('; last output:')}"
-        if not failure:
-            print(f"quadsil fly: {args.mission} with {args.controller} on {args.airframe}, "
-                  f"{args.autopilot} autopilot, speed {args.speed}; run directory {out}",
-                  flush=True)
-            result = node.fly()
-    except KeyboardInterrupt:
-        failure = "interrupted"
-    finally:
-        stopping = True
-        lost = {name for name, p in procs if p.poll() is not None}  # exited before we stopped
-        node.close()
-        tel.close()
-        if px4 is not None:
-            with contextlib.suppress(Exception):
-                px4.stop()
-        stop_all(procs)
-        for fh in logs:
-            fh.close()
-        for signum, handler in old_handlers.items():
-            signal.signal(signum, handler)
-    total_wall = time.perf_counter() - wall0
+                msg = str(exc).splitlines()[0].removesuffix("; last output:")
+                self.failure = f"PX4 SITL: {msg}"
+
+
+def _land(plan: _Plan, flight: _Flight) -> _Outcome:
+    """How the run ended (crash, signal, lost process, write errors), written to the manifest
+    provisionally before the offline comparison runs (which takes a while)."""
+    total_wall = time.perf_counter() - flight.wall0
+    result, failure, signals = flight.result, flight.failure, flight.signals
     status = result.status.value if result is not None else "failed"
     if result is not None and not result.ok:
         failure = f"{result.status.value}: {result.reason}"
-    final = _vehicle_final(out)
+    final = _vehicle_final(plan.out)
     if final.get("contact") == "crashed":
         crash = final.get("crash_reason", "crashed")
-        if crash_watch.seen:  # the flight stopped at the crash: say it once
-            failure = f"the vehicle crashed ({crash_watch.seen}); everything stopped"
+        if flight.crash_watch.seen:  # the flight stopped at the crash: say it once
+            failure = f"the vehicle crashed ({flight.crash_watch.seen}); everything stopped"
         else:
             failure = f"the vehicle crashed ({crash})" + (f"; {failure}" if failure else "")
         status = "crashed"
-    ended = _ended(signals, result, lost, final)
+    ended = _ended(signals, result, flight.lost, final)
     if signals:
         failure = f"stopped by {signal.Signals(signals[0]).name}"
+    node = flight.node
     write_errors = [f.error for f in (node.csv, node.tlog) if f is not None and f.error]
     write_errors += final.get("log_errors") or []
     for err in write_errors:
-        run_dir.note_write_error(err)
+        plan.run_dir.note_write_error(err)
     if write_errors:
         status_of_data = f"run directory incomplete ({'; '.join(write_errors)})"
         failure = f"{failure}; {status_of_data}" if failure else status_of_data
         if ended == "completed":
             ended = "write error"
-    # how the run ended is on disk before the offline comparison runs (which takes a while)
-    run_dir.finish(ended, provisional=True, reason=failure, flight=status,
-                   total_wall_s=total_wall, vehicle_final=final)
-    # stopped by a signal: out promptly, without the offline comparison (seconds of work)
-    offline = None if signals else run_flight(flight_cfg)
-    paper = None if signals else run_offline(offline_cfg)
+    plan.run_dir.finish(ended, provisional=True, reason=failure, flight=status,
+                        total_wall_s=total_wall, vehicle_final=final)
+    return _Outcome(status, ended, failure, final, write_errors, total_wall)
+
+
+def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
+             outcome: _Outcome) -> tuple[dict, Any]:
+    """The offline runs (skipped after a signal: out promptly) and the run's summary."""
+    from quadsil.sim.flight_runner import run_flight
+    from quadsil.sim.runner import run_offline
+
+    result, node = flight.result, flight.node
+    offline = None if flight.signals else run_flight(plan.flight_cfg)
+    paper = None if flight.signals else run_offline(plan.offline_cfg)
     summary = {
         "mission": args.mission,
         "controller": args.controller,
-        "status": status,
-        "ended": ended,
-        "reason": failure,
+        "status": outcome.status,
+        "ended": outcome.ended,
+        "reason": outcome.failure,
         "sim_s": result.sim_s if result else 0.0,
         "wall_s": result.wall_s if result else 0.0,
-        "total_wall_s": total_wall,
+        "total_wall_s": outcome.total_wall,
         "hover_thrust": node.thrust_model.hover,
         "sil": result.axes if result else node.indices(),
         "offline": offline.axes if offline else None,
@@ -601,6 +607,15 @@ def run(args: argparse.Namespace) -> int:
         "sensor_floor": (sensor_floor(args.airframe, result.sim_s)
                          if result and args.estimator == "ekf" and result.sim_s > 0 else None),
     }
+    return summary, offline
+
+
+def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, summary: dict,
+                   offline: Any) -> None:
+    """indices.json, ``--json``, the plots and the final manifest."""
+    from quadsil.runtime.rundir import write_json_atomic
+
+    run_dir, out, write_errors = plan.run_dir, plan.out, outcome.write_errors
     try:
         run_dir.write_json("indices.json", summary)
     except OSError as exc:
@@ -615,25 +630,34 @@ def run(args: argparse.Namespace) -> int:
         except (OSError, ValueError) as exc:
             print(f"quadsil fly: plots not written: {exc}", file=sys.stderr)
     try:
-        run_dir.finish(ended, reason=failure, flight=status, sim_s=summary["sim_s"],
-                       wall_s=summary["wall_s"], total_wall_s=total_wall, vehicle_final=final)
-    except OSError as exc:  # the provisional manifest above stays (how the run ended)
+        run_dir.finish(outcome.ended, reason=outcome.failure, flight=outcome.status,
+                       sim_s=summary["sim_s"], wall_s=summary["wall_s"],
+                       total_wall_s=outcome.total_wall, vehicle_final=outcome.final)
+    except OSError as exc:  # the provisional manifest stays (how the run ended)
         print(f"quadsil fly: manifest not completed: {exc.strerror or exc}", file=sys.stderr)
-    if result is not None and result.samples and offline is not None:
+
+
+def _report(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _Outcome,
+            summary: dict) -> int:
+    """Print the SIL vs offline table and how the run ended; the exit code."""
+    from quadsil.bridge.offboard.offboard_node import FlightStatus
+
+    result, out, failure = flight.result, plan.out, outcome.failure
+    if result is not None and result.samples and summary["offline"] is not None:
         rate = summary["sim_s"] / summary["wall_s"] if summary["wall_s"] > 0 else math.inf
         print(_table(summary["sil"], summary["offline"], summary["paper"],
                      summary["sensor_floor"]))
         print(f"SIL: {summary['sim_s']:.2f} s flown in {summary['wall_s']:.2f} s wall "
-              f"({rate:.1f}x real time), {total_wall:.1f} s with start-up and landing; "
+              f"({rate:.1f}x real time), {outcome.total_wall:.1f} s with start-up and landing; "
               f"offline: flight model ({args.airframe}, ideal state, no link), paper: paper "
-              f"model; hover thrust {node.thrust_model.hover:.3f}")
+              f"model; hover thrust {flight.node.thrust_model.hover:.3f}")
         if summary["sensor_floor"]:
             print("floor: the least IAE(estimate) + IAE(truth) the sensors allow any "
                   "estimator; near or below it, SIL/offline measures the sensor noise")
     print(f"run directory: {out}")
-    if signals:
-        sys.stderr.write(f"quadsil: fly {failure}; run directory {out} ({ended})\n")
-        return 128 + signals[0]
+    if flight.signals:
+        sys.stderr.write(f"quadsil: fly {failure}; run directory {out} ({outcome.ended})\n")
+        return 128 + flight.signals[0]
     if failure or (result is not None and result.status != FlightStatus.COMPLETED):
         sys.stderr.write(f"quadsil: fly failed: {failure}\n")
         return 1
@@ -644,7 +668,7 @@ def _ended(signals: list[int], result, lost: set[str], final: dict) -> str:
     """The manifest's ``"ended"``: sigint / sigterm, diverged / crashed (the vehicle's
     state), autopilot lost (its process died, PX4 exited or its link went silent), vehicle
     lost, completed, else the flight's status (failed when it never started)."""
-    from quadsil.bridge.offboard.offboard_node import FlightStatus
+    from quadsil.bridge.offboard.status import FlightStatus
 
     if signals:
         return "sigint" if signals[0] == signal.SIGINT else "sigterm"
