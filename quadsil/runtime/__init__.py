@@ -1,1 +1,2 @@
-"""What the commands share at run time: run directories, process hosting, telemetry wiring."""
+"""What the commands share at run time: run directories, child processes, option helpers
+(Zenoh, signing), process hosting, telemetry wiring."""
