@@ -41,7 +41,7 @@ from test_fly import (
 )
 from test_fly_signals import fly_into_mission
 
-from quadsil.bridge.offboard.offboard_node import log_columns
+from quadsil.bridge.offboard.logs import log_columns
 
 pytestmark = [pytest.mark.faults, pytest.mark.e2e]
 M = mavlink2

@@ -25,16 +25,14 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
-from quadsil.bridge.offboard.offboard_node import (
-    ThrustModel,
-    flight_options,
-    log_columns,
-    state_from_odometry,
-)
+from quadsil.bridge.offboard.logs import log_columns
+from quadsil.bridge.offboard.odometry import state_from_odometry
 from quadsil.commands.fly import parse_speed, shifted_spec
+from quadsil.control.flight_setpoint import flight_options
 from quadsil.errors import UsageError
 from quadsil.model.paper_model import S_PHI, S_PSI, S_THETA, S_X, S_XD, S_Y, S_YD, S_Z, S_ZD
 from quadsil.vehicle.airframes.iris import IRIS
+from quadsil.vehicle.thrust_model import ThrustModel
 
 # ----------------------------------------------------------------------------- pieces
 
@@ -49,7 +47,7 @@ def test_thrust_model_iris():
         assert tm.normalised(tm.thrust_n(t)) == pytest.approx(t, abs=1e-12)
     assert tm.normalised(-3.0) == 0.0 and tm.normalised(math.nan) == 0.0
     assert tm.normalised(1e6) == 1.0
-    opts = flight_options(IRIS)
+    opts = flight_options(None, *tm.limits_n())
     assert opts.thrust_max_n == pytest.approx(tm.thrust_n(1.0))
     assert opts.thrust_min_n == pytest.approx(tm.thrust_n(0.0))
     assert opts.tilt_max_rad == pytest.approx(math.radians(45.0))

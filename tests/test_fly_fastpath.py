@@ -15,12 +15,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.offboard.offboard_node import (
-    CsvLog,
-    NodeConfig,
-    OffboardNode,
-    fast_odometry,
-)
+from quadsil.bridge.offboard.logs import CsvLog
+from quadsil.bridge.offboard.odometry import fast_odometry
+from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
 
 M = mavlink2
 

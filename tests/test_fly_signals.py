@@ -33,7 +33,7 @@ from test_fly import (
     _wait_ports_released,
 )
 
-from quadsil.bridge.offboard.offboard_node import log_columns
+from quadsil.bridge.offboard.logs import log_columns
 
 pytestmark = pytest.mark.e2e
 

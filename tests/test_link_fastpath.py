@@ -2,7 +2,7 @@
 
 ``udp_link.decode_v2`` decodes the offboard setpoints without pymavlink's byte-wise parser;
 ``UdpLink.begin_batch``/``flush`` send one poll's frames as few datagrams; the offboard node
-cuts such datagrams into frames (``offboard_node.frames_v2``). Each is checked against the
+cuts such datagrams into frames (``odometry.frames_v2``). Each is checked against the
 general path it stands in for.
 """
 
@@ -18,11 +18,8 @@ from quadsil.autopilot.mavlink.udp_link import (
     UdpLink,
     decode_v2,
 )
-from quadsil.bridge.offboard.offboard_node import (
-    NodeConfig,
-    OffboardNode,
-    frames_v2,
-)
+from quadsil.bridge.offboard.odometry import frames_v2
+from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
 
 M = mavlink2
 
@@ -84,7 +81,7 @@ def test_node_reads_every_frame_of_a_batched_datagram():
     types = [m.get_type() for m, _ in node._inbox]
     assert types == ["COMMAND_ACK", "ODOMETRY", "HEARTBEAT"]
     assert [bytes(m.get_msgbuf()) for m, _ in node._inbox] == frames
-    assert type(node._inbox[1][0]).__name__ == "_FastOdometry"  # ODOMETRY kept its fast path
+    assert type(node._inbox[1][0]).__name__ == "FastOdometry"  # ODOMETRY kept its fast path
 
 
 def _setpoints(rng: np.random.Generator, n: int):

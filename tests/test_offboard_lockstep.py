@@ -192,11 +192,8 @@ def test_node_that_dies_still_trips_the_offboard_loss_failsafe(tmp_path):
         free_instance,
         port_free,
     )
-    from quadsil.bridge.offboard.offboard_node import (
-        FlightStatus,
-        NodeConfig,
-        OffboardNode,
-    )
+    from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
+    from quadsil.bridge.offboard.status import FlightStatus
     from quadsil.model.reference_layout import Mission
 
     i = free_instance(5)

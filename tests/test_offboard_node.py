@@ -17,11 +17,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
-from quadsil.bridge.offboard.offboard_node import (
-    FlightStatus,
-    NodeConfig,
-    OffboardNode,
-)
+from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
+from quadsil.bridge.offboard.status import FlightStatus
 from quadsil.model.reference_layout import Mission
 
 M = mavlink2

@@ -640,7 +640,7 @@ def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, sum
 def _report(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _Outcome,
             summary: dict) -> int:
     """Print the SIL vs offline table and how the run ended; the exit code."""
-    from quadsil.bridge.offboard.offboard_node import FlightStatus
+    from quadsil.bridge.offboard.status import FlightStatus
 
     result, out, failure = flight.result, plan.out, outcome.failure
     if result is not None and result.samples and summary["offline"] is not None:
