@@ -20,10 +20,8 @@ from quadsil.autopilot.flight.params import (
     ParamType,
     encode_wire,
 )
-from quadsil.autopilot.mavlink.endpoint import (
-    decode_px4_mode,
-    instance_ports,
-)
+from quadsil.autopilot.mavlink.commands import decode_px4_mode
+from quadsil.autopilot.mavlink.endpoint import instance_ports
 from quadsil.bridge.mavlink.px4_enums import Px4Mode
 
 INSTANCE = pick_instance()
