@@ -336,7 +336,7 @@ def test_fly_pdfl_matches_offline(tmp_path):
 
 
 def test_parse_params_checks_the_embedded_table():
-    from quadsil.commands.fly import parse_params
+    from quadsil.runtime.fly_processes import parse_params
 
     assert parse_params(["COM_ARMABLE=0", "mpc_xy_vel_max=5.5"], "embedded", 0) == {
         "COM_ARMABLE": 0, "MPC_XY_VEL_MAX": 5.5}

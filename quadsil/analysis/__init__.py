@@ -1,2 +1,2 @@
 """What the command line reports: the paper report, the physical lower bound, the truth
-analysis of a SIL run, and plots."""
+analysis of a SIL run, the report of a fly run, and plots."""

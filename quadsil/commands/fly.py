@@ -21,7 +21,6 @@ import argparse
 import contextlib
 import dataclasses
 import math
-import re
 import signal
 import subprocess
 import sys
@@ -29,10 +28,18 @@ import time
 from pathlib import Path
 from typing import Any
 
+from quadsil.analysis.fly_report import comparison_table, sensor_floor, write_plots
 from quadsil.control.laws import CONTROLLER_NAMES
 from quadsil.errors import UsageError
 from quadsil.model.reference_layout import MISSION_NAMES
 from quadsil.runtime import fly_telemetry
+from quadsil.runtime.fly_processes import (
+    CrashWatch,
+    parse_params,
+    process_commands,
+    run_ended,
+    vehicle_final,
+)
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
 from quadsil.runtime.zenoh_options import telemetry_rates
 
@@ -133,191 +140,6 @@ def shifted_spec(text: str, t0_s: float) -> str:
     return ",".join(terms) or "none"
 
 
-def _process_commands(args: argparse.Namespace, out: Path, speed: float | None,
-                      vehicle_disturbance: str) -> list[tuple[str, list[str]]]:
-    py = [sys.executable, "-m", "quadsil"]
-    verbosity = ["-v"] * int(getattr(args, "verbose", 0) or 0)
-    i = str(args.instance)
-    veh = [*py, *verbosity, "vehicle", "--airframe", args.airframe, "--instance", i,
-           "--seed", str(args.seed), "--out", str(out / "vehicle")]
-    if speed == 0.0:
-        veh += ["--realtime"]
-    elif speed is not None and args.autopilot == "px4":
-        # PX4 paces nothing: the vehicle waits for PX4's answer every step (lockstep, as
-        # Gazebo does) and holds its wall clock to at most N x (module doc)
-        veh += ["--lockstep", "--pace", f"{speed:g}"]
-    else:
-        # the flight ends at the crash's simulated time, not when the watcher reads of it
-        veh += ["--lockstep", "--hold-on-crash"]
-    if vehicle_disturbance != "none":
-        veh += ["--disturbance", vehicle_disturbance]
-    cmds = [("vehicle", veh)]
-    if args.autopilot == "embedded":
-        ap = [*py, *verbosity, "autopilot", "--instance", i, "--airframe", args.airframe,
-              "--estimator", args.estimator, "--attitude-controller", args.attitude_controller]
-        if speed:
-            ap += ["--pace", f"{speed:g}"]
-        if speed != 0.0:  # lockstep: the node's answers become part of it
-            ap += ["--offboard-lockstep"]
-        if getattr(args, "signing_key", None) is not None:
-            ap += ["--signing-key", str(args.signing_key)]
-        params = getattr(args, "params", None)
-        if params:
-            directory = _write_embedded_params(params, out / "params", args.instance)
-            ap += ["--params-dir", str(directory)]
-        cmds.append(("autopilot", ap))
-    return cmds
-
-
-def parse_params(items: list[str], autopilot: str, instance: int) -> dict[str, float]:
-    """``--param NAME=VALUE`` items -> {NAME: value}; for the embedded autopilot the names and
-    ranges are checked against its parameter table (UsageError), PX4 checks its own."""
-    out: dict[str, float] = {}
-    for item in items:
-        name, sep, text = str(item).partition("=")
-        name = name.strip().upper()
-        try:
-            value = float(text)
-        except ValueError:
-            value = math.nan
-        if not sep or not name or not math.isfinite(value):
-            raise UsageError(f"--param wants NAME=VALUE with a finite number, got {item!r}")
-        out[name] = int(value) if value.is_integer() else value
-    if autopilot == "embedded" and out:
-        from quadsil.autopilot.flight.params import ParamStore
-
-        store = ParamStore(instance, None)
-        for name, value in out.items():
-            reason = store.check(name, value) if name in store.names() else "unknown parameter"
-            if reason:
-                raise UsageError(f"--param {name}={value}: {reason} (embedded autopilot)")
-    return out
-
-
-def _write_embedded_params(params: dict[str, float], directory: Path, instance: int) -> Path:
-    """The embedded autopilot's persisted-parameter file (autopilot/flight/params.py format)."""
-    import json
-
-    directory.mkdir(parents=True, exist_ok=True)
-    (directory / f"params_{instance}.json").write_text(json.dumps(params, indent=1,
-                                                                   sort_keys=True))
-    return directory
-
-
-class _CrashWatch:
-    """Follows the vehicle's log for its crash report (bridge/simulator_link/hil_server.py logs
-    ``vehicle crashed (<reason>) at t=<s> s`` when the body hits the ground too hard, flips or
-    diverges; the vehicle process goes on with a motionless body), so that quadsil fly stops
-    at the crash instead of flying the rest of the mission into the ground."""
-
-    PATTERN = re.compile(r"vehicle crashed \(([a-z_]+)\) at t=([0-9.]+) s")
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._pos = 0
-        self._tail = ""
-        self.seen: str | None = None  # "<reason> at t = <s> s (vehicle time)"
-
-    def poll(self) -> str | None:
-        if self.seen is None:
-            with contextlib.suppress(OSError):
-                with open(self.path, "rb") as fh:
-                    fh.seek(self._pos)
-                    chunk = fh.read()
-                self._pos += len(chunk)
-                text = self._tail + chunk.decode("utf-8", errors="replace")
-                self._tail = text[-200:]
-                m = self.PATTERN.search(text)
-                if m:
-                    self.seen = f"{m.group(1)} at t = {float(m.group(2)):.3f} s vehicle time"
-        return self.seen
-
-
-def _vehicle_final(out: Path) -> dict:
-    import json
-
-    with contextlib.suppress(OSError, ValueError):
-        return json.loads((out / "vehicle" / "manifest.json").read_text()).get("final") or {}
-    return {}
-
-
-def _table(sil: dict, offline: dict, paper: dict | None = None,
-           floor: dict | None = None) -> str:
-    """SIL vs offline (flight model) per axis, with the paper model's IAE and the sensors'
-    floor (:func:`sensor_floor`) beside them."""
-    from quadsil.sim.offline_kernel import TRACKED_AXES
-
-    lines = [f"{'axis':<5}{'IAE SIL':>11}{'IAE offline':>13}{'SIL/offline':>13}{'IAE paper':>11}"
-             f"{'floor':>9}{'ISE SIL':>10}{'RMS SIL':>10}{'max SIL':>10}"]
-    for name in TRACKED_AXES:
-        s, o = sil[name], offline[name]
-        # a ratio to an offline error that is numerically zero (a held yaw) says nothing
-        ratio = f"{s['iae'] / o['iae']:.3g}" if o["iae"] > 1e-3 else "-"
-        pp = f"{paper[name]['iae']:.4g}" if paper else "-"
-        fl = f"{floor[name]:.3g}" if floor and name in floor else "-"
-        lines.append(f"{name:<5}{s['iae']:>11.4g}{o['iae']:>13.4g}{ratio:>13}{pp:>11}"
-                     f"{fl:>9}{s['ise']:>10.4g}{s['rms']:>10.4g}{s['max']:>10.4g}")
-    return "\n".join(lines)
-
-
-def sensor_floor(airframe: str, duration_s: float) -> dict[str, float]:
-    """The ``floor`` column: per position axis, ``T E|n|`` of the best position estimate the
-    vehicle's sensors allow (vehicle/sensors/estimation_floor.py; the sensors `quadsil
-    vehicle` flies with). Any estimator's error ``n`` makes IAE(estimate - ref) +
-    IAE(truth - ref) at least this, so an axis whose offline IAE is near or below it has a
-    SIL/offline ratio set by the sensors' noise and the seed (bench/README.md: the circle's
-    y 1.18-1.92 over seeds 0-4)."""
-    from quadsil.vehicle.flight_vehicle import FlightVehicleConfig, flight_airframe
-    from quadsil.vehicle.sensors.estimation_floor import iae_floor_by_axis
-
-    v = FlightVehicleConfig(airframe=flight_airframe(airframe))
-    return iae_floor_by_axis(v.imu, v.gps, v.baro, v.home.alt_amsl_m, duration_s)
-
-
-def _plots(csv_path: Path, offline, out: Path) -> None:
-    """SIL vs offline tracking per axis, and true d vs d_hat (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from quadsil.analysis.truth_analysis import load_timeseries
-    from quadsil.model.paper_model import S_PSI, S_X, S_Y, S_Z
-
-    data = load_timeseries(csv_path)
-    if data.size < 2:
-        return
-    data = data[data["phase"] == 2]  # the mission part
-    if data.size < 2:
-        return
-    t = data["t_s"]
-    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
-    for ax, name, ss in zip(axes, ("x", "y", "z", "yaw"), (S_X, S_Y, S_Z, S_PSI)):
-        col = "psi" if name == "yaw" else name
-        ax.plot(t, data[f"ref_{name}"], "k--", lw=1, label="reference")
-        ax.plot(t, data[f"state_{col}"], lw=1.3, label="SIL")
-        if offline is not None and offline.t is not None:
-            ax.plot(offline.t, offline.state[:, ss], lw=1, alpha=0.8, label="offline")
-        ax.set_ylabel(f"{name} ({'rad' if name == 'yaw' else 'm'})")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(out / "tracking_sil_vs_offline.png", dpi=110)
-    plt.close(fig)
-    # The node flies the outer loop only: its x, y, z observers act on the flight; the attitude
-    # axes' observers see torques the autopilot's inner loop never applies (not plotted).
-    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
-    for ax, name in zip(axes, ("x", "y", "z")):
-        ax.plot(t, data[f"d_{name}"], "k--", lw=1, label="true d")
-        ax.plot(t, data[f"dhat_{name}"], lw=1.2, label="d_hat (NHDO)")
-        ax.set_ylabel(f"d, {name} axis")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    axes[-1].set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(out / "disturbance_vs_estimate.png", dpi=110)
-    plt.close(fig)
 
 
 @dataclasses.dataclass
@@ -447,7 +269,7 @@ class _Flight:
         self.procs: list[tuple[str, subprocess.Popen]] = []
         self.px4 = None
         self.logs: list = []
-        self.crash_watch = _CrashWatch(plan.out / "vehicle.log")
+        self.crash_watch = CrashWatch(plan.out / "vehicle.log")
         self.signals: list[int] = []  # the signals that ended the run (the first one counts)
         self.stopping = False
         self.result = None
@@ -521,7 +343,7 @@ class _Flight:
         """The vehicle and embedded autopilot processes, or PX4 SITL (its failure: one line)."""
         args, plan = self.args, self.plan
         out = plan.out
-        for name, cmd in self.tel.commands(_process_commands(args, out, plan.speed,
+        for name, cmd in self.tel.commands(process_commands(args, out, plan.speed,
                                                              plan.vehicle_disturbance)):
             fh = open(out / f"{name}.log", "w")  # noqa: SIM115 - closed by fly()
             self.logs.append(fh)
@@ -553,7 +375,7 @@ def _land(plan: _Plan, flight: _Flight) -> _Outcome:
     status = result.status.value if result is not None else "failed"
     if result is not None and not result.ok:
         failure = f"{result.status.value}: {result.reason}"
-    final = _vehicle_final(plan.out)
+    final = vehicle_final(plan.out)
     if final.get("contact") == "crashed":
         crash = final.get("crash_reason", "crashed")
         if flight.crash_watch.seen:  # the flight stopped at the crash: say it once
@@ -561,7 +383,7 @@ def _land(plan: _Plan, flight: _Flight) -> _Outcome:
         else:
             failure = f"the vehicle crashed ({crash})" + (f"; {failure}" if failure else "")
         status = "crashed"
-    ended = _ended(signals, result, flight.lost, final)
+    ended = run_ended(signals, result, flight.lost, final)
     if signals:
         failure = f"stopped by {signal.Signals(signals[0]).name}"
     node = flight.node
@@ -626,7 +448,7 @@ def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, sum
         write_json_atomic(args.json, summary)
     if not args.no_plot and not write_errors and (out / "timeseries.csv").exists():
         try:
-            _plots(out / "timeseries.csv", offline, out)
+            write_plots(out / "timeseries.csv", offline, out)
         except (OSError, ValueError) as exc:
             print(f"quadsil fly: plots not written: {exc}", file=sys.stderr)
     try:
@@ -645,7 +467,7 @@ def _report(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _Ou
     result, out, failure = flight.result, plan.out, outcome.failure
     if result is not None and result.samples and summary["offline"] is not None:
         rate = summary["sim_s"] / summary["wall_s"] if summary["wall_s"] > 0 else math.inf
-        print(_table(summary["sil"], summary["offline"], summary["paper"],
+        print(comparison_table(summary["sil"], summary["offline"], summary["paper"],
                      summary["sensor_floor"]))
         print(f"SIL: {summary['sim_s']:.2f} s flown in {summary['wall_s']:.2f} s wall "
               f"({rate:.1f}x real time), {outcome.total_wall:.1f} s with start-up and landing; "
@@ -662,27 +484,3 @@ def _report(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _Ou
         sys.stderr.write(f"quadsil: fly failed: {failure}\n")
         return 1
     return 0
-
-
-def _ended(signals: list[int], result, lost: set[str], final: dict) -> str:
-    """The manifest's ``"ended"``: sigint / sigterm, diverged / crashed (the vehicle's
-    state), autopilot lost (its process died, PX4 exited or its link went silent), vehicle
-    lost, completed, else the flight's status (failed when it never started)."""
-    from quadsil.bridge.offboard.status import FlightStatus
-
-    if signals:
-        return "sigint" if signals[0] == signal.SIGINT else "sigterm"
-    if final.get("crash_reason") == "diverged":
-        return "diverged"
-    if final.get("contact") == "crashed":
-        return "crashed"
-    if result is None:
-        return "failed"
-    if result.status in (FlightStatus.DIVERGED, FlightStatus.CRASHED, FlightStatus.COMPLETED):
-        return result.status.value
-    if ("autopilot" in lost or result.status is FlightStatus.LINK_LOST
-            or "PX4 SITL exited" in result.reason):
-        return "autopilot lost"
-    if "vehicle" in lost:
-        return "vehicle lost"
-    return result.status.value
