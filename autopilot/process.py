@@ -123,7 +123,8 @@ class Autopilot:
         self.offboard_lockstep = offboard_lockstep
         self.endpoint_period_us = 0 if offboard_lockstep else ENDPOINT_PERIOD_US
         if self.endpoint is not None and signing_key is not None:
-            self.endpoint.setup_signing(signing_key)  # MAVLink 2 signing (quadsil.bridge.mavlink.signing)
+            # MAVLink 2 signing (quadsil.bridge.mavlink.signing)
+            self.endpoint.setup_signing(signing_key)
         self._last_endpoint_usec: int | None = None
         self.pace = WallPace(pace) if pace is not None and pace > 0 else None
         self._stop = threading.Event()

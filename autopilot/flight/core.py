@@ -132,6 +132,57 @@ class _Params:
         return v if math.isfinite(v) else default
 
 
+#: (attribute, PX4 parameter, fallback) of the plain float parameters, per component; the
+#: converted ones (int, bool, degrees) are read one by one in :meth:`FlightCore.apply_params`.
+_ParamTable = tuple[tuple[str, str, float], ...]
+_COMMANDER_PARAMS: _ParamTable = (
+    ("disarm_preflight_s", "COM_DISARM_PRFLT", 10.0),
+    ("disarm_land_s", "COM_DISARM_LAND", 2.0),
+    ("offboard_loss_s", "COM_OF_LOSS_T", 1.0),
+    ("failsafe_action_s", "COM_FAIL_ACT_T", 5.0),
+    ("bat_low", "BAT_LOW_THR", 0.15),
+    ("bat_crit", "BAT_CRIT_THR", 0.07),
+    ("bat_emergency", "BAT_EMERGEN_THR", 0.05),
+)
+_NAVIGATOR_PARAMS: _ParamTable = (
+    ("takeoff_alt_m", "MIS_TAKEOFF_ALT", 2.5),
+    ("takeoff_speed", "MPC_TKO_SPEED", 1.5),
+    ("land_speed", "MPC_LAND_SPEED", 0.7),
+    ("land_alt2_m", "MPC_LAND_ALT2", 5.0),
+    ("acc_rad_m", "NAV_ACC_RAD", 2.0),
+    ("alt_rad_m", "NAV_MC_ALT_RAD", 0.8),
+    ("rtl_return_alt_m", "RTL_RETURN_ALT", 60.0),
+    ("rtl_descend_alt_m", "RTL_DESCEND_ALT", 30.0),
+    ("rtl_land_delay_s", "RTL_LAND_DELAY", 0.0),
+)
+_SMOOTHER_PARAMS: _ParamTable = (
+    ("xy_vel", "MPC_XY_CRUISE", 5.0),
+    ("z_vel_up", "MPC_Z_V_AUTO_UP", 3.0),
+    ("z_vel_dn", "MPC_Z_V_AUTO_DN", 1.5),
+    ("xy_acc", "MPC_ACC_HOR", 3.0),
+    ("z_acc", "MPC_ACC_UP_MAX", 4.0),
+)
+_POSITION_PARAMS: _ParamTable = (
+    ("xy_p", "MPC_XY_P", 0.95),
+    ("z_p", "MPC_Z_P", 1.0),
+    ("xy_vel_p", "MPC_XY_VEL_P_ACC", 1.8),
+    ("xy_vel_i", "MPC_XY_VEL_I_ACC", 0.4),
+    ("xy_vel_d", "MPC_XY_VEL_D_ACC", 0.2),
+    ("z_vel_p", "MPC_Z_VEL_P_ACC", 4.0),
+    ("z_vel_i", "MPC_Z_VEL_I_ACC", 2.0),
+    ("z_vel_d", "MPC_Z_VEL_D_ACC", 0.0),
+    ("xy_vel_max", "MPC_XY_VEL_MAX", 12.0),
+    ("z_vel_max_up", "MPC_Z_VEL_MAX_UP", 3.0),
+    ("z_vel_max_dn", "MPC_Z_VEL_MAX_DN", 1.5),
+)
+
+
+def _read_into(target: object, table: _ParamTable, p: _Params) -> None:
+    """Set each attribute of ``target`` named in ``table`` to its parameter's value."""
+    for attr, name, fallback in table:
+        setattr(target, attr, p(name, fallback))
+
+
 class FlightCore:
     """The flight core (see module doc). ``params`` is a ParamStore (``get(name)``)."""
 
@@ -222,45 +273,17 @@ class FlightCore:
         """(Re)read every parameter the core uses."""
         p = self._p
         cp: CommanderParams = self.commander.p
-        cp.disarm_preflight_s = p("COM_DISARM_PRFLT", 10.0)
-        cp.disarm_land_s = p("COM_DISARM_LAND", 2.0)
-        cp.offboard_loss_s = p("COM_OF_LOSS_T", 1.0)
-        cp.failsafe_action_s = p("COM_FAIL_ACT_T", 5.0)
+        _read_into(cp, _COMMANDER_PARAMS, p)
         cp.offboard_loss_act = int(p("COM_OBL_RC_ACT", 0))
         cp.low_bat_act = int(p("COM_LOW_BAT_ACT", 3))
-        cp.bat_low = p("BAT_LOW_THR", 0.15)
-        cp.bat_crit = p("BAT_CRIT_THR", 0.07)
-        cp.bat_emergency = p("BAT_EMERGEN_THR", 0.05)
         cp.armable = int(p("COM_ARMABLE", 1)) != 0
         npar: NavParams = self.nav.p
-        npar.takeoff_alt_m = p("MIS_TAKEOFF_ALT", 2.5)
-        npar.takeoff_speed = p("MPC_TKO_SPEED", 1.5)
-        npar.land_speed = p("MPC_LAND_SPEED", 0.7)
-        npar.land_alt2_m = p("MPC_LAND_ALT2", 5.0)
-        npar.acc_rad_m = p("NAV_ACC_RAD", 2.0)
-        npar.alt_rad_m = p("NAV_MC_ALT_RAD", 0.8)
-        npar.rtl_return_alt_m = p("RTL_RETURN_ALT", 60.0)
-        npar.rtl_descend_alt_m = p("RTL_DESCEND_ALT", 30.0)
-        npar.rtl_land_delay_s = p("RTL_LAND_DELAY", 0.0)
+        _read_into(npar, _NAVIGATOR_PARAMS, p)
         npar.yaw_rate_max = math.radians(p("MPC_YAWRAUTO_MAX", 45.0))
         lim: SmootherLimits = npar.limits
-        lim.xy_vel = p("MPC_XY_CRUISE", 5.0)
-        lim.z_vel_up = p("MPC_Z_V_AUTO_UP", 3.0)
-        lim.z_vel_dn = p("MPC_Z_V_AUTO_DN", 1.5)
-        lim.xy_acc = p("MPC_ACC_HOR", 3.0)
-        lim.z_acc = p("MPC_ACC_UP_MAX", 4.0)
+        _read_into(lim, _SMOOTHER_PARAMS, p)
         g: PositionGains = self.posctl.gains
-        g.xy_p = p("MPC_XY_P", 0.95)
-        g.z_p = p("MPC_Z_P", 1.0)
-        g.xy_vel_p = p("MPC_XY_VEL_P_ACC", 1.8)
-        g.xy_vel_i = p("MPC_XY_VEL_I_ACC", 0.4)
-        g.xy_vel_d = p("MPC_XY_VEL_D_ACC", 0.2)
-        g.z_vel_p = p("MPC_Z_VEL_P_ACC", 4.0)
-        g.z_vel_i = p("MPC_Z_VEL_I_ACC", 2.0)
-        g.z_vel_d = p("MPC_Z_VEL_D_ACC", 0.0)
-        g.xy_vel_max = p("MPC_XY_VEL_MAX", 12.0)
-        g.z_vel_max_up = p("MPC_Z_VEL_MAX_UP", 3.0)
-        g.z_vel_max_dn = p("MPC_Z_VEL_MAX_DN", 1.5)
+        _read_into(g, _POSITION_PARAMS, p)
         g.tilt_max_rad = math.radians(p("MPC_TILTMAX_AIR", 45.0))
         g.thr_min = p("MPC_THR_MIN", 0.12)
         g.thr_max = p("MPC_THR_MAX", 1.0)

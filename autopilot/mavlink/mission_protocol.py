@@ -123,6 +123,18 @@ class MissionProtocol:
         t = self._transfer
         return t is not None and (t.link is not link or t.addr != addr)
 
+    def _may_start(self, link: Any, addr: tuple[str, int], msg: Any) -> bool:
+        """Whether a transfer of ``msg.mission_type`` may start; if not, MISSION_ACK says why
+        (UNSUPPORTED type, or ERROR while another link or client has one under way)."""
+        mission_type = msg.mission_type
+        if mission_type not in MISSION_TYPES:
+            self._ack(link, msg, M.MAV_MISSION_UNSUPPORTED, mission_type)
+            return False
+        if self._busy_elsewhere(link, addr):
+            self._ack(link, msg, M.MAV_MISSION_ERROR, mission_type)
+            return False
+        return True
+
     def _request(self, t: _Transfer, now_usec: int) -> None:
         cls = (
             M.MAVLink_mission_request_int_message
@@ -178,11 +190,7 @@ class MissionProtocol:
     # ------------------------------------------------------------------ upload
     def _on_count(self, link: Any, addr: tuple[str, int], msg: Any, now_usec: int) -> None:
         mission_type = msg.mission_type
-        if mission_type not in MISSION_TYPES:
-            self._ack(link, msg, M.MAV_MISSION_UNSUPPORTED, mission_type)
-            return
-        if self._busy_elsewhere(link, addr):
-            self._ack(link, msg, M.MAV_MISSION_ERROR, mission_type)
+        if not self._may_start(link, addr, msg):
             return
         if msg.count > MAX_ITEMS[mission_type]:
             self._transfer = None
@@ -264,11 +272,7 @@ class MissionProtocol:
     # ------------------------------------------------------------------ download
     def _on_request_list(self, link: Any, addr: tuple[str, int], msg: Any, now_usec: int) -> None:
         mission_type = msg.mission_type
-        if mission_type not in MISSION_TYPES:
-            self._ack(link, msg, M.MAV_MISSION_UNSUPPORTED, mission_type)
-            return
-        if self._busy_elsewhere(link, addr):
-            self._ack(link, msg, M.MAV_MISSION_ERROR, mission_type)
+        if not self._may_start(link, addr, msg):
             return
         items = self.items(mission_type)
         link.send(
