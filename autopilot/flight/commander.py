@@ -1,25 +1,17 @@
 """Commander: arming, modes, land detection and failsafes (PX4 src/modules/commander,
-src/modules/land_detector). Everything is timed in autopilot time (microseconds of
-simulated time), never wall time.
+src/modules/land_detector), timed in autopilot time (microseconds), never wall time.
 
-* Arming: pre-arm checks (arming allowed by COM_ARMABLE, PX4's armPermissionCheck: 0 puts
-  the vehicle in "safety configuration" and denies every arming; attitude estimate valid;
-  for modes that need it, local position; battery above the critical level; no arming while
-  a failsafe is active); a failing check also clears the SYS_STATUS pre-arm bit; param2 = 21196
-  forces arming/disarming. Disarming in the air needs the force flag. Arming sets home.
-* Auto-disarm: COM_DISARM_PRFLT seconds after arming without taking off, COM_DISARM_LAND
-  seconds after landing.
-* Modes: PX4 custom modes (:class:`Px4Mode`); the mode requirements of PX4's
-  ``ModeUtil`` that apply without RC: position modes need a local position, RTL needs home,
-  OFFBOARD needs a live setpoint stream (the latest setpoint at most 0.5 s old, i.e. >= 2 Hz),
-  MISSION needs a valid mission.
-* Land detector (MulticopterLandDetector, simplified): in the air once the vehicle has
-  climbed LNDMC_ALT_GND above where it was armed; landed when, with a descending intention,
-  the vertical speed stays below LNDMC_Z_VEL_MAX and the horizontal below LNDMC_XY_VEL_MAX
-  for LNDMC_TRIG_TIME, or when the thrust is at its minimum and the vehicle still.
-* Failsafes (each announced by STATUSTEXT): offboard signal lost for COM_OF_LOSS_T -> Hold,
-  then land after COM_FAIL_ACT_T; battery low -> warning, critical -> COM_LOW_BAT_ACT
-  (RTL or land), emergency -> land.
+* Arming: pre-arm checks (COM_ARMABLE as PX4's armPermissionCheck, attitude valid, local
+  position for the modes that need it, battery above critical, no active failsafe; a failing
+  check clears the SYS_STATUS pre-arm bit); param2 = 21196 forces; disarming in the air needs
+  force. Arming sets home. Auto-disarm after COM_DISARM_PRFLT / COM_DISARM_LAND seconds.
+* Modes: PX4 custom modes (:class:`Px4Mode`) with PX4 ``ModeUtil``'s requirements that apply
+  without RC (local position, home for RTL, OFFBOARD setpoints at >= 2 Hz, a valid mission).
+* Land detector (MulticopterLandDetector, simplified): in the air above LNDMC_ALT_GND; landed
+  after LNDMC_TRIG_TIME below LNDMC_Z_VEL_MAX / LNDMC_XY_VEL_MAX while descending, or at
+  minimum thrust and still.
+* Failsafes (announced by STATUSTEXT): offboard lost for COM_OF_LOSS_T -> Hold, then land after
+  COM_FAIL_ACT_T; battery low -> warning, critical -> COM_LOW_BAT_ACT, emergency -> land.
 """
 
 from __future__ import annotations

@@ -1,54 +1,16 @@
-"""State estimation for the embedded autopilot, in NED/FRD like PX4's EKF2 output.
+"""State estimation of the autopilot in NED/FRD, like PX4's EKF2 output (:class:`Estimate`).
 
-Two estimators share one output, :class:`Estimate`:
-
-* :class:`SensorEstimator` (``--estimator ekf``) uses only what PX4 would see: HIL_SENSOR
-  (gyro, accelerometer, magnetometer, barometer) and HIL_GPS.
-
-  - Attitude: a quaternion complementary filter with gyro-bias estimation (Mahony, Hamel and
-    Pflimlin, "Nonlinear complementary filters on the special orthogonal group", IEEE TAC
-    53(5), 2008, eqs. (13)/(32)); the magnetometer corrects heading only (its horizontal
-    projection against the declination), as EKF2's heading fusion does. Roll/pitch:
-    with GPS, *velocity aiding*: over each GPS interval the specific force integrated in NED
-    with the estimated attitude must equal the GPS velocity change minus gravity; the
-    rotation between the two is the attitude error (the comparison covers the same interval
-    on both sides, so it carries no lag however the vehicle accelerates; the aiding EKF2 gets
-    from its tilt-velocity covariance, and ArduPilot's DCM from the same integral). The whole
-    rotation is fed back, heading included: when the specific force leans (sustained
-    horizontal acceleration) a heading error turns it about the vertical and is seen there,
-    as in EKF2, where acceleration makes yaw observable from GPS velocity. Without GPS the
-    accelerometer alone (gated by how close the specific force is to 1 g, zero linear
-    acceleration assumed).
-  - Position/velocity: a linear Kalman filter per axis with the accelerometer, rotated to
-    NED, as input: states position, velocity and accelerometer bias, plus a barometer offset
-    on the vertical axis; GPS position/velocity and barometric height as measurements.
-    North and east see identical measurement sequences, so they share one covariance.
-  - Output predictor (EKF2 ``output_predictor.cpp``): the published position and velocity are
-    the accelerometer integrated at the IMU rate and pulled towards the filter's states with
-    the complementary gains dt/``EKF2_TAU_VEL`` and dt/``EKF2_TAU_POS`` (0.25 s), so the
-    step a GPS or barometer update makes in the filter state reaches the controllers
-    smoothed, not as a 250 Hz jump.
-  - Kinematically consistent output (``QS_EKF_KIN_OUT=1``, off by default): the published
-    velocity is the output velocity corrected by a PD on the filter's position and velocity
-    errors, and the published position is its integral, so that position and velocity
-    always agree (``v = dp/dt``). EKF2 computes such an output for the vertical axis only
-    (``output_predictor.cpp``, the "alternative vertical" states behind
-    ``vehicle_local_position.z_deriv``), and its position controller uses it for vertical
-    velocity control because it "has less bias". Here it covers all three axes. The default
-    output above is not consistent: the position's correction, dp/dt - v, is about 1 cm/s
-    after 1 s averaging. A PD position loop on such an estimate settles where
-    ``kp e = -kd (v - dp/dt)``. On the spiral, 87 % of the variance of the y error against
-    the estimate is this term. With the consistent output the error against the estimate
-    comes closer to the offline figure (SIL/offline on the spiral, seed 0: y 1.96 -> 1.36,
-    z 3.85 -> 1.22; over seeds 0-4 y 1.35-1.77, z 0.94-2.71). The vehicle does not fly
-    better for it: its true IAE moves by -4 to +10 % per mission and axis, and the five
-    missions' sums move by at most 0.6 %. The estimate gets worse: the velocity error on y
-    and z grows 25-70 %, the position error on x and z 15-25 % (``quadsil bench
-    estimator``, bench/README.md). This is why it is an option and not the default.
-  - Readiness like EKF2: the GPS must pass the quality checks (fix 3D, satellites,
-    eph/epv) continuously for ``EKF2_REQ_GPS_H`` seconds before the local and global
-    position are declared valid; the EKF origin is the first good GPS position.
-
+* :class:`SensorEstimator` (``--estimator ekf``) sees only HIL_SENSOR and HIL_GPS. Attitude: a
+  quaternion complementary filter with gyro bias (Mahony, Hamel, Pflimlin, IEEE TAC 53(5) 2008,
+  eqs. 13/32); the magnetometer corrects heading only; roll/pitch (and heading, once the
+  specific force leans) by velocity aiding, i.e. the specific force integrated over each GPS
+  interval against the GPS velocity change minus gravity; without GPS the accelerometer,
+  gated near 1 g. Position/velocity: a linear Kalman filter per axis (position, velocity,
+  accelerometer bias; barometer offset on z). Output predictor as EKF2
+  ``output_predictor.cpp`` (gains dt/EKF2_TAU_VEL, dt/EKF2_TAU_POS). ``QS_EKF_KIN_OUT=1`` (off
+  by default) publishes a kinematically consistent output on all three axes (v = dp/dt), as
+  EKF2 does for z only. Readiness: GPS checks passed for ``EKF2_REQ_GPS_H`` s, then the EKF
+  origin is the first good GPS position.
 * :class:`TruthEstimator` (``--estimator truth``) copies HIL_STATE_QUATERNION.
 
 All times are autopilot time (HIL_SENSOR.time_usec), never wall time.

@@ -2,7 +2,7 @@
 
 PX4 has two parameter kinds: INT32 (MAV_PARAM_TYPE_INT32 = 6) and FLOAT (REAL32 = 9). On the
 wire an INT32 value travels *bytewise*: its four bytes are copied into PARAM_VALUE's float
-field (capability PARAM_ENCODE_BYTEWISE; px4-mavlink.md B5). :func:`encode_wire` and
+field (capability PARAM_ENCODE_BYTEWISE; PX4 mavlink_parameters.cpp). :func:`encode_wire` and
 :func:`decode_wire` do that copy.
 
 Defaults are PX4's own, from the module parameter files named next to each group
@@ -75,7 +75,7 @@ def default_definitions(instance: int) -> list[ParamDef]:
         _i("COM_ARMABLE", 1, 0, 1),  # 0: arming denied (armPermissionCheck)
         _i("COM_LOW_BAT_ACT", 0, 0, 3),  # 0 warning, 1 return, 2 land, 3 return then land
         _f("COM_FAIL_ACT_T", 5.0, 0.0, 25.0),
-        _i("COM_RC_IN_MODE", 1, 0, 4),  # SITL value observed (px4-mavlink.md section 8)
+        _i("COM_RC_IN_MODE", 1, 0, 4),  # the value PX4 SITL reports
         _f("COM_DL_LOSS_T", 10.0, 5.0, 300.0),
         _i("NAV_DLL_ACT", 0, 0, 6),
         _i("NAV_RCL_ACT", 2, 0, 6),

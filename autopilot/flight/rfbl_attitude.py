@@ -1,32 +1,20 @@
 """``--attitude-controller rfbl``: the paper's RFBL+NHDO attitude loop as the inner loop.
 
-The position controller, commander and allocation stay PX4's; only the attitude/rate
-stage is replaced. Per attitude axis (phi, theta, psi of the paper, quadsil's ENU/FLU ZYX
-angles) the RFBL law of ``quadsil.control.rfbl`` (eqs. 13/22: PD plus super-twisting on
+Only PX4's attitude/rate stage is replaced. Per attitude axis (phi, theta, psi: ENU/FLU ZYX)
+the RFBL law of ``quadsil.control.rfbl`` (the paper's eqs. 13/22: PD plus super-twisting on
 s = c e + edot) gives a desired angular acceleration, the NHDO of ``quadsil.control.nhdo``
-(eqs. 24-27) estimates the lumped disturbance, which is subtracted once (eq. 28/29, as the
-errata corrects), and feedback linearisation of eq. (1)'s attitude rows gives the torques:
+(eqs. 24-27) estimates the lumped disturbance, subtracted once (eqs. 28/29, see
+docs/paper-reading.md), and feedback linearisation of eq. (1)'s attitude rows gives the torques:
 
     tau_phi   = Ix (v_phi   - d_phi   - (Iy - Iz)/Ix theta' psi' + xi_phi/Ix phi')
     tau_theta = Iy (v_theta - d_theta - (Iz - Ix)/Iy phi' psi'   + xi_theta/Iy theta')
     tau_psi   = Iz (v_psi   - d_psi   - (Ix - Iy)/Iz phi' theta' + xi_psi/Iz psi')
 
-The torques (N m, FLU) are turned into FRD (frames.py) and into the allocator's normalised
-units through the airframe's rotor geometry and thrust slope at hover (what PX4's control
-allocation knows from its CA_* parameters). Gains: the paper's Table 18 k1, k2 and c for the
-attitude axes; the PD part is raised to a 10 rad/s (roll, pitch) / 5 rad/s (yaw) critically
-damped loop, because here it is the inner loop of PX4's position controller, which expects
-an attitude loop well faster than itself (the paper's Kp = 3, Kd = 6 would be ~1.7 rad/s).
-
-Saturation (anti-windup). The NHDO's model acceleration uses the torque the motors were
-actually given, not the one asked for: the core reports the allocator's motor commands
-(:meth:`RfblAttitude.applied`), whose torque is the inverse of the normalised mix applied to
-them. Without that, a torque the rotors cannot give (the clamp at +-1, or no authority at
-all when the collective thrust is near zero and MC_AIRMODE is off) reads as a huge
-disturbance, d_hat winds up, and when authority returns it drives the attitude far past its
-setpoint (``quadsil fly circle --attitude-controller rfbl`` tilted beyond 80 deg one second
-into the climb). On an axis that saturated in the last step the super-twisting integral is
-held, as PX4's rate controller holds its integrator on saturated axes (mc_rate_control).
+The torques (N m, FLU) go to FRD (bridge/frames.py) and to the allocator's normalised units via
+the rotor geometry and thrust slope at hover. Gains: Table 18's k1, k2, c; the PD part as a
+critically damped 10 rad/s (roll, pitch) / 5 rad/s (yaw) loop. Anti-windup: the NHDO's model
+uses the torque the motors were given (:meth:`RfblAttitude.applied`), and on an axis saturated
+in the last step the super-twisting integral is held (as PX4 mc_rate_control holds its own).
 """
 
 from __future__ import annotations

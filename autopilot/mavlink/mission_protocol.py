@@ -6,7 +6,7 @@ without an answer, and finish with MISSION_ACK. Download: MISSION_REQUEST_LIST -
 -> the client requests each item (INT or float, answered in kind) -> client's MISSION_ACK.
 MISSION_CLEAR_ALL clears one type (or all, type 255). Mission types 0 (mission, stored in the
 flight core), 1 (fence) and 2 (rally, both kept here). One transfer at a time: a second one on
-another link gets MISSION_ACK ERROR, as in PX4 (px4-mavlink.md B6). Requests for anything
+another link gets MISSION_ACK ERROR, as in PX4. Requests for anything
 other than the expected item or the one before it abort the download with MISSION_ACK ERROR.
 """
 

@@ -2,8 +2,8 @@
 
 Each builder turns a :class:`~quadsil.autopilot.flight.core_api.Snapshot` into one pymavlink
 message (or None when PX4 would have nothing to send, e.g. no global position yet). Fields are
-filled as PX4's stream classes do (PX4 ``src/modules/mavlink/streams/*.hpp``; px4-mavlink.md
-B2, B7). :data:`DEFAULT_RATES_HZ` holds PX4's default rates per link mode
+filled as PX4's stream classes do (PX4 ``src/modules/mavlink/streams/*.hpp``).
+:data:`DEFAULT_RATES_HZ` holds PX4's default rates per link mode
 (``mavlink_main.cpp`` ``configure_streams_to_default``, with the SITL GCS overrides of
 ``px4-rc.mavlink``).
 """
@@ -72,7 +72,7 @@ _ID = {
     ]
 }
 
-#: Default stream rates (Hz) per link mode; 0 = available on request only. px4-mavlink.md B7.
+#: Default stream rates (Hz) per link mode; 0 = available on request only.
 #: GPS_RAW_INT is "on every update" on onboard links in PX4; we send it at 10 Hz.
 DEFAULT_RATES_HZ: dict[LinkMode, dict[int, float]] = {
     LinkMode.NORMAL: {
@@ -162,7 +162,7 @@ _MANUAL_MAIN = {1, 2, 3, 7}  # MANUAL, ALTCTL, POSCTL, STABILIZED
 
 
 def base_mode(custom_mode: int, armed: bool) -> int:
-    """HEARTBEAT.base_mode as PX4's HEARTBEAT stream derives it (px4-mavlink.md B2).
+    """HEARTBEAT.base_mode as PX4's HEARTBEAT stream derives it (streams/HEARTBEAT.hpp).
 
     CUSTOM_MODE_ENABLED always; MANUAL_INPUT + STABILIZE in the manual modes; MANUAL_INPUT in
     ACRO; AUTO + GUIDED + STABILIZE in AUTO modes; STABILIZE in OFFBOARD; SAFETY_ARMED when

@@ -1,47 +1,18 @@
 """One MAVLink 2 UDP link of the embedded autopilot, addressed like PX4 SITL's.
 
-PX4 SITL (px4-mavlink.md B1; PX4 ``mavlink_main.cpp`` ``init_udp``, ``mavlink_receiver.cpp``)
-binds a local port (GCS 18570+i, API 14580+i) and sends to ``127.0.0.1:<remote>`` (GCS 14550,
-API 14540+i) until a partner talks; the source of the first datagram becomes the link's only
-partner for good.
-
-This link keeps that behaviour for the **latched partner** and extends it for several clients
-at once (issue 4):
-
-* the first source that delivers a valid MAVLink frame is latched as the partner and never
-  replaced (PX4 latches on any datagram; requiring a valid frame keeps a stray sender of
-  garbage from capturing the link);
-* every further source seen with a valid frame becomes an *additional client*: it receives
-  everything the link sends, until it has been silent for ``client_timeout_usec`` of
-  autopilot time (at most ``max_clients`` of them; the longest silent is dropped first);
-* the default remote ``127.0.0.1:<remote>`` keeps receiving the link's output even after a
-  partner is latched, so a listening ground station (``udpin`` on 14550 / 14540+i) always finds
-  the vehicle, whoever talked first.
-
-A source other than the latched partner may deliver at most ``source_rate_limit`` datagrams
-per wall-clock second (default :data:`SOURCE_RATE_LIMIT`, far above any ground station's or
-client's rate); the rest of that second is dropped unread (counted in ``rx_flood_dropped``,
-logged rate-limited). Parsing costs ~10-20 us a datagram, so an unlimited flood on a loaded
-machine can outrun the receive loop: the socket buffer then fills and the kernel drops the
-partner's datagrams too (the offboard client's setpoints: every one a lockstep lapse). Dropped
-unread, a flood costs a few microseconds a datagram and the partner's traffic gets through.
-
-Only loopback sources are accepted (the socket binds 127.0.0.1 by default anyway). Reception is
-non-blocking; each source has its own pymavlink parser with ``robust_parsing`` so that random
-bytes, bad CRCs and unknown message ids are counted and logged (rate-limited) and never raise
-out of :meth:`UdpLink.poll`.
-
-Outgoing frames are MAVLink 2, packed by one ``MAVLink`` object per link (its sequence number
-is the link's). Signing can be switched on later with :meth:`UdpLink.setup_signing`, which
-configures that object and every parser in one place.
-
-Between :meth:`UdpLink.begin_batch` and :meth:`UdpLink.flush` the frames sent are gathered and
-go out as few datagrams as fit in :data:`MAX_BATCH_BYTES` (in order, never a frame split), as
-PX4's MAVLink module sends what one turn of its loop produced (MAVLink over UDP allows several
-frames per datagram; pymavlink, MAVSDK, MAVProxy and QGC parse them all). The endpoint batches
-each poll: every ``sendto`` on loopback runs the receiver's network stack in the sender's system
-call (on the GCS link, with nobody listening on 14550, an ICMP error too), so at the telemetry
-rates of lockstep faster than real time the number of datagrams is what sending costs.
+As PX4 (``mavlink_main.cpp`` ``init_udp``, ``mavlink_receiver.cpp``) a link binds a local port
+(GCS 18570+i, API 14580+i) and sends to ``127.0.0.1:<remote>`` (GCS 14550, API 14540+i); the
+first source with a valid frame is latched as the partner for good. Beyond PX4, for several
+clients: every further source with a valid frame receives the link's output until silent for
+``client_timeout_usec`` of autopilot time (at most ``max_clients``), and the default remote keeps
+receiving it after a partner latched. A source other than the partner may deliver at most
+``source_rate_limit`` datagrams per wall second; the rest is dropped unread (``rx_flood_dropped``).
+Only loopback sources are accepted; each source has its own ``robust_parsing`` parser, so bad
+bytes are counted and logged (rate-limited), never raised out of :meth:`UdpLink.poll`.
+Outgoing frames are MAVLink 2 from one ``MAVLink`` object per link (its sequence); signing via
+:meth:`UdpLink.setup_signing`. Between :meth:`UdpLink.begin_batch` and :meth:`UdpLink.flush` the
+frames go out as few datagrams as fit in :data:`MAX_BATCH_BYTES`, in order, as PX4 sends one
+turn of its loop; :func:`frame_v2` packs unsigned frames byte-identical to pymavlink's.
 """
 
 from __future__ import annotations
@@ -272,7 +243,7 @@ class UdpLink:
         """Sign outgoing frames with ``key`` (32 bytes) and check incoming signatures.
 
         ``allow_unsigned(mav, msg_id) -> bool`` decides about unsigned frames (None: reject).
-        Not used by default (px4-mavlink.md E1: signing stays off on SITL loopback links).
+        Not used by default (signing stays off on SITL loopback links, as in PX4 SITL).
         """
         if len(key) != 32:
             raise ValueError("MAVLink 2 signing key must be 32 bytes")
