@@ -1,4 +1,5 @@
-"""The reference vector's layout (R_* slots) and the paper's missions by name and duration.
+"""The reference vector's layout (R_* slots), the paper's missions by name and duration, and
+the tracked axes of each mission.
 
 The missions themselves (section IV.B) are in ``missions/references.py``; the slots live here,
 beside the state layout of ``model/paper_model.py``, so that control laws read references
@@ -30,6 +31,16 @@ DURATION_S = {
     Mission.SPIRAL: 60.0,
 }
 MISSION_NAMES = tuple(m.name.lower() for m in Mission)
+#: Axes whose tracking error the indices measure, in the order of the index arrays.
+TRACKED_AXES = ("x", "y", "z", "yaw")
+#: Per mission, the tracked axes whose reference holds one value (settling time applies).
+CONSTANT_AXES = {
+    Mission.STEP: ("z", "yaw"),
+    Mission.CIRCLE: ("z", "yaw"),
+    Mission.EIGHT: ("z", "yaw"),
+    Mission.SQUARE: ("z", "yaw"),
+    Mission.SPIRAL: ("yaw",),
+}
 
 
 def mission_from_name(name: str) -> Mission:

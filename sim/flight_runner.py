@@ -38,6 +38,7 @@ from quadsil.autopilot.flight.rate_control import (
     RateControl,
     RateGains,
 )
+from quadsil.bridge.offboard.tracking import tracking_errors
 from quadsil.control.discrete import FLIGHT_ESTIMATED_AXES, DiscreteController
 from quadsil.control.flight_setpoint import FlightSetpointLaw, flight_options
 from quadsil.control.indices import (
@@ -73,14 +74,11 @@ from quadsil.model.quaternion import (
     q_ned_frd_from_enu_flu,
     qeuler,
     qfrom_euler,
-    wrap_pi,
 )
 from quadsil.model.reference_layout import (
+    CONSTANT_AXES,
     N_REF,
-    R_X,
-    R_Y,
-    R_YAW,
-    R_Z,
+    TRACKED_AXES,
     Mission,
 )
 from quadsil.vehicle.disturbances import parse_disturbance_spec
@@ -90,15 +88,6 @@ from quadsil.vehicle.thrust_model import ThrustModel, paper_params_for
 
 log = logging.getLogger(__name__)
 
-TRACKED_AXES = ("x", "y", "z", "yaw")
-#: Axes with a constant reference per mission (settling time applies), as sim/runner.py.
-CONSTANT_AXES = {
-    Mission.STEP: ("z", "yaw"),
-    Mission.CIRCLE: ("z", "yaw"),
-    Mission.EIGHT: ("z", "yaw"),
-    Mission.SQUARE: ("z", "yaw"),
-    Mission.SPIRAL: ("yaw",),
-}
 #: In-air thresholds of the embedded autopilot's land detector (autopilot/flight/commander.py).
 IN_AIR_HEIGHT_M = CommanderParams.land_alt_gnd_m
 IN_AIR_CLIMB_M_S = 0.5
@@ -235,7 +224,7 @@ def run_flight(config: FlightRunConfig) -> FlightRunResult:
     body = vehicle.body
     q = state_from_truth(body.x, x12)
     r0 = reference.vector(0.0)
-    for a, e in enumerate(_errors(x12, r0)):
+    for a, e in enumerate(tracking_errors(x12, r0)):
         indices_start(acc[a], SETTLING_BAND * abs(e))
     law.start(x12)
     landed = True
@@ -254,7 +243,7 @@ def run_flight(config: FlightRunConfig) -> FlightRunResult:
         if sample:
             r = reference.vector(t)
             sp = law.update(t, x12, r)
-            err = _errors(x12, r)
+            err = tracking_errors(x12, r)
             for a in range(len(TRACKED_AXES)):
                 indices_add(acc[a], t, err[a])
             k_done = k
@@ -323,16 +312,6 @@ def run_flight(config: FlightRunConfig) -> FlightRunResult:
     if status != "completed":
         log.warning("flight model run %s: %s", status, reason)
     return result
-
-
-def _errors(x: np.ndarray, r: np.ndarray) -> tuple[float, float, float, float]:
-    """Tracking errors x, y, z (m) and yaw (rad, wrapped), as the offboard node's."""
-    return (
-        float(x[S_X] - r[R_X]),
-        float(x[S_Y] - r[R_Y]),
-        float(x[S_Z] - r[R_Z]),
-        wrap_pi(float(x[S_PSI] - r[R_YAW])),
-    )
 
 
 def _geometry_of(af) -> RotorGeometry:

@@ -139,15 +139,14 @@ from quadsil.model.reference_layout import (
     R_YAWD,
     R_YAWDD,
     R_Z,
+    TRACKED_AXES,
 )
 from quadsil.vehicle.disturbances import KIND_CONST, KIND_HARMONIC, KIND_STEP, MAX_TERMS
 
 N_AUG = N_STATE + N_CONTROLLER_STATES + N_OBSERVER_STATES
 _C0 = N_STATE
 _O0 = N_STATE + N_CONTROLLER_STATES
-#: Tracked axes, in the order of the index arrays.
-TRACKED_AXES = ("x", "y", "z", "yaw")
-N_TRACKED = 4
+N_TRACKED = len(TRACKED_AXES)
 # peaks[...] slots
 K_TILT, K_THRUST_MAX, K_THRUST_MIN, K_TAU_PHI, K_TAU_THETA, K_TAU_PSI = range(6)
 N_PEAKS = 6

@@ -20,10 +20,7 @@ from quadsil.control.nhdo import N_NHDO_GAINS, NhdoGains
 from quadsil.control.options import ControlOptions
 from quadsil.model.airframe import PaperParams
 from quadsil.model.paper_model import N_STATE, ModelReading
-from quadsil.model.reference_layout import (
-    DURATION_S,
-    Mission,
-)
+from quadsil.model.reference_layout import CONSTANT_AXES, DURATION_S, Mission
 from quadsil.sim.offline_kernel import (
     K_TAU_PHI,
     K_TAU_PSI,
@@ -40,15 +37,6 @@ from quadsil.sim.offline_kernel import (
 )
 from quadsil.vehicle.airframes.mambo import MAMBO
 from quadsil.vehicle.disturbances import DisturbanceSpec, parse_disturbance_spec
-
-#: Axes whose reference holds one value for the whole mission (settling time applies).
-_CONSTANT_AXES = {
-    Mission.STEP: ("z", "yaw"),
-    Mission.CIRCLE: ("z", "yaw"),
-    Mission.EIGHT: ("z", "yaw"),
-    Mission.SQUARE: ("z", "yaw"),
-    Mission.SPIRAL: ("yaw",),
-}
 
 
 @dataclass(frozen=True)
@@ -190,7 +178,7 @@ def run_batch(configs: list[RunConfig]) -> list[RunResult]:
                    tuple(out[name] for name in OUTPUT_FIELDS))
     wall = time.perf_counter() - start
     results = []
-    constant_axes = _CONSTANT_AXES[first.mission]
+    constant_axes = CONSTANT_AXES[first.mission]
     for i, c in enumerate(configs):
         status = "completed" if out["status_out"][i] == STATUS_COMPLETED else "diverged"
         t_end = float(out["t_end_out"][i])

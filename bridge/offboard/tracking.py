@@ -12,17 +12,9 @@ import numpy as np
 
 from quadsil.bridge import frames
 from quadsil.model.paper_model import S_PSI, S_X, S_Y, S_Z
-from quadsil.model.reference_layout import R_X, R_Y, R_YAW, R_Z, Mission
-
-TRACKED_AXES = ("x", "y", "z", "yaw")
-#: Axes with a constant reference per mission (settling time applies).
-CONSTANT_AXES = {
-    Mission.STEP: ("z", "yaw"),
-    Mission.CIRCLE: ("z", "yaw"),
-    Mission.EIGHT: ("z", "yaw"),
-    Mission.SQUARE: ("z", "yaw"),
-    Mission.SPIRAL: ("yaw",),
-}
+from quadsil.model.reference_layout import CONSTANT_AXES as CONSTANT_AXES
+from quadsil.model.reference_layout import R_X, R_Y, R_YAW, R_Z
+from quadsil.model.reference_layout import TRACKED_AXES as TRACKED_AXES
 
 
 def tracking_errors(x: np.ndarray, r: np.ndarray) -> tuple[float, float, float, float]:
