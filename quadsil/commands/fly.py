@@ -177,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
     outcome = _land(plan, flight)
     summary, offline = _compare(args, plan, flight, outcome)
     _write_results(args, plan, outcome, summary, offline)
-    return _report(args, plan, flight, outcome, summary)
+    return _report(args, plan, flight, outcome, summary, offline)
 
 
 def _prepare(args: argparse.Namespace) -> _Plan:
@@ -460,12 +460,12 @@ def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, sum
 
 
 def _report(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _Outcome,
-            summary: dict) -> int:
+            summary: dict, offline: Any) -> int:
     """Print the SIL vs offline table and how the run ended; the exit code."""
     from quadsil.bridge.offboard.status import FlightStatus
 
     result, out, failure = flight.result, plan.out, outcome.failure
-    if result is not None and result.samples and summary["offline"] is not None:
+    if result is not None and result.samples and offline is not None:
         rate = summary["sim_s"] / summary["wall_s"] if summary["wall_s"] > 0 else math.inf
         print(comparison_table(summary["sil"], summary["offline"], summary["paper"],
                      summary["sensor_floor"]))
