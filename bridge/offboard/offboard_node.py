@@ -12,7 +12,8 @@ SET_ATTITUDE_TARGET (attitude + normalised thrust, vehicle/thrust_model.py) answ
 Every time is the autopilot's time_usec; the wall clock only bounds waits. Messages are
 handled one at a time, and commands leave just before the setpoint answering a sample, so
 the embedded autopilot's offboard lockstep (autopilot/mavlink/endpoint.py) repeats bit for
-bit. Logs: logs.py; scores: tracking.py; see bridge/offboard/README.md.
+bit. Setpoints out: attitude_target.py; logs: logs.py; scores: tracking.py; see
+bridge/offboard/README.md.
 """
 
 from __future__ import annotations
@@ -31,10 +32,10 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
-from quadsil.bridge.mavlink.mavlink_v2 import frame_payload_v2
 from quadsil.bridge.mavlink.px4_enums import Px4Mode
 from quadsil.bridge.mavlink.signing import enable_signing
 from quadsil.bridge.offboard.arming import offboard_and_arm
+from quadsil.bridge.offboard.attitude_target import attitude_target_frame, attitude_target_message
 from quadsil.bridge.offboard.logs import CsvLog, Tlog, log_columns, log_row
 from quadsil.bridge.offboard.odometry import (
     StateSample,
@@ -77,13 +78,7 @@ API_REMOTE_PORT = 14540  # PX4 SITL API link: the autopilot sends to 127.0.0.1:1
 SYSTEM_ID = 255
 COMPONENT_ID = M.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 AUTOPILOT_COMPONENT = M.MAV_COMP_ID_AUTOPILOT1
-ATTITUDE_AND_THRUST = 7  # type_mask: ignore the three body rates (SET_ATTITUDE_TARGET)
 PREARM_BIT = M.MAV_SYS_STATUS_PREARM_CHECK
-#: SET_ATTITUDE_TARGET's wire layout (time_boot_ms, q[4], the three body rates, thrust,
-#: target system and component, type_mask: pymavlink's ``pack`` order)
-_SET_ATTITUDE_TARGET = M.MAVLink_set_attitude_target_message.unpacker
-_SET_ATTITUDE_TARGET_ID = M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
-_SET_ATTITUDE_TARGET_CRC_EXTRA = M.MAVLink_set_attitude_target_message.crc_extra
 
 
 class Phase(enum.IntEnum):
@@ -457,20 +452,12 @@ class OffboardNode:
 
     # ------------------------------------------------------------------ setpoints
     def _send_attitude(self, time_usec: int, q_ned_frd, thrust: float) -> None:
-        time_boot_ms = (time_usec // 1000) & 0xFFFFFFFF
-        if self._fast_path:  # the bytes of mav.send, packed and framed at a fifth of its cost
-            qw, qx, qy, qz = (float(v) for v in q_ned_frd)
-            payload = _SET_ATTITUDE_TARGET.pack(
-                time_boot_ms, qw, qx, qy, qz, 0.0, 0.0, 0.0, float(thrust), self.target_system,
-                AUTOPILOT_COMPONENT, ATTITUDE_AND_THRUST,
-            )  # fmt: skip
-            self._send_raw(frame_payload_v2(self.mav, _SET_ATTITUDE_TARGET_ID,
-                                            _SET_ATTITUDE_TARGET_CRC_EXTRA, payload))  # fmt: skip
+        if self._fast_path:
+            self._send_raw(attitude_target_frame(self.mav, time_usec, q_ned_frd, thrust,
+                                                 self.target_system, AUTOPILOT_COMPONENT))
             return
-        self.mav.send(M.MAVLink_set_attitude_target_message(
-            time_boot_ms, self.target_system, AUTOPILOT_COMPONENT, ATTITUDE_AND_THRUST,
-            [float(v) for v in q_ned_frd], 0.0, 0.0, 0.0, float(thrust),
-        ))  # fmt: skip
+        self.mav.send(attitude_target_message(time_usec, q_ned_frd, thrust, self.target_system,
+                                              AUTOPILOT_COMPONENT))
 
     def _send_idle(self, sample: StateSample) -> None:
         """Level at the current heading, zero thrust: proof of life before the mission."""
