@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from quadsil.bridge.offboard.tracking import TRACKED_AXES
 from quadsil.control.discrete import DiscreteOutput
 from quadsil.control.laws import N_CONTROLLER_STATES, N_OBSERVER_STATES
 from quadsil.model.paper_model import AXIS_NAMES
+from quadsil.model.reference_layout import TRACKED_AXES
 
 log = logging.getLogger(__name__)
 

@@ -12,7 +12,7 @@ SET_ATTITUDE_TARGET (attitude + normalised thrust, vehicle/thrust_model.py) answ
 Every time is the autopilot's time_usec; the wall clock only bounds waits. Messages are
 handled one at a time, and commands leave just before the setpoint answering a sample, so
 the embedded autopilot's offboard lockstep (autopilot/mavlink/endpoint.py) repeats bit for
-bit. Setpoints out: attitude_target.py; logs: logs.py; scores: tracking.py; see
+bit. Setpoints out: attitude_target.py; logs: logs.py; errors: tracking.py; see
 bridge/offboard/README.md.
 """
 
@@ -44,7 +44,7 @@ from quadsil.bridge.offboard.odometry import (
     state_from_odometry,
 )
 from quadsil.bridge.offboard.status import FlightAbortError, FlightStatus
-from quadsil.bridge.offboard.tracking import CONSTANT_AXES, TRACKED_AXES, tracking_errors
+from quadsil.bridge.offboard.tracking import tracking_errors
 from quadsil.control.discrete import FLIGHT_ESTIMATED_AXES, DiscreteController, DiscreteOutput
 from quadsil.control.flight_setpoint import FlightSetpointLaw, flight_options
 from quadsil.control.indices import (
@@ -67,7 +67,7 @@ from quadsil.model.paper_model import (
     S_Z,
     ModelReading,
 )
-from quadsil.model.reference_layout import Mission
+from quadsil.model.reference_layout import CONSTANT_AXES, TRACKED_AXES, Mission
 from quadsil.vehicle.flight_airframe import FlightAirframe
 from quadsil.vehicle.thrust_model import ThrustModel, paper_params_for
 

@@ -1,9 +1,10 @@
-"""What the offboard node scores: the tracked axes and their tracking errors.
+"""The tracking errors the SIL indices are kept on (control/indices.py), per tracked axis.
 
-The SIL indices (control/indices.py) are kept per axis of :data:`TRACKED_AXES` on the error
-of the estimated state against the reference (model/reference_layout.py R_* slots), the yaw
-error wrapped to [-pi, pi); the settling time applies to the axes of :data:`CONSTANT_AXES`,
-whose reference holds one value for the whole mission.
+:func:`tracking_errors` gives the estimated state (model/paper_model.py S_* slots) minus the
+reference (model/reference_layout.py R_* slots) in the order of
+model/reference_layout.py ``TRACKED_AXES`` (x, y, z in m, yaw in rad wrapped to [-pi, pi)).
+The offboard node scores its flight with it, the offline flight runner (sim/flight_runner.py)
+its own.
 """
 
 from __future__ import annotations
@@ -12,9 +13,7 @@ import numpy as np
 
 from quadsil.bridge import frames
 from quadsil.model.paper_model import S_PSI, S_X, S_Y, S_Z
-from quadsil.model.reference_layout import CONSTANT_AXES as CONSTANT_AXES
 from quadsil.model.reference_layout import R_X, R_Y, R_YAW, R_Z
-from quadsil.model.reference_layout import TRACKED_AXES as TRACKED_AXES
 
 
 def tracking_errors(x: np.ndarray, r: np.ndarray) -> tuple[float, float, float, float]:
