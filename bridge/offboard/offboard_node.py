@@ -8,12 +8,10 @@ switches to OFFBOARD and arms (arming.py), flies the mission from t = ``start_at
 autopilot time, then sends NAV_LAND and waits for the disarm. In the mission, every new sample
 is converted NED/FRD -> ENU/FLU, the controller (control/discrete.py, through
 control/flight_setpoint.py) gives Fz (eq. 11) and the desired attitude, and one
-SET_ATTITUDE_TARGET (attitude + normalised thrust, vehicle/thrust_model.py) answers it.
-Every time is the autopilot's time_usec; the wall clock only bounds waits. Messages are
-handled one at a time, and commands leave just before the setpoint answering a sample, so
-the embedded autopilot's offboard lockstep (autopilot/mavlink/endpoint.py) repeats bit for
-bit. Setpoints out: attitude_target.py; logs: logs.py; errors: tracking.py; see
-bridge/offboard/README.md.
+SET_ATTITUDE_TARGET (attitude_target.py) answers it. Every time is the autopilot's time_usec;
+the wall clock only bounds waits. Messages are handled one at a time and commands leave just
+before the setpoint answering a sample, so the embedded autopilot's offboard lockstep
+(autopilot/mavlink/offboard.py) repeats bit for bit. Logs: logs.py; bridge/offboard/README.md.
 """
 
 from __future__ import annotations
@@ -400,7 +398,7 @@ class OffboardNode:
         elif mtype == "COMMAND_ACK":
             self.acks[int(msg.command)] = int(msg.result)
         elif mtype == "SYS_STATUS":
-            # PX4 (mavlink streams/SYS_STATUS.hpp) sets the bit in health alone
+            # PX4 sets the bit in health alone (PX4 src/modules/mavlink/streams/SYS_STATUS.hpp)
             if msg.onboard_control_sensors_present & PREARM_BIT or self.hb_px4:
                 self.prearm_known = True
                 self.prearm_ok = bool(msg.onboard_control_sensors_health & PREARM_BIT)
