@@ -1,7 +1,8 @@
-"""Map the top-level folders onto the ``quadsil`` package (see DESIGN.md).
+"""Map the top-level folders onto the ``quadsil`` package (docs/architecture.md).
 
 model/ -> quadsil.model, vehicle/ -> quadsil.vehicle, control/ -> quadsil.control,
-missions/ -> quadsil.missions, bridge/ -> quadsil.bridge; quadsil/ is the application layer.
+missions/ -> quadsil.missions, bridge/ -> quadsil.bridge, autopilot/ -> quadsil.autopilot,
+sim/ -> quadsil.sim; quadsil/ is the application layer.
 Every folder below them that holds an ``__init__.py`` becomes a subpackage automatically.
 """
 

@@ -1,4 +1,4 @@
-"""The endpoint's offboard lockstep (autopilot/mavlink/endpoint.py): the API link waits, bounded,
+"""The endpoint's offboard lockstep (autopilot/mavlink/offboard.py): the API link waits, bounded,
 for the offboard client's answer to each ODOMETRY, and only when switched on.
 
 The endpoint runs with real sockets; the flight core is the test double

@@ -53,7 +53,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="in lockstep, wait (at most 1 s wall per sample) for the offboard client's answer "
         "to each ODOMETRY on the API link, so that offboard flights repeat bit for bit; off "
-        "by default (PX4 has no such wait); see autopilot/mavlink/endpoint.py",
+        "by default (PX4 has no such wait); see autopilot/mavlink/offboard.py",
     )
     add_signing_argument(p)
     add_zenoh_argument(p)
