@@ -240,7 +240,7 @@ def test_fly_max_speed_is_repeatable(tmp_path):
     to 1e-9 (bit for bit in practice), ODOMETRY at 250 Hz. This needs the node to handle one
     message at a time (bridge/offboard/offboard_node.py ``_pump``) and the autopilot to apply each
     answer at the step after its sample, whatever the timing (autopilot/mavlink/offboard.py
-    ``_receive_lockstep``)."""
+    ``OffboardLockstep``)."""
     i = _free_instance()
     runs = []
     for k, speed in enumerate(("max", "max", "1")):
