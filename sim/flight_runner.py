@@ -29,7 +29,7 @@ from quadsil.autopilot.flight.attitude_control import (
     AttitudeControl,
     AttitudeGains,
 )
-from quadsil.autopilot.flight.commander import CommanderParams
+from quadsil.autopilot.flight.commander import CommanderParams, InAirDetector
 from quadsil.autopilot.flight.control_allocator import (
     Allocation,
     RotorGeometry,
@@ -88,11 +88,6 @@ from quadsil.vehicle.thrust_model import ThrustModel, paper_params_for
 
 log = logging.getLogger(__name__)
 
-#: In-air thresholds of the embedded autopilot's land detector (autopilot/flight/commander.py).
-IN_AIR_HEIGHT_M = CommanderParams.land_alt_gnd_m
-IN_AIR_CLIMB_M_S = 0.5
-IN_AIR_THRUST = 0.2
-IN_AIR_HOLD_S = 0.1
 CRASH_TILT_RAD = math.radians(80.0)  # as the offboard node's NodeConfig.crash_tilt_rad
 DIVERGED_ERROR_M = 50.0  # as NodeConfig.diverged_error_m
 
@@ -228,7 +223,8 @@ def run_flight(config: FlightRunConfig) -> FlightRunResult:
         indices_start(acc[a], SETTLING_BAND * abs(e))
     law.start(x12)
     landed = True
-    air_since: float | None = None
+    in_air = InAirDetector(CommanderParams.land_alt_gnd_m)  # the autopilot's own detector
+    dt_usec = round(dt * 1e6)
     z_arm = x12[S_Z]
     peak_tilt = 0.0
     thr_min, thr_max = math.inf, -math.inf
@@ -256,14 +252,7 @@ def run_flight(config: FlightRunConfig) -> FlightRunResult:
         q_sp_ned = q_ned_frd_from_enu_flu(*qfrom_euler(*sp.attitude_rad))
         rate_frd = flu_to_frd_xyz(body.x[10], body.x[11], body.x[12])
         if landed:
-            climbing = body.x[5] > IN_AIR_CLIMB_M_S and sp.thrust_norm > IN_AIR_THRUST
-            if x12[S_Z] - z_arm > IN_AIR_HEIGHT_M or climbing:
-                if air_since is None:
-                    air_since = t
-                elif t - air_since > IN_AIR_HOLD_S:
-                    landed = False
-            else:
-                air_since = None
+            landed = not in_air.update(k * dt_usec, x12[S_Z] - z_arm, body.x[5], sp.thrust_norm)
         rate_sp = attctl.update(q_ned, q_sp_ned)
         torque = ratectl.update(rate_frd, rate_sp, dt, landed, alloc.sat_pos, alloc.sat_neg)
         motors = alloc.allocate(torque, sp.thrust_norm)

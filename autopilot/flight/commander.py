@@ -87,9 +87,38 @@ class CommanderParams:
     armable: bool = True  # COM_ARMABLE
 
 
+@dataclass
+class InAirDetector:
+    """The land detector's ground-to-air transition (PX4 src/modules/land_detector/
+    MulticopterLandDetector.cpp): in the air once, for more than ``hold_usec``, the vehicle is
+    ``alt_gnd_m`` above where it armed, or climbs faster than ``climb_m_s`` on more than
+    ``thrust_min`` of normalised thrust. Shared by the commander and the offline flight runner."""
+
+    alt_gnd_m: float
+    climb_m_s: float = 0.5
+    thrust_min: float = 0.2
+    hold_usec: int = 100_000
+    candidate_usec: int | None = None
+
+    def reset(self) -> None:
+        self.candidate_usec = None
+
+    def update(self, now_usec: int, height_m: float, climb_m_s: float, thrust: float) -> bool:
+        """True once the in-air condition has held for longer than ``hold_usec``."""
+        if height_m > self.alt_gnd_m or (climb_m_s > self.climb_m_s and thrust > self.thrust_min):
+            if self.candidate_usec is None:
+                self.candidate_usec = now_usec
+            elif now_usec - self.candidate_usec > self.hold_usec:
+                return True
+        else:
+            self.candidate_usec = None
+        return False
+
+
 class Commander:
     def __init__(self, params: CommanderParams | None = None) -> None:
         self.p = params or CommanderParams()
+        self.in_air = InAirDetector(self.p.land_alt_gnd_m)
         self.armed = False
         self.mode: int = int(Px4Mode.AUTO_LOITER)  # PX4 boots into Hold
         self.landed = True
@@ -98,7 +127,6 @@ class Commander:
         self.now = 0
         self._arm_usec = 0
         self._landed_usec = 0
-        self._air_candidate_usec: int | None = None
         self._land_candidate_usec: int | None = None
         self._arm_z = 0.0
         self._texts: list[tuple[int, str]] = []
@@ -268,20 +296,16 @@ class Commander:
         if not self.armed:
             self._report_safety_configuration(now_usec)
             self.landed = True
-            self._air_candidate_usec = self._land_candidate_usec = None
+            self.in_air.reset()
+            self._land_candidate_usec = None
             return
         # --- land detector
         if self.landed:
-            if self._arm_z - pos_z > p.land_alt_gnd_m or (vel[2] < -0.5 and thrust > 0.2):
-                if self._air_candidate_usec is None:
-                    self._air_candidate_usec = now_usec
-                elif now_usec - self._air_candidate_usec > 0.1e6:
-                    self.landed = False
-                    self.takeoff_seen = True
-                    self._land_candidate_usec = None
-                    log.info("land detector: in air")
-            else:
-                self._air_candidate_usec = None
+            if self.in_air.update(now_usec, self._arm_z - pos_z, -vel[2], thrust):
+                self.landed = False
+                self.takeoff_seen = True
+                self._land_candidate_usec = None
+                log.info("land detector: in air")
         else:
             still = (
                 abs(vel[2]) < p.land_z_vel_max
@@ -294,7 +318,7 @@ class Commander:
                     self.landed = True
                     self._landed_usec = now_usec
                     self._arm_z = pos_z
-                    self._air_candidate_usec = None
+                    self.in_air.reset()
                     self.announce(Severity.INFO, "Landing detected")
             else:
                 self._land_candidate_usec = None
