@@ -15,6 +15,10 @@ import math
 import numba
 import numpy as np
 
+from quadsil.model.paper_model import S_PSI, S_X, S_Y, S_Z
+from quadsil.model.quaternion import wrap_pi
+from quadsil.model.reference_layout import R_X, R_Y, R_YAW, R_Z
+
 A_IAE, A_ITAE, A_ISE, A_ITSE, A_MAX, A_TS, A_PREV_T, A_PREV_ABS, A_OUTSIDE, A_BAND, A_N = range(
     11
 )
@@ -90,3 +94,15 @@ def indices_of_signal(
         indices_add(acc, float(tk), float(ek))
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     return indices_result(acc, duration, step_size is not None)
+
+
+def tracking_errors(x: np.ndarray, r: np.ndarray) -> tuple[float, float, float, float]:
+    """State ``x`` (S_* slots) minus reference ``r`` (R_* slots) per tracked axis, in the order
+    of ``TRACKED_AXES`` (x, y, z in m, yaw in rad wrapped to [-pi, pi)): what the SIL and the
+    offline flight runner keep their indices on."""
+    return (
+        float(x[S_X] - r[R_X]),
+        float(x[S_Y] - r[R_Y]),
+        float(x[S_Z] - r[R_Z]),
+        wrap_pi(float(x[S_PSI] - r[R_YAW])),
+    )

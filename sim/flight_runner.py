@@ -38,7 +38,6 @@ from quadsil.autopilot.flight.rate_control import (
     RateControl,
     RateGains,
 )
-from quadsil.bridge.offboard.tracking import tracking_errors
 from quadsil.control.discrete import FLIGHT_ESTIMATED_AXES, DiscreteController
 from quadsil.control.flight_setpoint import FlightSetpointLaw, flight_options
 from quadsil.control.indices import (
@@ -48,6 +47,7 @@ from quadsil.control.indices import (
     indices_add,
     indices_result,
     indices_start,
+    tracking_errors,
 )
 from quadsil.control.laws import ControllerKind, ObserverKind
 from quadsil.control.options import ControlOptions

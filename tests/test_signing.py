@@ -29,8 +29,8 @@ from quadsil.bridge.mavlink.signing import (
     load_signing_key,
     signing_timestamp_now,
 )
-from quadsil.runtime.signing_options import signing_key_from
 from quadsil.errors import UsageError
+from quadsil.runtime.signing_options import signing_key_from
 
 M = mavlink2
 INSTANCE = pick_instance()

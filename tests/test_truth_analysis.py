@@ -1,6 +1,6 @@
-"""quadsil/analysis/truth_analysis.py on a synthetic run directory whose figures are known exactly: the
-vehicle's truth is a sine per axis, the logged estimate is the truth moved by a constant
-(the EKF origin's offset), and the reference is the truth plus a known error."""
+"""quadsil/analysis/truth_analysis.py on a synthetic run directory whose figures are known
+exactly: the vehicle's truth is a sine per axis, the logged estimate is the truth moved by a
+constant (the EKF origin's offset), and the reference is the truth plus a known error."""
 
 from __future__ import annotations
 

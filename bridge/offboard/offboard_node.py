@@ -42,7 +42,6 @@ from quadsil.bridge.offboard.odometry import (
     state_from_odometry,
 )
 from quadsil.bridge.offboard.status import FlightAbortError, FlightStatus
-from quadsil.bridge.offboard.tracking import tracking_errors
 from quadsil.control.discrete import FLIGHT_ESTIMATED_AXES, DiscreteController, DiscreteOutput
 from quadsil.control.flight_setpoint import FlightSetpointLaw, flight_options
 from quadsil.control.indices import (
@@ -52,6 +51,7 @@ from quadsil.control.indices import (
     indices_add,
     indices_result,
     indices_start,
+    tracking_errors,
 )
 from quadsil.control.laws import ControllerKind, ObserverKind
 from quadsil.control.options import ControlOptions
