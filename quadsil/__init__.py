@@ -1,8 +1,9 @@
 """quadsil: software-in-the-loop quadrotor simulation for robust control research.
 
-The application layer (the ``quadsil`` command line and process orchestration) lives here;
-the physics, control laws, missions and network parts install as ``quadsil.vehicle``,
-``quadsil.control``, ``quadsil.missions`` and ``quadsil.bridge`` (setup.py maps the folders).
+The application (the ``quadsil`` command line: commands/, runtime/, analysis/, benchmarks/)
+lives here; the other top-level folders install as ``quadsil.model``, ``quadsil.vehicle``,
+``quadsil.control``, ``quadsil.autopilot``, ``quadsil.bridge``, ``quadsil.sim`` and
+``quadsil.missions`` (setup.py maps them; docs/architecture.md describes them).
 """
 
 import os as _os

@@ -12,9 +12,9 @@ import argparse
 import logging
 import sys
 
-from quadsil import __version__
 from quadsil.commands import add_parsers
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
+from quadsil.runtime.rundir import quadsil_version
 
 #: Subcommands in the order ``quadsil --help`` lists them.
 COMMANDS = (
@@ -41,7 +41,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="quadsil", description=__doc__.splitlines()[0])
-    parser.add_argument("--version", action="version", version=f"quadsil {__version__}")
+    parser.add_argument("--version", action="version", version=f"quadsil {quadsil_version()}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     add_parsers(sub, "quadsil.commands", COMMANDS)

@@ -59,7 +59,7 @@ NODE_SCRIPT = r"""
 import json, sys
 from pathlib import Path
 from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
-from quadsil.offline import make_config, make_flight_config
+from quadsil.runtime.offline_runs import make_config, make_flight_config
 from quadsil.vehicle.flight_vehicle import flight_airframe
 instance, duration, out = int(sys.argv[1]), float(sys.argv[2]), Path(sys.argv[3])
 kw = dict(mission="circle", controller="rfbl", observer="auto", gains="paper",

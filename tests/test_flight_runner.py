@@ -14,7 +14,7 @@ from quadsil.control.laws import ControllerKind
 from quadsil.missions.references import Reference
 from quadsil.model.paper_model import S_PHI, S_THETA, S_X, S_Y, S_Z
 from quadsil.model.reference_layout import Mission
-from quadsil.offline import make_flight_config
+from quadsil.runtime.offline_runs import make_flight_config
 from quadsil.sim.flight_runner import (
     FlightRunConfig,
     run_flight,

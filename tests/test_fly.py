@@ -29,8 +29,8 @@ from quadsil.bridge.offboard.logs import log_columns
 from quadsil.bridge.offboard.odometry import state_from_odometry
 from quadsil.commands.fly import parse_speed, shifted_spec
 from quadsil.control.flight_setpoint import flight_options
-from quadsil.errors import UsageError
 from quadsil.model.paper_model import S_PHI, S_PSI, S_THETA, S_X, S_XD, S_Y, S_YD, S_Z, S_ZD
+from quadsil.runtime.errors import UsageError
 from quadsil.vehicle.airframes.iris import IRIS
 from quadsil.vehicle.thrust_model import ThrustModel
 

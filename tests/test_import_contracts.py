@@ -9,6 +9,7 @@ second copy with one forbidden import added must fail the contract it breaks.
 from __future__ import annotations
 
 import ast
+import json
 import os
 import shutil
 import subprocess
@@ -84,3 +85,33 @@ def test_a_violation_fails(tmp_path: Path, module: str, line: str, contract: str
     assert result.returncode != 0, result.stdout
     text = " ".join(result.stdout.split())
     assert "BROKEN" in text and contract in text.split("Broken contracts")[-1], result.stdout
+
+
+def test_no_two_folders_import_each_other(laid_out: Path) -> None:
+    """Folder by folder (each directory of the source tree its own node, its subfolders apart),
+    no two import each other."""
+    code = (
+        "import grimp, itertools, json\n"
+        "g = grimp.build_graph('quadsil', cache_dir=None)\n"
+        "def folder(m):\n"
+        "    return m if g.find_children(m) else m.rpartition('.')[0]\n"
+        "edges = set()\n"
+        "for m in g.modules:\n"
+        "    for n in g.find_modules_directly_imported_by(m):\n"
+        "        if folder(m) != folder(n):\n"
+        "            edges.add((folder(m), folder(n)))\n"
+        "print(json.dumps(sorted(edges)))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=laid_out,
+        env=dict(os.environ, PYTHONPATH=str(laid_out)),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    edges = {tuple(e) for e in json.loads(result.stdout)}
+    assert len(edges) > 20, edges  # the graph is really there
+    both_ways = sorted((a, b) for a, b in edges if (b, a) in edges and a < b)
+    assert not both_ways, f"folders that import each other: {both_ways}"

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from quadsil.control.laws import ControllerKind
-from quadsil.montecarlo import FAULT_KILL_RUN_ENV, read_rows, run_campaign
+from quadsil.runtime.montecarlo import FAULT_KILL_RUN_ENV, read_rows, run_campaign
 from quadsil.sim.campaign import (
     VarySpecError,
     draw_values,

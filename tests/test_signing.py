@@ -29,7 +29,7 @@ from quadsil.bridge.mavlink.signing import (
     load_signing_key,
     signing_timestamp_now,
 )
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 from quadsil.runtime.signing_options import signing_key_from
 
 M = mavlink2

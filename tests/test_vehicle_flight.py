@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from quadsil.vehicle.flight_airframe import Spin
+from quadsil.vehicle.airframes.flight_airframe import Spin
 from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
 from quadsil.vehicle.ground import ContactState, CrashReason
 from quadsil.vehicle.rigid_body import RigidBody

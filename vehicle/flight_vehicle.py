@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quadsil.vehicle.flight_airframe import FlightAirframe
+from quadsil.vehicle.airframes.flight_airframe import FlightAirframe
 from quadsil.vehicle.ground import ContactState, CrashReason, Ground, GroundParams
 from quadsil.vehicle.rigid_body import RigidBody, rotate_world_to_body
 from quadsil.vehicle.rotors import Rotors

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 
-from quadsil.vehicle.flight_airframe import CommandMapping, FlightAirframe
+from quadsil.vehicle.airframes.flight_airframe import CommandMapping, FlightAirframe
 
 
 class Rotors:

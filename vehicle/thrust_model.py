@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 
 from quadsil.model.airframe import PaperParams
-from quadsil.vehicle.flight_airframe import FlightAirframe
+from quadsil.vehicle.airframes.flight_airframe import FlightAirframe
 
 
 @dataclass(frozen=True)

@@ -66,7 +66,7 @@ from quadsil.model.paper_model import (
     ModelReading,
 )
 from quadsil.model.reference_layout import CONSTANT_AXES, TRACKED_AXES, Mission
-from quadsil.vehicle.flight_airframe import FlightAirframe
+from quadsil.vehicle.airframes.flight_airframe import FlightAirframe
 from quadsil.vehicle.thrust_model import ThrustModel, paper_params_for
 
 log = logging.getLogger(__name__)

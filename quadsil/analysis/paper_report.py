@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from quadsil.offline import make_config, result_summary
+from quadsil.runtime.offline_runs import make_config, result_summary
 from quadsil.sim.runner import (
     RunResult,
     run_offline,

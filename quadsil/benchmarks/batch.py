@@ -16,8 +16,8 @@ import time
 from dataclasses import replace
 
 from quadsil.benchmarks.common import add_json_option, write_json_atomic
-from quadsil.errors import UsageError
-from quadsil.offline import make_config
+from quadsil.runtime.errors import UsageError
+from quadsil.runtime.offline_runs import make_config
 from quadsil.sim.runner import run_batch
 
 TARGET = 2.0e6

@@ -26,8 +26,8 @@ from quadsil.analysis.truth_analysis import (
 )
 from quadsil.benchmarks.common import add_json_option, work_directory, write_json_atomic
 from quadsil.benchmarks.fly import _free_instance
-from quadsil.errors import UsageError
 from quadsil.model.reference_layout import MISSION_NAMES
+from quadsil.runtime.errors import UsageError
 
 #: (label, extra quadsil fly arguments) of the two outputs; the first is the baseline.
 OUTPUTS = (("px4", ()), ("consistent", ("--param", "QS_EKF_KIN_OUT=1")))

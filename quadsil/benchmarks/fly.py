@@ -34,7 +34,7 @@ from quadsil.benchmarks.common import (
     work_directory,
     write_json_atomic,
 )
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 TARGET_WALL_S = 2.0  # the 20 s circle in at most 2 s of wall time
 STEP_S = 0.004  # one lockstep step (250 Hz)

@@ -21,7 +21,7 @@ import sys
 import time
 
 from quadsil.benchmarks.common import add_json_option, write_json_atomic
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 STEP_S = 0.004  # one HIL step at 250 Hz
 

@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from quadsil.benchmarks.common import add_json_option, write_json_atomic
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 TARGET_P99_MS = 5.0
 

@@ -23,7 +23,7 @@ import time
 import psutil
 
 from quadsil.benchmarks.common import add_json_option, write_json_atomic
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

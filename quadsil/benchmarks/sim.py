@@ -16,7 +16,7 @@ import sys
 import time
 
 from quadsil.benchmarks.common import add_json_option, write_json_atomic
-from quadsil.offline import make_config
+from quadsil.runtime.offline_runs import make_config
 from quadsil.sim.runner import run_offline
 
 TARGET_RTF = 50.0
@@ -47,7 +47,7 @@ def measure(repeat: int = 5, dt_s: float = 1e-3) -> dict:
 
 _BASELINE_SCRIPT = """
 import json, time
-from quadsil.offline import make_config
+from quadsil.runtime.offline_runs import make_config
 from quadsil.sim.runner import run_offline
 c = make_config("circle", model="physical", feedforward=True, duration_s=%r, dt_s=%r, log_every=0)
 start = time.perf_counter(); run_offline(c); wall = time.perf_counter() - start

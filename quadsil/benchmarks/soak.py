@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from quadsil.benchmarks.common import add_json_option, write_json_atomic
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 log = logging.getLogger(__name__)
 

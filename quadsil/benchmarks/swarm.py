@@ -30,7 +30,7 @@ import psutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.benchmarks.common import add_json_option, write_json_atomic
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 DEFAULT_COUNTS = "1,2,4,6,8,10,12,14,16"
 RATE_HZ = 250.0

@@ -11,7 +11,7 @@ import logging
 import signal
 from pathlib import Path
 
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
 from quadsil.runtime.zenoh_options import add_zenoh_argument, open_zenoh, telemetry_rates
 

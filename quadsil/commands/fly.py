@@ -30,9 +30,9 @@ from typing import Any
 
 from quadsil.analysis.fly_report import comparison_table, sensor_floor, write_plots
 from quadsil.control.laws import CONTROLLER_NAMES
-from quadsil.errors import UsageError
 from quadsil.model.reference_layout import MISSION_NAMES
 from quadsil.runtime import fly_telemetry
+from quadsil.runtime.errors import UsageError
 from quadsil.runtime.fly_processes import (
     CrashWatch,
     parse_params,
@@ -183,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
 def _prepare(args: argparse.Namespace) -> _Plan:
     """Check the options, build the offline and node configurations, open the run directory."""
     from quadsil.bridge.offboard.offboard_node import NodeConfig
-    from quadsil.offline import default_out_dir, make_config, make_flight_config
+    from quadsil.runtime.offline_runs import default_out_dir, make_config, make_flight_config
     from quadsil.runtime.rundir import RunDirectory
     from quadsil.vehicle.disturbances import parse_disturbance_spec
     from quadsil.vehicle.flight_vehicle import FLIGHT_AIRFRAMES, flight_airframe

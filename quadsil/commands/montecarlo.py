@@ -8,16 +8,16 @@ import json
 from pathlib import Path
 
 from quadsil.control.laws import controller_from_name
-from quadsil.errors import UsageError
 from quadsil.model.reference_layout import mission_from_name
-from quadsil.montecarlo import (
+from quadsil.runtime.errors import UsageError
+from quadsil.runtime.montecarlo import (
     format_summary,
     plot_distributions,
     read_rows,
     run_campaign,
     summarise,
 )
-from quadsil.offline import make_config
+from quadsil.runtime.offline_runs import make_config
 from quadsil.runtime.rundir import (
     RunDirectory,
     write_json_atomic,

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import IO
 
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 DEFAULT_KEY = "quadsil/**"
 

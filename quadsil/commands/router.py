@@ -14,7 +14,7 @@ import argparse
 import signal
 import threading
 
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

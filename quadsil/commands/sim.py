@@ -16,9 +16,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from quadsil.control.laws import CONTROLLER_NAMES
-from quadsil.errors import UsageError
 from quadsil.model.reference_layout import MISSION_NAMES
-from quadsil.offline import (
+from quadsil.runtime.errors import UsageError
+from quadsil.runtime.offline_runs import (
     GAINS_NAMES,
     MODEL_NAMES,
     OBSERVER_NAMES,
@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
 def run_flight_model(args: argparse.Namespace) -> int:
     """``--model flight``: the 6-DOF flight model with the PX4-like inner loop, ideal state
     (sim/flight_runner.py), the offline counterpart of ``quadsil fly``."""
-    from quadsil.offline import make_flight_config
+    from quadsil.runtime.offline_runs import make_flight_config
     from quadsil.sim.flight_runner import (
         run_flight,
         summary,

@@ -27,7 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 from quadsil.runtime.fly_telemetry import endpoint_arg
 from quadsil.runtime.processes import parse_priority, raise_priority, stop_all
 from quadsil.runtime.realtime_report import (

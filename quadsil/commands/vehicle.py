@@ -24,7 +24,6 @@ import json
 import logging
 import math
 import os
-import platform
 import signal
 import sys
 import time
@@ -33,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from quadsil import __version__
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
+from quadsil.runtime.rundir import versions
 from quadsil.runtime.zenoh_options import add_zenoh_argument, open_zenoh, telemetry_rates
 from quadsil.vehicle.ground import CrashReason
 
@@ -464,9 +463,4 @@ def run(args: argparse.Namespace) -> int:
 def _versions() -> dict:
     import pymavlink
 
-    return {
-        "quadsil": __version__,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "pymavlink": getattr(pymavlink, "__version__", "unknown"),
-    }
+    return {**versions(), "pymavlink": getattr(pymavlink, "__version__", "unknown")}

@@ -15,7 +15,7 @@ import signal
 import sys
 from pathlib import Path
 
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 
 def process_commands(args: argparse.Namespace, out: Path, speed: float | None,

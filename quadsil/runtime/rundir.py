@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import errno
+import importlib.metadata
 import json
 import os
 import platform
@@ -27,8 +28,7 @@ from typing import IO
 
 import numpy as np
 
-from quadsil import __version__
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 #: Bytes kept free for the manifest's last writes on a full disk (module doc).
 RESERVE_BYTES = 256 * 1024
@@ -82,12 +82,20 @@ def write_json_atomic(path: Path, obj: object) -> None:
     write_text_atomic(path, json.dumps(_jsonable(obj), indent=2, allow_nan=False) + "\n")
 
 
+def quadsil_version() -> str:
+    """The installed quadsil's version (its package metadata)."""
+    try:
+        return importlib.metadata.version("quadsil")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def versions() -> dict[str, str]:
     import numba
     import scipy
 
     return {
-        "quadsil": __version__,
+        "quadsil": quadsil_version(),
         "python": platform.python_version(),
         "numpy": np.__version__,
         "scipy": scipy.__version__,

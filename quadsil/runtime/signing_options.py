@@ -12,7 +12,7 @@ import argparse
 from pathlib import Path
 
 from quadsil.bridge.mavlink.signing import load_signing_key
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 
 def add_signing_argument(p: argparse.ArgumentParser) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from quadsil.errors import UsageError
+from quadsil.runtime.errors import UsageError
 
 #: Topics of the offboard mission service in ``up --missions zenoh``.
 MISSION_RATES = {"reference": 50.0, "setpoint": 50.0, "tracking": 50.0, "truth": 0.0,

@@ -12,7 +12,13 @@ front-right CCW, rear-left CCW, front-left CW, rear-right CW.
 
 from __future__ import annotations
 
-from quadsil.vehicle.flight_airframe import CommandMapping, FlightAirframe, MotorModel, Rotor, Spin
+from quadsil.vehicle.airframes.flight_airframe import (
+    CommandMapping,
+    FlightAirframe,
+    MotorModel,
+    Rotor,
+    Spin,
+)
 
 #: Gazebo ``gazebo_motor_model`` parameters of every iris rotor (iris.sdf.jinja).
 IRIS_MOTOR = MotorModel(

@@ -17,7 +17,13 @@ from __future__ import annotations
 
 import math
 
-from quadsil.vehicle.flight_airframe import CommandMapping, FlightAirframe, MotorModel, Rotor, Spin
+from quadsil.vehicle.airframes.flight_airframe import (
+    CommandMapping,
+    FlightAirframe,
+    MotorModel,
+    Rotor,
+    Spin,
+)
 
 RHO_KG_M3 = 1.184  # RollingSpiderEdu mdl_quadrotor rho
 ROTOR_RADIUS_M = 0.033  # r

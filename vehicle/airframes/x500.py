@@ -10,7 +10,13 @@ tuning) PX4 will fly it, but the iris is the airframe its stock parameters are t
 
 from __future__ import annotations
 
-from quadsil.vehicle.flight_airframe import CommandMapping, FlightAirframe, MotorModel, Rotor, Spin
+from quadsil.vehicle.airframes.flight_airframe import (
+    CommandMapping,
+    FlightAirframe,
+    MotorModel,
+    Rotor,
+    Spin,
+)
 
 X500_MOTOR = MotorModel(
     motor_constant_n_s2_rad2=8.54858e-06,  # x500 model.sdf motorConstant

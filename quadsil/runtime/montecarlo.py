@@ -65,7 +65,7 @@ def one_numba_thread() -> None:
 
 def fly_chunk(chunk: Chunk) -> list[dict]:
     """Fly every run of a chunk in one batch (this runs in a worker)."""
-    from quadsil.offline import make_config
+    from quadsil.runtime.offline_runs import make_config
     from quadsil.sim.runner import run_batch
 
     kill = os.environ.get(FAULT_KILL_RUN_ENV)

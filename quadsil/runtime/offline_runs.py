@@ -13,12 +13,12 @@ import numpy as np
 
 from quadsil.control.laws import ControllerKind, ObserverKind, controller_from_name
 from quadsil.control.options import ControlOptions
-from quadsil.errors import UsageError
 from quadsil.model.paper_model import AXIS_NAMES, N_STATE, ModelReading
 from quadsil.model.reference_layout import (
     Mission,
     mission_from_name,
 )
+from quadsil.runtime.errors import UsageError
 from quadsil.runtime.rundir import RunDirectory
 from quadsil.sim.offline_kernel import TRACKED_AXES
 from quadsil.sim.runner import (
@@ -218,7 +218,7 @@ def write_run(run_dir: RunDirectory, result: RunResult, plot: bool) -> None:
         run_dir.write_csv("timeseries.csv", time_series_columns(result))
     run_dir.write_json("indices.json", result_summary(result))
     if plot and result.t is not None and len(result.t) > 1:
-        from quadsil.analysis.plots import plot_run
+        from quadsil.runtime.plots import plot_run
 
         c = result.config
         plot_run(result, run_dir.path, f"{c.controller.name} / {c.mission.name.lower()}")
