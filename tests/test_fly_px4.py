@@ -1,7 +1,7 @@
 """``quadsil fly <mission> --autopilot px4``: the paper's controller through real PX4 SITL.
 
 Needs a PX4 SITL build named by ``QUADSIL_PX4_BUILD`` (the directory holding ``bin/px4`` and
-``etc/``); skips with a message when it is unset (README: "Testing against real PX4 SITL").
+``etc/``); skips with a message when it is unset (README: "Real PX4 SITL").
 
 ``quadsil fly`` starts ``quadsil vehicle`` and PX4 (airframe 10016 none_iris, stock
 parameters), the offboard node streams SET_ATTITUDE_TARGET to PX4's API link (UDP
@@ -46,7 +46,7 @@ def px4_build() -> Px4Build:
         pytest.skip(
             f"{PX4_BUILD_ENV} is not set: point it at a PX4 SITL build directory (the one "
             "holding bin/px4 and etc/) to fly quadsil fly against real PX4; see README "
-            "'Testing against real PX4 SITL'"
+            "'Real PX4 SITL'"
         )
     return Px4Build.from_env()  # set but wrong is a failure, not a skip
 

@@ -1,7 +1,7 @@
 """Real PX4 SITL flies ``quadsil vehicle``: estimator init, arm, takeoff to 2.5 m, hold, land.
 
 Needs a PX4 SITL build named by ``QUADSIL_PX4_BUILD`` (the directory holding ``bin/px4`` and
-``etc/``); skips with a message when it is unset (README: "Testing against real PX4 SITL").
+``etc/``); skips with a message when it is unset (README: "Real PX4 SITL").
 
 The vehicle (``quadsil vehicle --airframe iris --instance 0 --lockstep``) listens on TCP
 127.0.0.1:4560, PX4 (airframe 10016 none_iris, stock parameters) connects to it and sends its
@@ -83,7 +83,7 @@ def px4_build() -> Px4Build:
     if not os.environ.get(PX4_BUILD_ENV, "").strip():
         pytest.skip(
             f"{PX4_BUILD_ENV} is not set: point it at a PX4 SITL build directory (the one "
-            "holding bin/px4 and etc/) to fly real PX4; see README 'Testing against real PX4 SITL'"
+            "holding bin/px4 and etc/) to fly real PX4; see README 'Real PX4 SITL'"
         )
     # Set but wrong is a failure, not a skip.
     return Px4Build.from_env()

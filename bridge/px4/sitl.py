@@ -1,7 +1,7 @@
 """Start and stop a real PX4 SITL build on loopback, as PX4's ``make px4_sitl none_iris`` does.
 
 The build is named by ``QUADSIL_PX4_BUILD`` (the folder holding ``bin/px4`` and ``etc/``);
-quadsil never builds PX4 (README, "Testing against real PX4 SITL"). :func:`start_px4_sitl` runs
+quadsil never builds PX4 (README, "Real PX4 SITL"). :func:`start_px4_sitl` runs
 ``px4 -d -i I -w WORKDIR BUILD/etc`` (a fresh WORKDIR: stock parameters) with airframe 10016
 ``none_iris`` and no ``PX4_SIM_HOSTNAME``/``PX4_SIM_HOST_ADDR``, so PX4 (ROMFS
 init.d-posix/px4-rc.simulator) connects as TCP client to 127.0.0.1:4560+I in lockstep; its
