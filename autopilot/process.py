@@ -47,9 +47,13 @@ ENDPOINT_PERIOD_US = 7500
 
 
 def port_free(port: int, kind: int) -> bool:
-    """True if ``port`` (TCP or UDP, by socket type) can be bound on 127.0.0.1."""
+    """True if ``port`` (TCP or UDP, by socket type) can be bound on 127.0.0.1 the way the
+    vehicle's HIL server binds it (SO_REUSEADDR for TCP: a port whose last connection is in
+    TIME_WAIT is free, a port someone listens on is not)."""
     s = socket.socket(socket.AF_INET, kind)
     try:
+        if kind == socket.SOCK_STREAM:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         s.bind(("127.0.0.1", port))
     except OSError:
         return False

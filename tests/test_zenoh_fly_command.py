@@ -6,6 +6,9 @@
   simulated time and no gaps, and the events of the flight.
 * ``quadsil up --vehicles 4 --missions zenoh`` and one script
   (missions/scripts/zenoh_circles.py) flying four circles concurrently: all complete.
+* A mission with a start time flown by ``quadsil up --speed 5`` on a quiet machine and by
+  ``quadsil up --speed max`` with both cores kept busy: the same tracking indices, bit for bit
+  (the autopilot waits for the mission service's answer to every state sample).
 
 Both join a peer session of the test listening on a free loopback port
 (``--zenoh-connect``), so that no other Zenoh mesh on the machine (7447) is involved.
@@ -22,6 +25,7 @@ import time
 import numpy as np
 import pytest
 from autopilot_harness import free_instance
+from load_harness import busy_cores
 from up_harness import instances_free, running_up
 from zenoh_harness import started, wait_until
 
@@ -189,3 +193,36 @@ def test_up_four_vehicles_and_one_script_fly_four_circles(tmp_path):
         print(f"{f['vehicle']}: {f['state']} at t = {f['t']:.2f} s")
         assert f["state"] == "completed" and f["mission"] == "circle", f
         assert f["mission_t"] >= UP_MISSION_S - 0.01
+
+
+#: Vehicle time of the mission's t = 0 in the repeat test: later than the mission server is
+#: idle at either speed (boot at 1x, then the server loads its controller).
+REPEAT_START_AT_S = 40.0
+
+
+def _fly_started_at(tmp_path, session, endpoint: str, speed: float | str) -> dict:
+    from quadsil.bridge.zenoh.client import Vehicle
+
+    tmp_path.mkdir()
+    extra = ("--missions", "zenoh", "--zenoh-connect", endpoint)
+    with running_up(tmp_path, 1, speed, extra=extra) as (first, proc, _children):
+        name = ts.vehicle_name(first)
+        _wait_idle(session, name, proc)
+        with Vehicle(name, session=session) as v:
+            return v.fly("circle", duration_s=UP_MISSION_S, start_at_s=REPEAT_START_AT_S)
+
+
+def test_up_missions_repeat_at_any_speed_and_load(tmp_path):
+    endpoint = loopback_endpoint(free_tcp_port())
+    session = open_session(listen=[endpoint])
+    try:
+        quiet = _fly_started_at(tmp_path / "quiet", session, endpoint, 5.0)
+        with busy_cores(2):
+            busy = _fly_started_at(tmp_path / "busy", session, endpoint, "max")
+    finally:
+        session.close()
+    for final in (quiet, busy):
+        print(f"{final['state']} at t = {final['t']:.3f} s: {final['indices']}")
+        assert final["state"] == "completed", final
+    assert busy["indices"] == quiet["indices"]
+    assert busy["t"] == quiet["t"] >= REPEAT_START_AT_S + UP_MISSION_S

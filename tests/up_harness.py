@@ -49,7 +49,7 @@ def _serving(first: int, n: int) -> set[tuple[str, int]]:
 
 @contextlib.contextmanager
 def running_up(
-    tmp_path, n: int = 1, speed: float = 2.0, extra: tuple[str, ...] = (),
+    tmp_path, n: int = 1, speed: float | str = 2.0, extra: tuple[str, ...] = (),
     candidates: tuple[int, ...] = (6, 7, 8, 9, 3, 4, 5, 2, 1, 0),
 ) -> Iterator[tuple[int, subprocess.Popen, list[psutil.Process]]]:
     """Yields (first instance, the ``up`` process, its children) once all serve."""
@@ -60,9 +60,10 @@ def running_up(
             first = next((i for i in candidates if i + n <= 10 and instances_free(i, n)), None)
             if first is None:
                 raise RuntimeError("no free instances for quadsil up")
+            speed_arg = speed if isinstance(speed, str) else f"{speed:g}"
             proc = subprocess.Popen(
                 [sys.executable, "-m", "quadsil", "up", "--vehicles", str(n),
-                 "--first-instance", str(first), "--speed", f"{speed:g}",
+                 "--first-instance", str(first), "--speed", speed_arg,
                  "--params-dir", str(tmp_path / f"params-{first}"), *extra],
                 cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
             )  # fmt: skip

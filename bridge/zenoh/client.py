@@ -49,8 +49,10 @@ from quadsil.bridge.zenoh.telemetry_schema import (
 
 log = logging.getLogger(__name__)
 
-#: Simulated seconds allowed beyond a mission's own duration (take-off, settling, landing).
+#: Mission seconds allowed beyond a mission's own duration (settling, landing).
 FLY_MARGIN_S = 60.0
+#: Wall seconds a mission may stay "starting" (the node loads its kernels, connects, arms).
+START_TIMEOUT_S = 120.0
 
 
 class MissionError(RuntimeError):
@@ -60,6 +62,35 @@ class MissionError(RuntimeError):
         super().__init__(reason)
         self.reason = reason
         self.status = status
+
+
+class MissionTimeoutError(MissionError, TimeoutError):
+    """A mission did not reach the awaited state within a bound (the reason names it)."""
+
+
+def _overdue(
+    status: dict,
+    sim_s: float,
+    wall_s: float,
+    stalled_s: float,
+    timeout_sim_s: float | None,
+    mission_timeout_s: float | None,
+    start_timeout_s: float | None,
+    stall_s: float,
+) -> str | None:
+    """Which bound of :meth:`Vehicle.wait` the mission is past, in words; None if none."""
+    if timeout_sim_s is not None and sim_s > timeout_sim_s:
+        return f"{timeout_sim_s:g} simulated seconds passed"
+    mission_t = status.get("mission_t")
+    if (mission_timeout_s is not None and isinstance(mission_t, (int, float))
+            and mission_t > mission_timeout_s):  # fmt: skip
+        return f"still {status.get('state')} after {mission_timeout_s:g} s of mission time"
+    if (start_timeout_s is not None and status.get("state") == MissionState.STARTING.value
+            and wall_s > start_timeout_s):  # fmt: skip
+        return f"still starting after {start_timeout_s:g} s of wall time"
+    if stalled_s > stall_s:
+        return f"simulated time stood still for {stall_s:g} s of wall time"
+    return None
 
 
 class NoServerError(MissionError):
@@ -198,11 +229,17 @@ class Vehicle:
         timeout_sim_s: float | None = None,
         poll_sim_s: float = 0.5,
         stall_s: float = 20.0,
+        mission_timeout_s: float | None = None,
+        start_timeout_s: float | None = None,
     ) -> dict:
         """Wait until the mission state is one of ``states``; the last status.
 
-        ``timeout_sim_s`` counts simulated seconds from now (TimeoutError when exceeded);
-        ``stall_s`` wall seconds without the simulated clock advancing raise TimeoutError.
+        Bounds, each raising :class:`MissionTimeoutError`: ``timeout_sim_s`` simulated seconds
+        from now; ``mission_timeout_s`` seconds of mission time (the status's ``mission_t``);
+        ``start_timeout_s`` wall seconds in ``starting`` (the node loads, connects and arms on
+        the wall clock); ``stall_s`` wall seconds without the simulated clock advancing. Every
+        bound asks for the status once more before it raises, so an end that came meanwhile is
+        never missed.
         """
         wanted = {s.value for s in states}
         wake: queue.SimpleQueue[tuple[float, bool]] = queue.SimpleQueue()
@@ -223,7 +260,8 @@ class Vehicle:
         try:
             status = self.status()
             t0 = float(status.get("t") or 0.0)
-            last_t, last_query_t, last_advance = t0, t0, time.monotonic()
+            wall0 = time.monotonic()
+            last_t, last_query_t, last_advance = t0, t0, wall0
             while status.get("state") not in wanted:
                 try:
                     t, is_event = wake.get(timeout=1.0)
@@ -234,16 +272,19 @@ class Vehicle:
                 status = self.status()
                 t = float(status.get("t") or last_t)
                 last_query_t = t
+                now = time.monotonic()
                 if t > last_t:
-                    last_t, last_advance = t, time.monotonic()
-                elif time.monotonic() - last_advance > stall_s:
-                    raise TimeoutError(
-                        f"{self.name}: simulated time stalled at {last_t:.3f} s for {stall_s} s"
-                    )
-                if timeout_sim_s is not None and last_t - t0 > timeout_sim_s:
-                    raise TimeoutError(
-                        f"{self.name}: mission not {'/'.join(sorted(wanted))} after "
-                        f"{timeout_sim_s:g} simulated seconds (state {status.get('state')})"
+                    last_t, last_advance = t, now
+                overdue = _overdue(status, last_t - t0, now - wall0, now - last_advance,
+                                   timeout_sim_s, mission_timeout_s, start_timeout_s, stall_s)
+                if overdue:
+                    status = self.status()  # an end that came meanwhile wins
+                    if status.get("state") in wanted:
+                        break
+                    raise MissionTimeoutError(
+                        f"{self.name}: mission not {'/'.join(sorted(wanted))}: {overdue} "
+                        f"(state {status.get('state')}, phase {status.get('phase', '-')}, "
+                        f"t = {float(status.get('t') or last_t):.3f} s)", status
                     )
             return status
         finally:
@@ -257,18 +298,22 @@ class Vehicle:
         timeout_sim_s: float | None = None,
         poll_sim_s: float = 0.5,
         stall_s: float = 20.0,
+        start_timeout_s: float = START_TIMEOUT_S,
         **params: Any,
     ) -> dict:
         """Start ``mission`` and wait until it completes; the final status.
 
-        MissionError if it is refused or ends "failed". The default timeout is the mission's
-        duration plus :data:`FLY_MARGIN_S` simulated seconds.
+        MissionError if it is refused, ends "failed" or does not end in time: the mission may
+        run its duration plus :data:`FLY_MARGIN_S` of mission time (``timeout_sim_s``
+        replaces that bound), and stay ``starting`` for ``start_timeout_s`` wall seconds.
         """
         self.start(mission, **params)
+        mission_timeout_s = None
         if timeout_sim_s is None:
             duration = mission_duration_s(mission, params)
-            timeout_sim_s = None if duration is None else duration + FLY_MARGIN_S
-        status = self.wait(timeout_sim_s=timeout_sim_s, poll_sim_s=poll_sim_s, stall_s=stall_s)
+            mission_timeout_s = None if duration is None else duration + FLY_MARGIN_S
+        status = self.wait(timeout_sim_s=timeout_sim_s, poll_sim_s=poll_sim_s, stall_s=stall_s,
+                           mission_timeout_s=mission_timeout_s, start_timeout_s=start_timeout_s)
         if status.get("state") == MissionState.FAILED.value:
             raise MissionError(
                 f"{self.name}: mission {mission} failed: {status.get('reason', '')}", status

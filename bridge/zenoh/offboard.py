@@ -60,6 +60,7 @@ log = logging.getLogger(__name__)
 
 #: Parameters a start request may carry, with their checks.
 MAX_DURATION_S = 600.0
+MAX_START_AT_S = 1.0e6
 
 
 #: Longest extrapolation of the latest external sample (its velocity and acceleration).
@@ -292,8 +293,8 @@ class OffboardMissionService:
             )
 
     def _config(self, mission, params: dict[str, Any]) -> NodeConfig:
-        # on demand: t = 0 as soon as OFFBOARD and arming are accepted (not a fixed instant
-        # of autopilot time, which only the first flight after boot could meet)
+        # on demand: t = 0 as soon as OFFBOARD and arming are accepted, unless the request
+        # names the vehicle time of t = 0 (start_at_s): then a flight repeats exactly
         changes: dict[str, Any] = {"mission": mission}
         if hasattr(self.base, "start_at_s"):
             changes["start_at_s"] = None
@@ -304,12 +305,20 @@ class OffboardMissionService:
                 if not 0.0 < value <= MAX_DURATION_S:
                     raise ValueError(f"duration_s must be in (0, {MAX_DURATION_S:g}] s")
                 changes["duration_s"] = float(value)
+            elif key == "start_at_s":
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ValueError("start_at_s must be a number (vehicle seconds)")
+                if not 0.0 < value <= MAX_START_AT_S:
+                    raise ValueError(f"start_at_s must be in (0, {MAX_START_AT_S:g}] s")
+                changes["start_at_s"] = float(value)
             elif key == "printed_circle":
                 if not isinstance(value, bool):
                     raise ValueError("printed_circle must be true or false")
                 changes["printed_circle"] = value
             else:
-                raise ValueError(f"unknown parameter {key!r} (duration_s, printed_circle)")
+                raise ValueError(
+                    f"unknown parameter {key!r} (duration_s, start_at_s, printed_circle)"
+                )
         return dataclasses.replace(self.base, **changes)
 
     def watch_truth(self, session, vehicle: str) -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import signal
 import socket
@@ -62,9 +63,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vehicles", type=int, default=1, help="number of vehicles (instances 0..N-1)")
     p.add_argument(
         "--speed",
-        type=float,
+        type=_lockstep_speed,
         default=None,
-        help="lockstep at N x real time (default: real time, wall-clock paced)",
+        metavar="N|max",
+        help="lockstep at most N x real time, or max (as fast as the machine goes); "
+        "default: real time, wall-clock paced",
     )
     p.add_argument(
         "--realtime", action="store_true",
@@ -122,6 +125,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _lockstep_speed(text: str) -> float:
+    """``--speed``: a positive real-time factor, or ``max`` (infinity: unpaced lockstep)."""
+    if text.strip().lower() == "max":
+        return math.inf
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"wants a number or max, got {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
+
+
 def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     py = [sys.executable, "-m", "quadsil"]
     verbosity = ["-v"] * int(getattr(args, "verbose", 0) or 0)
@@ -137,6 +153,8 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
             veh += ["--realtime"]
             if getattr(args, "deadline_dir", None) is not None:
                 veh += ["--deadline-report", str(report_path(args.deadline_dir, i))]
+        elif math.isinf(args.speed):
+            veh += ["--lockstep"]
         else:
             veh += ["--lockstep", "--speed", f"{args.speed:g}"]
         veh += ["--out", str(args.out / f"vehicle-{i}")] if args.out else ["--no-log"]
@@ -146,10 +164,14 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         ap = [*py, *verbosity, "autopilot", "--instance", str(i), "--airframe", args.airframe]
         ap += ["--estimator", args.estimator, "--attitude-controller", args.attitude_controller]
         ap += ["--params-dir", str(params_dir)]
-        if args.speed is not None:
+        if args.speed is not None and not math.isinf(args.speed):
             # The vehicle steps in lockstep as fast as answers come; the autopilot holds its
             # answers to keep simulated time at N x real time.
             ap += ["--pace", f"{args.speed:g}"]
+        if args.speed is not None and args.missions == "zenoh":
+            # The mission service's offboard nodes answer each ODOMETRY before the vehicle
+            # steps on, so a mission flies the same at any speed and load.
+            ap += ["--offboard-lockstep"]
         ap += _zenoh_args(args)
         if getattr(args, "signing_key", None) is not None:
             ap += ["--signing-key", str(args.signing_key)]
@@ -282,7 +304,11 @@ def run(args: argparse.Namespace) -> int:
             first = args.first_instance
             missions = _Missions(range(first, first + args.vehicles), args.airframe,
                                  args.zenoh_connect, telemetry_rates(args, MISSION_RATES))
-        clock = "real time" if args.speed is None else f"lockstep at {args.speed:g}x"
+        clock = (
+            "real time" if args.speed is None
+            else "lockstep, as fast as the machine goes" if math.isinf(args.speed)
+            else f"lockstep at most {args.speed:g}x"
+        )  # fmt: skip
         print(f"quadsil up: {args.vehicles} x {args.airframe}, {clock}", flush=True)
         for i in range(args.first_instance, args.first_instance + args.vehicles):
             print(
