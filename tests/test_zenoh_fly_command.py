@@ -5,7 +5,8 @@
   the publishers') receives each at its configured rate (+-5 %), with strictly increasing
   simulated time and no gaps, and the events of the flight.
 * ``quadsil up --vehicles 4 --missions zenoh`` and one script
-  (missions/scripts/zenoh_circles.py) flying four circles concurrently: all complete.
+  (missions/scripts/zenoh_circles.py) flying four circles concurrently, one autopilot killed
+  mid-mission: three complete, the script's line for the fourth says failed and why.
 * A mission with a start time flown by ``quadsil up --speed 5`` on a quiet machine and by
   ``quadsil up --speed max`` with both cores kept busy: the same tracking indices, bit for bit
   (the autopilot waits for the mission service's answer to every state sample).
@@ -20,7 +21,6 @@ import json
 import subprocess
 import sys
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -161,11 +161,24 @@ def _wait_idle(session, name: str, proc: subprocess.Popen, timeout_s: float = 90
 
 N_UP = 4
 UP_MISSION_S = 4.0
-#: Simulated time held at 1.5x real time: 8 processes and 4 offboard nodes on 2 cores.
-UP_SPEED = 2.0
+#: At most 5x: in lockstep with the mission service the machine sets the pace (8 processes and
+#: 4 offboard nodes on 2 cores), the flights are the same at any speed.
+UP_SPEED = 5.0
 
 
-def test_up_four_vehicles_and_one_script_fly_four_circles(tmp_path):
+def _autopilot_of(children, instance: int):
+    """The ``quadsil autopilot --instance <instance>`` child of ``quadsil up``."""
+    for c in children:
+        cmd = c.cmdline()
+        if "autopilot" in cmd and cmd[cmd.index("--instance") + 1] == str(instance):
+            return c
+    raise AssertionError(f"no autopilot process for instance {instance}")
+
+
+def test_up_four_vehicles_one_script_one_autopilot_killed(tmp_path):
+    """Four circles at once; the autopilot of the last vehicle is killed mid-mission: the
+    script's line for it says failed and why, the other three complete, up stays up."""
+    from quadsil.bridge.zenoh.client import MissionError, Vehicle
     from quadsil.missions.scripts import zenoh_circles
 
     # other runs on the machine come and go: wait (bounded) for 4 instances in a row to be free
@@ -173,26 +186,35 @@ def test_up_four_vehicles_and_one_script_fly_four_circles(tmp_path):
                f"{N_UP} free vehicle instances in a row", period_s=0.5)  # fmt: skip
     endpoint = loopback_endpoint(free_tcp_port())
     session = open_session(listen=[endpoint])
-    t0 = time.monotonic()
+    outcomes: list = []
     try:
         extra = ("--missions", "zenoh", "--zenoh-connect", endpoint)
-        with running_up(tmp_path, N_UP, UP_SPEED, extra=extra) as (first, _proc, _children):
+        with running_up(tmp_path, N_UP, UP_SPEED, extra=extra) as (first, proc, children):
             names = [ts.vehicle_name(i) for i in range(first, first + N_UP)]
-            t_up = time.monotonic()
             for name in names:  # up's mission servers load their controllers first
-                _wait_idle(session, name, _proc)
-            t_idle = time.monotonic()
-            finals = zenoh_circles.run(connect=endpoint, duration_s=UP_MISSION_S, names=names)
-            print(f"up: serving after {t_up - t0:.1f} s, mission servers idle after "
-                  f"{t_idle - t_up:.1f} s more, four circles flown in "
-                  f"{time.monotonic() - t_idle:.1f} s")
+                _wait_idle(session, name, proc)
+            flying = threading.Thread(target=lambda: outcomes.extend(zenoh_circles.run_all(
+                connect=endpoint, duration_s=UP_MISSION_S, names=names)))  # fmt: skip
+            flying.start()
+            victim = Vehicle(names[-1], session=session)
+            wait_until(lambda: victim.status()["state"] == "running", 120.0,
+                       f"{names[-1]}'s mission running", period_s=0.1)  # fmt: skip
+            _autopilot_of(children, first + N_UP - 1).kill()
+            flying.join(180.0)
+            assert not flying.is_alive(), "the script did not end"
+            assert proc.poll() is None, "quadsil up stopped with one vehicle down"
     finally:
         session.close()
-    assert [f["vehicle"] for f in finals] == names
-    for f in finals:
-        print(f"{f['vehicle']}: {f['state']} at t = {f['t']:.2f} s")
-        assert f["state"] == "completed" and f["mission"] == "circle", f
-        assert f["mission_t"] >= UP_MISSION_S - 0.01
+    lines = [zenoh_circles.outcome_line(n, o) for n, o in zip(names, outcomes)]
+    print("\n".join(lines))
+    for name, outcome, line in zip(names[:-1], outcomes, lines):
+        assert isinstance(outcome, dict), line
+        assert outcome["state"] == "completed" and outcome["mission"] == "circle", outcome
+        assert outcome["mission_t"] >= UP_MISSION_S - 0.01
+        assert line.startswith(f"{name}: completed at t = ") and "IAE x " in line, line
+    assert isinstance(outcomes[-1], MissionError), outcomes[-1]
+    assert lines[-1].startswith(f"{names[-1]}: failed: ") and "\n" not in lines[-1], lines[-1]
+    assert outcomes[-1].status is not None and outcomes[-1].status["state"] == "failed"
 
 
 #: Vehicle time of the mission's t = 0 in the repeat test: later than the mission server is
@@ -225,4 +247,6 @@ def test_up_missions_repeat_at_any_speed_and_load(tmp_path):
         print(f"{final['state']} at t = {final['t']:.3f} s: {final['indices']}")
         assert final["state"] == "completed", final
     assert busy["indices"] == quiet["indices"]
-    assert busy["t"] == quiet["t"] >= REPEAT_START_AT_S + UP_MISSION_S
+    assert busy["mission_t"] == quiet["mission_t"] == pytest.approx(UP_MISSION_S)
+    # ("t" is when the status was asked for, not part of the flight)
+    assert min(busy["t"], quiet["t"]) >= REPEAT_START_AT_S + UP_MISSION_S

@@ -66,7 +66,8 @@ def run(vehicles: int = 4, connect: str = DEFAULT_ENDPOINT, duration_s: float | 
 def outcome_line(name: str, outcome: dict | BaseException) -> str:
     """One line: ``v0: completed at t = 37.12 s``, or ``v2: failed: <reason>``."""
     if isinstance(outcome, BaseException):
-        return f"{name}: failed: {outcome}"
+        reason = str(outcome).removeprefix(f"{name}: ")
+        return f"{name}: failed: {reason or type(outcome).__name__}"
     iae = "  ".join(
         f"{axis} {idx['iae']:.4g}" for axis, idx in (outcome.get("indices") or {}).items()
         if isinstance(idx, dict) and isinstance(idx.get("iae"), (int, float))

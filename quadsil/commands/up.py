@@ -2,9 +2,10 @@
 
 Starts N ``quadsil vehicle`` processes (instance i listens on TCP 127.0.0.1:4560+i) and N
 ``quadsil autopilot`` processes connected to them, prints the MAVLink ports for ground
-stations and scripts, and stays up: in real time by default, in lockstep at N x real time
-with ``--speed N``. On Ctrl-C/SIGTERM, or when one of the processes dies, it stops every
-process it started, by pid.
+stations and scripts, and stays up: in real time by default, in lockstep at most N x real
+time with ``--speed N`` (``max``: as fast as the machine goes). A vehicle whose vehicle or
+autopilot process dies is taken down alone (its other process stopped, one line said); on
+Ctrl-C/SIGTERM, or when no vehicle is left, it stops every process it started, by pid.
 
 Zenoh telemetry is on by default (``--no-zenoh`` turns it off): every vehicle publishes
 ``quadsil/v<i>/truth`` and ``actuators``, every autopilot ``state``, ``status`` and ``events``,
@@ -123,6 +124,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     add_signing_argument(p)
     p.set_defaults(func=run)
+
+
+def _vehicle_of(name: str) -> int | None:
+    """The instance of a process named ``vehicle i`` or ``autopilot i``; None for a host of
+    several (``--per-process``), whose exit stops everything."""
+    kind, _, instance = name.partition(" ")
+    return int(instance) if kind in ("vehicle", "autopilot") and instance.isdigit() else None
 
 
 def _lockstep_speed(text: str) -> float:
@@ -321,14 +329,25 @@ def run(args: argparse.Namespace) -> int:
             print(f"  Zenoh telemetry: quadsil/v<i>/** on {args.zenoh_connect or DEFAULT_EP}"
                   + (", missions quadsil/v<i>/mission/*" if missions else ""), flush=True)
         print("  Ctrl-C to stop", flush=True)
+        down: set[str] = set()  # processes of vehicles that are down (stopped or exited)
         while not stop["flag"]:
             for name, p in procs:
-                rc = p.poll()
-                if rc is not None:
+                rc = None if name in down else p.poll()
+                if rc is None:
+                    continue
+                code = 1
+                lost = _vehicle_of(name)
+                rest = [n for n, _ in procs if n not in down and _vehicle_of(n) != lost]
+                if lost is None or not rest:
                     print(f"quadsil up: {name} exited with code {rc}; stopping", flush=True)
                     stop["flag"] = True
-                    code = 1
                     break
+                # one vehicle down: stop its other process, the others fly on
+                peers = [(n, q) for n, q in procs if _vehicle_of(n) == lost and n != name]
+                stop_all(peers)
+                down.update([name, *(n for n, _ in peers)])
+                print(f"quadsil up: {name} exited with code {rc}; vehicle {lost} is down, "
+                      f"{len({_vehicle_of(n) for n in rest})} vehicle(s) go on", flush=True)
             if reports is not None and args.priority and len(prioritised) < len(procs) // 2:
                 _prioritise_running(procs, reports, prioritised, args)
             due = args.report_interval > 0 and time.monotonic() >= next_report
