@@ -4,13 +4,17 @@ Used where a lockstep loop must not outrun a real-time factor: the embedded auto
 N`` (it delays each HIL answer) and the vehicle's ``--pace N`` for PX4 SITL, which paces nothing
 itself (:mod:`quadsil.bridge.simulator_link.hil_server`). Waits only: a loop that is behind is
 never made to burst. More than ``MAX_LAG_S`` behind (a slow stretch, a stall, a restarted clock)
-the schedule restarts from now.
+the schedule restarts from now; the first time, it says once that the machine cannot hold N x.
+:meth:`WallPace.achieved` is the factor reached since the first step.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
+
+log = logging.getLogger(__name__)
 
 #: Wall seconds behind schedule after which the schedule restarts instead of catching up.
 MAX_LAG_S = 0.5
@@ -24,13 +28,30 @@ class WallPace:
             raise ValueError(f"pace must be positive, got {speed!r}")
         self.speed = float(speed)
         self._wait = wait
-        self._origin: tuple[int, float] | None = None  # (simulated us, wall s) of the start
+        self._origin: tuple[int, float] | None = None  # (simulated us, wall s) of the schedule
+        self._first: tuple[int, float] | None = None  # (simulated us, wall s) of the first hold
+        self._last: tuple[int, float] | None = None
+        self.behind = 0  # schedule restarts because the loop fell MAX_LAG_S behind
+
+    def achieved(self) -> float | None:
+        """Simulated seconds per wall second since the first step (None before two steps)."""
+        if self._first is None or self._last is None or self._last[1] <= self._first[1]:
+            return None
+        return (self._last[0] - self._first[0]) * 1e-6 / (self._last[1] - self._first[1])
 
     def hold(self, t_usec: int) -> None:
         now = time.monotonic()
+        if self._first is None or t_usec < self._first[0]:
+            self._first = (t_usec, now)
+        self._last = (t_usec, now)
         o = self._origin
         due = None if o is None else o[1] + (t_usec - o[0]) * 1e-6 / self.speed
         if due is None or t_usec < o[0] or now - due > MAX_LAG_S:
+            if due is not None and t_usec >= o[0]:
+                self.behind += 1
+                if self.behind == 1:
+                    log.warning("the machine cannot hold %gx real time: slower, with the same "
+                                "results (%.3g x so far)", self.speed, self.achieved() or 0.0)
             self._origin = (t_usec, now)  # (re)start, or far behind: do not burst
             return
         if due > now:

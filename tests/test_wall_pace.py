@@ -54,3 +54,25 @@ def test_a_loop_behind_never_bursts_and_far_behind_restarts(clock):
 def test_pace_must_be_positive():
     with pytest.raises(ValueError, match="positive"):
         WallPace(0.0)
+
+
+def test_a_machine_that_cannot_hold_the_pace_says_so_once_and_reports_the_factor(
+    clock, caplog
+):
+    pace = WallPace(5.0, clock.wait)
+    assert pace.achieved() is None
+    for k in range(2000):  # 4 ms of simulated time cost 8 ms of wall time: 0.5x, not 5x
+        pace.hold(k * 4000)
+        clock.now += 0.008
+    said = [r for r in caplog.records if "cannot hold 5x" in r.getMessage()]
+    assert len(said) == 1, [r.getMessage() for r in caplog.records]
+    assert pace.behind > 1 and clock.waits == []
+    assert pace.achieved() == pytest.approx(0.5, rel=1e-3)
+
+
+def test_a_machine_that_holds_the_pace_reports_it(clock, caplog):
+    pace = WallPace(2.0, clock.wait)
+    for k in range(500):
+        pace.hold(k * 4000)
+    assert pace.behind == 0 and not caplog.records
+    assert pace.achieved() == pytest.approx(2.0, rel=0.01)

@@ -120,4 +120,9 @@ def run(args: argparse.Namespace) -> int:
             zp.close()
         if zs is not None:
             zs.close()
+    achieved = ap.pace.achieved() if ap.pace is not None else None
+    if achieved is not None:
+        held = "held" if ap.pace.behind == 0 else "could not hold"
+        print(f"autopilot {args.instance}: {achieved:.3g}x real time ({held} at most "
+              f"{ap.pace.speed:g}x)", flush=True)
     return 0
