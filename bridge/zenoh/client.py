@@ -15,7 +15,9 @@ alike. A wall-clock ``stall_s`` guards against a stopped clock. Requests raise
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
+import functools
 import json
 import logging
 import math
@@ -321,8 +323,14 @@ class Vehicle:
         return status
 
     async def afly(self, mission: str, **kwargs: Any) -> dict:
-        """:meth:`fly` for asyncio (runs in a worker thread, the loop stays free)."""
-        return await asyncio.to_thread(self.fly, mission, **kwargs)
+        """:meth:`fly` for asyncio, in a thread of its own (the loop stays free, and any number
+        of vehicles fly at once: the loop's default pool would hold all but a few back)."""
+        loop = asyncio.get_running_loop()
+        pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix=f"{self.name}-fly")
+        try:
+            return await loop.run_in_executor(pool, functools.partial(self.fly, mission, **kwargs))
+        finally:
+            pool.shutdown(wait=False)
 
     # ------------------------------------------------------------------ telemetry
     def telemetry(
