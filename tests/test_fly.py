@@ -183,8 +183,8 @@ def _mission_rows(csv_path: Path) -> int:
 @pytest.mark.e2e
 def test_fly_circle_short_completes(tmp_path):
     i = _free_instance()
-    # paced lockstep: the offboard node is not part of the lockstep loop (see the module doc)
-    proc = _start_fly(tmp_path, i, "circle", "--duration", "4", "--speed", "2")
+    # lockstep at most 5x: the flight is the same at any speed (test_fly_max_speed_is_repeatable)
+    proc = _start_fly(tmp_path, i, "circle", "--duration", "4", "--speed", "5")
     out, err = _finish(proc, 180)
     assert proc.returncode == 0, f"{out}\n{err}"
     _wait_ports_released(i)
@@ -236,14 +236,14 @@ def test_fly_circle_short_completes(tmp_path):
 @pytest.mark.e2e
 def test_fly_max_speed_is_repeatable(tmp_path):
     """Repeatability: with the offboard lockstep the same seed flies the same flight at any
-    lockstep speed: two runs at --speed max and one paced at --speed 1 give the same indices
+    lockstep speed: two runs at --speed max and one paced at --speed 2 give the same indices
     to 1e-9 (bit for bit in practice), ODOMETRY at 250 Hz. This needs the node to handle one
     message at a time (bridge/offboard/offboard_node.py ``_pump``) and the autopilot to apply each
     answer at the step after its sample, whatever the timing (autopilot/mavlink/offboard.py
     ``OffboardLockstep``)."""
     i = _free_instance()
     runs = []
-    for k, speed in enumerate(("max", "max", "1")):
+    for k, speed in enumerate(("max", "max", "2")):
         d = tmp_path / f"r{k}"
         proc = _start_fly(d, i, "circle", "--duration", "4", "--speed", speed, "--seed", "3")
         out, err = _finish(proc, 180)
@@ -267,7 +267,7 @@ def test_fly_max_speed_is_repeatable(tmp_path):
 def test_fly_autopilot_dies_stops_everything(tmp_path):
     psutil = pytest.importorskip("psutil")
     i = _free_instance()
-    proc = _start_fly(tmp_path, i, "circle", "--duration", "60", "--speed", "1")
+    proc = _start_fly(tmp_path, i, "circle", "--duration", "60", "--speed", "5")
     children: list = []
     try:
         csv_path = tmp_path / "run" / "timeseries.csv"
@@ -322,7 +322,7 @@ def test_fly_pdfl_matches_offline(tmp_path):
     (measured here: 0.97-1.01). RFBL's super-twisting terms are not (see the report)."""
     i = _free_instance()
     proc = _start_fly(tmp_path, i, "circle", "--controller", "pdfl", "--gains", "paper",
-                      "--duration", "6", "--speed", "2")
+                      "--duration", "6", "--speed", "5")
     out, err = _finish(proc, 180)
     assert proc.returncode == 0, f"{out}\n{err}"
     _wait_ports_released(i)

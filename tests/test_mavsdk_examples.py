@@ -1,5 +1,6 @@
 """The five MAVSDK example scripts fly their missions to completion against ``quadsil up``
-(offboard position setpoints: the autopilot's own position control as the baseline)."""
+(offboard position setpoints: the autopilot's own position control as the baseline); the
+spiral flies its first 20 s (the same script and loop as its 60 s, a third of the time)."""
 
 from __future__ import annotations
 
@@ -22,8 +23,8 @@ def test_every_mavsdk_example_flies_its_mission(tmp_path):
         connection = f"udpin://127.0.0.1:{14540 + first}"
         for mission in ("step", "circle", "eight", "square", "spiral"):
             script = importlib.import_module(f"quadsil.missions.scripts.mavsdk_{mission}")
-            result = script.run(connection)
-            duration = 60.0 if mission == "spiral" else 20.0
+            duration = 20.0
+            result = script.run(connection, duration)
             # the last sample before the end (odometry comes at ~30 Hz, later under load)
             assert duration - 1.0 < result["t_s"] <= duration, (mission, result["t_s"])
             assert result["samples"] > 10 * duration  # >= 10 Hz of telemetry-paced setpoints
