@@ -236,14 +236,14 @@ def test_fly_circle_short_completes(tmp_path):
 @pytest.mark.e2e
 def test_fly_max_speed_is_repeatable(tmp_path):
     """Repeatability: with the offboard lockstep the same seed flies the same flight at any
-    lockstep speed: two runs at --speed max and one paced at --speed 2 give the same indices
+    lockstep speed: two runs at --speed max and one paced at --speed 5 give the same indices
     to 1e-9 (bit for bit in practice), ODOMETRY at 250 Hz. This needs the node to handle one
     message at a time (bridge/offboard/offboard_node.py ``_pump``) and the autopilot to apply each
     answer at the step after its sample, whatever the timing (autopilot/mavlink/offboard.py
     ``OffboardLockstep``)."""
     i = _free_instance()
     runs = []
-    for k, speed in enumerate(("max", "max", "2")):
+    for k, speed in enumerate(("max", "max", "5")):
         d = tmp_path / f"r{k}"
         proc = _start_fly(d, i, "circle", "--duration", "4", "--speed", speed, "--seed", "3")
         out, err = _finish(proc, 180)

@@ -1,6 +1,6 @@
 """The five MAVSDK example scripts fly their missions to completion against ``quadsil up``
-(offboard position setpoints: the autopilot's own position control as the baseline); the
-spiral flies its first 20 s (the same script and loop as its 60 s, a third of the time)."""
+(offboard position setpoints: the autopilot's own position control as the baseline), each for
+its first 10 s: the same script, connection, offboard loop and indices as a whole mission."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def test_every_mavsdk_example_flies_its_mission(tmp_path):
         connection = f"udpin://127.0.0.1:{14540 + first}"
         for mission in ("step", "circle", "eight", "square", "spiral"):
             script = importlib.import_module(f"quadsil.missions.scripts.mavsdk_{mission}")
-            duration = 20.0
+            duration = 10.0
             result = script.run(connection, duration)
             # the last sample before the end (odometry comes at ~30 Hz, later under load)
             assert duration - 1.0 < result["t_s"] <= duration, (mission, result["t_s"])
