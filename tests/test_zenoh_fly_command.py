@@ -196,9 +196,9 @@ def test_up_four_vehicles_one_script_one_autopilot_killed(tmp_path):
             flying = threading.Thread(target=lambda: outcomes.extend(zenoh_circles.run_all(
                 connect=endpoint, duration_s=UP_MISSION_S, names=names)))  # fmt: skip
             flying.start()
-            victim = Vehicle(names[-1], session=session)
-            wait_until(lambda: victim.status()["state"] == "running", 120.0,
-                       f"{names[-1]}'s mission running", period_s=0.1)  # fmt: skip
+            with Vehicle(names[-1], session=session) as victim:
+                wait_until(lambda: victim.status()["state"] == "running", 120.0,
+                           f"{names[-1]}'s mission running", period_s=0.1)  # fmt: skip
             _autopilot_of(children, first + N_UP - 1).kill()
             flying.join(180.0)
             assert not flying.is_alive(), "the script did not end"
