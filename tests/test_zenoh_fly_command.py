@@ -8,8 +8,9 @@
   (missions/scripts/zenoh_circles.py) flying four circles concurrently, one autopilot killed
   mid-mission: three complete, the script's line for the fourth says failed and why.
 * A mission with a start time flown by ``quadsil up --speed 5`` on a quiet machine and by
-  ``quadsil up --speed max`` with both cores kept busy: the same tracking indices, bit for bit
-  (the autopilot waits for the mission service's answer to every state sample).
+  ``quadsil up --speed 200`` with both cores kept busy: the same tracking indices, bit for bit
+  (the autopilot waits for the mission service's answer to every state sample), and each
+  status reports the factor asked for and the (lower) one achieved.
 
 Both join a peer session of the test listening on a free loopback port
 (``--zenoh-connect``), so that no other Zenoh mesh on the machine (7447) is involved.
@@ -26,7 +27,7 @@ import numpy as np
 import pytest
 from autopilot_harness import free_instance
 from load_harness import busy_cores
-from up_harness import instances_free, running_up
+from up_harness import instances_free, running_up, wait_mission_server_idle
 from zenoh_harness import started, wait_until
 
 from quadsil.bridge.zenoh import telemetry_schema as ts
@@ -141,24 +142,6 @@ def test_fly_circle_publishes_every_topic_at_its_rate(tmp_path):
     assert te == sorted(te)
 
 
-def _wait_idle(session, name: str, proc: subprocess.Popen, timeout_s: float = 90.0) -> None:
-    from quadsil.bridge.zenoh.client import (
-        NoServerError,
-        Vehicle,
-    )
-
-    v = Vehicle(name, session=session)
-
-    def idle() -> bool:
-        assert proc.poll() is None, "quadsil up exited"
-        try:
-            return v.status()["state"] == "idle"
-        except NoServerError:
-            return False
-
-    wait_until(idle, timeout_s, f"{name}'s mission server", period_s=0.2)
-
-
 N_UP = 4
 UP_MISSION_S = 4.0
 #: At most 5x: in lockstep with the mission service the machine sets the pace (8 processes and
@@ -192,7 +175,7 @@ def test_up_four_vehicles_one_script_one_autopilot_killed(tmp_path):
         with running_up(tmp_path, N_UP, UP_SPEED, extra=extra) as (first, proc, children):
             names = [ts.vehicle_name(i) for i in range(first, first + N_UP)]
             for name in names:  # up's mission servers load their controllers first
-                _wait_idle(session, name, proc)
+                wait_mission_server_idle(session, name, proc)
             flying = threading.Thread(target=lambda: outcomes.extend(zenoh_circles.run_all(
                 connect=endpoint, duration_s=UP_MISSION_S, names=names)))  # fmt: skip
             flying.start()
@@ -220,6 +203,8 @@ def test_up_four_vehicles_one_script_one_autopilot_killed(tmp_path):
 #: Vehicle time of the mission's t = 0 in the repeat test: later than the mission server is
 #: idle at either speed (boot at 1x, then the server loads its controller).
 REPEAT_START_AT_S = 40.0
+#: A factor one vehicle in lockstep does not reach on 2 busy cores (about 8x on idle ones).
+UNHOLDABLE_SPEED = 200.0
 
 
 def _fly_started_at(tmp_path, session, endpoint: str, speed: float | str) -> dict:
@@ -229,7 +214,7 @@ def _fly_started_at(tmp_path, session, endpoint: str, speed: float | str) -> dic
     extra = ("--missions", "zenoh", "--zenoh-connect", endpoint)
     with running_up(tmp_path, 1, speed, extra=extra) as (first, proc, _children):
         name = ts.vehicle_name(first)
-        _wait_idle(session, name, proc)
+        wait_mission_server_idle(session, name, proc)
         with Vehicle(name, session=session) as v:
             return v.fly("circle", duration_s=UP_MISSION_S, start_at_s=REPEAT_START_AT_S)
 
@@ -239,14 +224,18 @@ def test_up_missions_repeat_at_any_speed_and_load(tmp_path):
     session = open_session(listen=[endpoint])
     try:
         quiet = _fly_started_at(tmp_path / "quiet", session, endpoint, 5.0)
-        with busy_cores(2):
-            busy = _fly_started_at(tmp_path / "busy", session, endpoint, "max")
+        with busy_cores(2):  # asked for more than a busy machine can hold
+            busy = _fly_started_at(tmp_path / "busy", session, endpoint, UNHOLDABLE_SPEED)
     finally:
         session.close()
     for final in (quiet, busy):
         print(f"{final['state']} at t = {final['t']:.3f} s: {final['indices']}")
         assert final["state"] == "completed", final
     assert busy["indices"] == quiet["indices"]
+    # at most the factor asked for; slower where the machine cannot hold it, and said so
+    assert quiet["speed"] == 5.0 and 0.0 < quiet["real_time_factor"] <= 5.0 * 1.15, quiet
+    assert busy["speed"] == UNHOLDABLE_SPEED, busy
+    assert 0.0 < busy["real_time_factor"] < UNHOLDABLE_SPEED / 2, busy
     assert busy["mission_t"] == quiet["mission_t"] == pytest.approx(UP_MISSION_S)
     # ("t" is when the status was asked for, not part of the flight)
     assert min(busy["t"], quiet["t"]) >= REPEAT_START_AT_S + UP_MISSION_S

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 
 import psutil
 from autopilot_harness import stop_process
+from zenoh_harness import wait_until
 
 from quadsil.autopilot.process import port_free
 
@@ -98,3 +99,21 @@ def _reap(children: list[psutil.Process]) -> list[psutil.Process]:
         with contextlib.suppress(psutil.NoSuchProcess):
             p.kill()
     return alive
+
+
+def wait_mission_server_idle(session, name: str, proc: subprocess.Popen,
+                             timeout_s: float = 90.0) -> None:
+    """Until ``up``'s mission server of vehicle ``name`` answers ``idle`` (it loads its
+    controller first); fails at once if ``up`` exits."""
+    from quadsil.bridge.zenoh.client import NoServerError, Vehicle
+
+    with Vehicle(name, session=session) as v:
+
+        def idle() -> bool:
+            assert proc.poll() is None, "quadsil up exited"
+            try:
+                return v.status()["state"] == "idle"
+            except NoServerError:
+                return False
+
+        wait_until(idle, timeout_s, f"{name}'s mission server", period_s=0.2)

@@ -22,6 +22,7 @@ import dataclasses
 import logging
 import math
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -238,8 +239,12 @@ class OffboardMissionService:
         base: NodeConfig,
         publisher: TelemetryPublisher | None = None,
         hold_port: bool = True,
+        speed: float | None = None,
     ) -> None:
         self.base = base
+        #: The real-time factor the flights were asked for (``quadsil up --speed``; None: real
+        #: time, infinity: as fast as the machine goes), reported beside the achieved one.
+        self.speed = speed
         # One node now: it loads the controller's compiled kernels (not on the first start)
         # and, with ``hold_port``, binds the API link's port, which the service then holds
         # between flights so that no other process takes it. Without, each flight binds it
@@ -365,6 +370,7 @@ class OffboardMissionService:
             out["state"] = (MissionState.RUNNING if running else MissionState.STARTING).value
             out["mission_t"] = node.t_mission
             out["phase"] = node.phase.name.lower()
+            self._speed_fields(out, node.t_mission, node.mission_wall_start, None)
             if node.statustexts:
                 out["statustext"] = node.statustexts[-1]
             return out
@@ -377,9 +383,21 @@ class OffboardMissionService:
             out["reason"] = self._crashed or result.reason
             out["mission_t"] = result.sim_s
             out["indices"] = result.axes
+            self._speed_fields(out, result.sim_s, 0.0, result.wall_s)
         else:
             out["reason"] = self._error
         return out
+
+    def _speed_fields(self, out: dict[str, Any], mission_s: float, wall_start: float | None,
+                      wall_s: float | None) -> None:
+        """``speed`` (asked for: a factor, ``"max"`` or ``"realtime"``) and, once the mission
+        has flown a while, ``real_time_factor``: mission seconds per wall second since t = 0."""
+        s = self.speed
+        out["speed"] = "realtime" if s is None else "max" if math.isinf(s) else s
+        if wall_s is None and wall_start is not None:
+            wall_s = time.perf_counter() - wall_start
+        if wall_s is not None and wall_s > 0.0 and mission_s > 0.0:
+            out["real_time_factor"] = round(mission_s / wall_s, 3)
 
     def external_reference(self, sample) -> None:
         ext = self._external

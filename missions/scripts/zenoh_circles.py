@@ -64,7 +64,8 @@ def run(vehicles: int = 4, connect: str = DEFAULT_ENDPOINT, duration_s: float | 
 
 
 def outcome_line(name: str, outcome: dict | BaseException) -> str:
-    """One line: ``v0: completed at t = 37.12 s``, or ``v2: failed: <reason>``."""
+    """One line: ``v0: completed at t = 37.12 s (4.8x real time), IAE x 0.02 ...``, or
+    ``v2: failed: <reason>``."""
     if isinstance(outcome, BaseException):
         reason = str(outcome).removeprefix(f"{name}: ")
         return f"{name}: failed: {reason or type(outcome).__name__}"
@@ -73,6 +74,9 @@ def outcome_line(name: str, outcome: dict | BaseException) -> str:
         if isinstance(idx, dict) and isinstance(idx.get("iae"), (int, float))
     )
     line = f"{name}: {outcome['state']} at t = {float(outcome['t']):.2f} s"
+    factor = outcome.get("real_time_factor")
+    if isinstance(factor, (int, float)):
+        line += f" ({factor:.3g}x real time)"
     return f"{line}, IAE {iae}" if iae else line
 
 

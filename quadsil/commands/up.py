@@ -236,7 +236,7 @@ class _Missions:
     """The Zenoh mission interface of every vehicle, served from this process."""
 
     def __init__(self, instances: range, airframe: str, connect: str | None = None,
-                 rates: dict | None = None) -> None:
+                 rates: dict | None = None, speed: float | None = None) -> None:
         from quadsil.bridge.offboard.offboard_node import NodeConfig
         from quadsil.bridge.zenoh.mission_service import MissionServer
         from quadsil.bridge.zenoh.offboard import OffboardMissionService
@@ -252,7 +252,7 @@ class _Missions:
             # the offboard node publishes what it alone knows; the rest is the processes'
             pub = TelemetryPublisher(self.session, vehicle_name(i), rates or MISSION_RATES)
             svc = OffboardMissionService(NodeConfig(instance=i, airframe=frame), pub,
-                                         hold_port=False)  # fmt: skip
+                                         hold_port=False, speed=speed)  # fmt: skip
             svc.watch_truth(self.session, vehicle_name(i))
             self.parts.append((pub, svc, MissionServer(self.session, vehicle_name(i), svc)))
 
@@ -311,7 +311,8 @@ def run(args: argparse.Namespace) -> int:
         if args.missions == "zenoh":
             first = args.first_instance
             missions = _Missions(range(first, first + args.vehicles), args.airframe,
-                                 args.zenoh_connect, telemetry_rates(args, MISSION_RATES))
+                                 args.zenoh_connect, telemetry_rates(args, MISSION_RATES),
+                                 args.speed)
         clock = (
             "real time" if args.speed is None
             else "lockstep, as fast as the machine goes" if math.isinf(args.speed)
