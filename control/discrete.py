@@ -34,6 +34,7 @@ from quadsil.control.laws import (
     observer_slots,
 )
 from quadsil.control.options import ControlOptions
+from quadsil.control.plugin import MAX_STEP_S  # the longest interval one Euler step takes
 from quadsil.model.paper_model import (
     D_X,
     D_Y,
@@ -53,9 +54,6 @@ from quadsil.model.reference_layout import (
 #: The D_* axes a flight controller's observer estimates (module doc).
 FLIGHT_ESTIMATED_AXES = (D_Z, D_X, D_Y)
 
-#: Largest sample interval integrated in one Euler step (s); a longer gap (link outage) is
-#: integrated as this, so the super-twisting integrals do not jump.
-MAX_STEP_S = 0.1
 
 
 @dataclass
@@ -149,21 +147,9 @@ class DiscreteController:
                 self.ob += h * self._obdot
         if self._t_prev is None or t > self._t_prev:
             self._t_prev = t
-        x, r = self._x, self._r
-        x[:] = x12
-        r[:] = ref12
-        observer_estimate(int(self.observer), x, self.ob, self._obs_gains, self._dhat)
-        for a in self._frozen_axes:
-            self._dhat[a] = 0.0
-        cascade_eval(
-            int(self.kind), x, r, self.cs, self._dhat, self._gains, self._p, self._opts,
-            self._angles, self._u, self._csdot,
-        )  # fmt: skip
-        translational_accel_model(x, self._u, self._p, int(self.reading), self._acc)
-        observer_derivative(int(self.observer), x, self.ob, self._acc, self._obs_gains, self._obdot)
-        for sl in self._frozen_slots:
-            self._obdot[sl] = 0.0
+        self.evaluate(x12, ref12, self.cs, self.ob)
         self.updates += 1
+        r = self._r
         return DiscreteOutput(
             t=float(t),
             thrust_n=float(self._u[U_FZ]),
@@ -175,6 +161,47 @@ class DiscreteController:
             controller_state=self.cs.copy(),
             observer_state=self.ob.copy(),
         )
+
+    def evaluate(self, x12: np.ndarray, ref12: np.ndarray, cs: np.ndarray,
+                 ob: np.ndarray) -> None:
+        """The law at one instant for controller state ``cs`` and observer state ``ob``:
+        leaves d_hat (eq. 25), the inputs U_* (eqs. 11, 22), the desired roll/pitch and the
+        derivatives of ``cs`` and ``ob`` (eq. 24) in this object's buffers (``u``,
+        ``d_hat``, ``desired_roll_pitch``, ``cs_dot``, ``ob_dot``)."""
+        x, r = self._x, self._r
+        x[:] = x12
+        r[:] = ref12
+        observer_estimate(int(self.observer), x, ob, self._obs_gains, self._dhat)
+        for a in self._frozen_axes:
+            self._dhat[a] = 0.0
+        cascade_eval(
+            int(self.kind), x, r, cs, self._dhat, self._gains, self._p, self._opts,
+            self._angles, self._u, self._csdot,
+        )  # fmt: skip
+        translational_accel_model(x, self._u, self._p, int(self.reading), self._acc)
+        observer_derivative(int(self.observer), x, ob, self._acc, self._obs_gains, self._obdot)
+        for sl in self._frozen_slots:
+            self._obdot[sl] = 0.0
+
+    @property
+    def u(self) -> np.ndarray:
+        return self._u
+
+    @property
+    def d_hat(self) -> np.ndarray:
+        return self._dhat
+
+    @property
+    def desired_roll_pitch(self) -> np.ndarray:
+        return self._angles
+
+    @property
+    def cs_dot(self) -> np.ndarray:
+        return self._csdot
+
+    @property
+    def ob_dot(self) -> np.ndarray:
+        return self._obdot
 
     @property
     def filtered_angles(self) -> tuple[float, float]:

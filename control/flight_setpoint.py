@@ -3,9 +3,11 @@
 The pure part of what the offboard node (bridge/offboard/offboard_node.py) does on every state
 sample, shared with the offline flight runner (sim/flight_runner.py) so both fly the same law:
 
-1. the controller (control/discrete.py) gives Fz (eq. 11) and the desired roll/pitch (eq. 3
-   corrected, tilt clipped to ``FLIGHT_TILT_MAX_RAD`` through :func:`flight_options`) and the
-   reference yaw;
+1. the controller (control/plugin.py; the paper's through control/builtin.py) gives the
+   collective thrust (Fz of eq. 11) and the desired attitude (for the paper's: roll/pitch of
+   eq. 3 corrected, tilt clipped to ``FLIGHT_TILT_MAX_RAD``, and the reference yaw); a
+   controller that raises or answers something that is not a finite Command ends the flight
+   with a :class:`~quadsil.control.plugin.ControllerError` naming it;
 2. Fz in newtons becomes PX4's normalised thrust through the airframe's rotor model (a
    callable passed in: ``vehicle/thrust_model.py ThrustModel.normalised``; control/ does not
    import vehicle/);
@@ -24,9 +26,22 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from quadsil.control.discrete import DiscreteController, DiscreteOutput
+from quadsil.control.builtin import PaperController
+from quadsil.control.discrete import DiscreteOutput
+from quadsil.control.laws import N_CONTROLLER_STATES, N_OBSERVER_STATES
 from quadsil.control.options import ControlOptions
-from quadsil.model.paper_model import S_Z  # state slots, as control/discrete.py uses them
+from quadsil.control.plugin import (
+    Command,
+    Controller,
+    ControllerError,
+    Reference,
+    State,
+    VehicleModel,
+    check_command,
+    disturbance_or_zero,
+)
+from quadsil.model.airframe import PaperParams
+from quadsil.model.paper_model import S_Z, ModelReading
 
 #: Tilt limit of the commanded attitude in flight (PX4's MPC_TILTMAX_AIR default, 45 deg).
 FLIGHT_TILT_MAX_RAD = math.radians(45.0)
@@ -60,29 +75,69 @@ class FlightSetpoint:
     output: DiscreteOutput
 
 
+def output_of(controller: Controller, t: float, command: Command) -> DiscreteOutput:
+    """What one update gives, as the logs and telemetry take it: a paper controller's
+    inputs and states from its law; for any other controller Fz, its torques (NaN when it
+    gives none), its disturbance estimate (zeros without one), NaN states."""
+    law = getattr(controller, "law", None)
+    if isinstance(controller, PaperController) and law is not None:
+        u = law.u.copy()
+        cs = controller.z[:N_CONTROLLER_STATES].copy()
+        ob = controller.z[N_CONTROLLER_STATES:].copy()
+    else:
+        tq = command.torque_nm or (math.nan,) * 3
+        u = np.array([command.thrust_n, *tq, math.nan, math.nan], dtype=float)
+        cs, ob = np.full(N_CONTROLLER_STATES, math.nan), np.full(N_OBSERVER_STATES, math.nan)
+    att = command.attitude_rad
+    return DiscreteOutput(
+        t=float(t), thrust_n=float(command.thrust_n), phi_des_rad=float(att[0]),
+        theta_des_rad=float(att[1]), psi_des_rad=float(att[2]),
+        d_hat=disturbance_or_zero(controller), u=u, controller_state=cs, observer_state=ob,
+    )  # fmt: skip
+
+
+def checked_update(controller: Controller, t: float, state: State, ref: Reference) -> Command:
+    """``controller.update`` with its misbehaviour as one :class:`ControllerError` naming the
+    controller and the cause (an exception it raised, a result that is not a finite
+    :class:`Command` of the right shape)."""
+    name = controller.name or type(controller).__name__
+    try:
+        command = controller.update(t, state, ref)
+    except Exception as exc:
+        raise ControllerError(f"controller {name} raised {type(exc).__name__} at "
+                              f"t = {t:.3f} s: {exc}") from exc
+    return check_command(name, command)
+
+
 class FlightSetpointLaw:
-    """A :class:`DiscreteController` turned into attitude + normalised thrust setpoints."""
+    """A controller (control/plugin.py) turned into attitude + normalised thrust setpoints
+    for ``vehicle``."""
 
     def __init__(
         self,
-        controller: DiscreteController,
+        controller: Controller,
+        vehicle: VehicleModel,
         thrust_normalised: Callable[[float], float],
         liftoff_height_m: float = LIFTOFF_HEIGHT_M,
     ) -> None:
         self.controller = controller
+        self.vehicle = vehicle
         self.thrust_normalised = thrust_normalised
         self.liftoff_height_m = liftoff_height_m
         self.start_height_m = 0.0
         self.lifted_off = False
 
     def start(self, x12: np.ndarray) -> None:
-        """A new mission from the state x12 at t = 0 (controller states zeroed)."""
+        """A new mission from the state x12 at t = 0 (the controller reset)."""
         self.start_height_m = float(x12[S_Z])
         self.lifted_off = False
-        self.controller.reset()
+        self.controller.reset(self.vehicle)
 
     def update(self, t: float, x12: np.ndarray, ref12: np.ndarray) -> FlightSetpoint:
-        out = self.controller.update(t, x12, ref12)
+        """The setpoint for sample (t, x12, ref12); ControllerError if the controller
+        misbehaves (:func:`checked_update`)."""
+        command = checked_update(self.controller, t, State.from_x12(x12), Reference.from_r12(ref12))
+        out = output_of(self.controller, t, command)
         thrust = self.thrust_normalised(out.thrust_n)
         if not self.lifted_off:
             self.lifted_off = float(x12[S_Z]) - self.start_height_m > self.liftoff_height_m
@@ -91,3 +146,11 @@ class FlightSetpointLaw:
         else:
             att = (0.0, 0.0, out.psi_des_rad)
         return FlightSetpoint(att, thrust, out)
+
+
+def flight_vehicle_model(airframe: PaperParams, thrust_min_n: float, thrust_max_n: float,
+                         reading: ModelReading = ModelReading.PHYSICAL) -> VehicleModel:
+    """What a controller is told of a real vehicle (flight model, SIL, PX4): the rotors'
+    thrust range, the flight tilt limit ``FLIGHT_TILT_MAX_RAD``, torques not flown."""
+    return VehicleModel(airframe, thrust_min_n, thrust_max_n, FLIGHT_TILT_MAX_RAD, reading,
+                        flies_torques=False)

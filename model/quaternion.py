@@ -180,6 +180,17 @@ def euler_rates_zyx(
     )
 
 
+def body_rates_zyx(
+    roll: float, pitch: float, euler_rates: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """Body rates (p, q, r) from ZYX Euler-angle rates: the inverse of :func:`euler_rates_zyx`
+    (defined at every attitude)."""
+    rd, pd, yd = euler_rates
+    sr, cr = math.sin(roll), math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    return (rd - sp * yd, cr * pd + sr * cp * yd, -sr * pd + cr * cp * yd)
+
+
 # --------------------------------------------------------------------------- frame closed forms
 # Re-exported by bridge/frames.py (quat_enu_flu_to_ned_frd_wxyz, flu_to_frd_xyz), pinned there
 # against the array versions by tests/test_frames.py.

@@ -38,8 +38,12 @@ from quadsil.autopilot.flight.rate_control import (
     RateControl,
     RateGains,
 )
-from quadsil.control.discrete import FLIGHT_ESTIMATED_AXES, DiscreteController
-from quadsil.control.flight_setpoint import FlightSetpointLaw, flight_options
+from quadsil.control.builtin import BUILTIN_CLASSES, PaperLawParams
+from quadsil.control.flight_setpoint import (
+    FlightSetpointLaw,
+    flight_options,
+    flight_vehicle_model,
+)
 from quadsil.control.indices import (
     A_BAND,
     N_ACC,
@@ -186,11 +190,12 @@ def run_flight(config: FlightRunConfig) -> FlightRunResult:
         from quadsil.control.nhdo import NhdoGains
 
         obs_gains = NhdoGains().to_array()
-    controller = DiscreteController(
-        config.controller, _resolve_gains(config), options, config.observer, obs_gains,
-        paper_params_for(af).to_array(), config.reading, FLIGHT_ESTIMATED_AXES,
+    controller = BUILTIN_CLASSES[config.controller.name.lower()](
+        PaperLawParams(observer=config.observer.name.lower()), gains=_resolve_gains(config),
+        options=options, observer_gains=obs_gains,
     )  # fmt: skip
-    law = FlightSetpointLaw(controller, tm.normalised)
+    vehicle_model = flight_vehicle_model(paper_params_for(af), *tm.limits_n(), config.reading)
+    law = FlightSetpointLaw(controller, vehicle_model, tm.normalised)
     reference = Reference(config.mission, config.printed_circle)
     spec = parse_disturbance_spec(config.disturbance)
     vehicle = FlightVehicle(FlightVehicleConfig(airframe=af), disturbance=spec)

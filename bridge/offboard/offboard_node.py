@@ -42,8 +42,13 @@ from quadsil.bridge.offboard.odometry import (
     state_from_odometry,
 )
 from quadsil.bridge.offboard.status import FlightAbortError, FlightStatus
-from quadsil.control.discrete import FLIGHT_ESTIMATED_AXES, DiscreteController, DiscreteOutput
-from quadsil.control.flight_setpoint import FlightSetpointLaw, flight_options
+from quadsil.control.builtin import BUILTIN_CLASSES, PaperLawParams
+from quadsil.control.discrete import DiscreteOutput
+from quadsil.control.flight_setpoint import (
+    FlightSetpointLaw,
+    flight_options,
+    flight_vehicle_model,
+)
 from quadsil.control.indices import (
     A_BAND,
     N_ACC,
@@ -210,17 +215,19 @@ class OffboardNode:
 
             obs_gains = NhdoGains().to_array()
         self.options = flight_options(options, *self.thrust_model.limits_n())
-        self.controller = DiscreteController(
-            config.controller, gains, self.options, config.observer, obs_gains,
-            self.params.to_array(), config.reading, FLIGHT_ESTIMATED_AXES,
+        self.controller = BUILTIN_CLASSES[config.controller.name.lower()](
+            PaperLawParams(observer=config.observer.name.lower()), gains=gains,
+            options=self.options, observer_gains=obs_gains,
         )  # fmt: skip
-        self.law = FlightSetpointLaw(self.controller, self.thrust_model.normalised,
-                                     config.liftoff_height_m)
+        vehicle_model = flight_vehicle_model(self.params, *self.thrust_model.limits_n(),
+                                             config.reading)  # fmt: skip
+        self.law = FlightSetpointLaw(self.controller, vehicle_model,
+                                     self.thrust_model.normalised, config.liftoff_height_m)
         self.reference = Reference(config.mission, config.printed_circle)
         # Load (or compile) the kernels now: the first call costs seconds, far more than the
         # autopilot's offboard-loss timeout if it happened at t = 0 of the mission.
-        self.controller.update(0.0, np.zeros(N_STATE), self.reference.vector(0.0))
-        self.controller.reset()
+        self.law.start(np.zeros(N_STATE))
+        self.law.update(0.0, np.zeros(N_STATE), self.reference.vector(0.0))
         scratch = np.zeros(N_ACC)
         indices_start(scratch, 0.0)
         indices_add(scratch, 0.0, 0.0)

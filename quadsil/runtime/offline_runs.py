@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quadsil.control.builtin import paired_observer
 from quadsil.control.laws import ControllerKind, ObserverKind, controller_from_name
 from quadsil.control.options import ControlOptions
 from quadsil.model.paper_model import AXIS_NAMES, N_STATE, ModelReading
@@ -36,9 +37,8 @@ OBSERVER_NAMES = ("auto", "nhdo", "ftdo", "none")
 
 
 def default_observer(controller: ControllerKind) -> ObserverKind:
-    """The observer each controller is patched with in the paper: the NHDO, except the
-    baseline of reference [20], which brings its own finite-time observer."""
-    return ObserverKind.FTDO if controller == ControllerKind.FTSTC else ObserverKind.NHDO
+    """The observer each controller is patched with in the paper (control/builtin.py)."""
+    return paired_observer(controller)
 
 
 def make_config(

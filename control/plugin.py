@@ -1,0 +1,251 @@
+"""The controller interface: what a position controller implements to fly in quadsil.
+
+One class, written once, flies everywhere a controller flies: ``quadsil sim`` (the paper's
+and the flight model), the comparison report, ``quadsil fly`` with the embedded autopilot or
+PX4, and Monte Carlo campaigns (docs/controllers.md). Conventions are quadsil's: world ENU,
+body FLU, SI units, ZYX Euler angles (roll phi, pitch theta, yaw psi), the paper's notation.
+
+* :class:`Controller`: sampled. ``update(t_s, state, ref)`` once per control period returns
+  a :class:`Command` (collective thrust and desired attitude, optionally body torques); the
+  controller owns its state, ``reset`` starts a flight.
+* :class:`ContinuousController`: continuous-time, as the paper writes its laws. It gives the
+  derivative of its own state; ``quadsil sim`` integrates that with the plant by RK4, and its
+  ``update`` (SIL) advances the state by forward Euler between samples (control/discrete.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from quadsil.model.airframe import PaperParams
+from quadsil.model.paper_model import (
+    N_AXES,
+    S_PHI,
+    S_PHID,
+    S_PSI,
+    S_PSID,
+    S_THETA,
+    S_THETAD,
+    S_X,
+    S_XD,
+    S_Y,
+    S_YD,
+    S_Z,
+    S_ZD,
+    ModelReading,
+)
+from quadsil.model.quaternion import body_rates_zyx
+from quadsil.model.reference_layout import (
+    R_AX,
+    R_AY,
+    R_AZ,
+    R_VX,
+    R_VY,
+    R_VZ,
+    R_X,
+    R_Y,
+    R_YAW,
+    R_YAWD,
+    R_YAWDD,
+    R_Z,
+)
+
+_POS, _VEL = [S_X, S_Y, S_Z], [S_XD, S_YD, S_ZD]
+_EULER, _EULER_RATE = [S_PHI, S_THETA, S_PSI], [S_PHID, S_THETAD, S_PSID]
+_R_POS, _R_VEL, _R_ACC = [R_X, R_Y, R_Z], [R_VX, R_VY, R_VZ], [R_AX, R_AY, R_AZ]
+
+
+class ControllerError(RuntimeError):
+    """A controller that misbehaved (raised, returned NaN or the wrong thing); the message
+    names the controller and the cause."""
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """What a controller is told of the vehicle it flies (given to :meth:`Controller.reset`).
+
+    ``airframe``: the paper's rigid-body parameters (mass, inertia, damping; eq. 1) of the
+    airframe, as the controller should believe them; ``thrust_min_n``/``thrust_max_n``: the
+    collective thrust the rotors can give (infinite in the paper's model);
+    ``tilt_max_rad``: the largest tilt the flight stack accepts; ``reading``: how x and y
+    accelerate (PAPER: eq. 2, by the virtual inputs of eq. 22, here those of the commanded
+    attitude; PHYSICAL: eq. 1, through the actual attitude); ``flies_torques``: whether the
+    torques a :class:`Command` may carry are applied (the paper's model) or an autopilot flies
+    the attitude (the flight model, SIL, PX4).
+    """
+
+    airframe: PaperParams
+    thrust_min_n: float = -math.inf
+    thrust_max_n: float = math.inf
+    tilt_max_rad: float = math.radians(89.0)
+    reading: ModelReading = ModelReading.PHYSICAL
+    flies_torques: bool = False
+
+    @property
+    def hover_thrust_n(self) -> float:
+        return self.airframe.mass_kg * self.airframe.gravity_m_s2
+
+
+@dataclass(frozen=True)
+class State:
+    """The vehicle's state at one instant (ENU/FLU, SI). ``x12`` is the paper's 12-state
+    (model/paper_model.py S_* slots) the other fields are taken from."""
+
+    pos_enu_m: np.ndarray
+    vel_enu_m_s: np.ndarray
+    euler_rad: np.ndarray  # roll, pitch, yaw (ZYX)
+    euler_rate_rad_s: np.ndarray
+    omega_flu_rad_s: np.ndarray  # body rates p, q, r
+    x12: np.ndarray
+
+    @classmethod
+    def from_x12(cls, x12: np.ndarray) -> State:
+        x = np.array(x12, dtype=float)
+        omega = body_rates_zyx(x[S_PHI], x[S_THETA], (x[S_PHID], x[S_THETAD], x[S_PSID]))
+        return cls(x[_POS], x[_VEL], x[_EULER], x[_EULER_RATE], np.array(omega), x)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The mission's reference at one instant, with the derivatives the missions provide
+    (model/reference_layout.py R_* slots in ``r12``)."""
+
+    pos_enu_m: np.ndarray
+    vel_enu_m_s: np.ndarray
+    acc_enu_m_s2: np.ndarray
+    yaw_rad: float
+    yaw_rate_rad_s: float
+    yaw_acc_rad_s2: float
+    r12: np.ndarray
+
+    @classmethod
+    def from_r12(cls, r12: np.ndarray) -> Reference:
+        r = np.array(r12, dtype=float)
+        return cls(r[_R_POS], r[_R_VEL], r[_R_ACC], float(r[R_YAW]), float(r[R_YAWD]),
+                   float(r[R_YAWDD]), r)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Command:
+    """What a controller answers: collective thrust ``thrust_n`` (N, along body +z), the
+    desired attitude (roll, pitch, yaw in rad, ZYX ENU/FLU) and, optionally, the body torques
+    of the paper's model (tau_phi, tau_theta, tau_psi in N m; eq. 1). The paper's model flies
+    the torques when given, else closes its attitude loop on the desired attitude
+    (control/attitude_loop.py); a real vehicle's autopilot flies the attitude."""
+
+    thrust_n: float
+    attitude_rad: tuple[float, float, float]
+    torque_nm: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class NoParams:
+    """A controller without parameters."""
+
+
+class Controller:
+    """A sampled position controller (module doc). Subclass it and implement
+    :meth:`update`; set ``Params`` to a frozen dataclass of your parameters (with defaults:
+    ``--controller-param name=value`` and TOML files set them)."""
+
+    name: ClassVar[str] = ""
+    Params: ClassVar[type] = NoParams
+
+    def __init__(self, params: object | None = None) -> None:
+        self.params = params if params is not None else self.Params()
+        self.vehicle: VehicleModel | None = None
+
+    def reset(self, vehicle: VehicleModel) -> None:
+        """Start a flight on ``vehicle``: forget every state of an earlier one."""
+        self.vehicle = vehicle
+
+    def update(self, t_s: float, state: State, ref: Reference) -> Command:
+        """The command for time ``t_s`` (s, increasing from 0 at the mission's start)."""
+        raise NotImplementedError
+
+    def disturbance_estimate(self) -> np.ndarray | None:
+        """The disturbance estimate of the last update, if the controller has an observer:
+        accelerations per axis in the paper's D_* order (z, phi, theta, psi, x, y; m/s^2 and
+        rad/s^2), for the logs. None: no observer."""
+        return None
+
+
+#: The longest sample interval a :class:`ContinuousController` integrates in one Euler step
+#: (s); a longer gap (a link outage) counts as this, so integrators do not jump.
+MAX_STEP_S = 0.1
+
+
+class ContinuousController(Controller):
+    """A continuous-time controller: state ``z`` with ``dz/dt`` from :meth:`derivative`.
+
+    ``quadsil sim`` integrates ``z`` by RK4 together with the plant (as the paper's laws are
+    written); :meth:`update` samples it: z advances from the previous sample by forward Euler
+    with the previous derivative (interval capped at ``MAX_STEP_S``), then the command and the
+    next derivative are evaluated at the new sample.
+    """
+
+    def n_states(self) -> int:
+        return 0
+
+    def initial_state(self) -> np.ndarray:
+        return np.zeros(self.n_states())
+
+    def derivative(self, t_s: float, state: State, ref: Reference,
+                   z: np.ndarray) -> tuple[Command, np.ndarray]:
+        """The command and dz/dt at time ``t_s`` for the controller state ``z``."""
+        raise NotImplementedError
+
+    def reset(self, vehicle: VehicleModel) -> None:
+        super().reset(vehicle)
+        self.z = self.initial_state()
+        self._zdot = np.zeros_like(self.z)
+        self._t_prev: float | None = None
+
+    def update(self, t_s: float, state: State, ref: Reference) -> Command:
+        if self._t_prev is not None:
+            dt = t_s - self._t_prev
+            if dt > 0.0:
+                self.z += min(dt, MAX_STEP_S) * self._zdot
+        if self._t_prev is None or t_s > self._t_prev:
+            self._t_prev = t_s
+        command, zdot = self.derivative(t_s, state, ref, self.z)
+        self._zdot = np.asarray(zdot, dtype=float)
+        return command
+
+
+def parameter_fields(cls: type[Controller]) -> list[dataclasses.Field]:
+    """The parameters a controller class takes (its ``Params`` dataclass fields)."""
+    return list(dataclasses.fields(cls.Params)) if dataclasses.is_dataclass(cls.Params) else []
+
+
+def check_command(name: str, command: object) -> Command:
+    """``command`` if it is a finite :class:`Command`, else :class:`ControllerError` naming
+    the controller and what is wrong with it."""
+    if not isinstance(command, Command):
+        raise ControllerError(f"controller {name} returned {type(command).__name__}, "
+                              "not a Command")
+    try:
+        att = tuple(float(a) for a in command.attitude_rad)
+        tq = None if command.torque_nm is None else tuple(float(v) for v in command.torque_nm)
+        thrust = float(command.thrust_n)
+    except (TypeError, ValueError) as exc:
+        raise ControllerError(f"controller {name} returned a Command that is not numbers: "
+                              f"{exc}") from None
+    if len(att) != 3 or (tq is not None and len(tq) != 3):
+        raise ControllerError(f"controller {name} returned attitude/torque of the wrong "
+                              "shape (3 values each)")
+    if not all(map(math.isfinite, (thrust, *att, *(tq or ())))):
+        raise ControllerError(f"controller {name} returned a value that is not finite: "
+                              f"thrust {thrust}, attitude {att}, torque {tq}")
+    return command
+
+
+def disturbance_or_zero(controller: Controller) -> np.ndarray:
+    """The controller's disturbance estimate (D_* order), zeros without an observer."""
+    d = controller.disturbance_estimate()
+    return np.zeros(N_AXES) if d is None else np.asarray(d, dtype=float)
