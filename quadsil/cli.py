@@ -19,7 +19,9 @@ from quadsil.runtime.rundir import quadsil_version
 #: Subcommands in the order ``quadsil --help`` lists them.
 COMMANDS = (
     "sim",
+    "controllers",
     "paper",
+    "compare",
     "vehicle",
     "autopilot",
     "up",
