@@ -42,6 +42,7 @@ TOP_FOLDERS = (
     "tests",
     "docs",
     "bench",
+    "examples",
 )
 
 
