@@ -6,6 +6,8 @@ derivative is control/discrete.py's evaluation (the cascade of eqs. 11, 22 and 3
 observer of eqs. 24-25). So the interface flies exactly the numbers the built-in paths fly:
 ``quadsil sim`` integrates ``z`` by RK4 with the plant as the compiled kernel does, and
 ``update`` is :class:`~quadsil.control.discrete.DiscreteController`'s sample-and-Euler step.
+Its commands carry the law's Fx, Fy (eq. 22) as ``virtual_inputs``: the paper reading flies
+those, which the tilt-clipped attitude does not reproduce when the clip acts.
 Reachable as ``quadsil.control.builtin:Rfbl`` (``Pdfl``, ``Ismc``, ``Tsc``, ``Ftstc``).
 """
 
@@ -27,7 +29,7 @@ from quadsil.control.laws import (
 from quadsil.control.nhdo import NhdoGains
 from quadsil.control.options import ControlOptions
 from quadsil.control.plugin import Command, ContinuousController, Reference, State, VehicleModel
-from quadsil.model.paper_model import U_FZ, U_TPHI, U_TPSI, U_TTHETA
+from quadsil.model.paper_model import U_FX, U_FY, U_FZ, U_TPHI, U_TPSI, U_TTHETA
 from quadsil.model.reference_layout import R_YAW
 
 OBSERVER_CHOICES = ("auto", "nhdo", "ftdo", "none")
@@ -105,7 +107,8 @@ class PaperController(ContinuousController):
         law.evaluate(state.x12, ref.r12, z[:N_CONTROLLER_STATES], z[N_CONTROLLER_STATES:])
         u, ang = law.u, law.desired_roll_pitch
         command = Command(float(u[U_FZ]), (float(ang[0]), float(ang[1]), float(ref.r12[R_YAW])),
-                          (float(u[U_TPHI]), float(u[U_TTHETA]), float(u[U_TPSI])))
+                          (float(u[U_TPHI]), float(u[U_TTHETA]), float(u[U_TPSI])),
+                          (float(u[U_FX]), float(u[U_FY])))
         return command, np.concatenate((law.cs_dot, law.ob_dot))
 
     def disturbance_estimate(self) -> np.ndarray | None:

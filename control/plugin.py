@@ -136,11 +136,15 @@ class Command:
     desired attitude (roll, pitch, yaw in rad, ZYX ENU/FLU) and, optionally, the body torques
     of the paper's model (tau_phi, tau_theta, tau_psi in N m; eq. 1). The paper's model flies
     the torques when given, else closes its attitude loop on the desired attitude
-    (control/attitude_loop.py); a real vehicle's autopilot flies the attitude."""
+    (control/attitude_loop.py); a real vehicle's autopilot flies the attitude.
+    ``virtual_inputs``, optional: the paper reading's Fx, Fy of eq. (22) (dimensionless, before
+    any tilt clip), flown by eq. (2) instead of those of the commanded attitude; ignored
+    elsewhere."""
 
     thrust_n: float
     attitude_rad: tuple[float, float, float]
     torque_nm: tuple[float, float, float] | None = None
+    virtual_inputs: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -232,16 +236,19 @@ def check_command(name: str, command: object) -> Command:
     try:
         att = tuple(float(a) for a in command.attitude_rad)
         tq = None if command.torque_nm is None else tuple(float(v) for v in command.torque_nm)
+        vi = (None if command.virtual_inputs is None
+              else tuple(float(v) for v in command.virtual_inputs))  # fmt: skip
         thrust = float(command.thrust_n)
     except (TypeError, ValueError) as exc:
         raise ControllerError(f"controller {name} returned a Command that is not numbers: "
                               f"{exc}") from None
-    if len(att) != 3 or (tq is not None and len(tq) != 3):
-        raise ControllerError(f"controller {name} returned attitude/torque of the wrong "
-                              "shape (3 values each)")
-    if not all(map(math.isfinite, (thrust, *att, *(tq or ())))):
+    if len(att) != 3 or (tq is not None and len(tq) != 3) or (vi is not None and len(vi) != 2):
+        raise ControllerError(f"controller {name} returned attitude/torque/virtual inputs of "
+                              "the wrong shape (3, 3 and 2 values)")
+    if not all(map(math.isfinite, (thrust, *att, *(tq or ()), *(vi or ())))):
         raise ControllerError(f"controller {name} returned a value that is not finite: "
-                              f"thrust {thrust}, attitude {att}, torque {tq}")
+                              f"thrust {thrust}, attitude {att}, torque {tq}"
+                              + ("" if vi is None else f", virtual inputs {vi}"))
     return command
 
 

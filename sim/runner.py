@@ -2,7 +2,8 @@
 
 ``RunConfig`` says everything needed to rerun a flight (it is what the manifest records);
 ``run_offline`` flies one, ``run_batch`` flies many configurations that share a mission,
-controller kind and step (one compiled loop, rows in parallel). Both return ``RunResult``s.
+controller kind and step (one compiled loop, rows in parallel). Both return ``RunResult``s;
+so does sim/plugin_runner.py ``run_plugin``, which flies a control/plugin.py controller.
 """
 
 from __future__ import annotations
@@ -64,6 +65,11 @@ class RunConfig:
     # white, drawn once per step from the stream seeded by noise_seed, held over the step.
     noise_std: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     noise_seed: int = 0
+    # A plug-in controller (sim/plugin_runner.py): its --controller spec as written and its
+    # resolved parameters as (name, value) pairs; None = the built-in ``controller`` flies
+    # (the kernel's controller, observer, gains and options then apply).
+    plugin: str | None = None
+    plugin_params: tuple[tuple[str, object], ...] = ()
 
     @property
     def duration(self) -> float:
@@ -146,6 +152,9 @@ def run_batch(configs: list[RunConfig]) -> list[RunResult]:
     first = configs[0]
     for c in configs:
         c.validate()
+        if c.plugin is not None:
+            raise ValueError(f"run_batch flies the built-in controllers; plug-in {c.plugin!r} "
+                             "flies by sim/plugin_runner.py run_plugin")
         shared = (c.mission, c.controller, c.observer, c.reading, c.dt_s, c.duration,
                   c.log_every, c.printed_circle)
         if shared != (first.mission, first.controller, first.observer, first.reading,
@@ -177,46 +186,50 @@ def run_batch(configs: list[RunConfig]) -> list[RunResult]:
     run_simulate_batch(setup, (x0, p, p_model, gains, opts, obs_gains, dist, noise_std, noise_seed),
                    tuple(out[name] for name in OUTPUT_FIELDS))
     wall = time.perf_counter() - start
-    results = []
-    constant_axes = CONSTANT_AXES[first.mission]
-    for i, c in enumerate(configs):
-        status = "completed" if out["status_out"][i] == STATUS_COMPLETED else "diverged"
-        t_end = float(out["t_end_out"][i])
-        duration = t_end if status != "completed" else c.duration
-        axes = {
-            name: indices_result(
-                out["acc_out"][i, a],
-                duration,
-                name in constant_axes and out["acc_out"][i, a, A_BAND] > 0.0,
-            )
-            for a, name in enumerate(TRACKED_AXES)
-        }
-        pk = out["peaks_out"][i]
-        hover = c.airframe.hover_thrust_n
-        peaks = {
-            "tilt_deg": math.degrees(pk[K_TILT]),
-            "thrust_max_n": float(pk[K_THRUST_MAX]),
-            "thrust_min_n": float(pk[K_THRUST_MIN]),
-            "thrust_max_hover": float(pk[K_THRUST_MAX] / hover),
-            "thrust_min_hover": float(pk[K_THRUST_MIN] / hover),
-            "torque_max_nm": float(max(pk[K_TAU_PHI], pk[K_TAU_THETA], pk[K_TAU_PSI])),
-        }
-        effort = {
-            name: float(v)
-            for name, v in zip(("thrust", "tau_phi", "tau_theta", "tau_psi"), out["effort_out"][i])
-        }
-        result = RunResult(c, axes, peaks, effort, status, t_end, wall / n)
-        if c.log_every > 0:
-            n_log = int(math.floor(t_end / (c.dt_s * c.log_every) + 1e-9)) + 1
-            n_log = min(n_log, out["log_y"].shape[1])
-            result.t = np.arange(n_log) * c.dt_s * c.log_every
-            result.y = out["log_y"][i, :n_log]
-            result.reference = out["log_r"][i, :n_log]
-            result.u = out["log_u"][i, :n_log]
-            result.d = out["log_d"][i, :n_log]
-            result.d_hat = out["log_dhat"][i, :n_log]
-        results.append(result)
-    return results
+    return [result_from_outputs(c, out, i, wall / n) for i, c in enumerate(configs)]
+
+
+def result_from_outputs(c: RunConfig, out: dict[str, np.ndarray], i: int,
+                        wall_s: float) -> RunResult:
+    """The RunResult of row ``i`` of the loop's output arrays (offline_kernel OUTPUT_FIELDS):
+    indices over the flown time, peaks, effort, status and the logged rows."""
+    status = "completed" if out["status_out"][i] == STATUS_COMPLETED else "diverged"
+    t_end = float(out["t_end_out"][i])
+    duration = t_end if status != "completed" else c.duration
+    constant_axes = CONSTANT_AXES[c.mission]
+    axes = {
+        name: indices_result(
+            out["acc_out"][i, a],
+            duration,
+            name in constant_axes and out["acc_out"][i, a, A_BAND] > 0.0,
+        )
+        for a, name in enumerate(TRACKED_AXES)
+    }
+    pk = out["peaks_out"][i]
+    hover = c.airframe.hover_thrust_n
+    peaks = {
+        "tilt_deg": math.degrees(pk[K_TILT]),
+        "thrust_max_n": float(pk[K_THRUST_MAX]),
+        "thrust_min_n": float(pk[K_THRUST_MIN]),
+        "thrust_max_hover": float(pk[K_THRUST_MAX] / hover),
+        "thrust_min_hover": float(pk[K_THRUST_MIN] / hover),
+        "torque_max_nm": float(max(pk[K_TAU_PHI], pk[K_TAU_THETA], pk[K_TAU_PSI])),
+    }
+    effort = {
+        name: float(v)
+        for name, v in zip(("thrust", "tau_phi", "tau_theta", "tau_psi"), out["effort_out"][i])
+    }
+    result = RunResult(c, axes, peaks, effort, status, t_end, wall_s)
+    if c.log_every > 0:
+        n_log = int(math.floor(t_end / (c.dt_s * c.log_every) + 1e-9)) + 1
+        n_log = min(n_log, out["log_y"].shape[1])
+        result.t = np.arange(n_log) * c.dt_s * c.log_every
+        result.y = out["log_y"][i, :n_log]
+        result.reference = out["log_r"][i, :n_log]
+        result.u = out["log_u"][i, :n_log]
+        result.d = out["log_d"][i, :n_log]
+        result.d_hat = out["log_dhat"][i, :n_log]
+    return result
 
 
 def run_offline(config: RunConfig) -> RunResult:
