@@ -4,8 +4,10 @@ What flies is the SIL code wherever it is pure:
 
 * the vehicle: vehicle/flight_vehicle.py (airframe file, iris by default) with the paper's
   disturbance in mission time; its truth is the state (no sensors, estimator or delay);
-* the position/altitude controller: control/discrete.py every ``controller_every`` steps,
-  with control/flight_setpoint.py's limits, thrust map and level-until-lift-off rule;
+* the position/altitude controller: the built-in's (control/builtin.py, the sample-and-Euler
+  step of control/discrete.py) or any control/plugin.py controller passed in, every
+  ``controller_every`` steps, with control/flight_setpoint.py's limits, thrust map and
+  level-until-lift-off rule;
 * the inner loop at 250 Hz: autopilot/flight/attitude_control.py, rate_control.py and
   control_allocator.py with their PX4 default gains; the rate integrator frozen until a land
   detector with autopilot/flight/commander.py's thresholds says "in the air".
@@ -55,6 +57,7 @@ from quadsil.control.indices import (
 )
 from quadsil.control.laws import ControllerKind, ObserverKind
 from quadsil.control.options import ControlOptions
+from quadsil.control.plugin import Controller
 from quadsil.missions.references import Reference
 from quadsil.model.paper_model import (
     N_STATE,
@@ -119,6 +122,10 @@ class FlightRunConfig:
     log_every: int = 1  # samples per logged row; 0: no time series
     attitude_gains: AttitudeGains = field(default_factory=AttitudeGains)
     rate_gains: RateGains = field(default_factory=RateGains)
+    # The plug-in flown instead of the built-in (run_flight's ``controller``): its
+    # --controller spec as written and its resolved parameters as (name, value) pairs.
+    plugin: str | None = None
+    plugin_params: tuple[tuple[str, object], ...] = ()
 
     @property
     def duration(self) -> float:
@@ -173,8 +180,10 @@ def _resolve_gains(config: FlightRunConfig) -> object:
     return default_gains(config.controller)
 
 
-def run_flight(config: FlightRunConfig) -> FlightRunResult:
-    """Fly one mission on the flight model (see the module doc)."""
+def run_flight(config: FlightRunConfig, controller: Controller | None = None) -> FlightRunResult:
+    """Fly one mission on the flight model (see the module doc): the built-in controller of
+    ``config``, or ``controller`` (control/plugin.py) when given; a controller that
+    misbehaves ends the run with ControllerError."""
     if not (config.dt_s > 0 and math.isfinite(config.dt_s)):
         raise ValueError(f"step must be positive, got {config.dt_s!r}")
     if config.controller_every < 1:
@@ -190,10 +199,11 @@ def run_flight(config: FlightRunConfig) -> FlightRunResult:
         from quadsil.control.nhdo import NhdoGains
 
         obs_gains = NhdoGains().to_array()
-    controller = BUILTIN_CLASSES[config.controller.name.lower()](
-        PaperLawParams(observer=config.observer.name.lower()), gains=_resolve_gains(config),
-        options=options, observer_gains=obs_gains,
-    )  # fmt: skip
+    if controller is None:
+        controller = BUILTIN_CLASSES[config.controller.name.lower()](
+            PaperLawParams(observer=config.observer.name.lower()), gains=_resolve_gains(config),
+            options=options, observer_gains=obs_gains,
+        )  # fmt: skip
     vehicle_model = flight_vehicle_model(paper_params_for(af), *tm.limits_n(), config.reading)
     law = FlightSetpointLaw(controller, vehicle_model, tm.normalised)
     reference = Reference(config.mission, config.printed_circle)
@@ -324,11 +334,11 @@ def summary(result: FlightRunResult) -> dict:
     c = result.config
     return {
         "mission": c.mission.name.lower(),
-        "controller": c.controller.name.lower(),
+        "controller": c.plugin or c.controller.name.lower(),
         "model": "flight",
         "airframe": c.airframe,
-        "gains": c.gains_label,
-        "observer_kind": c.observer.name.lower(),
+        "gains": c.gains_label if c.plugin is None else None,
+        "observer_kind": c.observer.name.lower() if c.plugin is None else None,
         "disturbance": c.disturbance,
         "axes": result.axes,
         "peaks": result.peaks,
@@ -337,4 +347,5 @@ def summary(result: FlightRunResult) -> dict:
         "t_end_s": result.t_end_s,
         "wall_s": result.wall_s,
         "hover_thrust": result.hover_thrust,
+        **({"controller_params": dict(c.plugin_params)} if c.plugin else {}),
     }

@@ -1,9 +1,15 @@
 """``quadsil sim <mission>``: fly a paper mission offline and report the indices.
 
+``--controller`` names a built-in (rfbl, pdfl, ismc, tsc, ftstc), flown by the compiled kernel
+(sim/runner.py) with ``--gains``/``--observer``; or a plug-in (control/registry.py: an
+entry-point name or ``package.module:Class``) with ``--controller-param``/``--controller-params``,
+flown by sim/plugin_runner.py (paper, physical) or sim/flight_runner.py (flight).
+
 Ctrl-C and SIGTERM: the manifest records ``"ended": "sigint"`` / ``"sigterm"`` and the command
 exits with 128 + the signal number. The offline run is one compiled call (sim/runner.py),
 which a signal cannot cut short: the signal takes effect when it returns, and an interrupted
-run keeps no samples (the time series is written after the run, atomically).
+run keeps no samples (the time series is written after the run, atomically). A plug-in that
+misbehaves ends the run with ``"ended": "controller_error"``, one line on stderr, exit 1.
 """
 
 from __future__ import annotations
@@ -13,9 +19,13 @@ import contextlib
 import signal
 import sys
 from collections.abc import Iterator
+from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
+from quadsil.control import registry
 from quadsil.control.laws import CONTROLLER_NAMES
+from quadsil.control.plugin import Controller, ControllerError
 from quadsil.model.reference_layout import MISSION_NAMES
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.offline_runs import (
@@ -32,20 +42,30 @@ from quadsil.runtime.rundir import (
     RunDirectory,
     write_json_atomic,
 )
+from quadsil.sim.plugin_runner import plugin_params_of, run_plugin
 from quadsil.sim.runner import run_offline
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     """Options that choose the controller, model and conditions of an offline run."""
-    parser.add_argument("--controller", default="rfbl",
-                        help=f"one of {', '.join(CONTROLLER_NAMES)}")
+    parser.add_argument("--controller", default="rfbl", metavar="SPEC",
+                        help=f"a built-in ({', '.join(CONTROLLER_NAMES)}: the compiled kernel), "
+                        "an installed plug-in's name (entry points 'quadsil.controllers') or "
+                        "package.module:Class (a control/plugin.py controller)")
+    parser.add_argument("--controller-param", action="append", default=[], metavar="K=V",
+                        help="a plug-in's parameter (repeatable; overrides --controller-params)")
+    parser.add_argument("--controller-params", type=Path, default=None, metavar="FILE.toml",
+                        help="a plug-in's parameters from a TOML file (top-level name = value)")
     parser.add_argument("--model", default="paper", help=f"one of {', '.join(MODEL_NAMES)}")
-    parser.add_argument("--gains", default="paper", help=f"one of {', '.join(GAINS_NAMES)}")
+    parser.add_argument("--gains", default="paper",
+                        help=f"built-ins: one of {', '.join(GAINS_NAMES)}")
     parser.add_argument("--observer", default="auto",
-                        help=f"one of {', '.join(OBSERVER_NAMES)} (auto: the paper's pairing)")
-    parser.add_argument("--no-observer", action="store_true", help="fly without an observer")
+                        help=f"built-ins: one of {', '.join(OBSERVER_NAMES)} (auto: the paper's "
+                        "pairing)")
+    parser.add_argument("--no-observer", action="store_true",
+                        help="built-ins: fly without an observer")
     parser.add_argument("--feedforward", action="store_true",
-                        help="feed the reference's velocity and acceleration forward")
+                        help="built-ins: feed the reference's velocity and acceleration forward")
     parser.add_argument("--disturbance", default="paper", metavar="SPEC",
                         help="e.g. paper, none, 'x=harmonic:0.3:5,z=step:-0.5@8'")
     parser.add_argument("--duration", type=float, default=None, metavar="S")
@@ -56,10 +76,17 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="flight airframe for --model flight (iris, x500, mambo)")
 
 
+def _builtin_name(args: argparse.Namespace) -> str:
+    """The built-in ``--controller`` names; rfbl's conditions for a plug-in (unused then: the
+    config's plugin fields record what flies)."""
+    spec = args.controller.strip()
+    return spec if spec.lower() in CONTROLLER_NAMES else "rfbl"
+
+
 def config_from_args(args: argparse.Namespace, mission: str, log_every: int = 1):
     return make_config(
         mission=mission,
-        controller=args.controller,
+        controller=_builtin_name(args),
         model=args.model,
         gains=args.gains,
         observer="none" if args.no_observer else args.observer,
@@ -111,32 +138,79 @@ def _interrupted(run_dir: RunDirectory, exc: _InterruptedError) -> int:
     return 128 + exc.signum
 
 
+def plugin_from_args(args: argparse.Namespace) -> Controller | None:
+    """The plug-in ``--controller`` names, built with its parameters; None for a built-in's
+    short name (the compiled kernel flies it). UsageError naming a bad choice."""
+    spec = args.controller.strip()
+    given_params = bool(args.controller_param) or args.controller_params is not None
+    if spec.lower() in CONTROLLER_NAMES:
+        if given_params:
+            raise UsageError(f"--controller-param(s) set a plug-in's parameters; the built-in "
+                             f"{spec} takes --gains/--observer/--feedforward (or name it "
+                             f"quadsil.control.builtin:{spec.capitalize()} to fly it as a "
+                             "plug-in)")
+        return None
+    builtin_only = {"--gains": args.gains != "paper", "--observer": args.observer != "auto",
+                    "--no-observer": args.no_observer, "--feedforward": args.feedforward}
+    for flag, given in builtin_only.items():
+        if given:
+            raise UsageError(f"{flag} applies to the built-in controllers; set the parameters "
+                             f"of {spec} with --controller-param name=value")
+    try:
+        choice = registry.resolve(spec)
+        return registry.build(choice, registry.parse_params(args.controller_param),
+                              args.controller_params)
+    except registry.ControllerLookupError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _plugin_config(config, spec: str, controller: Controller):
+    """``config`` recording the plug-in that flies (spec as written, resolved parameters)."""
+    return replace(config, plugin=spec, plugin_params=plugin_params_of(controller),
+                   gains=None, gains_label="plugin")
+
+
+def _controller_failed(run_dir: RunDirectory, exc: ControllerError) -> int:
+    run_dir.finish("controller_error", reason=str(exc))
+    sys.stderr.write(f"quadsil: {exc}; run directory {run_dir.path}\n")
+    return 1
+
+
 def run(args: argparse.Namespace) -> int:
+    plugin = plugin_from_args(args)
     if args.model == "flight":
-        return run_flight_model(args)
+        return run_flight_model(args, plugin)
     config = config_from_args(args, args.mission)
-    out = args.out or default_out_dir(f"sim-{args.mission}-{args.controller}")
+    if plugin is not None:
+        config = _plugin_config(config, args.controller.strip(), plugin)
+    out = args.out or default_out_dir(f"sim-{args.mission}-{_dir_label(args)}")
     run_dir = RunDirectory(out, "sim", config)
     try:
         with _signals_end_run():
-            result = run_offline(config)
+            result = run_offline(config) if plugin is None else run_plugin(config, plugin)
             write_run(run_dir, result, args.plot)
     except _InterruptedError as exc:
         return _interrupted(run_dir, exc)
+    except ControllerError as exc:
+        return _controller_failed(run_dir, exc)
     summary = result_summary(result)
     if args.json:
         write_json_atomic(args.json, summary)
-    title = (f"{config.controller.name} on {args.mission} ({summary['model']} model, "
-             f"{summary['gains']} gains, observer {summary['observer_kind']})")
+    if plugin is None:
+        title = (f"{config.controller.name} on {args.mission} ({summary['model']} model, "
+                 f"{summary['gains']} gains, observer {summary['observer_kind']})")
+    else:
+        title = f"{config.plugin} on {args.mission} ({summary['model']} model, plug-in)"
     pk = result.peaks
     return _report(title, result, f"torque {pk['torque_max_nm']:.3g} N m", out,
                    f"run diverged at t = {result.t_end_s:.3f} s (state not finite or beyond "
                    "limits)")
 
 
-def run_flight_model(args: argparse.Namespace) -> int:
+def run_flight_model(args: argparse.Namespace, plugin: Controller | None = None) -> int:
     """``--model flight``: the 6-DOF flight model with the PX4-like inner loop, ideal state
-    (sim/flight_runner.py), the offline counterpart of ``quadsil fly``."""
+    (sim/flight_runner.py), the offline counterpart of ``quadsil fly``; ``plugin`` flies
+    instead of the built-in when given."""
     from quadsil.runtime.offline_runs import make_flight_config
     from quadsil.sim.flight_runner import (
         run_flight,
@@ -146,18 +220,28 @@ def run_flight_model(args: argparse.Namespace) -> int:
     if args.dt != 1e-3:
         raise UsageError("--dt does not apply to --model flight (250 Hz, as SIL)")
     config = make_flight_config(
-        mission=args.mission, controller=args.controller, gains=args.gains,
+        mission=args.mission, controller=_builtin_name(args), gains=args.gains,
         observer="none" if args.no_observer else args.observer, feedforward=args.feedforward,
         disturbance=args.disturbance, duration_s=args.duration, airframe=args.airframe,
         printed_circle=args.printed_circle,
     )  # fmt: skip
-    out = args.out or default_out_dir(f"sim-{args.mission}-{args.controller}-flight")
+    if plugin is not None:
+        config = _plugin_config(config, args.controller.strip(), plugin)
+    out = args.out or default_out_dir(f"sim-{args.mission}-{_dir_label(args)}-flight")
     run_dir = RunDirectory(out, "sim", config)
     try:
         with _signals_end_run():
-            return _flight_model_run(args, config, out, run_dir, run_flight, summary)
+            return _flight_model_run(args, config, out, run_dir, partial(run_flight,
+                                     controller=plugin), summary)  # fmt: skip
     except _InterruptedError as exc:
         return _interrupted(run_dir, exc)
+    except ControllerError as exc:
+        return _controller_failed(run_dir, exc)
+
+
+def _dir_label(args: argparse.Namespace) -> str:
+    """The controller in a default run-directory name (a spec's class name)."""
+    return args.controller.strip().rpartition(":")[2].rpartition(".")[2] or "controller"
 
 
 def _flight_model_run(args, config, out, run_dir, run_flight, summary) -> int:
@@ -179,8 +263,10 @@ def _flight_model_run(args, config, out, run_dir, run_flight, summary) -> int:
     run_dir.finish(result.status, t_end_s=result.t_end_s, wall_s=result.wall_s)
     if args.json:
         write_json_atomic(args.json, info)
-    title = (f"{config.controller.name} on {args.mission} (flight model, {args.airframe}, "
-             f"{info['gains']} gains, observer {info['observer_kind']}, PX4-like inner loop)")
+    what = (f"{config.controller.name} on {args.mission} (flight model, {args.airframe}, "
+            f"{info['gains']} gains, observer {info['observer_kind']}" if config.plugin is None
+            else f"{config.plugin} on {args.mission} (flight model, {args.airframe}, plug-in")
+    title = f"{what}, PX4-like inner loop)"
     return _report(title, result, f"hover thrust {result.hover_thrust:.3f}", out,
                    f"run {result.status}: {result.reason}")
 

@@ -162,16 +162,18 @@ def make_flight_config(
 
 
 def result_summary(result: RunResult) -> dict:
-    """The machine-readable result of one run (``quadsil sim --json``)."""
+    """The machine-readable result of one run (``quadsil sim --json``). A plug-in is named by
+    its spec, with its parameters; the built-ins' gains, observer and feed-forward are null."""
     c = result.config
+    builtin = c.plugin is None
     return {
         "mission": c.mission.name.lower(),
-        "controller": c.controller.name.lower(),
+        "controller": c.controller.name.lower() if builtin else c.plugin,
         "model": "paper" if c.reading == ModelReading.PAPER else "physical",
-        "gains": c.gains_label,
-        "observer": c.observer != ObserverKind.NONE,
-        "observer_kind": c.observer.name.lower(),
-        "feedforward": bool(c.options.feedforward),
+        "gains": c.gains_label if builtin else None,
+        "observer": c.observer != ObserverKind.NONE if builtin else None,
+        "observer_kind": c.observer.name.lower() if builtin else None,
+        "feedforward": bool(c.options.feedforward) if builtin else None,
         "disturbance": c.disturbance,
         "axes": result.axes,
         "peaks": result.peaks,
@@ -179,6 +181,7 @@ def result_summary(result: RunResult) -> dict:
         "status": result.status,
         "t_end_s": result.t_end_s,
         "wall_s": result.wall_s,
+        **({} if builtin else {"controller_params": dict(c.plugin_params)}),
     }
 
 
@@ -221,7 +224,8 @@ def write_run(run_dir: RunDirectory, result: RunResult, plot: bool) -> None:
         from quadsil.runtime.plots import plot_run
 
         c = result.config
-        plot_run(result, run_dir.path, f"{c.controller.name} / {c.mission.name.lower()}")
+        label = c.plugin or c.controller.name
+        plot_run(result, run_dir.path, f"{label} / {c.mission.name.lower()}")
     run_dir.finish(result.status, t_end_s=result.t_end_s, wall_s=result.wall_s)
 
 
