@@ -1,25 +1,23 @@
 """Any controller of the interface (control/plugin.py) flown offline on the paper's model.
 
-``run_plugin`` is the compiled kernel's flight (sim/offline_kernel.py) with the controller in
-Python: one vehicle in lane 0 of the kernel's work array, stepped by the kernel's own
-functions: the plant (eq. 1, or eq. 2 for the paper reading) with the plant's parameters
-plus the disturbance at each RK4 stage time, measurement noise (SplitMix64 + Box-Muller,
-held over the step, to the controller only), indices, effort, peaks and divergence limits.
+``run_plugin`` is the kernel's flight (sim/offline_kernel.py), controller in Python: lane 0 of
+the kernel's work array, stepped by its functions: plant (eq. 1; eq. 2 for the paper reading;
+disturbance at each RK4 stage time), noise (SplitMix64 + Box-Muller, held over the step, to
+the controller only), indices, effort, peaks, divergence limits.
 
 * ContinuousController: [x, z] integrated together by RK4, ``derivative`` at each of the 4
   stages on the stage's measured state, as the kernel integrates the paper's laws.
 * Controller (sampled): ``update`` once per step at t_k; the inputs of its command are held
   over the step (zero-order hold) while RK4 integrates the plant.
 
-A command gives the inputs U_*: Fz = thrust; the torques given, else those of
-control/attitude_loop.py on the measured state; Fx, Fy (eq. 22, flown by eq. 2) the
-command's ``virtual_inputs``, else those of the commanded roll/pitch at the measured yaw (the
-exact inverse of control/attitude_setpoint.py). When the law's request exceeds the tilt
-limit (every paper mission, in its first second) the clipped attitude no longer gives the
-law's Fx, Fy back, so control/builtin.py sends them: rfbl here flies the kernel's numbers.
-Logged ``y``: the plant's N_STATE columns, then a ContinuousController's z (the paper's
-controllers: the kernel's layout), NaN where there is none.
-"""
+A command gives the inputs U_*: Fz = thrust; the torques given, else control/attitude_loop.py's
+on the measured state; Fx, Fy (eq. 22, flown by eq. 2) the command's ``virtual_inputs``, else
+those of the commanded roll/pitch at the measured yaw (the exact inverse of
+control/attitude_setpoint.py). Where the law's request exceeds the tilt limit (every paper
+mission, in its first second) the clipped attitude does not give the law's Fx, Fy back, so
+control/builtin.py sends them: rfbl here flies the kernel's numbers. Logged ``y``: the
+plant's N_STATE columns, then a ContinuousController's z (the paper's: the kernel's layout),
+NaN where there is none."""
 
 from __future__ import annotations
 
