@@ -1,17 +1,19 @@
-"""The offboard node: a paper controller flying a paper mission through an autopilot's API link.
+"""The offboard node: a controller flying a paper mission through an autopilot's API link.
 
 A MAVLink 2 participant on UDP 127.0.0.1:14540+i, where PX4 SITL's API link and quadsil's
 embedded autopilot send. :class:`OffboardNode` waits for the autopilot's HEARTBEAT, asks for
-ODOMETRY at 250 Hz (one complete state sample each, odometry.py), waits for a valid position
-and the SYS_STATUS pre-arm bit, streams level zero-thrust setpoints for ``preflight_stream_s``,
-switches to OFFBOARD and arms (arming.py), flies the mission from t = ``start_at_s`` of
-autopilot time, then sends NAV_LAND and waits for the disarm. In the mission, every new sample
-is converted NED/FRD -> ENU/FLU, the controller (control/discrete.py, through
-control/flight_setpoint.py) gives Fz (eq. 11) and the desired attitude, and one
-SET_ATTITUDE_TARGET (attitude_target.py) answers it. Every time is the autopilot's time_usec;
-the wall clock only bounds waits. Messages are handled one at a time and commands leave just
-before the setpoint answering a sample, so the embedded autopilot's offboard lockstep
-(autopilot/mavlink/offboard.py) repeats bit for bit. Logs: logs.py; bridge/offboard/README.md.
+ODOMETRY at 250 Hz (odometry.py), waits for a valid position and the pre-arm bit, streams level
+zero-thrust setpoints, switches to OFFBOARD and arms (arming.py), flies the mission from
+t = ``start_at_s`` of autopilot time, then sends NAV_LAND and waits for the disarm. Each mission
+sample (NED/FRD -> ENU/FLU) goes to the controller (the built-in, or the plug-in
+``NodeConfig.plugin`` built here by control/registry.py) through control/flight_setpoint.py,
+and one SET_ATTITUDE_TARGET (attitude_target.py) answers it. A controller that misbehaves
+(raises, answers no finite Command, breaks controller_budget.py's rule in real time) ends the
+flight: setpoints stop, the autopilot's offboard-loss failsafe takes over, and the result is
+CONTROLLER_FAILED once the autopilot has left OFFBOARD (or ``failsafe_wait_s`` passed). Every
+time is the autopilot's time_usec; the wall clock only bounds waits. Messages are handled one
+at a time and commands leave just before the setpoint answering a sample, so the embedded
+autopilot's offboard lockstep repeats bit for bit. Logs: logs.py; bridge/offboard/README.md.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from quadsil.bridge.mavlink.px4_enums import Px4Mode
 from quadsil.bridge.mavlink.signing import enable_signing
 from quadsil.bridge.offboard.arming import offboard_and_arm
 from quadsil.bridge.offboard.attitude_target import attitude_target_frame, attitude_target_message
+from quadsil.bridge.offboard.controller_budget import UpdateBudget
 from quadsil.bridge.offboard.logs import CsvLog, Tlog, log_columns, log_row
 from quadsil.bridge.offboard.odometry import (
     StateSample,
@@ -42,7 +45,7 @@ from quadsil.bridge.offboard.odometry import (
     state_from_odometry,
 )
 from quadsil.bridge.offboard.status import FlightAbortError, FlightStatus
-from quadsil.control.builtin import BUILTIN_CLASSES, PaperLawParams
+from quadsil.control.builtin import BUILTIN_CLASSES, PaperController, PaperLawParams
 from quadsil.control.discrete import DiscreteOutput
 from quadsil.control.flight_setpoint import (
     FlightSetpointLaw,
@@ -60,6 +63,14 @@ from quadsil.control.indices import (
 )
 from quadsil.control.laws import ControllerKind, ObserverKind
 from quadsil.control.options import ControlOptions
+from quadsil.control.plugin import Controller, ControllerError
+from quadsil.control.registry import (
+    ControllerChoice,
+    ControllerLookupError,
+    build,
+    params_for,
+    resolve,
+)
 from quadsil.missions.references import Reference
 from quadsil.model.paper_model import (
     AXIS_NAMES,
@@ -89,6 +100,7 @@ class Phase(enum.IntEnum):
     PREFLIGHT = 1  # streaming proof-of-life setpoints, switching to OFFBOARD, arming
     MISSION = 2
     LANDING = 3
+    FAILSAFE = 4  # the controller failed: no setpoints, the autopilot's failsafe flies
 
 
 @dataclass
@@ -97,6 +109,18 @@ class NodeConfig:
 
     mission: Mission = Mission.CIRCLE
     controller: ControllerKind = ControllerKind.RFBL
+    #: ``--controller`` as written when it is not a built-in's short name (an entry point or
+    #: ``package.module:Class``; control/registry.py), resolved and built in the node's
+    #: process. A subclass of the paper's controllers flies as the built-in ``controller``
+    #: does (gains, options, observer); None: the built-in ``controller``.
+    plugin: str | None = None
+    plugin_params: tuple[tuple[str, str], ...] = ()  # ``--controller-param`` name=value
+    plugin_params_file: Path | None = None  # ``--controller-params`` TOML
+    #: Real time (the autopilot does not wait for answers): each update is held to the
+    #: control period of wall time (controller_budget.py); lockstep flights are not checked.
+    controller_deadline: bool = False
+    #: Autopilot seconds to watch for the offboard-loss failsafe after the controller failed.
+    failsafe_wait_s: float = 5.0
     observer: ObserverKind = ObserverKind.NHDO
     #: None: for RFBL the SIL configuration (control/sil_gains.py: gains, feed-forward and the
     #: 10 rad/s NHDO, what ``quadsil fly --gains auto`` flies), else the paper's table
@@ -151,6 +175,23 @@ class NodeConfig:
         if self.duration_s is not None:
             return float(self.duration_s)
         return Reference(self.mission).duration_s
+
+    def plugin_choice(self) -> ControllerChoice | None:
+        """The plug-in ``plugin`` names with its parameters checked (None without one);
+        ControllerLookupError, naming the cause and the fix, if it cannot be flown."""
+        if self.plugin is None:
+            return None
+        choice = resolve(self.plugin)
+        params = dict(self.plugin_params)
+        if issubclass(choice.cls, PaperController):
+            if params or self.plugin_params_file is not None:
+                raise ControllerLookupError(
+                    f"controller {self.plugin!r} is one of the paper's: choose its gains and "
+                    "observer with --gains, --observer and --feedforward, not controller "
+                    "parameters")
+        else:
+            params_for(choice.cls, params, self.plugin_params_file)
+        return choice
 
 
 @dataclass
@@ -215,19 +256,36 @@ class OffboardNode:
 
             obs_gains = NhdoGains().to_array()
         self.options = flight_options(options, *self.thrust_model.limits_n())
-        self.controller = BUILTIN_CLASSES[config.controller.name.lower()](
-            PaperLawParams(observer=config.observer.name.lower()), gains=gains,
-            options=self.options, observer_gains=obs_gains,
-        )  # fmt: skip
+        self.choice = config.plugin_choice()
+        if self.choice is None or issubclass(self.choice.cls, PaperController):
+            cls = (BUILTIN_CLASSES[config.controller.name.lower()] if self.choice is None
+                   else self.choice.cls)  # fmt: skip
+            self.controller: Controller = cls(
+                PaperLawParams(observer=config.observer.name.lower()), gains=gains,
+                options=self.options, observer_gains=obs_gains,
+            )  # fmt: skip
+        else:
+            self.controller = build(self.choice, dict(config.plugin_params),
+                                    config.plugin_params_file)
+        self.controller_name = self.controller.name or type(self.controller).__name__
         vehicle_model = flight_vehicle_model(self.params, *self.thrust_model.limits_n(),
                                              config.reading)  # fmt: skip
         self.law = FlightSetpointLaw(self.controller, vehicle_model,
                                      self.thrust_model.normalised, config.liftoff_height_m)
         self.reference = Reference(config.mission, config.printed_circle)
+        self.budget = UpdateBudget(self.controller_name) if config.controller_deadline else None
+        self.controller_error: str | None = None
+        self.failed_usec = 0  # autopilot time of the sample the controller failed on
         # Load (or compile) the kernels now: the first call costs seconds, far more than the
-        # autopilot's offboard-loss timeout if it happened at t = 0 of the mission.
-        self.law.start(np.zeros(N_STATE))
-        self.law.update(0.0, np.zeros(N_STATE), self.reference.vector(0.0))
+        # autopilot's offboard-loss timeout if it happened at t = 0 of the mission. A plug-in
+        # that misbehaves here does so again in flight, where it ends the flight.
+        try:
+            self._start_law(np.zeros(N_STATE))
+            self.law.update(0.0, np.zeros(N_STATE), self.reference.vector(0.0))
+        except Exception as exc:
+            if self.choice is None:
+                raise
+            log.info("controller %s failed its warm-up: %s", self.controller_name, exc)
         scratch = np.zeros(N_ACC)
         indices_start(scratch, 0.0)
         indices_add(scratch, 0.0, 0.0)
@@ -279,6 +337,7 @@ class OffboardNode:
         self.mission_wall_end: float | None = None
         self.last_output: DiscreteOutput | None = None
         self.last_setpoint: tuple[tuple[float, float, float, float], float] | None = None
+        self.last_sample_in_mission: int | None = None
 
     # ------------------------------------------------------------------ sockets
     def open(self) -> None:
@@ -442,6 +501,8 @@ class OffboardNode:
                 self._send_idle(sample)  # armed, waiting for the planned t = 0
             else:
                 self._mission_step(sample)
+        elif self.phase == Phase.FAILSAFE:
+            self._log_row(sample, None, None)  # no setpoints: the autopilot's failsafe flies
         elif self.phase == Phase.LANDING:
             if commanded and self.last_setpoint is not None:
                 # NAV_LAND goes out with a setpoint too: an autopilot in offboard lockstep
@@ -481,13 +542,21 @@ class OffboardNode:
             # so mission time is vehicle time minus a fixed offset
             self.t0_usec = self.start_usec if self.start_usec > 0 else sample.time_usec
             self.start_height_m = float(sample.x12[S_Z])
-            self.law.start(sample.x12)
-            self._start_indices(sample)
             self.mission_wall_start = time.perf_counter()
+            self._start_indices(sample)
+            try:
+                self._start_law(sample.x12)
+            except ControllerError as exc:
+                self._controller_failed(sample, str(exc))
+                return
         t = (sample.time_usec - self.t0_usec) * 1e-6
         self.t_mission = t
         r = self.reference.vector(t)
-        sp = self.law.update(t, sample.x12, r)
+        try:
+            sp = self._update_law(sample, t, r)
+        except ControllerError as exc:
+            self._controller_failed(sample, str(exc))
+            return
         out, thrust, att = sp.output, sp.thrust_norm, sp.attitude_rad
         self.last_output = out
         self.lifted_off = self.law.lifted_off
@@ -503,6 +572,69 @@ class OffboardNode:
         if t >= self.cfg.duration - 1e-9:
             self.mission_done = True
             self.mission_wall_end = time.perf_counter()
+
+    def _start_law(self, x12: np.ndarray) -> None:
+        """The law's start (the controller's reset), a plug-in's exception as ControllerError."""
+        try:
+            self.law.start(x12)
+        except Exception as exc:
+            if self.choice is None:
+                raise
+            raise ControllerError(f"controller {self.controller_name} raised "
+                                  f"{type(exc).__name__} in reset: {exc}") from exc
+
+    def _update_law(self, sample: StateSample, t: float, r: np.ndarray):
+        """One setpoint from the law, its wall time held to the budget in real time; a
+        plug-in's misbehaviour (also outside ``update``, e.g. its disturbance estimate) as
+        ControllerError."""
+        wall0 = time.perf_counter()
+        try:
+            sp = self.law.update(t, sample.x12, r)
+        except ControllerError:
+            raise
+        except Exception as exc:
+            if self.choice is None:
+                raise
+            raise ControllerError(f"controller {self.controller_name} failed at t = {t:.3f} s: "
+                                  f"{type(exc).__name__}: {exc}") from exc
+        if self.budget is not None:
+            last = self.last_sample_in_mission or sample.time_usec - self.cfg.stream_interval_usec
+            self.budget.check(t, time.perf_counter() - wall0, (sample.time_usec - last) * 1e-6)
+        self.last_sample_in_mission = sample.time_usec
+        return sp
+
+    def _controller_failed(self, sample: StateSample, message: str) -> None:
+        """Stop answering: the flight ends once the autopilot's failsafe has taken over."""
+        self.controller_error = " ".join(message.split())  # one line
+        self.failed_usec = sample.time_usec
+        self.mission_wall_end = time.perf_counter()
+        self.phase = Phase.FAILSAFE
+        log.info("%s; setpoints stopped", self.controller_error)
+        self._log_row(sample, None, None)
+
+    def _await_failsafe(self) -> None:
+        """After a controller failure: watch the autopilot leave OFFBOARD (its offboard-loss
+        failsafe) for ``failsafe_wait_s`` of autopilot time, then end the flight."""
+        failed, end = self.failed_usec, self.failed_usec + int(self.cfg.failsafe_wait_s * 1e6)
+
+        def left() -> bool:
+            return self.hb_at_usec > failed and self.hb_mode != Px4Mode.OFFBOARD
+
+        try:
+            self.wait_for(lambda: left() or self.last_sample.time_usec > end, None,
+                          FlightStatus.CONTROLLER_FAILED, self.controller_error)
+        except FlightAbortError as exc:  # e.g. the vehicle crashed under the failsafe
+            raise FlightAbortError(FlightStatus.CONTROLLER_FAILED,
+                                   f"{self.controller_error}; then {exc.reason}") from None
+        if left():
+            texts = [t for t in self.statustexts if "ailsafe" in t]
+            how = texts[-1] if texts else f"custom mode 0x{self.hb_mode:08x}"
+            after = f"the autopilot's failsafe took over ({how})"
+        else:
+            after = (f"the autopilot stayed in OFFBOARD {self.cfg.failsafe_wait_s:g} s "
+                     "without setpoints")
+        raise FlightAbortError(FlightStatus.CONTROLLER_FAILED,
+                               f"{self.controller_error}; {after}")
 
     def _start_indices(self, sample: StateSample) -> None:
         r0 = self.reference.vector(0.0)
@@ -659,7 +791,8 @@ class OffboardNode:
             t0_usec=self.t0_usec,
             stats={"samples": self.samples, "bad_samples": self.bad_samples,
                    "cpu_s": time.process_time() - cpu0,
-                   "statustexts": self.statustexts[-20:]},
+                   "statustexts": self.statustexts[-20:],
+                   **(self.budget.stats() if self.budget is not None else {})},
         )
 
     def _fly(self) -> None:
@@ -684,7 +817,10 @@ class OffboardNode:
                        "no state samples while streaming setpoints")
         offboard_and_arm(self)
         self.phase = Phase.MISSION
-        self.wait_for(lambda: self.mission_done, None, FlightStatus.LINK_LOST, "mission")
+        self.wait_for(lambda: self.mission_done or self.controller_error is not None, None,
+                      FlightStatus.LINK_LOST, "mission")
+        if self.controller_error is not None:
+            self._await_failsafe()
         self.phase = Phase.LANDING
         self.command(M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, math.nan, math.nan,
                                            math.nan), FlightStatus.LAND_FAILED, "land refused")

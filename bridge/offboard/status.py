@@ -21,6 +21,9 @@ class FlightStatus(enum.Enum):
     DIVERGED = "diverged"  # tracking error beyond any sense
     LAND_FAILED = "land_failed"  # landing not accepted or no disarm after it
     ABORTED = "aborted"  # stopped from outside (a watched process died, Ctrl-C)
+    #: the controller misbehaved in flight (raised, answered no finite Command, too slow in
+    #: real time): setpoints stopped, the autopilot's offboard-loss failsafe took over
+    CONTROLLER_FAILED = "controller_failed"
 
 
 class FlightAbortError(Exception):
