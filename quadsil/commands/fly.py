@@ -1,4 +1,4 @@
-"""``quadsil fly <mission>``: the paper's controller flies a paper mission through real MAVLink.
+"""``quadsil fly <mission>``: a controller flies a paper mission through real MAVLink.
 
 Starts the vehicle (``quadsil vehicle``, HIL on TCP 127.0.0.1:4560+i) and the autopilot (the
 embedded one, ``quadsil autopilot``, or PX4 SITL from ``QUADSIL_PX4_BUILD`` with
@@ -6,6 +6,9 @@ embedded one, ``quadsil autopilot``, or PX4 SITL from ``QUADSIL_PX4_BUILD`` with
 API link UDP 127.0.0.1:14540+i) in this process, stops every process it started (by pid; also
 on Ctrl-C, SIGTERM or failure), and prints the SIL indices beside the offline run of the same
 mission on the same airframe physics (sim/flight_runner.py) and the paper model's (sim/runner.py).
+``--controller`` takes a built-in or a plug-in (quadsil/runtime/controller_options.py; a plug-in
+that is not one of the paper's flies without the offline comparison); a plug-in that
+misbehaves in flight ends it (status controller_failed, bridge/offboard/offboard_node.py).
 
 ``--speed``: ``max`` (lockstep, unpaced; the default), ``N`` (lockstep held at N x real time;
 with PX4 the vehicle paces and the default is 2) or ``realtime``. In lockstep the embedded
@@ -29,9 +32,9 @@ from pathlib import Path
 from typing import Any
 
 from quadsil.analysis.fly_report import comparison_table, sensor_floor, write_plots
-from quadsil.control.laws import CONTROLLER_NAMES
 from quadsil.model.reference_layout import MISSION_NAMES
 from quadsil.runtime import fly_telemetry
+from quadsil.runtime.controller_options import add_controller_arguments, flight_controller
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.fly_processes import (
     CrashWatch,
@@ -52,7 +55,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "fly", help="fly a paper mission through MAVLink (vehicle + autopilot + offboard node)"
     )
     p.add_argument("mission", help=f"one of {', '.join(MISSION_NAMES)}")
-    p.add_argument("--controller", default="rfbl", help=f"one of {', '.join(CONTROLLER_NAMES)}")
+    add_controller_arguments(p)
     p.add_argument("--gains", default="auto",
                    help="paper (Table 18), tuned (physical model), sil (for a real inner "
                         "loop, control/sil_gains.py; rfbl only) or auto (default: sil for "
@@ -76,6 +79,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="fly only the first S seconds of the mission")
     p.add_argument("--seed", type=int, default=0, help="vehicle sensor-noise seed")
+    p.add_argument("--start-at", type=float, default=None, metavar="S",
+                   help="autopilot time (s) of the mission's t = 0 (default 15: a fixed "
+                        "instant, so a seed repeats; later if the autopilot is ready later)")
     p.add_argument("--instance", type=int, default=0, help="vehicle instance i (ports +i)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="run directory")
     p.add_argument("--json", type=Path, default=None, metavar="FILE",
@@ -155,6 +161,7 @@ class _Plan:
     out: Path
     node_cfg: Any
     run_dir: Any
+    controller: Any  # the checked --controller (runtime/controller_options.py)
 
 
 @dataclasses.dataclass
@@ -207,31 +214,40 @@ def _prepare(args: argparse.Namespace) -> _Plan:
                          f"(choose from {', '.join(FLIGHT_AIRFRAMES)})")
     if args.zenoh:
         telemetry_rates(args, {})  # a bad --telemetry-rate, before anything
+    ctl = flight_controller(args)
+    if ctl.kind is None and (args.gains != "auto" or args.observer != "auto"
+                             or args.feedforward):
+        raise UsageError(f"--gains, --observer and --feedforward configure the paper's "
+                         f"controllers; give {ctl.spec} its parameters with --controller-param")
+    # a plug-in of its own flies the same mission; the configurations below are the checks
+    # and, for the paper's controllers, the offline comparison
+    law = ctl.kind.name.lower() if ctl.kind is not None else "rfbl"
     if args.gains == "auto":  # the Table 18 gains limit-cycle on a real inner loop
         from quadsil.control.laws import controller_from_name
         from quadsil.control.sil_gains import auto_gains_name
 
-        args.gains = auto_gains_name(controller_from_name(args.controller))
+        args.gains = auto_gains_name(controller_from_name(law))
     # The offline configuration validates mission, controller, observer, disturbance, duration.
     offline_cfg = make_config(
-        mission=args.mission, controller=args.controller, observer=args.observer,
+        mission=args.mission, controller=law, observer=args.observer,
         gains=args.gains, feedforward=args.feedforward, disturbance=args.disturbance,
         duration_s=args.duration, log_every=4,
     )  # fmt: skip
     # The offline run on the same airframe physics (flight model, PX4-like inner loop).
     flight_cfg = make_flight_config(
-        mission=args.mission, controller=args.controller, observer=args.observer,
+        mission=args.mission, controller=law, observer=args.observer,
         gains=args.gains, feedforward=args.feedforward, disturbance=args.disturbance,
         duration_s=args.duration, airframe=args.airframe,
     )  # fmt: skip
-    start_at_s = NodeConfig().start_at_s
+    start_at_s = NodeConfig().start_at_s if args.start_at is None else args.start_at
+    if not (start_at_s > 0 and math.isfinite(start_at_s)):
+        raise UsageError(f"--start-at must be a positive number of seconds, got {start_at_s!r}")
     vehicle_disturbance = shifted_spec(args.disturbance, start_at_s or 0.0)
     spec = parse_disturbance_spec(vehicle_disturbance)  # the node logs d in vehicle time
-    out = args.out or default_out_dir(f"fly-{args.mission}-{args.controller}")
+    out = args.out or default_out_dir(f"fly-{args.mission}-{ctl.label}")
     out = Path(out)
     node_cfg = NodeConfig(
         mission=offline_cfg.mission,
-        controller=offline_cfg.controller,
         observer=offline_cfg.observer,
         gains=flight_cfg.gains,  # what the flight-model run flies (per-airframe limits)
         observer_gains=flight_cfg.observer_gains,
@@ -239,15 +255,20 @@ def _prepare(args: argparse.Namespace) -> _Plan:
         airframe=flight_airframe(args.airframe),
         instance=args.instance,
         duration_s=offline_cfg.duration,
+        start_at_s=start_at_s,
         disturbance=spec,
         log_path=out / "timeseries.csv",
         tlog_path=out / "link.tlog",
         connect_timeout_s=args.connect_timeout,
         ready_timeout_s=args.ready_timeout,
+        controller_deadline=speed == 0.0,  # real time: the autopilot does not wait
+        **ctl.node_fields(),
     )
+    paper = ctl.kind is not None
     run_dir = RunDirectory(out, "fly", {
-        "mission": args.mission, "controller": args.controller, "observer": node_cfg.observer,
-        "gains": offline_cfg.gains_label, "autopilot": args.autopilot,
+        "mission": args.mission, **ctl.manifest,
+        "observer": node_cfg.observer if paper else None,
+        "gains": offline_cfg.gains_label if paper else None, "autopilot": args.autopilot,
         "attitude_controller": args.attitude_controller, "estimator": args.estimator,
         "airframe": args.airframe, "speed": args.speed, "disturbance": args.disturbance,
         "feedforward": args.feedforward, "duration_s": offline_cfg.duration,
@@ -256,7 +277,7 @@ def _prepare(args: argparse.Namespace) -> _Plan:
         "autopilot_params": args.params,
     })  # fmt: skip
     return _Plan(speed, signing_key, offline_cfg, flight_cfg, start_at_s, vehicle_disturbance,
-                 out, node_cfg, run_dir)
+                 out, node_cfg, run_dir, ctl)
 
 
 class _Flight:
@@ -318,7 +339,8 @@ class _Flight:
             self._start_processes()
             if not self.failure:
                 a = self.args
-                print(f"quadsil fly: {a.mission} with {a.controller} on {a.airframe}, "
+                print(f"quadsil fly: {a.mission} with {self.plan.controller.label} on "
+                      f"{a.airframe}, "
                       f"{a.autopilot} autopilot, speed {a.speed}; run directory {self.plan.out}",
                       flush=True)
                 self.result = self.node.fly()
@@ -407,12 +429,17 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
     from quadsil.sim.flight_runner import run_flight
     from quadsil.sim.runner import run_offline
 
-    result, node = flight.result, flight.node
-    offline = None if flight.signals else run_flight(plan.flight_cfg)
-    paper = None if flight.signals else run_offline(plan.offline_cfg)
+    result, node, ctl = flight.result, flight.node, plan.controller
+    # the offline runs fly the paper's controllers; a plug-in of its own flies in SIL only
+    skip = ("stopped by a signal" if flight.signals
+            else f"{ctl.spec} is not one of the paper's controllers" if ctl.kind is None
+            else None)  # fmt: skip
+    offline = None if skip else run_flight(plan.flight_cfg)
+    paper = None if skip else run_offline(plan.offline_cfg)
     summary = {
         "mission": args.mission,
-        "controller": args.controller,
+        "controller": ctl.spec,
+        "controller_class": ctl.manifest["controller_class"],
         "status": outcome.status,
         "ended": outcome.ended,
         "reason": outcome.failure,
@@ -423,7 +450,7 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
         "sil": result.axes if result else node.indices(),
         "offline": offline.axes if offline else None,
         "offline_model": "flight",
-        "offline_status": offline.status if offline else "not run (stopped by a signal)",
+        "offline_status": offline.status if offline else f"not run ({skip})",
         "paper": paper.axes if paper else None,
         # the sensors' floor where the autopilot estimates from them (not --estimator truth)
         "sensor_floor": (sensor_floor(args.airframe, result.sim_s)
@@ -465,15 +492,22 @@ def _report(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _Ou
     from quadsil.bridge.offboard.status import FlightStatus
 
     result, out, failure = flight.result, plan.out, outcome.failure
-    if result is not None and result.samples and offline is not None:
+    if result is not None and result.samples and not flight.signals:
         rate = summary["sim_s"] / summary["wall_s"] if summary["wall_s"] > 0 else math.inf
-        print(comparison_table(summary["sil"], summary["offline"], summary["paper"],
-                     summary["sensor_floor"]))
+        if offline is not None:
+            print(comparison_table(summary["sil"], summary["offline"], summary["paper"],
+                                   summary["sensor_floor"]))
+            against = (f"offline: flight model ({args.airframe}, ideal state, no link), paper: "
+                       "paper model; ")
+        else:
+            from quadsil.runtime.offline_runs import format_axes_table
+
+            print(format_axes_table(summary["sil"]))
+            against = f"offline: {summary['offline_status']}; "
         print(f"SIL: {summary['sim_s']:.2f} s flown in {summary['wall_s']:.2f} s wall "
               f"({rate:.1f}x real time), {outcome.total_wall:.1f} s with start-up and landing; "
-              f"offline: flight model ({args.airframe}, ideal state, no link), paper: paper "
-              f"model; hover thrust {flight.node.thrust_model.hover:.3f}")
-        if summary["sensor_floor"]:
+              f"{against}hover thrust {flight.node.thrust_model.hover:.3f}")
+        if summary["sensor_floor"] and offline is not None:
             print("floor: the least IAE(estimate) + IAE(truth) the sensors allow any "
                   "estimator; near or below it, SIL/offline measures the sensor noise")
     print(f"run directory: {out}")

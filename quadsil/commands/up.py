@@ -12,7 +12,8 @@ Zenoh telemetry is on by default (``--no-zenoh`` turns it off): every vehicle pu
 on one loopback mesh (tcp/127.0.0.1:7447 unless ``--zenoh-connect``). ``--missions zenoh``
 also serves the Zenoh mission interface (``quadsil/v<i>/mission/*``) from this process, one
 offboard mission service per vehicle, which binds UDP 14540+i only while a mission flies; the
-default ``--missions none`` leaves 14540+i to MAVSDK scripts.
+default ``--missions none`` leaves 14540+i to MAVSDK scripts. Its missions fly ``--controller``
+(a built-in or a plug-in, as ``quadsil fly`` takes it; checked before anything starts).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from quadsil.runtime.controller_options import add_controller_arguments, flight_controller
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.fly_telemetry import endpoint_arg
 from quadsil.runtime.processes import parse_priority, raise_priority, stop_all
@@ -122,6 +124,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="zenoh: serve quadsil/v<i>/mission/* here (binds UDP 14540+i while a mission "
              "flies); none (default): leave 14540+i to MAVSDK scripts",
     )  # fmt: skip
+    add_controller_arguments(p)
     add_signing_argument(p)
     p.set_defaults(func=run)
 
@@ -236,7 +239,8 @@ class _Missions:
     """The Zenoh mission interface of every vehicle, served from this process."""
 
     def __init__(self, instances: range, airframe: str, connect: str | None = None,
-                 rates: dict | None = None, speed: float | None = None) -> None:
+                 rates: dict | None = None, speed: float | None = None,
+                 controller: dict | None = None) -> None:
         from quadsil.bridge.offboard.offboard_node import NodeConfig
         from quadsil.bridge.zenoh.mission_service import MissionServer
         from quadsil.bridge.zenoh.offboard import OffboardMissionService
@@ -251,8 +255,10 @@ class _Missions:
         for i in instances:
             # the offboard node publishes what it alone knows; the rest is the processes'
             pub = TelemetryPublisher(self.session, vehicle_name(i), rates or MISSION_RATES)
-            svc = OffboardMissionService(NodeConfig(instance=i, airframe=frame), pub,
-                                         hold_port=False, speed=speed)  # fmt: skip
+            # no update budget (NodeConfig.controller_deadline): the nodes of every vehicle
+            # share this process, and its wall clock would time their turns, not the law
+            base = NodeConfig(instance=i, airframe=frame, **(controller or {}))
+            svc = OffboardMissionService(base, pub, hold_port=False, speed=speed)
             svc.watch_truth(self.session, vehicle_name(i))
             self.parts.append((pub, svc, MissionServer(self.session, vehicle_name(i), svc)))
 
@@ -285,6 +291,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--per-process K > 1 is real time only, and without Zenoh (add "
                          "--no-zenoh), --out, --signing-key and --missions for now")
     signing_key_from(args)  # a bad key file: a one-line error before anything starts
+    controller = flight_controller(args)  # a bad --controller, likewise
+    if args.missions != "zenoh" and (controller.spec != "rfbl" or args.controller_param
+                                     or args.controller_params):
+        raise UsageError("--controller flies the missions of --missions zenoh; without them "
+                         "the offboard client is yours")
     if args.signing_key is not None and args.missions == "zenoh":
         raise UsageError("--signing-key does not work with --missions zenoh yet (its offboard "
                          "node does not sign)")
@@ -312,7 +323,7 @@ def run(args: argparse.Namespace) -> int:
             first = args.first_instance
             missions = _Missions(range(first, first + args.vehicles), args.airframe,
                                  args.zenoh_connect, telemetry_rates(args, MISSION_RATES),
-                                 args.speed)
+                                 args.speed, controller.node_fields())
         clock = (
             "real time" if args.speed is None
             else "lockstep, as fast as the machine goes" if math.isinf(args.speed)
