@@ -55,9 +55,11 @@ from quadsil.model.reference_layout import (
     R_Z,
 )
 
-_POS, _VEL = [S_X, S_Y, S_Z], [S_XD, S_YD, S_ZD]
-_EULER, _EULER_RATE = [S_PHI, S_THETA, S_PSI], [S_PHID, S_THETAD, S_PSID]
-_R_POS, _R_VEL, _R_ACC = [R_X, R_Y, R_Z], [R_VX, R_VY, R_VZ], [R_AX, R_AY, R_AZ]
+# Index arrays (not lists: NumPy indexes with an array several times faster, same copies).
+_POS, _VEL = np.array([S_X, S_Y, S_Z]), np.array([S_XD, S_YD, S_ZD])
+_EULER, _EULER_RATE = np.array([S_PHI, S_THETA, S_PSI]), np.array([S_PHID, S_THETAD, S_PSID])
+_R_POS, _R_VEL = np.array([R_X, R_Y, R_Z]), np.array([R_VX, R_VY, R_VZ])
+_R_ACC = np.array([R_AX, R_AY, R_AZ])
 
 
 class ControllerError(RuntimeError):

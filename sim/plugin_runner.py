@@ -29,7 +29,7 @@ from collections.abc import Callable
 import numba
 import numpy as np
 
-from quadsil.control.attitude_loop import attitude_torques
+from quadsil.control.attitude_loop import AttitudeLoopGains, attitude_torques_of
 from quadsil.control.indices import N_ACC, SETTLING_BAND, indices_start, tracking_errors
 from quadsil.control.plugin import (
     Command,
@@ -104,19 +104,46 @@ def plugin_params_of(controller: Controller) -> tuple[tuple[str, object], ...]:
     return tuple((f.name, getattr(p, f.name)) for f in dataclasses.fields(p))
 
 
-def paper_inputs(command: Command, x12: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
-    """The inputs U_* (Fz N, torques N m, Fx, Fy of eq. 22) that ``command`` gives on the
-    measured state ``x12`` (S_* slots), for the packed airframe ``p`` (module doc)."""
-    att = command.attitude_rad
-    tq = command.torque_nm
-    if tq is None:
-        tq = attitude_torques(x12, att, p)
-    vi = command.virtual_inputs
-    if vi is None:  # R e3 of eq. (1) with the commanded roll, pitch and the measured yaw
-        c_phi_s_theta, s_phi = math.cos(att[0]) * math.sin(att[1]), math.sin(att[0])
+#: Slots of a packed command: thrust (N), roll, pitch, yaw (rad), 1 if torques are given and
+#: the torques (N m), 1 if virtual inputs are given and Fx, Fy.
+_C_FZ, _C_ATT, _C_HAS_TQ, _C_TQ, _C_HAS_VI, _C_VI = 0, 1, 4, 5, 8, 9
+N_PACKED = 11
+_KP = np.array(AttitudeLoopGains().kp, dtype=float)
+_KD = np.array(AttitudeLoopGains().kd, dtype=float)
+
+
+def pack_command(command: Command, out: np.ndarray) -> None:
+    """``command`` into the packed slots ``_C_*`` of ``out`` (N_PACKED values)."""
+    tq, vi = command.torque_nm, command.virtual_inputs
+    out[:] = (command.thrust_n, *command.attitude_rad, 0.0 if tq is None else 1.0,
+              *(tq or (0.0, 0.0, 0.0)), 0.0 if vi is None else 1.0, *(vi or (0.0, 0.0)))
+
+
+@numba.njit(**_JIT)
+def inputs_of(cmd: np.ndarray, x12: np.ndarray, p: np.ndarray, kp: np.ndarray,
+              kd: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    """The inputs U_* (Fz N, torques N m, Fx, Fy of eq. 22) of the packed command ``cmd`` on
+    the measured state ``x12`` (S_* slots), airframe ``p``, attitude-loop gains (module doc)."""
+    phi_d, theta_d = cmd[_C_ATT], cmd[_C_ATT + 1]
+    if cmd[_C_HAS_TQ] > 0.0:
+        t0, t1, t2 = cmd[_C_TQ], cmd[_C_TQ + 1], cmd[_C_TQ + 2]
+    else:
+        t0, t1, t2 = attitude_torques_of(x12, phi_d, theta_d, cmd[_C_ATT + 2], p, kp, kd)
+    if cmd[_C_HAS_VI] > 0.0:
+        fx, fy = cmd[_C_VI], cmd[_C_VI + 1]
+    else:  # R e3 of eq. (1) with the commanded roll, pitch and the measured yaw
+        c_phi_s_theta, s_phi = math.cos(phi_d) * math.sin(theta_d), math.sin(phi_d)
         s_psi, c_psi = math.sin(x12[S_PSI]), math.cos(x12[S_PSI])
-        vi = (c_phi_s_theta * c_psi + s_phi * s_psi, c_phi_s_theta * s_psi - s_phi * c_psi)
-    out[:] = (command.thrust_n, tq[0], tq[1], tq[2], vi[0], vi[1])
+        fx = c_phi_s_theta * c_psi + s_phi * s_psi
+        fy = c_phi_s_theta * s_psi - s_phi * c_psi
+    return cmd[_C_FZ], t0, t1, t2, fx, fy
+
+
+def paper_inputs(command: Command, x12: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+    """:func:`inputs_of` of ``command`` with the attitude loop's gains, into ``out`` (U_*)."""
+    cmd = np.empty(N_PACKED)
+    pack_command(command, cmd)
+    out[:] = inputs_of(cmd, np.asarray(x12, dtype=float), np.asarray(p, dtype=float), _KP, _KD)
 
 
 @numba.njit(**_JIT)
@@ -142,8 +169,11 @@ def _plant_derivative(w: np.ndarray, reading: int, with_rotor: bool) -> None:
 
 
 @numba.njit(**_JIT)
-def _drive(w: np.ndarray, u: np.ndarray, reading: int, with_rotor: bool) -> None:
-    """The inputs u (U_*) into rows _U, then the plant's derivative."""
+def _drive(w: np.ndarray, cmd: np.ndarray, reading: int, with_rotor: bool) -> None:
+    """The inputs of the packed command (on the measured state) into rows _U, then the
+    plant's derivative."""
+    u = inputs_of(cmd, w[_XM * B:(_XM + N_STATE) * B:B], w[_PM * B:(_PM + N_PARAMS) * B:B],
+                  _KP, _KD)
     for k in range(N_INPUT):
         w[(_U + k) * B] = u[k]
     _plant_derivative(w, reading, with_rotor)
@@ -162,11 +192,16 @@ def _next_stage(w: np.ndarray, stage: int, dt: float, t_stage: float, mission: i
 
 
 @numba.njit(**_JIT)
-def _held_step(w: np.ndarray, step: int, dt: float, mission: int, printed: bool,
-               r: np.ndarray, active: np.ndarray, noisy: bool, reading: int,
-               with_rotor: bool) -> None:
-    """Stages 2..4 of RK4 and the step's result with the inputs in rows _U held."""
+def _sampled_step(w: np.ndarray, cmd: np.ndarray, step: int, n_steps: int, dt: float,
+                  mission: int, printed: bool, r: np.ndarray, active: np.ndarray, noisy: bool,
+                  reading: int, with_rotor: bool) -> None:
+    """A sampled controller's step from its packed command: the inputs, the record at t, then
+    (before the last sample) RK4's stages 2..4 and the step's result with the inputs held."""
     t = step * dt
+    _drive(w, cmd, reading, with_rotor)
+    _record_step(w, 1, step, t, dt, r)
+    if step == n_steps:
+        return
     for stage in range(1, 4):
         _next_stage(w, stage, dt, t + 0.5 * dt if stage == 1 else (step + 1) * dt, mission,
                     printed, r, active, noisy)
@@ -179,13 +214,18 @@ def _lane(w: np.ndarray, row: int, n: int) -> np.ndarray:
     return w[row * B:(row + n) * B:B]
 
 
+def _raised(name: str, t_s: float, what: str, exc: Exception) -> ControllerError:
+    """The ControllerError for an exception the controller raised in ``what`` at t."""
+    return ControllerError(f"controller {name} raised {type(exc).__name__} in {what} at "
+                           f"t = {t_s:.3f} s: {exc}")
+
+
 def _call(name: str, t_s: float, what: str, fn: Callable, *args: object) -> object:
     """``fn(*args)``; whatever it raises as ControllerError naming the controller and t."""
     try:
         return fn(*args)
     except Exception as exc:
-        raise ControllerError(f"controller {name} raised {type(exc).__name__} in {what} at "
-                              f"t = {t_s:.3f} s: {exc}") from exc
+        raise _raised(name, t_s, what, exc) from exc
 
 
 def _command(name: str, t_s: float, command: object) -> Command:
@@ -262,7 +302,7 @@ def run_plugin(config: RunConfig, controller: Controller) -> RunResult:
     nz = z.shape[0] if z.shape[0] <= N_AUG - N_STATE else 0  # logged when it fits
     zt, ks, tmp = np.empty_like(z), np.empty_like(z), np.empty_like(z)
     xm, y_lane, d_lane = _lane(w, _XM, N_STATE), _lane(w, _Y, N_STATE), _lane(w, _D, N_AXES)
-    u = np.zeros(N_INPUT)
+    u_lane, cmd = _lane(w, _U, N_INPUT), np.zeros(N_PACKED)
     h = 0.5 * dt
     n_log = 0
     t = 0.0
@@ -277,23 +317,30 @@ def run_plugin(config: RunConfig, controller: Controller) -> RunResult:
         if continuous:
             command, k = _derivative(controller, name, t, xm, r, z)
         else:
-            command = _command(name, t, _call(name, t, "update", controller.update, t,
-                                              State.from_x12(xm), Reference.from_r12(r)))
-        paper_inputs(command, xm, p_model, u)
-        _drive(w, u, reading, with_rotor)
-        _record_step(w, 1, step, t, dt, r)
-        if log_every > 0 and step % log_every == 0 and n_log < out["log_y"].shape[1]:
+            state, ref = State.from_x12(xm), Reference.from_r12(r)
+            try:
+                command = controller.update(t, state, ref)
+            except Exception as exc:
+                raise _raised(name, t, "update", exc) from exc
+            command = _command(name, t, command)
+        pack_command(command, cmd)
+        logged = log_every > 0 and step % log_every == 0 and n_log < out["log_y"].shape[1]
+        if logged:  # the values at t (the inputs once computed, below)
             out["log_y"][0, n_log, :N_STATE] = y_lane
             out["log_y"][0, n_log, N_STATE:N_STATE + nz] = z[:nz]
             out["log_r"][0, n_log] = r
-            out["log_u"][0, n_log] = u
             out["log_d"][0, n_log] = d_lane
             out["log_dhat"][0, n_log] = disturbance_or_zero(controller)
+        if not continuous:  # the inputs held over the step (rows _U keep them)
+            _sampled_step(w, cmd, step, n_steps, dt, mission, printed, r, active, noisy,
+                          reading, with_rotor)
+        else:
+            _drive(w, cmd, reading, with_rotor)
+            _record_step(w, 1, step, t, dt, r)
+        if logged:
+            out["log_u"][0, n_log] = u_lane
             n_log += 1
-        if step == n_steps:
-            break
-        if not continuous:
-            _held_step(w, step, dt, mission, printed, r, active, noisy, reading, with_rotor)
+        if step == n_steps or not continuous:
             continue
         # RK4 on [x, z]: the plant's rows by the kernel's _stage_update, z by the same sums.
         for stage in range(1, 4):
@@ -307,8 +354,8 @@ def run_plugin(config: RunConfig, controller: Controller) -> RunResult:
             t_stage = t + h if stage < 3 else (step + 1) * dt
             _next_stage(w, stage, dt, t_stage, mission, printed, r, active, noisy)
             command, k = _derivative(controller, name, t_stage, xm, r, zt)
-            paper_inputs(command, xm, p_model, u)
-            _drive(w, u, reading, with_rotor)
+            pack_command(command, cmd)
+            _drive(w, cmd, reading, with_rotor)
         _stage_update(w, 1, 4, dt, _PLANT_ROWS)
         ks += k
         np.multiply(ks, dt / 6.0, out=tmp)
