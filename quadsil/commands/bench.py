@@ -11,7 +11,8 @@ import argparse
 
 from quadsil.commands import add_parsers
 
-BENCHMARKS = ("sim", "hil", "sil", "fly", "estimator", "batch", "swarm", "latency", "soak")
+BENCHMARKS = ("sim", "hil", "sil", "fly", "estimator", "batch", "swarm", "latency", "soak",
+              "plugin")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
