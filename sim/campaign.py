@@ -13,6 +13,10 @@ controller and observer see the noisy state, the plant and indices the true one)
 DIST is ``uniform:LOW:HIGH``, ``normal:MEAN:STD`` or ``const:VALUE`` (noise: >= 0).
 Example: ``dist.amp=uniform:0.05:0.3,mass=normal:0:0.1``. Fields not given keep the
 paper's values (0.1 sin 2t, nominal Mambo, at rest at the origin, no noise).
+
+A campaign's controllers are :class:`CampaignController`s: a built-in kind (flown in chunks by
+the batched kernel) or a plug-in named by its spec and ``name=value`` parameters, strings only,
+so that a worker process builds the controller itself (control/registry.py).
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from quadsil.control.laws import ControllerKind
+from quadsil.control.plugin import parameter_fields
+from quadsil.control.registry import ControllerLookupError, params_for, parse_params, resolve
 from quadsil.model.airframe import PaperParams
 from quadsil.model.paper_model import N_STATE, S_PSI, S_X, S_Y, S_Z
 from quadsil.model.reference_layout import Mission
@@ -155,19 +161,86 @@ def run_config(base: RunConfig, values: dict[str, float]) -> RunConfig:
 
 
 @dataclass(frozen=True)
+class CampaignController:
+    """One controller of a campaign (module doc): ``label`` names it in run ids and rows;
+    ``kind`` for a built-in flown by the batched kernel, else ``spec`` (a registry name or
+    ``package.module:Class``) with its parameters as ``(name, value)`` strings."""
+
+    label: str
+    kind: ControllerKind | None = None
+    spec: str | None = None
+    params: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def is_plugin(self) -> bool:
+        return self.kind is None
+
+
+def campaign_controller(c: ControllerKind | CampaignController) -> CampaignController:
+    """``c`` as a :class:`CampaignController` (a bare kind is the built-in of that name)."""
+    if isinstance(c, CampaignController):
+        return c
+    return CampaignController(c.name.lower(), kind=c)
+
+
+def resolve_controllers(specs: list[str],
+                        pairs: list[str] | None = None) -> list[CampaignController]:
+    """The controllers ``specs`` name (control/registry.py), with the ``--controller-param``
+    ``pairs`` given out: ``NAME.k=v`` to the controller NAME (its spec or label), ``k=v`` to
+    every controller whose Params has a field ``k``. Each one's parameters are checked here
+    (registry.params_for); ControllerLookupError names what is wrong."""
+    choices = [resolve(spec) for spec in specs]
+    if not choices:
+        raise ControllerLookupError("no controller given")
+    labels: list[str] = []
+    for choice in choices:
+        label = choice.name.lower() if choice.kind is not None else choice.name
+        if label in labels or any(c.name == label for c in choices if c is not choice):
+            label = choice.spec  # a plug-in named as a built-in (or as another plug-in)
+        if label in labels:
+            raise ControllerLookupError(f"controller {choice.spec!r} given twice")
+        labels.append(label)
+    given: list[dict[str, str]] = [{} for _ in choices]
+    for key, value in parse_params(pairs).items():
+        target, dot, field = key.rpartition(".")
+        if dot:
+            hits = [k for k, (c, lab) in enumerate(zip(choices, labels))
+                    if target in (c.spec, lab) or target.lower() == lab.lower()]
+            if not hits:
+                raise ControllerLookupError(f"--controller-param {key}={value}: no controller "
+                                            f"{target!r} (controllers: {', '.join(labels)})")
+        else:
+            hits = [k for k, c in enumerate(choices)
+                    if field in {f.name for f in parameter_fields(c.cls)}]
+            if not hits:
+                raise ControllerLookupError(f"--controller-param {key}={value}: no controller "
+                                            f"has a parameter {field!r}")
+        for k in hits:
+            given[k][field] = value
+    out = []
+    for choice, label, params in zip(choices, labels, given):
+        params_for(choice.cls, params)  # refuse bad names and values before anything flies
+        out.append(CampaignController(label, choice.kind, choice.spec,
+                                      tuple(sorted(params.items()))))
+    return out
+
+
+@dataclass(frozen=True)
 class CampaignRun:
     run_id: str
     index: int
-    controller: ControllerKind
+    controller: CampaignController
     values: dict
 
 
-def campaign_runs(controllers: list[ControllerKind], n: int, spec: VarySpec,
-                  seed: int) -> list[CampaignRun]:
-    """Every run of a campaign: each controller flies draws 0..n-1."""
+def campaign_runs(controllers: list[ControllerKind | CampaignController], n: int,
+                  spec: VarySpec, seed: int) -> list[CampaignRun]:
+    """Every run of a campaign: each controller flies draws 0..n-1, in that order."""
     draws = [draw_values(spec, seed, j) for j in range(n)]
-    return [CampaignRun(f"{c.name.lower()}-{j:06d}", j, c, draws[j])
-            for c in controllers for j in range(n)]
+    out = []
+    for c in map(campaign_controller, controllers):
+        out.extend(CampaignRun(f"{c.label}-{j:06d}", j, c, draws[j]) for j in range(n))
+    return out
 
 
 def mission_name(mission: Mission) -> str:

@@ -90,7 +90,8 @@ class Cell:
         return self.ours / self.published
 
 
-def _progress(k: int, n: int, label: str) -> None:
+def progress(k: int, n: int, label: str) -> None:
+    """``[k/n] label`` over the previous one on stderr (a new line after the last)."""
     sys.stderr.write(f"\r[{k}/{n}] {label:<40}")
     sys.stderr.flush()
     if k == n:
@@ -109,7 +110,7 @@ def run_all(with_tuned: bool = True, log_every: int = 10) -> dict[tuple[str, str
             plan.append(("tuned", "rfbl", mission, {"gains": "tuned"}))
     results = {}
     for k, (column, controller, mission, kwargs) in enumerate(plan, 1):
-        _progress(k, len(plan), f"{column}: {controller} {mission}")
+        progress(k, len(plan), f"{column}: {controller} {mission}")
         config = make_config(mission=mission, log_every=log_every, **kwargs)
         results[(column, controller, mission)] = run_offline(config)
     return results
@@ -165,7 +166,8 @@ def _lower_bound(mission: str, axis: str) -> float | None:
     return float(step_lower_bounds(mission_from_name(mission))["joint"][axis])
 
 
-def _fmt(v: float | None) -> str:
+def format_value(v: float | None) -> str:
+    """A table cell: 4 significant digits, ``-`` for none, ``never`` for a NaN (no settling)."""
     if v is None:
         return "-"
     if isinstance(v, float) and math.isnan(v):
@@ -196,7 +198,7 @@ def format_report(results: dict) -> str:
                 if cell is None:
                     row.append("-")
                     continue
-                text = f"{_fmt(cell.published)} / {_fmt(cell.ours)}"
+                text = f"{format_value(cell.published)} / {format_value(cell.ours)}"
                 if cell.ratio is not None:
                     text += f" ({cell.ratio:.3f})"
                 reason = known_difference(controller, mission, axis, i)
@@ -209,7 +211,7 @@ def format_report(results: dict) -> str:
             key = (column, "rfbl", mission)
             if key in results:
                 a = results[key].axes[axis]
-                row = [f"RFBL {column}"] + [_fmt(a.get(i)) for i in idx]
+                row = [f"RFBL {column}"] + [format_value(a.get(i)) for i in idx]
                 lines.append("| " + " | ".join(row) + " |")
         bound = _lower_bound(mission, axis)
         if bound is not None:
@@ -279,8 +281,8 @@ def write_figures(results: dict, out_dir: Path) -> list[Path]:
                 axis.plot(res.t, res.state[:, s], lw=1, label=CONTROLLER_LABELS[controller])
             axis.set_ylabel(f"{label} (m)")
             axis.grid(alpha=0.3)
-        _label(axes, f"{mission} (paper reading)", ncol=5)
-        paths.append(_save(plt, fig, out_dir / f"tracking_{mission}.png"))
+        label_axes(axes, f"{mission} (paper reading)", ncol=5)
+        paths.append(save_figure(plt, fig, out_dir / f"tracking_{mission}.png"))
     inputs = ("Fz (N)", "tau_phi (N m)", "tau_theta (N m)", "tau_psi (N m)")
     for mission in MISSIONS:  # the control-action figures (Figs. 10-11, 13-14, 16-17, ...)
         fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
@@ -290,8 +292,8 @@ def write_figures(results: dict, out_dir: Path) -> list[Path]:
                 axis.plot(res.t, res.u[:, k], lw=0.8, label=CONTROLLER_LABELS[controller])
             axis.set_ylabel(label)
             axis.grid(alpha=0.3)
-        _label(axes, f"control action, {mission} (paper reading)", ncol=4)
-        paths.append(_save(plt, fig, out_dir / f"control_{mission}.png"))
+        label_axes(axes, f"control action, {mission} (paper reading)", ncol=4)
+        paths.append(save_figure(plt, fig, out_dir / f"control_{mission}.png"))
     fig, axes = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
     nhdo = results[("paper", "rfbl", "circle")]
     ftdo = results[("paper", "ftstc", "circle")]
@@ -303,18 +305,18 @@ def write_figures(results: dict, out_dir: Path) -> list[Path]:
         axis.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle("disturbance estimation (Figs. 3-8), circle")
-    paths.append(_save(plt, fig, out_dir / "disturbance_estimation.png"))
+    paths.append(save_figure(plt, fig, out_dir / "disturbance_estimation.png"))
     return paths
 
 
-def _label(axes, title: str, ncol: int) -> None:
+def label_axes(axes, title: str, ncol: int) -> None:
     """Legend and title on the top axis, time on the bottom one."""
     axes[0].legend(fontsize=7, ncol=ncol)
     axes[0].set_title(title)
     axes[-1].set_xlabel("t (s)")
 
 
-def _save(plt, fig, path: Path) -> Path:
+def save_figure(plt, fig, path: Path) -> Path:
     """Lay ``fig`` out, write it to ``path`` (PNG, 100 dpi) and close it."""
     fig.tight_layout()
     fig.savefig(path, dpi=100)

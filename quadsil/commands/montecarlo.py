@@ -1,5 +1,9 @@
 """``quadsil montecarlo <mission>``: a seeded campaign over disturbances, parameter errors
-and initial conditions, locally or on a Dask cluster; resumable."""
+and initial conditions, locally or on a Dask cluster; resumable.
+
+``--controller`` takes built-in names (flown in batches by the compiled kernel) and plug-ins
+(an entry point or ``package.module:Class``, flown run by run through the controller
+interface; a worker builds each from its spec and ``--controller-param`` strings)."""
 
 from __future__ import annotations
 
@@ -7,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from quadsil.control.laws import controller_from_name
+from quadsil.control.registry import ControllerLookupError, build, resolve
 from quadsil.model.reference_layout import mission_from_name
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.montecarlo import (
@@ -25,14 +29,21 @@ from quadsil.runtime.rundir import (
 from quadsil.sim.campaign import (
     VarySpecError,
     parse_vary_spec,
+    resolve_controllers,
 )
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("montecarlo", help="a Monte Carlo campaign (resumable)")
     parser.add_argument("mission")
-    parser.add_argument("--controller", default="rfbl",
-                        help="comma-separated, e.g. rfbl,ismc,tsc")
+    parser.add_argument("--controller", default="rfbl", metavar="SPEC",
+                        help="comma-separated built-ins or plug-ins, e.g. "
+                             "rfbl,ismc,mypkg.lqr:Lqr")
+    parser.add_argument("--controller-param", action="append", default=[], metavar="K=V",
+                        help="a controller parameter (NAME.K=V for one of several "
+                             "controllers); repeatable")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="fly each run S seconds (default: the mission's duration)")
     parser.add_argument("-n", type=int, default=100, help="runs per controller")
     parser.add_argument("--vary", default="", metavar="SPEC",
                         help="e.g. 'dist.amp=uniform:0.05:0.3,mass=normal:0:0.1'")
@@ -53,19 +64,35 @@ def run(args: argparse.Namespace) -> int:
     try:
         spec = parse_vary_spec(args.vary)
         mission = mission_from_name(args.mission)
-        controllers = [controller_from_name(c) for c in args.controller.split(",") if c.strip()]
-    except (VarySpecError, ValueError) as exc:
+        specs = [c.strip() for c in args.controller.split(",") if c.strip()]
+        controllers = resolve_controllers(specs, args.controller_param)
+        for c in controllers:  # a plug-in that cannot be built fails here, not in a worker
+            if c.is_plugin:
+                build(resolve(c.spec), dict(c.params))
+    except (VarySpecError, ControllerLookupError, ValueError) as exc:
         raise UsageError(str(exc)) from None
+    plugins = [c for c in controllers if c.is_plugin]
     if args.n < 1:
         raise UsageError(f"-n must be at least 1, got {args.n}")
     if args.workers < 1 or args.chunk < 1:
         raise UsageError("--workers and --chunk must be at least 1")
-    for c in controllers:  # refuse bad model/gains combinations before anything runs
-        make_config(args.mission, controller=c.name.lower(), model=args.model, gains=args.gains)
+    if plugins and args.gains != "paper":
+        raise UsageError("--gains sets the built-in controllers' gains; a plug-in takes "
+                         "--controller-param")
+    for c in controllers:  # refuse bad model/gains/duration combinations before anything runs
+        make_config(args.mission, controller="rfbl" if c.is_plugin else c.kind.name.lower(),
+                    model=args.model, gains="paper" if c.is_plugin else args.gains,
+                    duration_s=args.duration)
     out = args.out or Path("runs") / f"montecarlo-{args.mission}-seed{args.seed}"
-    config = {"mission": args.mission, "controllers": [c.name.lower() for c in controllers],
+    config = {"mission": args.mission, "controllers": [c.label for c in controllers],
               "n": args.n, "vary": spec.as_dict(), "vary_text": args.vary, "seed": args.seed,
               "model": args.model, "gains": args.gains}
+    if plugins:
+        config["plugins"] = {c.label: c.spec for c in plugins}
+    if any(c.params for c in controllers):
+        config["controller_params"] = {c.label: dict(c.params) for c in controllers if c.params}
+    if args.duration is not None:
+        config["duration_s"] = args.duration
     manifest_path = out / "manifest.json"
     if manifest_path.exists():
         previous = json.loads(manifest_path.read_text()).get("config", {})
@@ -80,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         runs_csv = run_campaign(out, mission.name.lower(), controllers, args.n, spec, args.seed,
                                 model=args.model, gains=args.gains, workers=args.workers,
-                                scheduler=args.scheduler, chunk_size=args.chunk)
+                                scheduler=args.scheduler, chunk_size=args.chunk,
+                                duration_s=args.duration)
     except KeyboardInterrupt:
         run_dir.finish("sigint")
         raise

@@ -1,10 +1,15 @@
 """Running a Monte Carlo campaign: locally on a process pool, or on a Dask cluster.
 
-Runs are grouped in chunks of one controller (each chunk is one call of the compiled batch
-loop). Finished rows are appended to ``runs.csv`` as chunks complete (flushed and synced), so
-an interrupted campaign is resumed by running the same command again: runs already in
-``runs.csv`` are not flown again. A chunk whose worker dies is retried once on its own; if it
-fails again its runs are written as ``failed`` and the campaign goes on.
+Runs are grouped in chunks of one controller. A built-in's chunk is one call of the compiled
+batch loop (run_batch); a plug-in's runs are flown one by one by the interface's offline path
+(run_plugin), each by a controller the worker builds afresh from the spec and parameter
+strings the chunk carries (nothing unpicklable crosses to a worker). Finished rows are
+appended to ``runs.csv`` as chunks complete (flushed and synced), so an interrupted campaign
+is resumed by running the same command again: runs already in ``runs.csv`` are not flown
+again. Once every run is in, the file is rewritten in the campaign's order (controller, then
+run index), so the local pool and Dask leave the same file. A chunk whose worker dies is
+retried once on its own; if it fails again its runs are written as ``failed`` and the
+campaign goes on.
 """
 
 from __future__ import annotations
@@ -22,8 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from quadsil.runtime.rundir import atomic_file
 from quadsil.sim.campaign import (
     NOISE_FIELDS,
+    CampaignController,
     CampaignRun,
     VarySpec,
     campaign_runs,
@@ -48,11 +55,23 @@ FAULT_KILL_RUN_ENV = "QUADSIL_FAULT_KILL_RUN"
 
 @dataclass(frozen=True)
 class Chunk:
+    """Runs of one controller flown by one task: ``controller`` is its label (the rows'
+    ``controller`` column); ``kind`` a built-in's name (batched kernel) or None, then
+    ``spec`` and ``params`` (strings) name the plug-in the worker builds."""
+
     mission: str
     controller: str
     model: str
     gains: str
     runs: tuple[tuple[str, int, tuple[tuple[str, float], ...]], ...]  # (run_id, index, values)
+    kind: str | None = None
+    spec: str | None = None
+    params: tuple[tuple[str, str], ...] = ()
+    duration_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind is None and self.spec is None:  # Chunk(mission, "rfbl", ...): a built-in
+            object.__setattr__(self, "kind", self.controller)
 
 
 def one_numba_thread() -> None:
@@ -63,54 +82,93 @@ def one_numba_thread() -> None:
     numba.set_num_threads(1)
 
 
-def fly_chunk(chunk: Chunk) -> list[dict]:
-    """Fly every run of a chunk in one batch (this runs in a worker)."""
+def builtin_options(kind: str, params: tuple[tuple[str, str], ...]) -> dict:
+    """make_config's ``observer`` and ``feedforward`` from a built-in's parameters."""
+    from quadsil.control.builtin import BUILTIN_CLASSES
+    from quadsil.control.registry import params_for
+
+    p = params_for(BUILTIN_CLASSES[kind], dict(params))
+    return {"observer": p.observer, "feedforward": p.feedforward}
+
+
+def chunk_base_config(chunk: Chunk) -> object:
+    """The RunConfig every run of ``chunk`` starts from (run_config applies its draws)."""
     from quadsil.runtime.offline_runs import make_config
+
+    options = builtin_options(chunk.kind, chunk.params) if chunk.kind else {}
+    return make_config(chunk.mission, controller=chunk.kind or "rfbl", model=chunk.model,
+                       gains=chunk.gains if chunk.kind else "paper", log_every=0,
+                       duration_s=chunk.duration_s, **options)
+
+
+def fly_plugin(spec: str, params: tuple[tuple[str, str], ...], config: object) -> object:
+    """One run of a plug-in by the interface's offline path: a controller built here from
+    ``spec`` and ``params`` (strings), flown on ``config``."""
+    from quadsil.control.registry import build, resolve
+    from quadsil.sim.plugin_runner import run_plugin
+
+    return run_plugin(config, build(resolve(spec), dict(params)))
+
+
+def _row(chunk: Chunk, run_id: str, index: int, values: tuple, status: str) -> dict:
+    row: dict = {"run_id": run_id, "controller": chunk.controller, "index": index,
+                 "status": status}
+    row.update(dict(values))
+    return row
+
+
+def _result_row(chunk: Chunk, run: tuple, result: object) -> dict:
+    row = _row(chunk, *run, result.status)
+    for axis in TRACKED_AXES:
+        for name in INDEX_COLUMNS:
+            v = result.axes[axis][name]
+            row[f"{axis}_{name}"] = "" if v is None else v
+    row["tilt_deg"] = result.peaks["tilt_deg"]
+    row["thrust_max_hover"] = result.peaks["thrust_max_hover"]
+    return row
+
+
+def fly_chunk(chunk: Chunk) -> list[dict]:
+    """Fly every run of a chunk (this runs in a worker): a built-in's in one batch, a
+    plug-in's one by one (a run whose controller fails is a ``failed`` row of its own)."""
+    from quadsil.control.plugin import ControllerError
     from quadsil.sim.runner import run_batch
 
     kill = os.environ.get(FAULT_KILL_RUN_ENV)
     if kill and any(run_id == kill for run_id, _, _ in chunk.runs):
         os._exit(17)  # fault injection: the worker dies as a crashed process would
-    base = make_config(chunk.mission, controller=chunk.controller, model=chunk.model,
-                       gains=chunk.gains, log_every=0)
+    base = chunk_base_config(chunk)
     configs = [run_config(base, dict(values)) for _, _, values in chunk.runs]
-    results = run_batch(configs)
+    if chunk.kind:
+        return [_result_row(chunk, run, result)
+                for run, result in zip(chunk.runs, run_batch(configs))]
     rows = []
-    for (run_id, index, values), result in zip(chunk.runs, results):
-        row: dict = {"run_id": run_id, "controller": chunk.controller, "index": index,
-                     "status": result.status}
-        row.update(dict(values))
-        for axis in TRACKED_AXES:
-            for name in INDEX_COLUMNS:
-                v = result.axes[axis][name]
-                row[f"{axis}_{name}"] = "" if v is None else v
-        row["tilt_deg"] = result.peaks["tilt_deg"]
-        row["thrust_max_hover"] = result.peaks["thrust_max_hover"]
-        rows.append(row)
+    for run, config in zip(chunk.runs, configs):
+        try:
+            rows.append(_result_row(chunk, run, fly_plugin(chunk.spec, chunk.params, config)))
+        except ControllerError as exc:
+            rows.append(_row(chunk, *run, f"failed: {exc}"))
     return rows
 
 
 def failed_rows(chunk: Chunk, reason: str) -> list[dict]:
-    rows = []
-    for run_id, index, values in chunk.runs:
-        row = {"run_id": run_id, "controller": chunk.controller, "index": index,
-               "status": f"failed: {reason}"}
-        row.update(dict(values))
-        rows.append(row)
-    return rows
+    return [_row(chunk, *run, f"failed: {reason}") for run in chunk.runs]
 
 
 def make_chunks(mission: str, model: str, gains: str, runs: Iterable[CampaignRun],
-                size: int) -> list[Chunk]:
-    by_controller: dict[str, list] = {}
+                size: int, duration_s: float | None = None) -> list[Chunk]:
+    by_controller: dict[str, tuple[CampaignController, list]] = {}
     for r in runs:
-        by_controller.setdefault(r.controller.name.lower(), []).append(
+        by_controller.setdefault(r.controller.label, (r.controller, []))[1].append(
             (r.run_id, r.index, tuple(sorted(r.values.items())))
         )
     chunks = []
-    for controller, items in by_controller.items():
+    for label, (c, items) in by_controller.items():
+        kind = None if c.kind is None else c.kind.name.lower()
         for k in range(0, len(items), size):
-            chunks.append(Chunk(mission, controller, model, gains, tuple(items[k : k + size])))
+            chunks.append(Chunk(mission, label, model, gains, tuple(items[k : k + size]),
+                                kind=kind, spec=None if kind else c.spec, params=c.params,
+                                duration_s=duration_s))
     return chunks
 
 
@@ -143,6 +201,20 @@ class ResultsFile:
 
     def close(self) -> None:
         self._fh.close()
+
+
+def write_in_order(path: Path, order: list[str]) -> None:
+    """Rewrite runs.csv with its rows in ``order`` of run id (atomically; rows whose id is
+    not in ``order`` go last, as they were)."""
+    rows = read_rows(path)
+    rank = {run_id: k for k, run_id in enumerate(order)}
+    ordered = sorted(rows, key=lambda r: rank.get(r["run_id"], len(rank)))
+    if ordered == rows:
+        return
+    with atomic_file(path) as fh:
+        writer = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(ordered)
 
 
 def _progress(done: int, total: int) -> None:
@@ -210,13 +282,17 @@ def run_campaign(
     scheduler: str | object | None = None,
     chunk_size: int = 50,
     progress: bool = True,
+    duration_s: float | None = None,
 ) -> Path:
-    """Fly (or finish) a campaign into ``out_dir``; returns the path of runs.csv."""
+    """Fly (or finish) a campaign into ``out_dir``; returns the path of runs.csv.
+    ``controllers``: ControllerKinds or CampaignControllers (sim/campaign.py);
+    ``duration_s``: fly each run this long (None: the mission's duration)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     results = ResultsFile(out_dir / "runs.csv")
-    runs = [r for r in campaign_runs(controllers, n, spec, seed) if r.run_id not in results.done]
+    planned = campaign_runs(controllers, n, spec, seed)
+    runs = [r for r in planned if r.run_id not in results.done]
     total = n * len(controllers)
-    chunks = make_chunks(mission, model, gains, runs, chunk_size)
+    chunks = make_chunks(mission, model, gains, runs, chunk_size, duration_s)
 
     def on_rows(rows: list[dict]) -> None:
         results.append(rows)
@@ -238,6 +314,8 @@ def run_campaign(
         results.close()
         if progress:
             sys.stderr.write("\n")
+    if len(results.done) >= total:
+        write_in_order(out_dir / "runs.csv", [r.run_id for r in planned])
     return out_dir / "runs.csv"
 
 

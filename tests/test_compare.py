@@ -1,0 +1,60 @@
+"""``quadsil compare`` through the real CLI: a built-in (kernel) and plug-ins (run_plugin)
+on one short mission and scenario, each with and without its observer."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+TESTS = str(Path(__file__).resolve().parent)  # campaign_plugins, for the CLI's process
+
+
+def _observer_row(report: str, label: str) -> list[str]:
+    section = report.split("## The observer's contribution")[1].split("## Indices")[0]
+    rows = [line for line in section.splitlines() if line.startswith(f"| {label} |")]
+    assert len(rows) == 1, section
+    return [cell.strip() for cell in rows[0].strip("|").split("|")][1:]
+
+
+def test_compare_report_tables_and_observer_numbers(run_cli, tmp_path, monkeypatch):
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
+        p for p in (TESTS, os.environ.get("PYTHONPATH")) if p))
+    out = tmp_path / "cmp"
+    proc = run_cli("compare", "--controllers",
+                   "rfbl,campaign_plugins:PdAccel,quadsil.control.builtin:Rfbl",
+                   "--missions", "circle", "--scenarios", "steps", "--duration", "6",
+                   "--workers", "1", "--controller-param", "pdaccel.kp=5", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "[6/6]" in proc.stderr
+    assert "sum IAE with" in proc.stdout and "## Indices" not in proc.stdout  # a summary only
+    report = (out / "report.md").read_text()
+    for heading in ("## Controllers", "## Scenarios", "## The observer's contribution",
+                    "### steps: circle, x axis", "### steps: circle, z axis"):
+        assert heading in report
+    assert "| pdaccel | `campaign_plugins:PdAccel` | run_plugin | kp=5 | with / without |" \
+        in report
+    assert "| rfbl | `rfbl` | kernel | defaults | with / without |" in report
+    cells = _observer_row(report, "pdaccel")
+    numbers = [re.fullmatch(r"(\S+) / (\S+) \((\S+)\)", c) for c in cells]
+    assert all(numbers), cells
+    x_with, x_without, x_ratio = (float(v) for v in numbers[0].groups())
+    assert x_with < x_without and x_ratio < 0.8  # the steps at 5 s: the observer cancels them
+    # The kernel and the interface's offline path fly the paper's RFBL to the same numbers.
+    assert _observer_row(report, "rfbl") == _observer_row(report, "quadsil.control.builtin:Rfbl")
+    runs = json.loads((out / "runs.json").read_text())
+    assert sorted((r["controller"], r["observer"]) for r in runs) == sorted(
+        (c, o) for c in ("rfbl", "pdaccel", "quadsil.control.builtin:Rfbl")
+        for o in ("with", "without"))
+    assert all(r["status"] == "completed" and r["scenario"] == "steps" for r in runs)
+    assert (out / "figures" / "circle_steps.png").stat().st_size > 0
+    assert json.loads((out / "manifest.json").read_text())["ended"] == "completed"
+
+
+def test_unknown_controller_is_one_line_and_exit_2(run_cli, tmp_path):
+    proc = run_cli("compare", "--controllers", "rfbl,nosuch", "--missions", "circle",
+                   "--out", str(tmp_path / "cmp"))
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and "'nosuch'" in proc.stderr
+    assert not (tmp_path / "cmp").exists()
