@@ -1,0 +1,170 @@
+"""``quadsil fly --controller SPEC``: plug-in controllers through the offboard node.
+
+The plug-ins are tests/plugin_examples/pd.py (a PD position controller and a variant that
+misbehaves on purpose), imported in ``quadsil fly``'s process from PYTHONPATH. The e2e flights
+are short and in lockstep (``--speed max``) except the real-time overrun's; each starts
+``quadsil fly`` on a free instance through test_fly.py's helpers and checks the ports are
+released afterwards.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_fly import _finish, _free_instance, _start_fly, _wait_ports_released
+from test_fly_px4 import _run_fly, _wait_instance_free, px4_build  # noqa: F401 - a fixture
+
+from quadsil.bridge.offboard.controller_budget import UpdateBudget
+from quadsil.bridge.px4.sitl import free_instance
+from quadsil.cli import main
+from quadsil.control.plugin import ControllerError
+
+TESTS = Path(__file__).resolve().parent
+PD = "plugin_examples.pd:PdPosition"
+FAULTY = "plugin_examples.pd:Faulty"
+
+
+@pytest.fixture
+def plugins_importable(monkeypatch):
+    """tests/ on the PYTHONPATH of the processes the test starts."""
+    path = os.environ.get("PYTHONPATH", "")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(p for p in (str(TESTS), path) if p))
+
+
+# ----------------------------------------------------------------------------- pieces
+
+
+def test_update_budget_rule():
+    period = 0.004
+    ok = UpdateBudget("c")
+    for k in range(1000):  # one overrun in 20, and one of 20 periods: a busy machine
+        ok.check(k * period, 0.08 if k == 510 else 0.006 if k % 20 == 0 else 0.001, period)
+    assert ok.overruns == 51 and ok.max_ratio == pytest.approx(20.0)
+    large = UpdateBudget("slowpoke")
+    with pytest.raises(ControllerError, match=r"controller slowpoke took 110\.0 ms .*25 x"):
+        large.check(1.0, 0.110, period)
+    repeated = UpdateBudget("c")
+    for k in range(9):
+        repeated.check(k * period, 0.005, period)
+    with pytest.raises(ControllerError, match="overran the 4.0 ms control period in 10 of"):
+        repeated.check(1.0, 0.005, period)
+
+
+@pytest.mark.parametrize("args, cause", [
+    (["--controller", "nosuch"], "unknown controller 'nosuch'"),
+    (["--controller", "plugin_examples.pd:Nope"], "has no 'Nope'"),
+    (["--controller", PD, "--controller-param", "kp_z=fast"], "parameter kp_z = 'fast'"),
+    (["--controller", PD, "--controller-param", "gain=1"], "has no parameter 'gain'"),
+    (["--controller", PD, "--gains", "paper"], "give plugin_examples.pd:PdPosition its"),
+    (["--controller", "rfbl", "--controller-param", "observer=none"], "one of the paper's"),
+])
+def test_bad_controller_is_one_line_before_anything(tmp_path, capsys, args, cause):
+    run = tmp_path / "run"
+    code = main(["fly", "circle", *args, "--instance", "9", "--out", str(run)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and cause in err[0], err
+    assert err[0].startswith("quadsil: error:")
+    assert not run.exists()  # nothing started, no run directory
+
+
+# ----------------------------------------------------------------------------- flights
+
+
+def _fly(tmp_path: Path, *args: str, timeout_s: float = 120.0) -> tuple[int, str, str, dict]:
+    i = _free_instance()
+    proc = _start_fly(tmp_path, i, "circle", "--no-zenoh", *args)
+    out, err = _finish(proc, timeout_s)
+    _wait_ports_released(i)
+    assert (tmp_path / "run" / "manifest.json").exists(), f"{out}\n{err}"
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    return proc.returncode, out, err, manifest
+
+
+@pytest.mark.e2e
+def test_fly_plugin_completes_and_builtin_by_import_is_identical(tmp_path, plugins_importable):
+    rc, out, err, manifest = _fly(tmp_path / "pd", "--controller", PD, "--duration", "3",
+                                  "--speed", "max", "--controller-param", "kp_z=5")
+    assert rc == 0, f"{out}\n{err}"
+    assert manifest["ended"] == "completed"
+    cfg = manifest["config"]
+    assert cfg["controller"] == PD and cfg["controller_origin"] == "import"
+    assert cfg["controller_params"]["kp_z"] == 5.0 and cfg["controller_params"]["kd_z"] == 3.0
+    summary = json.loads((tmp_path / "pd" / "fly.json").read_text())
+    assert summary["status"] == "completed" and summary["offline"] is None
+    assert summary["sim_s"] == pytest.approx(3.0, abs=0.01)
+    data = np.genfromtxt(tmp_path / "pd" / "run" / "timeseries.csv", delimiter=",", names=True)
+    late = data[(data["phase"] == 2) & (data["t_s"] > 2.5)]
+    assert len(late) > 100 and np.max(np.abs(late["err_z"])) < 0.3  # up and holding height
+    assert "pd_position" in out
+
+    indices = {}
+    for spec in ("rfbl", "quadsil.control.builtin:Rfbl"):
+        d = tmp_path / spec.replace(":", "_")
+        rc, out, err, manifest = _fly(d, "--controller", spec, "--seed", "0",
+                                      "--duration", "2", "--speed", "max")
+        assert rc == 0, f"{out}\n{err}"
+        assert manifest["config"]["controller"] == spec
+        indices[spec] = json.loads((d / "fly.json").read_text())
+    a, b = indices["rfbl"], indices["quadsil.control.builtin:Rfbl"]
+    assert a["sil"] == b["sil"]  # bit for bit: the same law with the same configuration
+    assert a["offline"] == b["offline"] and a["offline"] is not None
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("mode, speed, cause", [
+    ("raise", "max", "raised RuntimeError at t = 0.5"),
+    ("nan", "max", "not finite"),
+    ("shape", "max", "wrong shape"),
+    # real time: the autopilot's truth estimator is ready in about 3 s of wall time (its
+    # EKF in about 11), so the mission can start at 4 s instead of the default 15 s
+    ("slow", "realtime --estimator truth --start-at 4", "overran the"),
+])
+def test_fly_misbehaving_plugin_ends_the_flight(tmp_path, plugins_importable, mode, speed,
+                                                cause):
+    rc, out, err, manifest = _fly(
+        tmp_path, "--controller", FAULTY, "--controller-param", f"mode={mode}",
+        "--controller-param", "after_s=0.5", "--duration", "1", "--speed", *speed.split(),
+    )
+    lines = err.strip().splitlines()
+    assert rc == 1 and len(lines) == 1, err
+    assert lines[0].startswith("quadsil: fly failed: controller_failed: controller faulty ")
+    assert cause in lines[0] and "failsafe took over" in lines[0], lines[0]
+    assert "Traceback" not in err
+    # the run directory is complete: manifest ended with reason and time, logs readable
+    run = tmp_path / "run"
+    assert manifest["ended"] == "controller_failed" and manifest["ended_utc"]
+    assert cause in manifest["reason"] and manifest["flight"] == "controller_failed"
+    summary = json.loads((run / "indices.json").read_text())
+    assert summary["status"] == "controller_failed" and 0.5 <= summary["sim_s"] < 1.0
+    data = np.genfromtxt(run / "timeseries.csv", delimiter=",", names=True)
+    mission, after = data[data["phase"] == 2], data[data["phase"] == 4]
+    assert len(mission) > 50 and np.all(mission["t_s"] < 1.0)
+    assert len(after) > 0 and np.all(np.isnan(after["sp_thrust_norm"]))  # no setpoints
+    assert (run / "link.tlog").stat().st_size > 0
+    assert (run / "vehicle" / "manifest.json").exists()
+
+
+@pytest.mark.e2e
+@pytest.mark.px4
+@pytest.mark.usefixtures("px4_build")  # skips without QUADSIL_PX4_BUILD
+def test_fly_plugin_through_px4(tmp_path, plugins_importable):
+    """The PD plug-in flies the circle's first seconds through PX4's own loops (paced at 2x,
+    as test_fly_px4.py)."""
+    i = free_instance(0)
+    rc, out, err = _run_fly(tmp_path, i, "circle", "--controller", PD, "--duration", "6",
+                            "--speed", "2")
+    run = tmp_path / "run"
+    px4_log = (run / f"px4-{i}.log").read_text(errors="replace")
+    assert rc == 0, f"{out}\n{err}\nPX4:\n{px4_log[-3000:]}"
+    _wait_instance_free(i)
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["ended"] == "completed" and manifest["config"]["controller"] == PD
+    assert manifest["config"]["autopilot"] == "px4"
+    assert "Armed by external command" in px4_log and "Disarmed by landing" in px4_log
+    data = np.genfromtxt(run / "timeseries.csv", delimiter=",", names=True)
+    late = data[(data["phase"] == 2) & (data["t_s"] > 3.0)]
+    assert len(late) > 200 and np.max(np.abs(late["err_z"])) < 0.4
