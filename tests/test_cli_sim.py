@@ -34,7 +34,7 @@ def test_sim_writes_its_run_directory_and_json(run_cli, tmp_path):
     "args, word",
     [
         (("sim", "loop"), "'loop'"),
-        (("sim", "circle", "--controller", "lqr"), "'lqr'"),
+        (("sim", "circle", "--controller", "nosuch"), "'nosuch'"),
         (("sim", "circle", "--disturbance", "x=wave:1"), "'wave'"),
         (("sim", "circle", "--dt", "-0.001"), "-0.001"),
         (("sim", "circle", "--dt", "0"), "positive"),
