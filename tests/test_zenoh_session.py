@@ -8,6 +8,7 @@ import pytest
 import zenoh
 from zenoh_harness import wait_until
 
+from quadsil.bridge.zenoh.security import ZenohSecurity
 from quadsil.bridge.zenoh.session import (
     DEFAULT_ENDPOINT,
     EndpointError,
@@ -89,13 +90,17 @@ def test_refuses_everything_but_loopback_tcp(endpoint):
 
 
 def test_remote_needs_explicit_opt_in_and_never_multicast():
-    assert validate_endpoint("tcp/192.168.1.2:7447", allow_remote=True)
-    assert validate_endpoint("tcp/0.0.0.0:7447", allow_remote=True)
-    cfg = session_config(SessionMode.ROUTER, listen=["tcp/0.0.0.0:7447"], allow_remote=True)
+    insecure = ZenohSecurity(insecure=True)  # plain tcp off the host (tls: test_zenoh_security)
+    with pytest.raises(EndpointError, match="--insecure"):
+        validate_endpoint("tcp/192.168.1.2:7447", allow_remote=True)
+    assert validate_endpoint("tcp/192.168.1.2:7447", allow_remote=True, security=insecure)
+    assert validate_endpoint("tcp/0.0.0.0:7447", allow_remote=True, security=insecure)
+    cfg = session_config(SessionMode.ROUTER, listen=["tcp/0.0.0.0:7447"], allow_remote=True,
+                         security=insecure)  # fmt: skip
     assert is_multicast_disabled(cfg)
     for bad in ("tcp/224.0.0.224:7446", "tcp/255.255.255.255:7447", "udp/192.168.1.2:7447"):
         with pytest.raises(EndpointError):
-            validate_endpoint(bad, allow_remote=True)
+            validate_endpoint(bad, allow_remote=True, security=insecure)
 
 
 def test_loopback_sessions_talk_and_7447_is_shared_by_fallback():

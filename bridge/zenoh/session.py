@@ -1,7 +1,10 @@
 """The one place that builds Zenoh session configurations (docs/telemetry.md).
 
 * multicast scouting is always disabled (no discovery traffic leaves the host);
-* every endpoint is ``tcp/127.0.0.1:<port>`` unless ``allow_remote=True`` is passed;
+* every endpoint is ``tcp/127.0.0.1:<port>`` unless ``allow_remote=True`` is passed; off
+  this host it must be ``tls/`` with TLS files (mutual TLS), plain tcp only ``insecure``;
+* :class:`~quadsil.bridge.zenoh.security.ZenohSecurity` adds TLS, user/password and the
+  role rules of :mod:`quadsil.bridge.zenoh.access`;
 * gossip scouting stays on (unicast over existing links), so peers that connected to one
   listener find each other's loopback listeners; peers that publish must therefore listen
   themselves (``tcp/127.0.0.1:0`` picks a free port).
@@ -25,6 +28,9 @@ import socket
 from collections.abc import Sequence
 
 import zenoh
+
+from quadsil.bridge.zenoh.access import access_control
+from quadsil.bridge.zenoh.security import ZenohSecurity
 
 log = logging.getLogger(__name__)
 
@@ -70,29 +76,55 @@ def parse_endpoint(endpoint: str) -> tuple[str, str, int]:
     return proto, host, port
 
 
-def validate_endpoint(endpoint: str, allow_remote: bool = False) -> str:
-    """Return ``endpoint`` if allowed: tcp on 127.0.0.1, or (``allow_remote``) tcp anywhere.
+def validate_endpoint(
+    endpoint: str, allow_remote: bool = False, security: ZenohSecurity | None = None
+) -> str:
+    """Return ``endpoint`` if allowed, else EndpointError with one line naming the fix.
 
-    Multicast and broadcast addresses are refused even with ``allow_remote``; so is every
-    transport but tcp (udp/quic/ws links are not part of quadsil's interface).
+    tcp on 127.0.0.1 always; tls (anywhere) needs ``security`` with TLS files; an address off
+    this host needs ``allow_remote`` and tls, or tcp with ``security.insecure`` (warned once).
+    Multicast and broadcast addresses are refused even then; so is every other transport.
     """
-    proto, host, _port = parse_endpoint(endpoint)
-    if proto != "tcp":
-        raise EndpointError(f"endpoint {endpoint!r}: only tcp endpoints are allowed")
+    proto, host, port = parse_endpoint(endpoint)
+    if proto not in ("tcp", "tls"):
+        raise EndpointError(f"endpoint {endpoint!r}: only tcp and tls endpoints are allowed")
+    if proto == "tls" and (security is None or not security.tls):
+        raise EndpointError(f"endpoint {endpoint!r} needs TLS files: {TLS_FIX}")
     if host == LOOPBACK_HOST:
         return endpoint
     if not allow_remote:
         raise EndpointError(
             f"endpoint {endpoint!r} is not on {LOOPBACK_HOST}; pass allow_remote=True "
-            "(--allow-remote) to span machines through a router"
+            "(--allow-remote) to span machines through a router, over tls"
         )
     try:
         addr = ipaddress.ip_address(host)
     except ValueError:
-        return endpoint  # a host name: resolved by zenoh, the user opted in
-    if addr.is_multicast or (addr.version == 4 and str(addr) == "255.255.255.255"):
+        addr = None  # a host name: resolved by zenoh, the user opted in
+    if addr is not None and (
+        addr.is_multicast or (addr.version == 4 and str(addr) == "255.255.255.255")
+    ):
         raise EndpointError(f"endpoint {endpoint!r}: multicast/broadcast addresses are refused")
+    if proto == "tcp":
+        if security is None or not security.insecure:
+            raise EndpointError(
+                f"endpoint {endpoint!r} would leave this host unencrypted: use "
+                f"tls/{host}:{port} with {TLS_FIX}, or pass --insecure"
+            )
+        _warn_insecure(endpoint)
     return endpoint
+
+
+#: How to give a session its TLS files, in words (error messages).
+TLS_FIX = "--zenoh-security FILE.toml or --zenoh-tls-ca/--zenoh-tls-cert/--zenoh-tls-key"
+_warned_insecure: list[str] = []
+
+
+def _warn_insecure(endpoint: str) -> None:
+    if not _warned_insecure:
+        log.warning("--insecure: %s is plain tcp off this host (anyone on the path can read "
+                    "and inject messages)", endpoint)  # fmt: skip
+    _warned_insecure.append(endpoint)
 
 
 def session_config(
@@ -102,21 +134,23 @@ def session_config(
     router: str | None = None,
     allow_remote: bool = False,
     gossip: bool | None = None,
+    security: ZenohSecurity | None = None,
 ) -> zenoh.Config:
     """A zenoh Config with quadsil's rules (module doc).
 
     ``listen`` defaults to ``[tcp/127.0.0.1:7447]`` for peers and routers and must be empty
     for clients; ``connect`` defaults to none. ``router`` is a router endpoint added to the
     connect list. ``gossip`` defaults to on for peers and routers, off for clients (a client
-    talks to one session only). Raises :class:`EndpointError` for a refused endpoint.
+    talks to one session only). ``security`` adds mutual TLS, user/password and access
+    control (:func:`security_json`). Raises :class:`EndpointError` for a refused endpoint.
     """
     mode = SessionMode(mode)
     if listen is None:
         listen = [] if mode is SessionMode.CLIENT else [DEFAULT_ENDPOINT]
-    listen = [validate_endpoint(e, allow_remote) for e in listen]
-    connect = [validate_endpoint(e, allow_remote) for e in (connect or [])]
+    listen = [validate_endpoint(e, allow_remote, security) for e in listen]
+    connect = [validate_endpoint(e, allow_remote, security) for e in (connect or [])]
     if router is not None:
-        connect.append(validate_endpoint(router, allow_remote))
+        connect.append(validate_endpoint(router, allow_remote, security))
     if mode is SessionMode.CLIENT:
         if listen:
             raise EndpointError("a client session does not listen; give connect endpoints")
@@ -130,7 +164,41 @@ def session_config(
     cfg.insert_json5("connect/endpoints", json.dumps(connect))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("scouting/gossip/enabled", json.dumps(bool(gossip)))
+    if security is not None:
+        if security.roles and mode is SessionMode.CLIENT:
+            raise EndpointError("roles are for a session others connect to (a router)")
+        for key, value in security_json(security).items():
+            cfg.insert_json5(key, json.dumps(value))
     return cfg
+
+
+def security_json(security: ZenohSecurity) -> dict[str, object]:
+    """The Zenoh config entries (key -> JSON value) of ``security``.
+
+    TLS: ``transport/link/tls`` with the CA as ``root_ca_certificate``, the certificate and
+    key as both ``listen_*`` and ``connect_*``, ``enable_mtls`` and ``verify_name_on_connect``
+    on (a peer's certificate must name the address it is reached at). ``transport/auth/usrpwd``
+    with ``user``/``password`` and ``dictionary_file``; ``access_control`` from the roles.
+    """
+    out: dict[str, object] = {}
+    if security.tls:
+        cert, key = str(security.cert), str(security.key)
+        out["transport/link/tls"] = {
+            "root_ca_certificate": str(security.ca),
+            "listen_certificate": cert, "listen_private_key": key,
+            "connect_certificate": cert, "connect_private_key": key,
+            "enable_mtls": True, "verify_name_on_connect": True,
+        }  # fmt: skip
+    usrpwd: dict[str, str] = {}
+    if security.user is not None:
+        usrpwd.update(user=security.user, password=str(security.password))
+    if security.dictionary_file is not None:
+        usrpwd["dictionary_file"] = str(security.dictionary_file)
+    if usrpwd:
+        out["transport/auth/usrpwd"] = usrpwd
+    if security.roles:
+        out["access_control"] = access_control(security.roles)
+    return out
 
 
 def is_multicast_disabled(cfg: zenoh.Config) -> bool:
@@ -147,27 +215,25 @@ def open_process_session(
     connect: str | None = None,
     listen: str = DEFAULT_ENDPOINT,
     allow_remote: bool = False,
+    security: ZenohSecurity | None = None,
 ) -> zenoh.Session:
     """The peer session of a quadsil process (vehicle, autopilot, offboard node).
 
     With ``connect`` (a router or another process), listen on a free loopback port and
     connect there. Without it, listen on ``listen`` (7447); if another process holds that
     port, listen on a free loopback port and connect to it instead, so N processes on one
-    host form one mesh that a client reaches at 7447.
+    host form one mesh that a client reaches at 7447. ``security``: as for session_config.
     """
+    kw = {"allow_remote": allow_remote, "security": security}
     if connect is not None:
-        return open_session(
-            listen=[ANY_LOOPBACK_PORT], connect=[connect], allow_remote=allow_remote
-        )
+        return open_session(listen=[ANY_LOOPBACK_PORT], connect=[connect], **kw)
     try:
-        return open_session(listen=[listen], allow_remote=allow_remote)
+        return open_session(listen=[listen], **kw)
     except zenoh.ZError as exc:
         if "in use" not in str(exc):
             raise
         log.info("%s is taken: joining the session that holds it", listen)
-        return open_session(
-            listen=[ANY_LOOPBACK_PORT], connect=[listen], allow_remote=allow_remote
-        )
+        return open_session(listen=[ANY_LOOPBACK_PORT], connect=[listen], **kw)
 
 
 def free_tcp_port() -> int:
