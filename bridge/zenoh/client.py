@@ -9,7 +9,9 @@
 simulated clock (``status``/``events`` topics) has advanced by ``poll_sim_s``, or once per wall
 second without telemetry; its timeout is in simulated seconds, so any real-time factor waits
 alike. A wall-clock ``stall_s`` guards against a stopped clock. Requests raise
-:class:`MissionError` on an error reply and :class:`NoServerError` when nobody answers.
+:class:`MissionError` on an error reply and :class:`NoServerError` when nobody answers (also
+what a request denied by a router's access control gets). Across hosts:
+``Vehicle("v0", "tls/HOST:7447", allow_remote=True, security="me.toml")`` (mutual TLS).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import math
 import queue
 import time
 from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -36,6 +39,10 @@ from quadsil.bridge.zenoh.mission_service import (
     mission_key,
     reference_in_key,
     reference_payload,
+)
+from quadsil.bridge.zenoh.security import (
+    ZenohSecurity,
+    load_security,
 )
 from quadsil.bridge.zenoh.session import (
     DEFAULT_ENDPOINT,
@@ -152,7 +159,8 @@ class Vehicle:
     """One vehicle's mission interface and telemetry (module doc).
 
     ``session`` shares an open session (several vehicles in one script); otherwise a client
-    session to ``connect`` is opened and closed with the vehicle.
+    session to ``connect`` is opened and closed with the vehicle. ``security`` (a
+    ZenohSecurity or the path of a security file) gives it TLS files and user/password.
     """
 
     def __init__(
@@ -163,15 +171,17 @@ class Vehicle:
         session: zenoh.Session | None = None,
         timeout_s: float = 5.0,
         allow_remote: bool = False,
+        security: ZenohSecurity | str | Path | None = None,
     ) -> None:
         self.name = name
         self.timeout_s = float(timeout_s)
         self._own_session = session is None
+        if isinstance(security, (str, Path)):
+            security = load_security(security)
         if session is None:
             try:
-                session = open_session(
-                    mode=SessionMode.CLIENT, connect=[connect], allow_remote=allow_remote
-                )
+                session = open_session(mode=SessionMode.CLIENT, connect=[connect],
+                                       allow_remote=allow_remote, security=security)  # fmt: skip
             except zenoh.ZError as exc:
                 raise NoServerError(
                     f"no quadsil Zenoh session at {connect} (is `quadsil up` running?): {exc}"
@@ -195,7 +205,8 @@ class Vehicle:
                 reason = err.decode(errors="replace")
             raise MissionError(f"{self.name} {request.value}: {reason}")
         raise NoServerError(
-            f"no answer on {key} within {self.timeout_s:g} s (is the vehicle's offboard node up?)"
+            f"no answer on {key} within {self.timeout_s:g} s (is the vehicle's offboard node "
+            "up? does the router's access control grant this request?)"
         )
 
     def start(self, mission: str, **params: Any) -> dict:

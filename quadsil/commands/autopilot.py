@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     zs = zp = None
     try:
         rates = telemetry_rates(args, AUTOPILOT_RATES) if args.zenoh is not None else None
-        zs = open_zenoh(args.zenoh)
+        zs = open_zenoh(args.zenoh, args)
     except BaseException:
         ap.close()
         raise

@@ -1,6 +1,7 @@
 """``quadsil record``: every ``quadsil/**`` message into one JSON-lines file per vehicle/topic.
 
     quadsil record [--connect tcp/127.0.0.1:7447] [--out DIR] [--duration S] [--key quadsil/**]
+                   [--allow-remote --zenoh-security FILE.toml]   (tls/ off this host)
 
 A client session to ``--connect`` subscribes to the key expression; each message is written as
 one line of ``DIR/<vehicle>/<topic>.jsonl`` (a topic with several chunks, e.g. ``reference/in``,
@@ -22,6 +23,7 @@ from pathlib import Path
 from typing import IO
 
 from quadsil.runtime.errors import UsageError
+from quadsil.runtime.zenoh_options import add_zenoh_security_arguments, zenoh_security
 
 DEFAULT_KEY = "quadsil/**"
 
@@ -34,9 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("recording"), help="output directory")
     p.add_argument("--duration", type=float, default=None, help="wall seconds (default: until ^C)")
     p.add_argument("--key", default=DEFAULT_KEY, help="key expression to record")
-    p.add_argument(
-        "--allow-remote", action="store_true", help="allow a non-loopback --connect endpoint"
-    )
+    add_zenoh_security_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -76,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         zenoh.KeyExpr(args.key)
     except zenoh.ZError as exc:
         raise UsageError(f"--key {args.key!r} is not a key expression: {exc}") from None
+    security = zenoh_security(args)
     stop = {"flag": False}
 
     def _on_signal(_signum, _frame) -> None:
@@ -87,9 +88,8 @@ def run(args: argparse.Namespace) -> int:
     counts: dict[Path, int] = {}
     try:
         try:
-            session = open_session(
-                mode=SessionMode.CLIENT, connect=[args.connect], allow_remote=args.allow_remote
-            )
+            session = open_session(mode=SessionMode.CLIENT, connect=[args.connect],
+                                   allow_remote=args.allow_remote, security=security)  # fmt: skip
         except EndpointError as exc:
             raise UsageError(str(exc)) from None
         except zenoh.ZError as exc:

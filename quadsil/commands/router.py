@@ -1,11 +1,14 @@
 """``quadsil router``: a Zenoh session in router mode (``zenohd`` is not needed).
 
     quadsil router [--listen tcp/127.0.0.1:7447] [--connect ENDPOINT ...] [--allow-remote]
+                   [--zenoh-security FILE.toml] [--zenoh-tls-ca/-cert/-key FILE] [--insecure]
 
 It forwards data, queries and declarations between the sessions connected to it and, with
 ``--connect``, to other routers — how sessions on two machines meet (docs/telemetry.md,
 "Two machines"). Multicast scouting stays off; endpoints other than tcp/127.0.0.1 need
-``--allow-remote``. Runs until SIGINT/SIGTERM.
+``--allow-remote`` and tls/ with TLS files (plain tcp only with ``--insecure``); the security
+file's roles become its access control. Every endpoint is checked before anything binds.
+Runs until SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import signal
 import threading
 
 from quadsil.runtime.errors import UsageError
+from quadsil.runtime.zenoh_options import add_zenoh_security_arguments, zenoh_security
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -26,10 +30,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--connect", action="append", default=None, help="router endpoint to reach")
     p.add_argument(
-        "--allow-remote",
-        action="store_true",
-        help="allow endpoints not on 127.0.0.1 (to reach other machines)",
+        "--check", action="store_true", help="validate the options and exit (binds nothing)"
     )
+    add_zenoh_security_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -40,26 +43,30 @@ def run(args: argparse.Namespace) -> int:
         DEFAULT_ENDPOINT,
         EndpointError,
         SessionMode,
-        open_session,
+        session_config,
     )
 
     listen = args.listen or [DEFAULT_ENDPOINT]
     connect = args.connect or []
+    security = zenoh_security(args)
     try:
-        session = open_session(
-            mode=SessionMode.ROUTER,
-            listen=listen,
-            connect=connect,
-            allow_remote=args.allow_remote,
-        )
-    except EndpointError as exc:
+        cfg = session_config(mode=SessionMode.ROUTER, listen=listen, connect=connect,
+                             allow_remote=args.allow_remote, security=security)  # fmt: skip
+    except (EndpointError, ValueError) as exc:
         raise UsageError(str(exc)) from None
+    summary = _summary(security)
+    if args.check:
+        print(f"quadsil router: would listen on {', '.join(listen)} ({summary})", flush=True)
+        return 0
+    try:
+        session = zenoh.open(cfg)
     except zenoh.ZError as exc:
         raise UsageError(f"cannot start the router on {', '.join(listen)}: {exc}") from None
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        print(f"quadsil router {session.zid()}: listening on {', '.join(listen)}", flush=True)
+        print(f"quadsil router {session.zid()}: listening on {', '.join(listen)} ({summary})",
+              flush=True)  # fmt: skip
         for endpoint in connect:
             print(f"  connecting to {endpoint}", flush=True)
         while not stop.wait(0.2):
@@ -70,3 +77,17 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(s, h)
     print("quadsil router: stopped", flush=True)
     return 0
+
+
+def _summary(security) -> str:
+    """What protects the router's links, in words (its first line)."""
+    if security is None:
+        return "no TLS: loopback only"
+    parts = ["mutual TLS" if security.tls else "no TLS"]
+    if security.dictionary_file is not None:
+        parts.append("user/password")
+    if security.roles:
+        parts.append("roles " + ", ".join(sorted(security.roles)) + ", default deny")
+    if security.insecure:
+        parts.append("INSECURE plain tcp allowed")
+    return "; ".join(parts)

@@ -363,7 +363,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     recorder = None if args.no_log else RunRecorder(out, vehicle)
     hook, zp = recorder, None
-    zs = open_zenoh(args.zenoh)
+    zs = open_zenoh(args.zenoh, args)
     if zs is not None:
         from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
         from quadsil.bridge.zenoh.telemetry_schema import vehicle_name

@@ -3,12 +3,16 @@
 ``--zenoh [ENDPOINT]`` and ``--telemetry-rate TOPIC=HZ`` on a parser; the topic rates a
 process publishes at once those options are applied; the items handed on to a child process;
 the process's Zenoh session for ``--zenoh``; the topic rates of the offboard mission service
-(``quadsil up --missions zenoh``, the soak benchmark).
+(``quadsil up --missions zenoh``, the soak benchmark). The security options, one spelling for
+every command: ``--zenoh-security FILE.toml``, ``--zenoh-tls-ca/-cert/-key FILE`` (override
+the file's [tls]), ``--allow-remote``, ``--insecure``; :func:`zenoh_security` turns them into
+a ZenohSecurity, :func:`zenoh_security_args` hands them on to a child.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from quadsil.runtime.errors import UsageError
 
@@ -25,6 +29,68 @@ def add_zenoh_argument(p: argparse.ArgumentParser) -> None:
              "tcp/127.0.0.1:7447 or join the session there, with it connect to it",
     )  # fmt: skip
     add_telemetry_rate_argument(p)
+    add_zenoh_security_arguments(p)
+
+
+#: (option, [tls] key) of the TLS file options.
+_TLS_OPTIONS = (("--zenoh-tls-ca", "ca"), ("--zenoh-tls-cert", "cert"), ("--zenoh-tls-key", "key"))
+
+
+def add_zenoh_security_arguments(p: argparse.ArgumentParser) -> None:
+    """The security options (module doc) in a group of their own."""
+    g = p.add_argument_group("Zenoh security (endpoints off this host; docs/telemetry.md)")
+    g.add_argument(
+        "--zenoh-security", type=Path, default=None, metavar="FILE.toml",
+        help="TLS files, user/password and roles ([tls], [auth], [roles.*])",
+    )  # fmt: skip
+    for option, key in _TLS_OPTIONS:
+        g.add_argument(option, type=Path, default=None, metavar="FILE",
+                       help=f"TLS {key} (PEM; overrides [tls] {key})")  # fmt: skip
+    g.add_argument(
+        "--allow-remote", action="store_true",
+        help="allow endpoints not on 127.0.0.1 (tls/, to reach other machines)",
+    )  # fmt: skip
+    g.add_argument(
+        "--insecure", action="store_true",
+        help="allow plain tcp endpoints off this host (unencrypted, unauthenticated; warned)",
+    )  # fmt: skip
+
+
+def zenoh_security(args: argparse.Namespace):
+    """The ZenohSecurity of the security options; None when none is given. UsageError
+    naming the option at fault."""
+    from quadsil.bridge.zenoh.security import (
+        SecurityError,
+        ZenohSecurity,
+        load_security,
+    )
+
+    path = getattr(args, "zenoh_security", None)
+    tls = {key: getattr(args, _dest(option), None) for option, key in _TLS_OPTIONS}
+    tls = {k: Path(v).resolve() for k, v in tls.items() if v is not None}
+    insecure = bool(getattr(args, "insecure", False))
+    try:
+        if path is not None:
+            return load_security(path, insecure=insecure).with_tls(**tls)
+        if tls or insecure:
+            return ZenohSecurity(insecure=insecure, **tls)
+    except SecurityError as exc:
+        raise UsageError(f"--zenoh-security: {exc}" if path else str(exc)) from None
+    return None
+
+
+def zenoh_security_args(args: argparse.Namespace) -> list[str]:
+    """The security options given, to hand on to a child process."""
+    out: list[str] = []
+    for option in ("--zenoh-security", *(o for o, _key in _TLS_OPTIONS)):
+        value = getattr(args, _dest(option), None)
+        if value is not None:
+            out += [option, str(Path(value).resolve())]
+    return out + [f for f in ("--allow-remote", "--insecure") if getattr(args, _dest(f), False)]
+
+
+def _dest(option: str) -> str:
+    return option[2:].replace("-", "_")
 
 
 def add_telemetry_rate_argument(p: argparse.ArgumentParser) -> None:
@@ -55,8 +121,9 @@ def telemetry_rate_args(args: argparse.Namespace) -> list[str]:
     return [a for item in getattr(args, "telemetry_rate", []) for a in ("--telemetry-rate", item)]
 
 
-def open_zenoh(endpoint: str | None):
-    """The process's Zenoh session for ``--zenoh`` (None: off); UsageError on a bad endpoint."""
+def open_zenoh(endpoint: str | None, args: argparse.Namespace | None = None):
+    """The process's Zenoh session for ``--zenoh`` (None: off), with the security options of
+    ``args`` if given; UsageError on a bad endpoint or security setting."""
     if endpoint is None:
         return None
     from quadsil.bridge.zenoh.session import (
@@ -64,7 +131,11 @@ def open_zenoh(endpoint: str | None):
         open_process_session,
     )
 
+    security = zenoh_security(args) if args is not None else None
+    allow_remote = bool(getattr(args, "allow_remote", False))
     try:
-        return open_process_session(connect=endpoint or None)
+        return open_process_session(
+            connect=endpoint or None, allow_remote=allow_remote, security=security
+        )
     except EndpointError as exc:
         raise UsageError(f"--zenoh: {exc}") from None
