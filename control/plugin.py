@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
@@ -56,10 +56,11 @@ from quadsil.model.reference_layout import (
 )
 
 # Index arrays (not lists: NumPy indexes with an array several times faster, same copies).
-_POS, _VEL = np.array([S_X, S_Y, S_Z]), np.array([S_XD, S_YD, S_ZD])
-_EULER, _EULER_RATE = np.array([S_PHI, S_THETA, S_PSI]), np.array([S_PHID, S_THETAD, S_PSID])
-_R_POS, _R_VEL = np.array([R_X, R_Y, R_Z]), np.array([R_VX, R_VY, R_VZ])
-_R_ACC = np.array([R_AX, R_AY, R_AZ])
+#: The S_* slots of State's vector fields (position, velocity, Euler angles, Euler rates)
+#: and the R_* slots of Reference's (position, velocity, acceleration), gathered in one go.
+_STATE_ORDER = np.array([S_X, S_Y, S_Z, S_XD, S_YD, S_ZD, S_PHI, S_THETA, S_PSI,
+                         S_PHID, S_THETAD, S_PSID])  # fmt: skip
+_REF_ORDER = np.array([R_X, R_Y, R_Z, R_VX, R_VY, R_VZ, R_AX, R_AY, R_AZ])
 
 
 class ControllerError(RuntimeError):
@@ -93,10 +94,10 @@ class VehicleModel:
         return self.airframe.mass_kg * self.airframe.gravity_m_s2
 
 
-@dataclass(frozen=True)
-class State:
+class State(NamedTuple):
     """The vehicle's state at one instant (ENU/FLU, SI). ``x12`` is the paper's 12-state
-    (model/paper_model.py S_* slots) the other fields are taken from."""
+    (model/paper_model.py S_* slots) the other fields are taken from. A new one (and new
+    arrays) per call: a controller may keep it."""
 
     pos_enu_m: np.ndarray
     vel_enu_m_s: np.ndarray
@@ -108,12 +109,13 @@ class State:
     @classmethod
     def from_x12(cls, x12: np.ndarray) -> State:
         x = np.array(x12, dtype=float)
-        omega = body_rates_zyx(x[S_PHI], x[S_THETA], (x[S_PHID], x[S_THETAD], x[S_PSID]))
-        return cls(x[_POS], x[_VEL], x[_EULER], x[_EULER_RATE], np.array(omega), x)
+        a = x[_STATE_ORDER].reshape(4, 3)  # one gather; the fields are rows of it
+        roll, pitch = float(a[2, 0]), float(a[2, 1])
+        omega = np.array(body_rates_zyx(roll, pitch, a[3].tolist()))
+        return cls(a[0], a[1], a[2], a[3], omega, x)
 
 
-@dataclass(frozen=True)
-class Reference:
+class Reference(NamedTuple):
     """The mission's reference at one instant, with the derivatives the missions provide
     (model/reference_layout.py R_* slots in ``r12``)."""
 
@@ -128,12 +130,11 @@ class Reference:
     @classmethod
     def from_r12(cls, r12: np.ndarray) -> Reference:
         r = np.array(r12, dtype=float)
-        return cls(r[_R_POS], r[_R_VEL], r[_R_ACC], float(r[R_YAW]), float(r[R_YAWD]),
-                   float(r[R_YAWDD]), r)  # fmt: skip
+        a = r[_REF_ORDER].reshape(3, 3)
+        return cls(a[0], a[1], a[2], float(r[R_YAW]), float(r[R_YAWD]), float(r[R_YAWDD]), r)
 
 
-@dataclass(frozen=True)
-class Command:
+class Command(NamedTuple):
     """What a controller answers: collective thrust ``thrust_n`` (N, along body +z), the
     desired attitude (roll, pitch, yaw in rad, ZYX ENU/FLU) and, optionally, the body torques
     of the paper's model (tau_phi, tau_theta, tau_psi in N m; eq. 1). The paper's model flies
