@@ -276,6 +276,7 @@ class OffboardNode:
         self.budget = UpdateBudget(self.controller_name) if config.controller_deadline else None
         self.controller_error: str | None = None
         self.failed_usec = 0  # autopilot time of the sample the controller failed on
+        self.texts_at_failure = 0  # STATUSTEXTs received before it
         # Load (or compile) the kernels now: the first call costs seconds, far more than the
         # autopilot's offboard-loss timeout if it happened at t = 0 of the mission. A plug-in
         # that misbehaves here does so again in flight, where it ends the flight.
@@ -607,6 +608,7 @@ class OffboardNode:
         """Stop answering: the flight ends once the autopilot's failsafe has taken over."""
         self.controller_error = " ".join(message.split())  # one line
         self.failed_usec = sample.time_usec
+        self.texts_at_failure = len(self.statustexts)
         self.mission_wall_end = time.perf_counter()
         self.phase = Phase.FAILSAFE
         log.info("%s; setpoints stopped", self.controller_error)
@@ -627,8 +629,10 @@ class OffboardNode:
             raise FlightAbortError(FlightStatus.CONTROLLER_FAILED,
                                    f"{self.controller_error}; then {exc.reason}") from None
         if left():
-            texts = [t for t in self.statustexts if "ailsafe" in t]
-            how = texts[-1] if texts else f"custom mode 0x{self.hb_mode:08x}"
+            texts = [t for t in self.statustexts[self.texts_at_failure:] if "ailsafe" in t]
+            mode = (Px4Mode(self.hb_mode).name if self.hb_mode in Px4Mode.__members__.values()
+                    else f"custom mode 0x{self.hb_mode:08x}")  # fmt: skip
+            how = f"{mode}: {texts[-1]}" if texts else mode
             after = f"the autopilot's failsafe took over ({how})"
         else:
             after = (f"the autopilot stayed in OFFBOARD {self.cfg.failsafe_wait_s:g} s "

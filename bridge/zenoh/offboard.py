@@ -187,8 +187,8 @@ class TelemetryNode(OffboardNode):
             )
         super()._mission_step(sample)
         pub = self.publisher
-        if pub is None or self.last_output is None:
-            return
+        if pub is None or self.last_output is None or self.phase != Phase.MISSION:
+            return  # nothing flown yet, or the controller failed on this sample
         t = sample.time_usec * 1e-6
         t_mission = self.t_mission
         pub.publish(
