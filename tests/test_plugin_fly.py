@@ -71,6 +71,30 @@ def test_bad_controller_is_one_line_before_anything(tmp_path, capsys, args, caus
     assert not run.exists()  # nothing started, no run directory
 
 
+def test_controller_options_file_then_pairs(tmp_path):
+    import argparse
+
+    from quadsil.control.laws import ControllerKind
+    from quadsil.runtime.controller_options import flight_controller
+
+    toml = tmp_path / "pd.toml"
+    toml.write_text("kp_z = 6.0\nkd_z = 2.5\n")
+    args = argparse.Namespace(controller=PD, controller_param=["kd_z=3.5"],
+                              controller_params=toml)
+    ctl = flight_controller(args)
+    assert ctl.kind is None and ctl.plugin == PD and ctl.name == "pd_position"
+    assert ctl.manifest["controller_params"] == {"kp_xy": 1.5, "kd_xy": 2.0, "kp_z": 6.0,
+                                                 "kd_z": 3.5}
+    assert ctl.node_fields() == {"plugin": PD, "plugin_params": (("kd_z", "3.5"),),
+                                 "plugin_params_file": toml}
+    short = flight_controller(argparse.Namespace(controller="PDFL", controller_param=[],
+                                                 controller_params=None))
+    assert short.plugin is None and short.kind is ControllerKind.PDFL  # flown as before
+    by_import = flight_controller(argparse.Namespace(
+        controller="quadsil.control.builtin:Rfbl", controller_param=[], controller_params=None))
+    assert by_import.kind is ControllerKind.RFBL and by_import.plugin is not None
+
+
 # ----------------------------------------------------------------------------- flights
 
 
