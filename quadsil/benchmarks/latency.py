@@ -8,7 +8,9 @@ runs); every message carries, for this benchmark only, ``wall_ns``: the wall clo
 just before it is serialised. This process subscribes to ``quadsil/**`` through a loopback
 peer session and takes the wall clock first thing in the callback. The figures are the
 distribution of receipt minus production over all vehicles, the messages lost, and the
-rate received per vehicle. Target: p99 < 5 ms at 250 Hz with 4 vehicles.
+rate received per vehicle. Target: p99 < 5 ms at 250 Hz with 4 vehicles. With ``--tls`` the
+link is ``tls/127.0.0.1`` with mutual TLS (a throwaway CA and a certificate per side, made
+with openssl by quadsil.bridge.zenoh.certs), what a link between two hosts costs.
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ import math
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -35,6 +39,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vehicles", type=int, default=4)
     p.add_argument("--rate", type=float, default=250.0, help="Hz per vehicle")
     p.add_argument("--duration", type=float, default=20.0, help="seconds (real time)")
+    p.add_argument("--tls", action="store_true", help="over tls/127.0.0.1 with mutual TLS")
     add_json_option(p)
     p.set_defaults(func=run)
 
@@ -58,16 +63,21 @@ def _truth_payload(k: int, vehicle: int) -> dict:
     return ts.payload_dict(truth)
 
 
-def _publisher_main(endpoint: str, vehicles: int, rate_hz: float, duration_s: float) -> None:
-    """The publishing process (run by :func:`measure` in its own interpreter)."""
+def _publisher_main(
+    endpoint: str, vehicles: int, rate_hz: float, duration_s: float, security: str | None = None
+) -> None:
+    """The publishing process (run by :func:`measure` in its own interpreter); ``security``:
+    the path of its security file (tls)."""
     from quadsil.bridge.zenoh import telemetry_schema as ts
+    from quadsil.bridge.zenoh.security import load_security
     from quadsil.bridge.zenoh.session import (
         ANY_LOOPBACK_PORT,
         open_session,
     )
     from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
 
-    session = open_session(listen=[ANY_LOOPBACK_PORT], connect=[endpoint])
+    sec = None if security is None else load_security(security)
+    session = open_session(listen=[ANY_LOOPBACK_PORT], connect=[endpoint], security=sec)
     try:
         pubs = [
             TelemetryPublisher(session, ts.vehicle_name(i), {ts.Topic.TRUTH: rate_hz})
@@ -105,7 +115,28 @@ def _publisher_main(endpoint: str, vehicles: int, rate_hz: float, duration_s: fl
         session.close()
 
 
-def measure(vehicles: int = 4, rate_hz: float = 250.0, duration_s: float = 20.0) -> dict:
+def measure(
+    vehicles: int = 4, rate_hz: float = 250.0, duration_s: float = 20.0, tls: bool = False
+) -> dict:
+    """The figures (module doc); ``tls``: over mutual TLS with throwaway certificates."""
+    if not tls:
+        return _measure(vehicles, rate_hz, duration_s, None)
+    from quadsil.bridge.zenoh import certs
+    from quadsil.bridge.zenoh.security import load_security
+
+    with tempfile.TemporaryDirectory(prefix="quadsil-latency-tls-") as tmp:
+        d = Path(tmp)
+        ca = certs.make_ca(d)
+        files = {}
+        for side in ("subscriber", "publisher"):
+            cert = certs.make_cert(d, ca, side)
+            files[side] = certs.write_security_file(d / f"{side}.toml", ca[0], cert)
+        return _measure(vehicles, rate_hz, duration_s, (load_security(files["subscriber"]),
+                                                         str(files["publisher"])))  # fmt: skip
+
+
+def _measure(vehicles: int, rate_hz: float, duration_s: float, tls) -> dict:
+    """:func:`measure`; ``tls``: (subscriber's ZenohSecurity, publisher's security file)."""
     from quadsil.bridge.zenoh.session import (
         free_tcp_port,
         loopback_endpoint,
@@ -113,7 +144,10 @@ def measure(vehicles: int = 4, rate_hz: float = 250.0, duration_s: float = 20.0)
     )
 
     endpoint = loopback_endpoint(free_tcp_port())
-    session = open_session(listen=[endpoint])
+    security, publisher_security = (None, None) if tls is None else tls
+    if tls is not None:
+        endpoint = endpoint.replace("tcp/", "tls/", 1)
+    session = open_session(listen=[endpoint], security=security)
     latencies: dict[str, list[int]] = {}
     times: dict[str, list[float]] = {}
     ended: set[str] = set()
@@ -136,7 +170,8 @@ def measure(vehicles: int = 4, rate_hz: float = 250.0, duration_s: float = 20.0)
 
     code = (
         "from quadsil.benchmarks.latency import _publisher_main; "
-        f"_publisher_main({endpoint!r}, {vehicles}, {rate_hz!r}, {duration_s!r})"
+        f"_publisher_main({endpoint!r}, {vehicles}, {rate_hz!r}, {duration_s!r}, "
+        f"{publisher_security!r})"
     )
     try:
         sub = session.declare_subscriber("quadsil/**", on_sample)
@@ -170,6 +205,7 @@ def measure(vehicles: int = 4, rate_hz: float = 250.0, duration_s: float = 20.0)
     return {
         "vehicles": vehicles,
         "rate_hz": rate_hz,
+        "link": "tls (mutual)" if tls is not None else "tcp",
         "duration_s": duration_s,
         "messages": int(len(all_ms)),
         "expected": expected * vehicles,
@@ -190,10 +226,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--rate must be in (0, 2000] Hz")
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError("--duration must be positive")
-    r = measure(args.vehicles, args.rate, args.duration)
+    r = measure(args.vehicles, args.rate, args.duration, tls=args.tls)
     print(
-        f"zenoh latency, {r['vehicles']} vehicles x {r['rate_hz']:g} Hz for {r['duration_s']:g} s:"
-        f" {r['messages']}/{r['expected']} messages"
+        f"zenoh latency over {r['link']}, {r['vehicles']} vehicles x {r['rate_hz']:g} Hz for "
+        f"{r['duration_s']:g} s: {r['messages']}/{r['expected']} messages"
     )
     print(
         f"  p50 {r['p50_ms']:.3f} ms  p90 {r['p90_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  "
