@@ -1,7 +1,8 @@
 """``quadsil fly --controller SPEC``: plug-in controllers through the offboard node.
 
-The plug-ins are tests/plugin_examples/pd.py (a PD position controller and a variant that
-misbehaves on purpose), imported in ``quadsil fly``'s process from PYTHONPATH. The e2e flights
+The plug-ins are the example package (examples/lqr-controller, installed as ``lqr``) and
+tests/plugin_examples/pd.py (a PD position controller and a variant that misbehaves on
+purpose), imported in ``quadsil fly``'s process from PYTHONPATH. The e2e flights
 are short and in lockstep (``--speed max``) except the real-time overrun's; each starts
 ``quadsil fly`` on a free instance through test_fly.py's helpers and checks the ports are
 released afterwards.
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_controller_interface import needs_example
 from test_fly import _finish, _free_instance, _start_fly, _wait_ports_released
 from test_fly_px4 import _run_fly, _wait_instance_free, px4_build  # noqa: F401 - a fixture
 
@@ -109,22 +111,28 @@ def _fly(tmp_path: Path, *args: str, timeout_s: float = 120.0) -> tuple[int, str
 
 
 @pytest.mark.e2e
-def test_fly_plugin_completes_and_builtin_by_import_is_identical(tmp_path, plugins_importable):
-    rc, out, err, manifest = _fly(tmp_path / "pd", "--controller", PD, "--duration", "3",
-                                  "--speed", "max", "--controller-param", "kp_z=5")
+@needs_example
+def test_fly_the_example_package_with_its_offline_comparison(tmp_path):
+    """The installed example (examples/lqr-controller, entry point ``lqr``) flies SIL and the
+    same controller flies the offline comparison."""
+    rc, out, err, manifest = _fly(tmp_path / "lqr", "--controller", "lqr", "--duration", "3",
+                                  "--speed", "max", "--controller-param", "q_pos_z=16")
     assert rc == 0, f"{out}\n{err}"
     assert manifest["ended"] == "completed"
     cfg = manifest["config"]
-    assert cfg["controller"] == PD and cfg["controller_origin"] == "import"
-    assert cfg["controller_params"]["kp_z"] == 5.0 and cfg["controller_params"]["kd_z"] == 3.0
-    summary = json.loads((tmp_path / "pd" / "fly.json").read_text())
-    assert summary["status"] == "completed" and summary["offline"] is None
-    assert summary["sim_s"] == pytest.approx(3.0, abs=0.01)
-    data = np.genfromtxt(tmp_path / "pd" / "run" / "timeseries.csv", delimiter=",", names=True)
+    assert cfg["controller"] == "lqr" and cfg["controller_origin"].startswith("entry point")
+    assert cfg["controller_params"]["q_pos_z"] == 16.0 and cfg["controller_params"]["r"] == 1.0
+    summary = json.loads((tmp_path / "lqr" / "fly.json").read_text())
+    assert summary["status"] == "completed" and summary["sim_s"] == pytest.approx(3.0, abs=0.01)
+    assert summary["offline_status"] == "completed" and summary["paper"] is not None
+    data = np.genfromtxt(tmp_path / "lqr" / "run" / "timeseries.csv", delimiter=",", names=True)
     late = data[(data["phase"] == 2) & (data["t_s"] > 2.5)]
     assert len(late) > 100 and np.max(np.abs(late["err_z"])) < 0.3  # up and holding height
-    assert "pd_position" in out
+    assert "lqr" in out
 
+
+@pytest.mark.e2e
+def test_fly_builtin_by_import_is_identical(tmp_path):
     indices = {}
     for spec in ("rfbl", "quadsil.control.builtin:Rfbl"):
         d = tmp_path / spec.replace(":", "_")

@@ -6,9 +6,9 @@ embedded one, ``quadsil autopilot``, or PX4 SITL from ``QUADSIL_PX4_BUILD`` with
 API link UDP 127.0.0.1:14540+i) in this process, stops every process it started (by pid; also
 on Ctrl-C, SIGTERM or failure), and prints the SIL indices beside the offline run of the same
 mission on the same airframe physics (sim/flight_runner.py) and the paper model's (sim/runner.py).
-``--controller`` takes a built-in or a plug-in (quadsil/runtime/controller_options.py; a plug-in
-that is not one of the paper's flies without the offline comparison); a plug-in that
-misbehaves in flight ends it (status controller_failed, bridge/offboard/offboard_node.py).
+``--controller`` takes a built-in or a plug-in (quadsil/runtime/controller_options.py; the
+offline runs fly the same plug-in, built anew); a plug-in that misbehaves in flight ends it
+(status controller_failed, bridge/offboard/offboard_node.py).
 
 ``--speed``: ``max`` (lockstep, unpaced; the default), ``N`` (lockstep held at N x real time;
 with PX4 the vehicle paces and the default is 2) or ``realtime``. In lockstep the embedded
@@ -430,12 +430,20 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
     from quadsil.sim.runner import run_offline
 
     result, node, ctl = flight.result, flight.node, plan.controller
-    # the offline runs fly the paper's controllers; a plug-in of its own flies in SIL only
-    skip = ("stopped by a signal" if flight.signals
-            else f"{ctl.spec} is not one of the paper's controllers" if ctl.kind is None
-            else None)  # fmt: skip
-    offline = None if skip else run_flight(plan.flight_cfg)
-    paper = None if skip else run_offline(plan.offline_cfg)
+    skip = "stopped by a signal" if flight.signals else None
+    offline = paper = None
+    if skip is None and ctl.kind is not None:
+        offline, paper = run_flight(plan.flight_cfg), run_offline(plan.offline_cfg)
+    elif skip is None:  # a plug-in of its own: the same controller offline, built anew
+        from quadsil.control.plugin import ControllerError
+        from quadsil.sim.plugin_runner import run_plugin
+
+        record = {"plugin": ctl.spec, "plugin_params": ctl.params}
+        try:
+            offline = run_flight(dataclasses.replace(plan.flight_cfg, **record), ctl.build())
+            paper = run_plugin(dataclasses.replace(plan.offline_cfg, **record), ctl.build())
+        except ControllerError as exc:
+            skip = f"the controller failed offline: {exc}"
     summary = {
         "mission": args.mission,
         "controller": ctl.spec,

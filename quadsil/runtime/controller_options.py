@@ -45,6 +45,12 @@ class FlightController:
     params_file: Path | None
     manifest: dict
 
+    def build(self):
+        """A new controller of this spec with its parameters (for the offline runs)."""
+        from quadsil.control.registry import build, resolve
+
+        return build(resolve(self.spec), dict(self.params), self.params_file)
+
     @property
     def label(self) -> str:
         """The name in run directories and messages (a plug-in's controller name)."""
