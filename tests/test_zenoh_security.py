@@ -192,15 +192,22 @@ def test_roles_observer_is_denied_commands_operator_is_not(pki):
             fake = []
             fake_sub = peer.declare_subscriber("quadsil/v0/state", lambda s: fake.append(s))
             obs.session.put("quadsil/v0/state", _status_bytes(2.0))  # fake telemetry
+            fake_q = obs.session.declare_queryable(  # a fake mission service
+                "quadsil/v0/mission/status", lambda q: q.reply(q.key_expr, b'{"fake":1}')
+            )
             # the laptop's certificate holds no role; user bob is an operator
             with Vehicle("v0", tls, security=_as(pki, "laptop", "bob", "bob-pw"),
                          timeout_s=2.0) as op:  # fmt: skip
+                replies = op.session.get("quadsil/v0/mission/status", timeout=1.0,
+                                         consolidation=zenoh.ConsolidationMode.NONE)  # fmt: skip
+                assert [json.loads(r.ok.payload.to_bytes())["state"] for r in replies] == ["idle"]
                 assert op.start("circle")["state"] == "running"
                 assert op.stop()["state"] == "idle"
                 op.send_reference({"t": 3.0, "pos_enu_m": [0, 0, 1]})
                 wait_until(lambda: ("reference", 3.0) in handler.calls, 5.0, "the reference")
             time.sleep(0.3)
             fake_sub.undeclare()
+            fake_q.undeclare()
         assert handler.calls == [("start", "circle"), ("stop",), ("reference", 3.0)]
         assert fake == []
         with Vehicle("v0", tls, security=_as(pki, "operator-1", "alice", "alice-pw"),
@@ -315,3 +322,39 @@ def test_record_over_tls(pki, tmp_path, capsys):
     assert code == 0
     lines = (tmp_path / "rec" / "v0" / "status.jsonl").read_text().splitlines()
     assert lines and json.loads(lines[0])["mode"] == "OFFBOARD"
+
+
+def test_two_hosts_topology_of_the_docs(pki):
+    """Host B's router joins host A's over TLS and carries host-b's role (operator) for the
+    scripts behind it, which stay on loopback; a certificate that names no address (laptop-1)
+    still connects straight to A as a client."""
+    d = Path(pki["dir"])
+    ca = (d / "quadsil-ca.pem", d / "quadsil-ca.key")
+    host_b = ZenohSecurity(ca[0], *make_cert(d, ca, "host-b"))
+    laptop = ZenohSecurity(ca[0], *make_cert(d, ca, "laptop-1", alt_names=("DNS:laptop-1",)))
+    roles = {OPERATOR: Subjects(cert_common_names=("host-b",)),
+             OBSERVER: Subjects(cert_common_names=("laptop-1",))}  # fmt: skip
+    router_a = ZenohSecurity(ca[0], pki["router"].cert, pki["router"].key, roles=roles)
+    with stack(router_a) as (_peer, handler, tls):
+        local_b = loopback_endpoint(free_tcp_port())
+        router_b = open_session(mode=SessionMode.ROUTER, listen=[local_b], connect=[tls],
+                                security=host_b)  # fmt: skip
+        try:
+            with Vehicle("v0", local_b, timeout_s=2.0) as script:  # plain loopback on B
+                wait_until(lambda: _answers(script), 5.0, "A's mission service through B")
+                assert script.start("circle")["state"] == "running"
+            with Vehicle("v0", tls, security=laptop, timeout_s=2.0) as obs:
+                assert obs.status()["state"] == "running"
+                with pytest.raises(NoServerError):
+                    obs.stop()
+        finally:
+            router_b.close()
+    assert handler.calls == [("start", "circle")]
+
+
+def _answers(vehicle: Vehicle) -> bool:
+    try:
+        vehicle.status()
+    except NoServerError:
+        return False
+    return True
