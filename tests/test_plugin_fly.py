@@ -183,18 +183,19 @@ def test_fly_misbehaving_plugin_ends_the_flight(tmp_path, plugins_importable, mo
 @pytest.mark.e2e
 @pytest.mark.px4
 @pytest.mark.usefixtures("px4_build")  # skips without QUADSIL_PX4_BUILD
-def test_fly_plugin_through_px4(tmp_path, plugins_importable):
-    """The PD plug-in flies the circle's first seconds through PX4's own loops (paced at 2x,
-    as test_fly_px4.py)."""
+@needs_example
+def test_fly_plugin_through_px4(tmp_path):
+    """The example package's LQR flies the circle's first seconds through PX4's own loops
+    (paced at 2x, as test_fly_px4.py)."""
     i = free_instance(0)
-    rc, out, err = _run_fly(tmp_path, i, "circle", "--controller", PD, "--duration", "6",
+    rc, out, err = _run_fly(tmp_path, i, "circle", "--controller", "lqr", "--duration", "6",
                             "--speed", "2")
     run = tmp_path / "run"
     px4_log = (run / f"px4-{i}.log").read_text(errors="replace")
     assert rc == 0, f"{out}\n{err}\nPX4:\n{px4_log[-3000:]}"
     _wait_instance_free(i)
     manifest = json.loads((run / "manifest.json").read_text())
-    assert manifest["ended"] == "completed" and manifest["config"]["controller"] == PD
+    assert manifest["ended"] == "completed" and manifest["config"]["controller"] == "lqr"
     assert manifest["config"]["autopilot"] == "px4"
     assert "Armed by external command" in px4_log and "Disarmed by landing" in px4_log
     data = np.genfromtxt(run / "timeseries.csv", delimiter=",", names=True)
