@@ -8,7 +8,12 @@ import os
 import re
 from pathlib import Path
 
+from test_controller_interface import _example_installed
+
 TESTS = str(Path(__file__).resolve().parent)  # campaign_plugins, for the CLI's process
+#: The example package's LQR beside them where it is installed (CI installs it): a plug-in
+#: without an observer field, flown once.
+EXAMPLE = ",lqr" if _example_installed() else ""
 
 
 def _observer_row(report: str, label: str) -> list[str]:
@@ -23,11 +28,12 @@ def test_compare_report_tables_and_observer_numbers(run_cli, tmp_path, monkeypat
         p for p in (TESTS, os.environ.get("PYTHONPATH")) if p))
     out = tmp_path / "cmp"
     proc = run_cli("compare", "--controllers",
-                   "rfbl,campaign_plugins:PdAccel,quadsil.control.builtin:Rfbl",
+                   f"rfbl,campaign_plugins:PdAccel,quadsil.control.builtin:Rfbl{EXAMPLE}",
                    "--missions", "circle", "--scenarios", "steps", "--duration", "6",
                    "--workers", "1", "--controller-param", "pdaccel.kp=5", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
-    assert "[6/6]" in proc.stderr
+    n = 7 if EXAMPLE else 6
+    assert f"[{n}/{n}]" in proc.stderr
     assert "sum IAE with" in proc.stdout and "## Indices" not in proc.stdout  # a summary only
     report = (out / "report.md").read_text()
     for heading in ("## Controllers", "## Scenarios", "## The observer's contribution",
@@ -44,9 +50,12 @@ def test_compare_report_tables_and_observer_numbers(run_cli, tmp_path, monkeypat
     # The kernel and the interface's offline path fly the paper's RFBL to the same numbers.
     assert _observer_row(report, "rfbl") == _observer_row(report, "quadsil.control.builtin:Rfbl")
     runs = json.loads((out / "runs.json").read_text())
-    assert sorted((r["controller"], r["observer"]) for r in runs) == sorted(
-        (c, o) for c in ("rfbl", "pdaccel", "quadsil.control.builtin:Rfbl")
-        for o in ("with", "without"))
+    expected = [(c, o) for c in ("rfbl", "pdaccel", "quadsil.control.builtin:Rfbl")
+                for o in ("with", "without")]
+    if EXAMPLE:
+        expected.append(("lqr", "no observer switch"))
+        assert "| lqr | `lqr` | run_plugin | defaults | no observer switch |" in report
+    assert sorted((r["controller"], r["observer"]) for r in runs) == sorted(expected)
     assert all(r["status"] == "completed" and r["scenario"] == "steps" for r in runs)
     assert (out / "figures" / "circle_steps.png").stat().st_size > 0
     assert json.loads((out / "manifest.json").read_text())["ended"] == "completed"
