@@ -358,3 +358,33 @@ def _answers(vehicle: Vehicle) -> bool:
     except NoServerError:
         return False
     return True
+
+
+def test_commands_share_one_spelling_and_hand_it_to_children(pki):
+    """fly_telemetry with security (what quadsil fly and up take): the options are checked
+    before anything starts and handed on to the vehicle and autopilot processes."""
+    import argparse
+
+    from quadsil.runtime import fly_telemetry
+    from quadsil.runtime.errors import UsageError
+    from quadsil.runtime.zenoh_options import check_zenoh_endpoints
+
+    sec = pki["observer-1"]
+    p = argparse.ArgumentParser()
+    fly_telemetry.add_arguments(p, security=True)
+    tls_options = ["--zenoh-tls-ca", str(sec.ca), "--zenoh-tls-cert", str(sec.cert),
+                   "--zenoh-tls-key", str(sec.key)]  # fmt: skip
+    args = p.parse_args(["--zenoh-connect", "tls/127.0.0.1:7500", *tls_options])
+    assert check_zenoh_endpoints(args, "--zenoh-listen", "--zenoh-connect").tls
+    [(_name, cmd)] = fly_telemetry.FlyTelemetry(args).commands([("vehicle", ["quadsil"])])
+    assert cmd == ["quadsil", "--zenoh", "tls/127.0.0.1:7500", *tls_options]
+    with pytest.raises(UsageError, match="--zenoh-connect: .*needs TLS files"):
+        check_zenoh_endpoints(p.parse_args(["--zenoh-connect", "tls/127.0.0.1:7500"]),
+                              "--zenoh-connect")  # fmt: skip
+    with pytest.raises(UsageError, match="--zenoh-tls-key"):
+        check_zenoh_endpoints(p.parse_args(["--zenoh-tls-ca", str(sec.ca)]))
+    # without security the options stay as they were: loopback tcp only, at parse time
+    plain = argparse.ArgumentParser()
+    fly_telemetry.add_arguments(plain)
+    with pytest.raises(SystemExit):
+        plain.parse_args(["--zenoh-connect", "tls/127.0.0.1:7500"])

@@ -21,8 +21,12 @@ from collections.abc import Iterable
 
 from quadsil.runtime.zenoh_options import (
     add_telemetry_rate_argument,
+    add_zenoh_security_arguments,
     telemetry_rate_args,
     telemetry_rates,
+    zenoh_endpoint_syntax,
+    zenoh_security,
+    zenoh_security_args,
 )
 
 log = logging.getLogger(__name__)
@@ -47,20 +51,28 @@ def endpoint_arg(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """``--no-zenoh`` | ``--zenoh-listen EP`` | ``--zenoh-connect EP`` (loopback tcp only)."""
+def add_arguments(p: argparse.ArgumentParser, security: bool = False) -> None:
+    """``--no-zenoh`` | ``--zenoh-listen EP`` | ``--zenoh-connect EP`` (loopback tcp only).
+
+    With ``security``, also the security options (zenoh_options) and tls/ endpoints, which
+    the command checks with ``check_zenoh_endpoints(args, "--zenoh-listen",
+    "--zenoh-connect")`` before anything starts.
+    """
+    ep_type = zenoh_endpoint_syntax if security else endpoint_arg
     g = p.add_mutually_exclusive_group()
     g.add_argument(
         "--no-zenoh", dest="zenoh", action="store_false",
         help="no Zenoh telemetry (default: on, quadsil/v<i>/** on tcp/127.0.0.1:7447)",
     )  # fmt: skip
-    g.add_argument("--zenoh-listen", type=endpoint_arg, default=None, metavar="ENDPOINT",
+    g.add_argument("--zenoh-listen", type=ep_type, default=None, metavar="ENDPOINT",
                    help="listen for Zenoh sessions on ENDPOINT (tcp/127.0.0.1:PORT) "
                         "instead of 7447")
-    g.add_argument("--zenoh-connect", type=endpoint_arg, default=None, metavar="ENDPOINT",
+    g.add_argument("--zenoh-connect", type=ep_type, default=None, metavar="ENDPOINT",
                    help="join the Zenoh session (router, quadsil up, ...) at ENDPOINT "
                         "(tcp/127.0.0.1:PORT) instead of listening on 7447")
     add_telemetry_rate_argument(p)
+    if security:
+        add_zenoh_security_arguments(p)
 
 
 def _flynode_class():
@@ -117,6 +129,10 @@ class FlyTelemetry:
         self.rates = (telemetry_rates(args, NODE_RATES_PX4 if self.px4 else NODE_RATES)
                       if self.enabled else {})
         self.child_rate_args = telemetry_rate_args(args)
+        # the security options, when the command has them (none: loopback tcp as ever)
+        self.security = zenoh_security(args) if self.enabled else None
+        self.allow_remote = bool(getattr(args, "allow_remote", False))
+        self.child_args = self.child_rate_args + zenoh_security_args(args)
         self.vehicle = vehicle_name(getattr(args, "instance", 0))
         #: Where the children connect: the mesh this process is part of.
         self.endpoint = self.connect or self.listen or DEFAULT_ENDPOINT
@@ -143,11 +159,12 @@ class FlyTelemetry:
         )
         from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
 
+        kw = {"allow_remote": self.allow_remote, "security": self.security}
         try:
             if self.listen is not None:
-                self.session = open_session(listen=[self.listen])
+                self.session = open_session(listen=[self.listen], **kw)
             else:
-                self.session = open_process_session(connect=self.connect)
+                self.session = open_process_session(connect=self.connect, **kw)
         except (zenoh.ZError, OSError, ValueError) as exc:
             log.error("Zenoh telemetry off: cannot open the session at %s: %s",
                       self.endpoint, exc)  # fmt: skip
@@ -166,7 +183,7 @@ class FlyTelemetry:
         out = []
         for name, cmd in cmds:
             if self.enabled and name in CHILDREN:
-                cmd = [*cmd, "--zenoh", self.endpoint, *self.child_rate_args]
+                cmd = [*cmd, "--zenoh", self.endpoint, *self.child_args]
             out.append((name, cmd))
         return out
 

@@ -79,6 +79,42 @@ def zenoh_security(args: argparse.Namespace):
     return None
 
 
+def zenoh_endpoint_syntax(text: str) -> str:
+    """argparse type: a well-formed tcp/ or tls/ endpoint; where it may go (loopback, TLS) is
+    checked once the options are all known (:func:`check_zenoh_endpoints`)."""
+    from quadsil.bridge.zenoh.session import (
+        EndpointError,
+        parse_endpoint,
+    )
+
+    try:
+        proto = parse_endpoint(text)[0]
+    except EndpointError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if proto not in ("tcp", "tls"):
+        raise argparse.ArgumentTypeError(f"endpoint {text!r}: only tcp and tls endpoints")
+    return text
+
+
+def check_zenoh_endpoints(args: argparse.Namespace, *options: str):
+    """The ZenohSecurity of ``args`` (or None) after checking the endpoints of ``options``
+    (e.g. "--zenoh-connect") against it and ``--allow-remote``; UsageError in one line."""
+    from quadsil.bridge.zenoh.session import (
+        EndpointError,
+        validate_endpoint,
+    )
+
+    security = zenoh_security(args)
+    for option in options:
+        endpoint = getattr(args, _dest(option), None)
+        if endpoint:
+            try:
+                validate_endpoint(endpoint, bool(getattr(args, "allow_remote", False)), security)
+            except EndpointError as exc:
+                raise UsageError(f"{option}: {exc}") from None
+    return security
+
+
 def zenoh_security_args(args: argparse.Namespace) -> list[str]:
     """The security options given, to hand on to a child process."""
     out: list[str] = []
