@@ -44,7 +44,7 @@ from quadsil.runtime.fly_processes import (
     vehicle_final,
 )
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
-from quadsil.runtime.zenoh_options import telemetry_rates
+from quadsil.runtime.zenoh_options import check_zenoh_endpoints, telemetry_rates
 
 #: Instances a fly run may use (the embedded autopilot supports 0..9).
 MAX_INSTANCE = 9
@@ -99,7 +99,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--connect-timeout", type=float, default=60.0, metavar="S",
                    help="wall seconds to wait for the autopilot and a valid position")
     add_signing_argument(p)
-    fly_telemetry.add_arguments(p)
+    fly_telemetry.add_arguments(p, security=True)
     p.set_defaults(func=run)
 
 
@@ -214,6 +214,7 @@ def _prepare(args: argparse.Namespace) -> _Plan:
                          f"(choose from {', '.join(FLIGHT_AIRFRAMES)})")
     if args.zenoh:
         telemetry_rates(args, {})  # a bad --telemetry-rate, before anything
+        check_zenoh_endpoints(args, "--zenoh-listen", "--zenoh-connect")
     ctl = flight_controller(args)
     if ctl.kind is None and (args.gains != "auto" or args.observer != "auto"
                              or args.feedforward):

@@ -32,7 +32,6 @@ from pathlib import Path
 
 from quadsil.runtime.controller_options import add_controller_arguments, flight_controller
 from quadsil.runtime.errors import UsageError
-from quadsil.runtime.fly_telemetry import endpoint_arg
 from quadsil.runtime.processes import parse_priority, raise_priority, stop_all
 from quadsil.runtime.realtime_report import (
     DeadlineReports,
@@ -43,8 +42,13 @@ from quadsil.runtime.signing_options import add_signing_argument, signing_key_fr
 from quadsil.runtime.zenoh_options import (
     MISSION_RATES,
     add_telemetry_rate_argument,
+    add_zenoh_security_arguments,
+    check_zenoh_endpoints,
     telemetry_rate_args,
     telemetry_rates,
+    zenoh_endpoint_syntax,
+    zenoh_security,
+    zenoh_security_args,
 )
 
 log = logging.getLogger(__name__)
@@ -114,11 +118,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="no Zenoh telemetry (default: on, loopback mesh at tcp/127.0.0.1:7447)",
     )  # fmt: skip
     p.add_argument(
-        "--zenoh-connect", type=endpoint_arg, default=None, metavar="ENDPOINT",
+        "--zenoh-connect", type=zenoh_endpoint_syntax, default=None, metavar="ENDPOINT",
         help="join the Zenoh session at ENDPOINT (tcp/127.0.0.1:PORT: a router, a script's "
              "peer session) instead of meshing at 7447",
     )  # fmt: skip
     add_telemetry_rate_argument(p)
+    add_zenoh_security_arguments(p)
     p.add_argument(
         "--missions", choices=("none", "zenoh"), default="none",
         help="zenoh: serve quadsil/v<i>/mission/* here (binds UDP 14540+i while a mission "
@@ -195,7 +200,8 @@ def _zenoh_args(args: argparse.Namespace) -> list[str]:
     if not getattr(args, "zenoh", False):
         return []
     ep = getattr(args, "zenoh_connect", None)
-    return (["--zenoh", ep] if ep else ["--zenoh"]) + telemetry_rate_args(args)
+    return ((["--zenoh", ep] if ep else ["--zenoh"]) + telemetry_rate_args(args)
+            + zenoh_security_args(args))
 
 
 def _host_commands(args: argparse.Namespace, params_dir: Path) -> list[tuple[str, list[str]]]:
@@ -240,7 +246,8 @@ class _Missions:
 
     def __init__(self, instances: range, airframe: str, connect: str | None = None,
                  rates: dict | None = None, speed: float | None = None,
-                 controller: dict | None = None) -> None:
+                 controller: dict | None = None, security=None,
+                 allow_remote: bool = False) -> None:
         from quadsil.bridge.offboard.offboard_node import NodeConfig
         from quadsil.bridge.zenoh.mission_service import MissionServer
         from quadsil.bridge.zenoh.offboard import OffboardMissionService
@@ -249,7 +256,8 @@ class _Missions:
         from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
         from quadsil.vehicle.flight_vehicle import flight_airframe
 
-        self.session = open_process_session(connect=connect)
+        self.session = open_process_session(connect=connect, allow_remote=allow_remote,
+                                            security=security)
         self.parts: list = []
         frame = flight_airframe(airframe)
         for i in instances:
@@ -303,6 +311,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--zenoh-connect and --no-zenoh contradict each other")
     if args.zenoh:
         telemetry_rates(args, {})  # a bad --telemetry-rate: one line before anything starts
+        check_zenoh_endpoints(args, "--zenoh-connect")
     _check_ports(args.first_instance, args.vehicles)
     stop = {"flag": False}
 
@@ -323,7 +332,8 @@ def run(args: argparse.Namespace) -> int:
             first = args.first_instance
             missions = _Missions(range(first, first + args.vehicles), args.airframe,
                                  args.zenoh_connect, telemetry_rates(args, MISSION_RATES),
-                                 args.speed, controller.node_fields())
+                                 args.speed, controller.node_fields(), zenoh_security(args),
+                                 args.allow_remote)
         clock = (
             "real time" if args.speed is None
             else "lockstep, as fast as the machine goes" if math.isinf(args.speed)
