@@ -29,7 +29,7 @@ def test_200_plugin_runs_on_dask_equal_the_local_pool_row_for_row(tmp_path, work
     spec = parse_vary_spec(SPEC)
     controllers = resolve_controllers([PLUGIN], ["kp=5"])
     assert controllers[0].is_plugin and controllers[0].params == (("kp", "5"),)
-    kwargs = {"chunk_size": 25, "progress": False, "duration_s": 0.5}
+    kwargs = {"chunk_size": 25, "progress": False, "duration_s": 0.2}
     local = run_campaign(tmp_path / "local", "circle", controllers, 200, spec, 3, workers=2,
                          **kwargs)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
