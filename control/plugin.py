@@ -65,7 +65,10 @@ _REF_ORDER = np.array([R_X, R_Y, R_Z, R_VX, R_VY, R_VZ, R_AX, R_AY, R_AZ])
 
 class ControllerError(RuntimeError):
     """A controller that misbehaved (raised, returned NaN or the wrong thing); the message
-    names the controller and the cause."""
+    names the controller and the cause. ``result``: what the run had flown until then, where
+    the runner keeps it (sim/plugin_runner.py, sim/flight_runner.py), else None."""
+
+    result: object | None = None
 
 
 @dataclass(frozen=True)

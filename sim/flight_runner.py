@@ -57,7 +57,7 @@ from quadsil.control.indices import (
 )
 from quadsil.control.laws import ControllerKind, ObserverKind
 from quadsil.control.options import ControlOptions
-from quadsil.control.plugin import Controller
+from quadsil.control.plugin import Controller, ControllerError
 from quadsil.missions.references import Reference
 from quadsil.model.paper_model import (
     N_STATE,
@@ -244,6 +244,7 @@ def run_flight(config: FlightRunConfig, controller: Controller | None = None) ->
     peak_tilt = 0.0
     thr_min, thr_max = math.inf, -math.inf
     status, reason = "completed", ""
+    failure: ControllerError | None = None
     t = 0.0
     k_done = -1
     wall0 = time.perf_counter()
@@ -253,7 +254,12 @@ def run_flight(config: FlightRunConfig, controller: Controller | None = None) ->
         sample = k % every == 0
         if sample:
             r = reference.vector(t)
-            sp = law.update(t, x12, r)
+            try:
+                sp = law.update(t, x12, r)
+            except ControllerError as exc:  # what was flown until then is kept (exc.result)
+                failure = exc
+                status, reason = "controller_error", str(exc)
+                break
             err = tracking_errors(x12, r)
             for a in range(len(TRACKED_AXES)):
                 indices_add(acc[a], t, err[a])
@@ -313,6 +319,9 @@ def run_flight(config: FlightRunConfig, controller: Controller | None = None) ->
         n = k_done // every // log_every + 1
         result.t, result.state, result.reference = t_log[:n], x_log[:n], r_log[:n]
         result.setpoint, result.motors, result.d_hat = sp_log[:n], m_log[:n], dh_log[:n]
+    if failure is not None:
+        failure.result = result
+        raise failure
     if status != "completed":
         log.warning("flight model run %s: %s", status, reason)
     return result

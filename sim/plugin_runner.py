@@ -260,7 +260,7 @@ def _derivative(controller: ContinuousController, name: str, t_s: float, x12: np
 def run_plugin(config: RunConfig, controller: Controller) -> RunResult:
     """Fly ``config`` (mission, reading, airframe/plant, disturbance, noise, dt_s, x0, logging;
     not its built-in controller choices) with ``controller`` (module doc); ControllerError
-    if the controller misbehaves."""
+    if the controller misbehaves, carrying the run up to then (status controller_error)."""
     config.validate()
     name = controller.name or type(controller).__name__
     continuous = isinstance(controller, ContinuousController)
@@ -307,59 +307,66 @@ def run_plugin(config: RunConfig, controller: Controller) -> RunResult:
     n_log = 0
     t = 0.0
     start = time.perf_counter()
-    for step in range(n_steps + 1):
-        t = step * dt
-        if not _begin_step(w, rng, noisy, mission, printed, t, r, status, t_end):
-            break
-        if continuous and not np.isfinite(z).all():  # the kernel checks z with the state
-            status[0], t_end[0] = STATUS_DIVERGED, t
-            break
-        if continuous:
-            command, k = _derivative(controller, name, t, xm, r, z)
-        else:
-            state, ref = State.from_x12(xm), Reference.from_r12(r)
-            try:
-                command = controller.update(t, state, ref)
-            except Exception as exc:
-                raise _raised(name, t, "update", exc) from exc
-            command = _command(name, t, command)
-        pack_command(command, cmd)
-        logged = log_every > 0 and step % log_every == 0 and n_log < out["log_y"].shape[1]
-        if logged:  # the values at t (the inputs once computed, below)
-            out["log_y"][0, n_log, :N_STATE] = y_lane
-            out["log_y"][0, n_log, N_STATE:N_STATE + nz] = z[:nz]
-            out["log_r"][0, n_log] = r
-            out["log_d"][0, n_log] = d_lane
-            out["log_dhat"][0, n_log] = disturbance_or_zero(controller)
-        if not continuous:  # the inputs held over the step (rows _U keep them)
-            _sampled_step(w, cmd, step, n_steps, dt, mission, printed, r, active, noisy,
-                          reading, with_rotor)
-        else:
-            _drive(w, cmd, reading, with_rotor)
-            _record_step(w, 1, step, t, dt, r)
-        if logged:
-            out["log_u"][0, n_log] = u_lane
-            n_log += 1
-        if step == n_steps or not continuous:
-            continue
-        # RK4 on [x, z]: the plant's rows by the kernel's _stage_update, z by the same sums.
-        for stage in range(1, 4):
-            if stage == 1:
-                ks[:] = k
+    failure: ControllerError | None = None
+    t_done = 0.0
+    try:
+        for step in range(n_steps + 1):
+            t = step * dt
+            if not _begin_step(w, rng, noisy, mission, printed, t, r, status, t_end):
+                break
+            if continuous and not np.isfinite(z).all():  # the kernel checks z with the state
+                status[0], t_end[0] = STATUS_DIVERGED, t
+                break
+            if continuous:
+                command, k = _derivative(controller, name, t, xm, r, z)
             else:
-                np.multiply(k, 2.0, out=tmp)
-                ks += tmp
-            np.multiply(k, dt if stage == 3 else h, out=zt)
-            zt += z
-            t_stage = t + h if stage < 3 else (step + 1) * dt
-            _next_stage(w, stage, dt, t_stage, mission, printed, r, active, noisy)
-            command, k = _derivative(controller, name, t_stage, xm, r, zt)
+                state, ref = State.from_x12(xm), Reference.from_r12(r)
+                try:
+                    command = controller.update(t, state, ref)
+                except Exception as exc:
+                    raise _raised(name, t, "update", exc) from exc
+                command = _command(name, t, command)
             pack_command(command, cmd)
-            _drive(w, cmd, reading, with_rotor)
-        _stage_update(w, 1, 4, dt, _PLANT_ROWS)
-        ks += k
-        np.multiply(ks, dt / 6.0, out=tmp)
-        z += tmp
+            logged = log_every > 0 and step % log_every == 0 and n_log < out["log_y"].shape[1]
+            if logged:  # the values at t (the inputs once computed, below)
+                out["log_y"][0, n_log, :N_STATE] = y_lane
+                out["log_y"][0, n_log, N_STATE:N_STATE + nz] = z[:nz]
+                out["log_r"][0, n_log] = r
+                out["log_d"][0, n_log] = d_lane
+                out["log_dhat"][0, n_log] = disturbance_or_zero(controller)
+            if not continuous:  # the inputs held over the step (rows _U keep them)
+                _sampled_step(w, cmd, step, n_steps, dt, mission, printed, r, active, noisy,
+                              reading, with_rotor)
+            else:
+                _drive(w, cmd, reading, with_rotor)
+                _record_step(w, 1, step, t, dt, r)
+            if logged:
+                out["log_u"][0, n_log] = u_lane
+                n_log += 1
+            t_done = t  # recorded (indices, log row)
+            if step == n_steps or not continuous:
+                continue
+            # RK4 on [x, z]: the plant's rows by the kernel's _stage_update, z by the same sums.
+            for stage in range(1, 4):
+                if stage == 1:
+                    ks[:] = k
+                else:
+                    np.multiply(k, 2.0, out=tmp)
+                    ks += tmp
+                np.multiply(k, dt if stage == 3 else h, out=zt)
+                zt += z
+                t_stage = t + h if stage < 3 else (step + 1) * dt
+                _next_stage(w, stage, dt, t_stage, mission, printed, r, active, noisy)
+                command, k = _derivative(controller, name, t_stage, xm, r, zt)
+                pack_command(command, cmd)
+                _drive(w, cmd, reading, with_rotor)
+            _stage_update(w, 1, 4, dt, _PLANT_ROWS)
+            ks += k
+            np.multiply(ks, dt / 6.0, out=tmp)
+            z += tmp
+    except ControllerError as exc:  # what was flown until then is kept (exc.result)
+        failure = exc
+        status[0], t_end[0] = STATUS_DIVERGED, t_done
     wall = time.perf_counter() - start
     if status[0] != STATUS_DIVERGED:
         t_end[0] = t
@@ -367,4 +374,9 @@ def run_plugin(config: RunConfig, controller: Controller) -> RunResult:
     out["effort_out"][0] = _lane(w, _EF, 4)
     out["peaks_out"][0] = _lane(w, _PK, N_PEAKS)
     out["peaks_out"][0, K_TILT] = math.acos(max(-1.0, min(1.0, out["peaks_out"][0, K_TILT])))
-    return result_from_outputs(config, out, 0, wall)
+    result = result_from_outputs(config, out, 0, wall)
+    if failure is not None:
+        result.status, result.reason = "controller_error", str(failure)
+        failure.result = result
+        raise failure
+    return result

@@ -125,6 +125,7 @@ class RunResult:
     u: np.ndarray | None = None
     d: np.ndarray | None = None
     d_hat: np.ndarray | None = None
+    reason: str = ""  # why a run ended early (a controller's misbehaviour), else empty
 
     @property
     def state(self) -> np.ndarray | None:

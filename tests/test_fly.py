@@ -240,12 +240,16 @@ def test_fly_max_speed_is_repeatable(tmp_path):
     to 1e-9 (bit for bit in practice), ODOMETRY at 250 Hz. This needs the node to handle one
     message at a time (bridge/offboard/offboard_node.py ``_pump``) and the autopilot to apply each
     answer at the step after its sample, whatever the timing (autopilot/mavlink/offboard.py
-    ``OffboardLockstep``)."""
+    ``OffboardLockstep``). The second run names the built-in by its class through the
+    controller interface (``quadsil.control.builtin:Rfbl``): the same flight, bit for bit."""
     i = _free_instance()
     runs = []
-    for k, speed in enumerate(("max", "max", "5")):
+    for k, (speed, controller) in enumerate((("max", "rfbl"),
+                                            ("max", "quadsil.control.builtin:Rfbl"),
+                                            ("5", "rfbl"))):
         d = tmp_path / f"r{k}"
-        proc = _start_fly(d, i, "circle", "--duration", "4", "--speed", speed, "--seed", "3")
+        proc = _start_fly(d, i, "circle", "--duration", "4", "--speed", speed, "--seed", "3",
+                          "--controller", controller)
         out, err = _finish(proc, 180)
         assert proc.returncode == 0, f"{out}\n{err}"
         _wait_ports_released(i)
@@ -253,6 +257,7 @@ def test_fly_max_speed_is_repeatable(tmp_path):
         log = (d / "run" / "autopilot.log").read_text()
         assert "offboard lockstep: no answer" not in log, log
     a = runs[0]
+    assert runs[1]["sil"] == a["sil"] and runs[1]["offline"] == a["offline"] is not None
     for k, b in enumerate(runs[1:], 1):
         for axis in ("x", "y", "z", "yaw"):
             for name in ("iae", "ise", "itae", "rms", "max"):

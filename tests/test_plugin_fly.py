@@ -132,25 +132,10 @@ def test_fly_the_example_package_with_its_offline_comparison(tmp_path):
 
 
 @pytest.mark.e2e
-def test_fly_builtin_by_import_is_identical(tmp_path):
-    indices = {}
-    for spec in ("rfbl", "quadsil.control.builtin:Rfbl"):
-        d = tmp_path / spec.replace(":", "_")
-        rc, out, err, manifest = _fly(d, "--controller", spec, "--seed", "0",
-                                      "--duration", "2", "--speed", "max")
-        assert rc == 0, f"{out}\n{err}"
-        assert manifest["config"]["controller"] == spec
-        indices[spec] = json.loads((d / "fly.json").read_text())
-    a, b = indices["rfbl"], indices["quadsil.control.builtin:Rfbl"]
-    assert a["sil"] == b["sil"]  # bit for bit: the same law with the same configuration
-    assert a["offline"] == b["offline"] and a["offline"] is not None
-
-
-@pytest.mark.e2e
 @pytest.mark.parametrize("mode, speed, cause", [
+    # a NaN or a wrong shape is refused by the same check (checked_update) as an exception,
+    # and ends the flight the same way (tests/test_controller_interface.py, the sim tests)
     ("raise", "max", "raised RuntimeError at t = 0.5"),
-    ("nan", "max", "not finite"),
-    ("shape", "max", "wrong shape"),
     # real time: the autopilot's truth estimator is ready in about 3 s of wall time (its
     # EKF in about 11), so the mission can start at 4 s instead of the default 15 s
     ("slow", "realtime --estimator truth --start-at 4", "overran the"),

@@ -8,6 +8,7 @@ import io
 import json
 import math
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -253,3 +254,32 @@ def test_bad_plugin_choices_are_one_line(args, words):
     assert code == 2 and len(lines) == 1, err.getvalue()
     for word in words:
         assert word in lines[0]
+
+
+@pytest.mark.parametrize("mode, model, cause", [
+    ("raise", "paper", "raised RuntimeError in update at t = 0.500 s: injected fault"),
+    ("nan", "paper", "not finite"),
+    ("shape", "physical", "wrong shape"),
+    ("raise", "flight", "raised RuntimeError at t = 0.504 s"),
+])
+def test_quadsil_sim_misbehaving_plugin_one_line_and_the_run_until_then(
+        tmp_path, capsys, monkeypatch, mode, model, cause):
+    """One line on stderr, exit 1, and a run directory with what was flown until the fault:
+    the manifest ended ``controller_error`` with the reason, indices and time series."""
+    from quadsil.cli import main
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parent))  # plugin_examples
+    run = tmp_path / "run"
+    code = main(["sim", "circle", "--model", model, "--controller", "plugin_examples.pd:Faulty",
+                 "--controller-param", f"mode={mode}", "--controller-param", "after_s=0.5",
+                 "--duration", "1", "--out", str(run)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1, err
+    assert err[0].startswith("quadsil: controller faulty ") and cause in err[0], err[0]
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["ended"] == "controller_error" and cause in manifest["reason"]
+    assert 0.49 <= manifest["t_end_s"] < 0.5
+    data = np.genfromtxt(run / "timeseries.csv", delimiter=",", names=True)
+    assert data["t_s"][-1] == pytest.approx(manifest["t_end_s"]) and len(data) > 50
+    assert np.all(np.isfinite(data["t_s"]))
+    assert json.loads((run / "indices.json").read_text())["status"] == "controller_error"

@@ -431,7 +431,9 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
     from quadsil.sim.runner import run_offline
 
     result, node, ctl = flight.result, flight.node, plan.controller
-    skip = "stopped by a signal" if flight.signals else None
+    skip = ("stopped by a signal" if flight.signals
+            else "the controller failed in flight" if outcome.status == "controller_failed"
+            else None)  # fmt: skip
     offline = paper = None
     if skip is None and ctl.kind is not None:
         offline, paper = run_flight(plan.flight_cfg), run_offline(plan.offline_cfg)

@@ -43,7 +43,7 @@ from quadsil.runtime.rundir import (
     write_json_atomic,
 )
 from quadsil.sim.plugin_runner import plugin_params_of, run_plugin
-from quadsil.sim.runner import run_offline
+from quadsil.sim.runner import RunResult, run_offline
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
@@ -170,8 +170,16 @@ def _plugin_config(config, spec: str, controller: Controller):
                    gains=None, gains_label="plugin")
 
 
-def _controller_failed(run_dir: RunDirectory, exc: ControllerError) -> int:
-    run_dir.finish("controller_error", reason=str(exc))
+def _controller_failed(run_dir: RunDirectory, exc: ControllerError, plot: bool = False) -> int:
+    """The run up to the failure written (when the runner kept it), the manifest ended with
+    the reason, one line."""
+    if isinstance(exc.result, RunResult):
+        write_run(run_dir, exc.result, plot, reason=str(exc))
+    elif exc.result is not None:
+        _write_flight_model_run(run_dir, exc.result)
+        run_dir.finish("controller_error", reason=str(exc), t_end_s=exc.result.t_end_s)
+    else:
+        run_dir.finish("controller_error", reason=str(exc))
     sys.stderr.write(f"quadsil: {exc}; run directory {run_dir.path}\n")
     return 1
 
@@ -192,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
     except _InterruptedError as exc:
         return _interrupted(run_dir, exc)
     except ControllerError as exc:
-        return _controller_failed(run_dir, exc)
+        return _controller_failed(run_dir, exc, args.plot)
     summary = result_summary(result)
     if args.json:
         write_json_atomic(args.json, summary)
@@ -212,10 +220,7 @@ def run_flight_model(args: argparse.Namespace, plugin: Controller | None = None)
     (sim/flight_runner.py), the offline counterpart of ``quadsil fly``; ``plugin`` flies
     instead of the built-in when given."""
     from quadsil.runtime.offline_runs import make_flight_config
-    from quadsil.sim.flight_runner import (
-        run_flight,
-        summary,
-    )
+    from quadsil.sim.flight_runner import run_flight
 
     if args.dt != 1e-3:
         raise UsageError("--dt does not apply to --model flight (250 Hz, as SIL)")
@@ -231,12 +236,12 @@ def run_flight_model(args: argparse.Namespace, plugin: Controller | None = None)
     run_dir = RunDirectory(out, "sim", config)
     try:
         with _signals_end_run():
-            return _flight_model_run(args, config, out, run_dir, partial(run_flight,
-                                     controller=plugin), summary)  # fmt: skip
+            return _flight_model_run(args, config, out, run_dir,
+                                     partial(run_flight, controller=plugin))
     except _InterruptedError as exc:
         return _interrupted(run_dir, exc)
     except ControllerError as exc:
-        return _controller_failed(run_dir, exc)
+        return _controller_failed(run_dir, exc, args.plot)
 
 
 def _dir_label(args: argparse.Namespace) -> str:
@@ -244,8 +249,10 @@ def _dir_label(args: argparse.Namespace) -> str:
     return args.controller.strip().rpartition(":")[2].rpartition(".")[2] or "controller"
 
 
-def _flight_model_run(args, config, out, run_dir, run_flight, summary) -> int:
-    result = run_flight(config)
+def _write_flight_model_run(run_dir: RunDirectory, result) -> dict:
+    """timeseries.csv and indices.json of a flight-model run; its summary."""
+    from quadsil.sim.flight_runner import summary
+
     info = summary(result)
     if result.t is not None and len(result.t):
         cols = {"t_s": result.t}
@@ -260,6 +267,12 @@ def _flight_model_run(args, config, out, run_dir, run_flight, summary) -> int:
         cols.update({f"motor_{k + 1}": result.motors[:, k] for k in range(4)})
         run_dir.write_csv("timeseries.csv", cols)
     run_dir.write_json("indices.json", info)
+    return info
+
+
+def _flight_model_run(args, config, out, run_dir, run_flight) -> int:
+    result = run_flight(config)
+    info = _write_flight_model_run(run_dir, result)
     run_dir.finish(result.status, t_end_s=result.t_end_s, wall_s=result.wall_s)
     if args.json:
         write_json_atomic(args.json, info)

@@ -215,8 +215,10 @@ def time_series_columns(result: RunResult) -> dict[str, np.ndarray]:
     return cols
 
 
-def write_run(run_dir: RunDirectory, result: RunResult, plot: bool) -> None:
-    """Time series, indices and (optionally) plots of a finished run, then the manifest."""
+def write_run(run_dir: RunDirectory, result: RunResult, plot: bool,
+              reason: str | None = None) -> None:
+    """Time series, indices and (optionally) plots of a finished run, then the manifest
+    (with ``reason`` when it ended early)."""
     if result.t is not None and len(result.t):
         run_dir.write_csv("timeseries.csv", time_series_columns(result))
     run_dir.write_json("indices.json", result_summary(result))
@@ -226,7 +228,8 @@ def write_run(run_dir: RunDirectory, result: RunResult, plot: bool) -> None:
         c = result.config
         label = c.plugin or c.controller.name
         plot_run(result, run_dir.path, f"{label} / {c.mission.name.lower()}")
-    run_dir.finish(result.status, t_end_s=result.t_end_s, wall_s=result.wall_s)
+    extra = {"reason": reason} if reason else {}
+    run_dir.finish(result.status, t_end_s=result.t_end_s, wall_s=result.wall_s, **extra)
 
 
 def default_out_dir(prefix: str) -> Path:
