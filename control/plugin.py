@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
+import numba
 import numpy as np
 
 from quadsil.model.airframe import PaperParams
@@ -55,12 +56,28 @@ from quadsil.model.reference_layout import (
     R_Z,
 )
 
-# Index arrays (not lists: NumPy indexes with an array several times faster, same copies).
-#: The S_* slots of State's vector fields (position, velocity, Euler angles, Euler rates)
-#: and the R_* slots of Reference's (position, velocity, acceleration), gathered in one go.
-_STATE_ORDER = np.array([S_X, S_Y, S_Z, S_XD, S_YD, S_ZD, S_PHI, S_THETA, S_PSI,
-                         S_PHID, S_THETAD, S_PSID])  # fmt: skip
-_REF_ORDER = np.array([R_X, R_Y, R_Z, R_VX, R_VY, R_VZ, R_AX, R_AY, R_AZ])
+
+@numba.njit(cache=True)
+def _state_rows(x12: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A copy of x12 and State's vectors as rows of one new (5, 3) array: position,
+    velocity, Euler angles, Euler rates, body rates."""
+    x = x12.copy()
+    a = np.empty((5, 3))
+    for k, slot in enumerate((S_X, S_Y, S_Z, S_XD, S_YD, S_ZD, S_PHI, S_THETA, S_PSI,
+                              S_PHID, S_THETAD, S_PSID)):
+        a[k // 3, k % 3] = x[slot]
+    a[4, 0], a[4, 1], a[4, 2] = body_rates_zyx(a[2, 0], a[2, 1], (a[3, 0], a[3, 1], a[3, 2]))
+    return x, a
+
+
+@numba.njit(cache=True)
+def _reference_rows(r12: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A copy of r12 and Reference's vectors as rows of one new (3, 3) array."""
+    r = r12.copy()
+    a = np.empty((3, 3))
+    for k, slot in enumerate((R_X, R_Y, R_Z, R_VX, R_VY, R_VZ, R_AX, R_AY, R_AZ)):
+        a[k // 3, k % 3] = r[slot]
+    return r, a
 
 
 class ControllerError(RuntimeError):
@@ -111,11 +128,8 @@ class State(NamedTuple):
 
     @classmethod
     def from_x12(cls, x12: np.ndarray) -> State:
-        x = np.array(x12, dtype=float)
-        a = x[_STATE_ORDER].reshape(4, 3)  # one gather; the fields are rows of it
-        roll, pitch = float(a[2, 0]), float(a[2, 1])
-        omega = np.array(body_rates_zyx(roll, pitch, a[3].tolist()))
-        return cls(a[0], a[1], a[2], a[3], omega, x)
+        x, a = _state_rows(np.asarray(x12, dtype=float))  # the fields are rows of one array
+        return cls(a[0], a[1], a[2], a[3], a[4], x)
 
 
 class Reference(NamedTuple):
@@ -132,8 +146,7 @@ class Reference(NamedTuple):
 
     @classmethod
     def from_r12(cls, r12: np.ndarray) -> Reference:
-        r = np.array(r12, dtype=float)
-        a = r[_REF_ORDER].reshape(3, 3)
+        r, a = _reference_rows(np.asarray(r12, dtype=float))
         return cls(a[0], a[1], a[2], float(r[R_YAW]), float(r[R_YAWD]), float(r[R_YAWDD]), r)
 
 
@@ -236,6 +249,17 @@ def parameter_fields(cls: type[Controller]) -> list[dataclasses.Field]:
 def check_command(name: str, command: object) -> Command:
     """``command`` if it is a finite :class:`Command`, else :class:`ControllerError` naming
     the controller and what is wrong with it."""
+    if type(command) is Command:  # the common case, checked in one sum (NaN/inf carry)
+        att, tq, vi = command.attitude_rad, command.torque_nm, command.virtual_inputs
+        try:
+            if (len(att) == 3 and (tq is None or len(tq) == 3)
+                    and (vi is None or len(vi) == 2)
+                    and math.isfinite(command.thrust_n + att[0] + att[1] + att[2]
+                                      + (tq[0] + tq[1] + tq[2] if tq is not None else 0.0)
+                                      + (vi[0] + vi[1] if vi is not None else 0.0))):
+                return command
+        except (TypeError, ValueError):
+            pass  # not numbers: named below
     if not isinstance(command, Command):
         raise ControllerError(f"controller {name} returned {type(command).__name__}, "
                               "not a Command")

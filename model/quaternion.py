@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 
+import numba
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
@@ -180,6 +182,7 @@ def euler_rates_zyx(
     )
 
 
+@numba.njit(cache=True)
 def body_rates_zyx(
     roll: float, pitch: float, euler_rates: tuple[float, float, float]
 ) -> tuple[float, float, float]:
