@@ -58,26 +58,19 @@ from quadsil.model.reference_layout import (
 
 
 @numba.njit(cache=True)
-def _state_rows(x12: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A copy of x12 and State's vectors as rows of one new (5, 3) array: position,
-    velocity, Euler angles, Euler rates, body rates."""
-    x = x12.copy()
+def _state_rows(x: np.ndarray) -> np.ndarray:
+    """State's vectors as rows of one new (5, 3) array: position, velocity, Euler angles,
+    Euler rates, body rates (one compiled call: a fifth of the NumPy indexing's cost)."""
     a = np.empty((5, 3))
     for k, slot in enumerate((S_X, S_Y, S_Z, S_XD, S_YD, S_ZD, S_PHI, S_THETA, S_PSI,
                               S_PHID, S_THETAD, S_PSID)):
         a[k // 3, k % 3] = x[slot]
     a[4, 0], a[4, 1], a[4, 2] = body_rates_zyx(a[2, 0], a[2, 1], (a[3, 0], a[3, 1], a[3, 2]))
-    return x, a
+    return a
 
 
-@numba.njit(cache=True)
-def _reference_rows(r12: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A copy of r12 and Reference's vectors as rows of one new (3, 3) array."""
-    r = r12.copy()
-    a = np.empty((3, 3))
-    for k, slot in enumerate((R_X, R_Y, R_Z, R_VX, R_VY, R_VZ, R_AX, R_AY, R_AZ)):
-        a[k // 3, k % 3] = r[slot]
-    return r, a
+#: The R_* slots of Reference's vectors (position, velocity, acceleration), gathered at once.
+_REF_ORDER = np.array([R_X, R_Y, R_Z, R_VX, R_VY, R_VZ, R_AX, R_AY, R_AZ])
 
 
 class ControllerError(RuntimeError):
@@ -128,7 +121,8 @@ class State(NamedTuple):
 
     @classmethod
     def from_x12(cls, x12: np.ndarray) -> State:
-        x, a = _state_rows(np.asarray(x12, dtype=float))  # the fields are rows of one array
+        x = np.array(x12, dtype=float)
+        a = _state_rows(x)  # the fields are rows of one new array
         return cls(a[0], a[1], a[2], a[3], a[4], x)
 
 
@@ -146,7 +140,8 @@ class Reference(NamedTuple):
 
     @classmethod
     def from_r12(cls, r12: np.ndarray) -> Reference:
-        r, a = _reference_rows(np.asarray(r12, dtype=float))
+        r = np.array(r12, dtype=float)
+        a = r[_REF_ORDER].reshape(3, 3)
         return cls(a[0], a[1], a[2], float(r[R_YAW]), float(r[R_YAWD]), float(r[R_YAWDD]), r)
 
 
