@@ -10,7 +10,9 @@
 * A mission with a start time flown by ``quadsil up --speed 5`` on a quiet machine and by
   ``quadsil up --speed 200`` with both cores kept busy: the same tracking indices, bit for bit
   (the autopilot waits for the mission service's answer to every state sample), and each
-  status reports the factor asked for and the (lower) one achieved.
+  status reports the factor asked for and the (lower) one achieved. The quiet run is flown
+  through a Zenoh router over mutual TLS by an operator's certificate, after an observer's
+  start, stop and reference were refused there and left the vehicle idle, disarmed and down.
 
 Both join a peer session of the test listening on a free loopback port
 (``--zenoh-connect``), so that no other Zenoh mesh on the machine (7447) is involved.
@@ -27,6 +29,7 @@ import numpy as np
 import pytest
 from autopilot_harness import free_instance
 from load_harness import busy_cores
+from tls_harness import HAVE_OPENSSL, answers, tls_router
 from up_harness import instances_free, running_up, wait_mission_server_idle
 from zenoh_harness import started, wait_until
 
@@ -207,7 +210,11 @@ REPEAT_START_AT_S = 40.0
 UNHOLDABLE_SPEED = 200.0
 
 
-def _fly_started_at(tmp_path, session, endpoint: str, speed: float | str) -> dict:
+def _fly_started_at(tmp_path, session, endpoint: str, speed: float | str,
+                    through_tls: bool = False) -> dict:
+    """One ``quadsil up`` vehicle flies the circle from REPEAT_START_AT_S; ``through_tls``:
+    its client comes in over a TLS router (tests/tls_harness.py) as another host's operator
+    would, after an observer's commands were refused and changed nothing."""
     from quadsil.bridge.zenoh.client import Vehicle
 
     tmp_path.mkdir()
@@ -215,15 +222,41 @@ def _fly_started_at(tmp_path, session, endpoint: str, speed: float | str) -> dic
     with running_up(tmp_path, 1, speed, extra=extra) as (first, proc, _children):
         name = ts.vehicle_name(first)
         wait_mission_server_idle(session, name, proc)
-        with Vehicle(name, session=session) as v:
-            return v.fly("circle", duration_s=UP_MISSION_S, start_at_s=REPEAT_START_AT_S)
+        if not through_tls:
+            with Vehicle(name, session=session) as v:
+                return v.fly("circle", duration_s=UP_MISSION_S, start_at_s=REPEAT_START_AT_S)
+        with tls_router(tmp_path / "pki", endpoint) as (tls, clients):
+            _observer_changes_nothing(name, tls, clients["observer"])
+            with Vehicle(name, tls, security=clients["operator"]) as v:
+                return v.fly("circle", duration_s=UP_MISSION_S, start_at_s=REPEAT_START_AT_S)
+
+
+def _observer_changes_nothing(name: str, tls: str, observer) -> None:
+    """An observer gets telemetry and status; its start, stop and reference are refused at
+    the router, and the vehicle stays idle, disarmed and on the ground."""
+    from quadsil.bridge.zenoh.client import NoServerError, Vehicle
+
+    with Vehicle(name, tls, security=observer, timeout_s=3.0) as obs:
+        wait_until(lambda: answers(obs), 20.0, "the mission service through the TLS router",
+                   period_s=0.2)  # the router finds up's sessions by gossip
+        assert obs.status()["state"] == "idle"
+        for request in (lambda: obs.start("circle", start_at_s=REPEAT_START_AT_S), obs.stop):
+            with pytest.raises(NoServerError, match="access control"):
+                request()
+        obs.send_reference({"t": 1.0, "pos_enu_m": [0.0, 0.0, 5.0]})
+        status = next(obs.telemetry(ts.Topic.STATUS, timeout_s=10.0, limit=1))
+        truth = next(obs.telemetry(ts.Topic.TRUTH, timeout_s=10.0, limit=1))
+        assert not status["armed"] and status["landed_state"] == "on_ground", status
+        assert abs(truth["pos_enu_m"][2]) < 0.05, truth
+        assert obs.status()["state"] == "idle"
 
 
 def test_up_missions_repeat_at_any_speed_and_load(tmp_path):
     endpoint = loopback_endpoint(free_tcp_port())
     session = open_session(listen=[endpoint])
     try:
-        quiet = _fly_started_at(tmp_path / "quiet", session, endpoint, 5.0)
+        # the quiet run's client comes in over TLS, as an operator on another host would
+        quiet = _fly_started_at(tmp_path / "quiet", session, endpoint, 5.0, HAVE_OPENSSL)
         with busy_cores(2):  # asked for more than a busy machine can hold
             busy = _fly_started_at(tmp_path / "busy", session, endpoint, UNHOLDABLE_SPEED)
     finally:

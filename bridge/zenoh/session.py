@@ -7,7 +7,8 @@
   role rules of :mod:`quadsil.bridge.zenoh.access`;
 * gossip scouting stays on (unicast over existing links), so peers that connected to one
   listener find each other's loopback listeners; peers that publish must therefore listen
-  themselves (``tcp/127.0.0.1:0`` picks a free port).
+  themselves (``tcp/127.0.0.1:0`` picks a free port); a router also connects to the peers
+  it hears of (``ROUTER_AUTOCONNECT``), so it reaches every process of a mesh.
 
 Roles (:class:`SessionMode`): ``peer`` listening on ``tcp/127.0.0.1:7447`` is a quadsil
 process's session (:func:`open_process_session` listens on a free port and connects to 7447
@@ -37,6 +38,9 @@ log = logging.getLogger(__name__)
 DEFAULT_PORT = 7447
 LOOPBACK_HOST = "127.0.0.1"
 DEFAULT_ENDPOINT = f"tcp/{LOOPBACK_HOST}:{DEFAULT_PORT}"
+#: Gossip autoconnect of a router (peers keep zenoh's default): the router connects to the
+#: peers it hears of from its neighbours, never to another router (those are named).
+ROUTER_AUTOCONNECT = json.dumps({"router": ["peer"], "peer": ["router", "peer"]})
 #: A loopback listener on a port the system picks (peers that connect elsewhere).
 ANY_LOOPBACK_PORT = f"tcp/{LOOPBACK_HOST}:0"
 
@@ -164,6 +168,11 @@ def session_config(
     cfg.insert_json5("connect/endpoints", json.dumps(connect))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("scouting/gossip/enabled", json.dumps(bool(gossip)))
+    if mode is SessionMode.ROUTER and gossip:
+        # A router joins every peer of the mesh it connects to (zenoh's routers connect to
+        # no gossiped peer by default, and peers route nothing for each other): without it,
+        # a router in front of `quadsil up` reaches only the session holding its endpoint.
+        cfg.insert_json5("scouting/gossip/autoconnect", ROUTER_AUTOCONNECT)
     if security is not None:
         if security.roles and mode is SessionMode.CLIENT:
             raise EndpointError("roles are for a session others connect to (a router)")
