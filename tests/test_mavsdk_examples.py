@@ -23,7 +23,7 @@ def test_every_mavsdk_example_flies_its_mission(tmp_path):
         connection = f"udpin://127.0.0.1:{14540 + first}"
         for mission in ("step", "circle", "eight", "square", "spiral"):
             script = importlib.import_module(f"quadsil.missions.scripts.mavsdk_{mission}")
-            duration = 10.0
+            duration = 6.0
             result = script.run(connection, duration)
             # the last sample before the end (odometry comes at ~30 Hz, later under load)
             assert duration - 1.0 < result["t_s"] <= duration, (mission, result["t_s"])
