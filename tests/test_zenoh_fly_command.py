@@ -233,13 +233,14 @@ def _fly_started_at(tmp_path, session, endpoint: str, speed: float | str,
 
 def _observer_changes_nothing(name: str, tls: str, observer) -> None:
     """An observer gets telemetry and status; its start, stop and reference are refused at
-    the router, and the vehicle stays idle, disarmed and on the ground."""
+    the router, and the vehicle stays idle, disarmed, in the same mode and on the ground."""
     from quadsil.bridge.zenoh.client import NoServerError, Vehicle
 
     with Vehicle(name, tls, security=observer, timeout_s=3.0) as obs:
         wait_until(lambda: answers(obs), 20.0, "the mission service through the TLS router",
                    period_s=0.2)  # the router finds up's sessions by gossip
         assert obs.status()["state"] == "idle"
+        mode = next(obs.telemetry(ts.Topic.STATUS, timeout_s=10.0, limit=1))["mode"]
         for request in (lambda: obs.start("circle", start_at_s=REPEAT_START_AT_S), obs.stop):
             with pytest.raises(NoServerError, match="access control"):
                 request()
@@ -247,6 +248,7 @@ def _observer_changes_nothing(name: str, tls: str, observer) -> None:
         status = next(obs.telemetry(ts.Topic.STATUS, timeout_s=10.0, limit=1))
         truth = next(obs.telemetry(ts.Topic.TRUTH, timeout_s=10.0, limit=1))
         assert not status["armed"] and status["landed_state"] == "on_ground", status
+        assert status["mode"] == mode, (status, mode)
         assert abs(truth["pos_enu_m"][2]) < 0.05, truth
         assert obs.status()["state"] == "idle"
 
