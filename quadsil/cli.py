@@ -16,6 +16,9 @@ from quadsil.commands import add_parsers
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.rundir import quadsil_version
 
+#: What ``quadsil --help`` says first (plain text: help is not reStructuredText).
+DESCRIPTION = ("software-in-the-loop quadrotor simulation for robust control research: "
+               "the paper's controllers and your own, offline, through real MAVLink and PX4")
 #: Subcommands in the order ``quadsil --help`` lists them.
 COMMANDS = (
     "sim",
@@ -42,12 +45,25 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="quadsil", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="quadsil", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"quadsil {quadsil_version()}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     add_parsers(sub, "quadsil.commands", COMMANDS)
+    _verbose_everywhere(parser)
     return parser
+
+
+def _verbose_everywhere(parser: argparse.ArgumentParser) -> None:
+    """``-v`` after the subcommand too (``quadsil fly circle -v``), at every level."""
+    for action in parser._actions:
+        if not isinstance(action, argparse._SubParsersAction):
+            continue
+        for child in action.choices.values():
+            if not any("-v" in a.option_strings for a in child._actions):
+                child.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                                   help="more log output (also before the command)")
+            _verbose_everywhere(child)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -53,7 +53,10 @@ def load_signing_key(path: str | Path) -> bytes:
         try:
             return bytes.fromhex(text.decode("ascii"))
         except (UnicodeDecodeError, ValueError):
-            pass
+            raise ValueError(
+                f"signing key file {p} holds 64 characters that are not all hexadecimal "
+                "(0-9, a-f); it must hold 32 raw bytes or 64 hex characters"
+            ) from None
     raise ValueError(
         f"signing key file {p} must hold 32 raw bytes or 64 hex characters "
         f"(it has {len(data)} bytes)"

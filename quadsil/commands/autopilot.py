@@ -11,6 +11,7 @@ import logging
 import signal
 from pathlib import Path
 
+from quadsil.bridge.px4.sitl import api_port  # the port the API link sends to
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
 from quadsil.runtime.zenoh_options import add_zenoh_argument, open_zenoh, telemetry_rates
@@ -110,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"autopilot {args.instance}: HIL tcp 127.0.0.1:{ap.hil.port}, "
         f"GCS udp {18570 + args.instance}->14550, API udp {14580 + args.instance}->"
-        f"{14540 + args.instance}",
+        f"{api_port(args.instance)}",
         flush=True,
     )
     try:

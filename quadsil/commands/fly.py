@@ -208,6 +208,11 @@ def _prepare(args: argparse.Namespace) -> _Plan:
                          "its key provisioned with SETUP_SIGNING)")
     if not 0 <= args.instance <= MAX_INSTANCE:
         raise UsageError(f"--instance must be between 0 and {MAX_INSTANCE}")
+    for option in ("connect_timeout", "ready_timeout"):
+        value = getattr(args, option)
+        if not (value > 0 and math.isfinite(value)):
+            raise UsageError(f"--{option.replace('_', '-')} must be a positive number of "
+                             f"seconds, got {value!r}")
     args.params = parse_params(getattr(args, "param", None) or [], args.autopilot, args.instance)
     if args.airframe not in FLIGHT_AIRFRAMES:
         raise UsageError(f"unknown airframe {args.airframe!r} "

@@ -244,7 +244,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "vehicle",
         help="run the simulated vehicle alone on the HIL link (for PX4 SITL)",
-        description=__doc__.splitlines()[0],
+        description=__doc__.splitlines()[0].replace("``", ""),
     )
     from quadsil.vehicle.flight_vehicle import FLIGHT_AIRFRAMES
 

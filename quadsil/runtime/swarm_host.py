@@ -28,7 +28,8 @@ log = logging.getLogger(__name__)
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m quadsil.runtime.swarm_host", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m quadsil.runtime.swarm_host",
+                                description=__doc__.replace("``", ""))
     p.add_argument("-v", "--verbose", action="count", default=0)
     sub = p.add_subparsers(dest="what", required=True)
     for what in ("vehicles", "autopilots"):
