@@ -11,7 +11,8 @@ from quadsil.cli import build_parser, main
 @pytest.mark.parametrize("argv, words", [
     (["fly", "circle", "--connect-timeout", "-1"], ("--connect-timeout", "positive", "-1.0")),
     (["fly", "circle", "--ready-timeout", "nan"], ("--ready-timeout", "positive", "nan")),
-    (["fly", "circle", "--signing-key", "{key}"], ("not all hexadecimal", "32 raw bytes or 64 hex")),
+    (["fly", "circle", "--signing-key", "{key}"],
+     ("not all hexadecimal", "32 raw bytes or 64 hex")),
 ])
 def test_bad_value_is_one_line_before_anything_starts(tmp_path, capsys, argv, words):
     key = tmp_path / "key"
@@ -33,3 +34,30 @@ def test_verbose_anywhere_and_plain_help(capsys):
     with pytest.raises(SystemExit):
         parser.parse_args(["--help"])
     assert "``" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["fly", "circle", "--instance", "{i}"], "--instance"),
+    (["up", "--first-instance", "{i}"], "--first-instance"),
+    (["autopilot", "--instance", "{i}"], "--instance"),
+])
+def test_a_taken_port_is_named_with_the_option_to_change(tmp_path, capsys, argv, option):
+    """Another program holds instance i's GCS port: the command says which port, and how to
+    pick others, before it starts anything."""
+    import socket
+
+    from autopilot_harness import free_instance
+
+    i = free_instance()
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        holder.bind(("127.0.0.1", 18570 + i))
+        code = main([a.replace("{i}", str(i)) for a in argv] + (
+            ["--out", str(tmp_path / "run")] if argv[0] == "fly" else []))
+    finally:
+        holder.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert f"instance {i}: GCS udp port {18570 + i} is in use" in err[0]
+    assert err[0].endswith(f"try another {option}")
+    assert not (tmp_path / "run").exists()

@@ -75,7 +75,8 @@ def _fly_all(root: Path) -> dict[str, tuple[int, str, str, Path]]:
                 del running[i]
                 out, err = _finish(proc, 30)
                 _wait_ports_released(i)
-                if proc.returncode == 2 and "Address already in use" in err and tries[mission] < 3:
+                taken = "Address already in use" in err or "is in use" in err
+                if proc.returncode == 2 and taken and tries[mission] < 3:
                     queue.insert(0, mission)
                 else:
                     done[mission] = (proc.returncode, out, err, d)

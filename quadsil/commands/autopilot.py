@@ -13,6 +13,7 @@ from pathlib import Path
 
 from quadsil.bridge.px4.sitl import api_port  # the port the API link sends to
 from quadsil.runtime.errors import UsageError
+from quadsil.runtime.instance_ports import in_use_message, taken_port
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
 from quadsil.runtime.zenoh_options import add_zenoh_argument, open_zenoh, telemetry_rates
 
@@ -84,6 +85,9 @@ def run(args: argparse.Namespace) -> int:
             offboard_lockstep=args.offboard_lockstep,
         )
     except OSError as exc:
+        taken = taken_port(args.instance, vehicle=False)
+        if taken is not None:
+            raise UsageError(in_use_message(args.instance, *taken, "--instance")) from exc
         raise UsageError(f"cannot open the autopilot's ports: {exc}") from exc
 
     zs = zp = None

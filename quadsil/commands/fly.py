@@ -43,6 +43,7 @@ from quadsil.runtime.fly_processes import (
     run_ended,
     vehicle_final,
 )
+from quadsil.runtime.instance_ports import check_instance_ports
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
 from quadsil.runtime.zenoh_options import check_zenoh_endpoints, telemetry_rates
 
@@ -208,6 +209,8 @@ def _prepare(args: argparse.Namespace) -> _Plan:
                          "its key provisioned with SETUP_SIGNING)")
     if not 0 <= args.instance <= MAX_INSTANCE:
         raise UsageError(f"--instance must be between 0 and {MAX_INSTANCE}")
+    # the vehicle's, the autopilot's (embedded or PX4) and the node's ports, before anything
+    check_instance_ports(args.instance, 1, "--instance", node=True)
     for option in ("connect_timeout", "ready_timeout"):
         value = getattr(args, option)
         if not (value > 0 and math.isfinite(value)):

@@ -23,7 +23,6 @@ import logging
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -32,6 +31,7 @@ from pathlib import Path
 
 from quadsil.runtime.controller_options import add_controller_arguments, flight_controller
 from quadsil.runtime.errors import UsageError
+from quadsil.runtime.instance_ports import check_instance_ports
 from quadsil.runtime.processes import parse_priority, raise_priority, stop_all
 from quadsil.runtime.realtime_report import (
     DeadlineReports,
@@ -224,23 +224,6 @@ def _host_commands(args: argparse.Namespace, params_dir: Path) -> list[tuple[str
     return out
 
 
-def _check_ports(first: int, n: int) -> None:
-    """Fail early, with the port named, if an instance's ports are taken."""
-    from quadsil.autopilot.process import port_free
-
-    for i in range(first, first + n):
-        for port, kind, what in (
-            (4560 + i, socket.SOCK_STREAM, "HIL tcp"),
-            (18570 + i, socket.SOCK_DGRAM, "GCS udp"),
-            (14580 + i, socket.SOCK_DGRAM, "API udp"),
-        ):
-            if not port_free(port, kind):
-                raise UsageError(
-                    f"instance {i}: {what} port {port} is in use (another quadsil up, vehicle, "
-                    f"autopilot or PX4?); try --first-instance"
-                )
-
-
 class _Missions:
     """The Zenoh mission interface of every vehicle, served from this process."""
 
@@ -312,7 +295,7 @@ def run(args: argparse.Namespace) -> int:
     if args.zenoh:
         telemetry_rates(args, {})  # a bad --telemetry-rate: one line before anything starts
         check_zenoh_endpoints(args, "--zenoh-connect")
-    _check_ports(args.first_instance, args.vehicles)
+    check_instance_ports(args.first_instance, args.vehicles, "--first-instance")
     stop = {"flag": False}
 
     def _on_signal(signum, _frame) -> None:
