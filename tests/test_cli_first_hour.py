@@ -61,3 +61,27 @@ def test_a_taken_port_is_named_with_the_option_to_change(tmp_path, capsys, argv,
     assert f"instance {i}: GCS udp port {18570 + i} is in use" in err[0]
     assert err[0].endswith(f"try another {option}")
     assert not (tmp_path / "run").exists()
+
+
+def test_a_vehicle_that_cannot_listen_ends_its_manifest(tmp_path, capsys):
+    """The run directory of a vehicle that failed to start says so (not ``running``)."""
+    import json
+    import socket
+
+    from autopilot_harness import free_instance
+
+    i = free_instance()
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 4560 + i))
+        holder.listen()
+        code = main(["vehicle", "--instance", str(i), "--out", str(tmp_path / "v")])
+    finally:
+        holder.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and f"cannot listen on 127.0.0.1:{4560 + i}" in err[0]
+    assert err[0].endswith("try another --instance or --port"), err[0]
+    manifest = json.loads((tmp_path / "v" / "manifest.json").read_text())
+    assert manifest["ended"] == "failed to start" and manifest["ended_utc"]
+    assert "cannot listen" in manifest["reason"]
+    assert not list((tmp_path / "v").glob("*.tmp"))

@@ -406,7 +406,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         server.bind()
     except OSError as exc:
-        raise UsageError(f"cannot listen on 127.0.0.1:{hcfg.tcp_port}: {exc}") from None
+        reason = (f"cannot listen on 127.0.0.1:{hcfg.tcp_port}: {exc.strerror or exc} (another "
+                  "quadsil vehicle, up or fly?); try another --instance or --port")
+        manifest.update(ended="failed to start", reason=reason,
+                        ended_utc=_dt.datetime.now(_dt.UTC).isoformat())
+        with contextlib.suppress(OSError):
+            _write_json(out / "manifest.json", manifest)
+        if recorder is not None:
+            recorder.flush()
+        raise UsageError(reason) from None
     if server.port != manifest["port"]:  # --port 0: the port the kernel gave
         manifest["port"] = server.port
         _write_json(out / "manifest.json", manifest)
