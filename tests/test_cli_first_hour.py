@@ -85,3 +85,30 @@ def test_a_vehicle_that_cannot_listen_ends_its_manifest(tmp_path, capsys):
     assert manifest["ended"] == "failed to start" and manifest["ended_utc"]
     assert "cannot listen" in manifest["reason"]
     assert not list((tmp_path / "v").glob("*.tmp"))
+
+
+def test_up_without_out_writes_nothing(tmp_path, monkeypatch, capsys):
+    """``quadsil up``'s help says no logs without --out: it starts its vehicles with --no-log,
+    and a vehicle with --no-log and no --out writes no run directory (it wrote
+    runs/vehicle-*/manifest.json); shown on a vehicle that cannot start, which writes its
+    manifest otherwise."""
+    import socket
+
+    from autopilot_harness import free_instance
+
+    from quadsil.commands import up
+
+    args = build_parser().parse_args(["up", "--first-instance", "2", "--vehicles", "2"])
+    vehicles = [cmd for name, cmd in up._commands(args) if name.startswith("vehicle")]
+    assert len(vehicles) == 2 and all("--no-log" in c and "--out" not in c for c in vehicles)
+    monkeypatch.chdir(tmp_path)
+    i = free_instance()
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 4560 + i))
+        holder.listen()
+        assert main(["vehicle", "--instance", str(i), "--no-log"]) == 2
+    finally:
+        holder.close()
+    assert "cannot listen" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

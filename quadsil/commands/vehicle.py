@@ -279,7 +279,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hold-on-crash", action="store_true",
                    help="lockstep: after a crash, step no more until stopped (the run's "
                         "simulated time ends at the crash; quadsil fly sets it)")
-    p.add_argument("--no-log", action="store_true", help="do not record time series")
+    p.add_argument("--no-log", action="store_true",
+                   help="record no time series; without --out, write no run directory at all")
     p.add_argument("--inject-nan-at", type=float, default=None, metavar="S",
                    help="fault injection (tests): set the vehicle's state to NaN at S s of "
                         f"simulated time; the run then stops as diverged (default: "
@@ -360,7 +361,10 @@ def run(args: argparse.Namespace) -> int:
     if out is None:
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         out = Path("runs") / f"vehicle-{args.instance}-{stamp}"
-    out.mkdir(parents=True, exist_ok=True)
+    # --no-log without --out: no run directory at all (``quadsil up`` without --out)
+    keep_dir = args.out is not None or not args.no_log
+    if keep_dir:
+        out.mkdir(parents=True, exist_ok=True)
     recorder = None if args.no_log else RunRecorder(out, vehicle)
     hook, zp = recorder, None
     zs = open_zenoh(args.zenoh, args)
@@ -402,7 +406,7 @@ def run(args: argparse.Namespace) -> int:
         "logs": {"steps": STEP_COLUMNS, "mag": MAG_COLUMNS, "baro": BARO_COLUMNS,
                  "gps": GPS_COLUMNS} if recorder else None,
     }
-    _write_json(out / "manifest.json", manifest)
+    _save_manifest(out, manifest, keep_dir)
     try:
         server.bind()
     except OSError as exc:
@@ -411,21 +415,22 @@ def run(args: argparse.Namespace) -> int:
         manifest.update(ended="failed to start", reason=reason,
                         ended_utc=_dt.datetime.now(_dt.UTC).isoformat())
         with contextlib.suppress(OSError):
-            _write_json(out / "manifest.json", manifest)
+            _save_manifest(out, manifest, keep_dir)
         if recorder is not None:
             recorder.flush()
         raise UsageError(reason) from None
     if server.port != manifest["port"]:  # --port 0: the port the kernel gave
         manifest["port"] = server.port
-        _write_json(out / "manifest.json", manifest)
+        _save_manifest(out, manifest, keep_dir)
 
     def _on_signal(signum, _frame):
         log.info("signal %d: stopping", signum)
         server.stop()
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    print(f"quadsil vehicle: {airframe.name} on 127.0.0.1:{server.port} ({args.mode}), "
-          f"run directory {out}", flush=True)
+    where = f"run directory {out}" if keep_dir else "no run directory (--no-log)"
+    print(f"quadsil vehicle: {airframe.name} on 127.0.0.1:{server.port} ({args.mode}), {where}",
+          flush=True)
     result = None
     try:
         result = server.run()
@@ -451,7 +456,7 @@ def run(args: argparse.Namespace) -> int:
             "log_errors": recorder.errors() if recorder is not None else [],
         }
         try:
-            _write_json(out / "manifest.json", manifest)
+            _save_manifest(out, manifest, keep_dir)
         except OSError as exc:  # a full disk: the manifest of the start stays
             log.error("cannot write %s: %s", out / "manifest.json", exc.strerror or exc)
         if zp is not None:
@@ -466,6 +471,12 @@ def run(args: argparse.Namespace) -> int:
         if realtime:
             print("quadsil " + format_summary("vehicle", manifest["deadlines"]), flush=True)
     return 1 if watch.diverged else 0
+
+
+def _save_manifest(out: Path, manifest: dict, keep_dir: bool) -> None:
+    """The run's manifest.json, when the run keeps a directory (see ``--no-log``)."""
+    if keep_dir:
+        _write_json(out / "manifest.json", manifest)
 
 
 def _versions() -> dict:
