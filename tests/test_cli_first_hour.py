@@ -112,3 +112,26 @@ def test_up_without_out_writes_nothing(tmp_path, monkeypatch, capsys):
         holder.close()
     assert "cannot listen" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_tables_line_up_and_files_are_readable(tmp_path):
+    """Numbers of any width stay apart in the indices table; files quadsil writes get the
+    user's usual permissions (0644 with the usual umask), not a temporary file's 0600."""
+    import os
+    import stat
+
+    from quadsil.runtime.offline_runs import format_axes_table
+    from quadsil.runtime.rundir import write_json_atomic
+
+    cell = {"iae": -1.687e-07, "itae": 1.711e-07, "ise": 12345.6, "itse": 0.1, "ts": None,
+            "rms": 1e-9, "max": 2.0}
+    lines = format_axes_table({a: cell for a in ("x", "y", "z", "yaw")}).splitlines()
+    assert lines[1].split() == ["x", "-1.687e-07", "1.711e-07", "1.235e+04", "0.1", "-",
+                                "1e-09", "2"]
+    assert len({len(line) for line in lines}) == 1  # one width: the columns line up
+    old = os.umask(0o022)
+    try:
+        write_json_atomic(tmp_path / "a.json", {"x": 1})
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "a.json").stat().st_mode) == 0o644

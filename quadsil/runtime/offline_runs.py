@@ -187,16 +187,20 @@ def result_summary(result: RunResult) -> dict:
 
 def format_axes_table(axes: dict[str, dict]) -> str:
     """The per-axis indices as a fixed-width text table."""
-    lines = [f"{'axis':<5}{'IAE':>10}{'ITAE':>10}{'ISE':>10}{'ITSE':>10}{'ts (s)':>9}"
-             f"{'RMS':>9}{'max':>9}"]
+    header = ("axis", "IAE", "ITAE", "ISE", "ITSE", "ts (s)", "RMS", "max")
+    rows = []
     for name in TRACKED_AXES:
         a = axes[name]
         ts = "-" if a["ts"] is None else ("never" if math.isnan(a["ts"]) else f"{a['ts']:.4f}")
-        lines.append(
-            f"{name:<5}{a['iae']:>10.4g}{a['itae']:>10.4g}{a['ise']:>10.4g}{a['itse']:>10.4g}"
-            f"{ts:>9}{a['rms']:>9.4g}{a['max']:>9.4g}"
-        )
-    return "\n".join(lines)
+        rows.append((name, *(f"{a[k]:.4g}" for k in ("iae", "itae", "ise", "itse")), ts,
+                     f"{a['rms']:.4g}", f"{a['max']:.4g}"))
+    # every column as wide as its widest cell, two spaces apart: numbers never run together
+    widths = [max(len(r[c]) for r in (header, *rows)) for c in range(len(header))]
+    return "\n".join(
+        "  ".join(cell.ljust(w) if c == 0 else cell.rjust(w)
+                  for c, (cell, w) in enumerate(zip(r, widths)))
+        for r in (header, *rows)
+    )
 
 
 def time_series_columns(result: RunResult) -> dict[str, np.ndarray]:
