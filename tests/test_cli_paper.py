@@ -25,3 +25,8 @@ def test_paper_report_reproduces_the_tables_and_writes_everything(run_cli, tmp_p
                  "disturbance_estimation.png"):
         assert (out / "figures" / name).stat().st_size > 0
     assert json.loads((out / "manifest.json").read_text())["ended"] == "completed"
+    # the terminal gets the title and the checks, the report file the 200 lines of tables
+    printed = proc.stdout.splitlines()
+    assert printed[0] == "quadsil paper report: Tables 1-16 reproduced", printed[:2]
+    assert sum(line.startswith("- PASS") for line in printed) == 3 and len(printed) == 5
+    assert printed[-1].startswith(f"report: {out / 'report.md'}")

@@ -1,4 +1,5 @@
-"""``quadsil paper``: reproduce the paper's Tables 1-16 and write the report."""
+"""``quadsil paper``: reproduce the paper's Tables 1-16 and write the report (the terminal
+gets its checks; the tables are in the report file)."""
 
 from __future__ import annotations
 
@@ -39,6 +40,14 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_figures:
         write_figures(results, args.out / "figures")
     run_dir.finish("completed", runs=len(runs))
-    print(report)
-    print(f"report: {args.out / 'report.md'}")
+    print(report_summary(report))
+    print(f"report: {args.out / 'report.md'} ({len(report.splitlines())} lines: Tables 1-16 "
+          "side by side with the published values, peaks, the cells that differ and why)")
     return 0
+
+
+def report_summary(report: str) -> str:
+    """What the terminal gets of the report: its title and the checks' verdicts."""
+    lines = report.splitlines()
+    checks = [line for line in lines if line.startswith(("- PASS", "- FAIL"))]
+    return "\n".join([lines[0].lstrip("# "), *checks])
