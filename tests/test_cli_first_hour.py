@@ -135,3 +135,19 @@ def test_tables_line_up_and_files_are_readable(tmp_path):
     finally:
         os.umask(old)
     assert stat.S_IMODE((tmp_path / "a.json").stat().st_mode) == 0o644
+
+
+def test_montecarlo_without_a_scheduler_is_one_line(tmp_path, capsys, monkeypatch):
+    """A --scheduler nobody answers at: one line naming it and the fix, nothing written (it
+    waited 30 s and printed 17 frames)."""
+    pytest.importorskip("distributed")
+    from quadsil.runtime import montecarlo
+
+    monkeypatch.setattr(montecarlo, "SCHEDULER_TIMEOUT_S", 1.0)
+    out = tmp_path / "mc"
+    code = main(["montecarlo", "circle", "-n", "2", "--scheduler", "tcp://127.0.0.1:1",
+                 "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "no Dask scheduler answers at tcp://127.0.0.1:1 within 1 s" in err[0]
+    assert "dask scheduler --host 127.0.0.1" in err[0] and not out.exists()

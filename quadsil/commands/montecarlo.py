@@ -15,6 +15,8 @@ from quadsil.control.registry import ControllerLookupError, build, resolve
 from quadsil.model.reference_layout import mission_from_name
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.montecarlo import (
+    SchedulerError,
+    dask_client,
     format_summary,
     plot_distributions,
     read_rows,
@@ -98,20 +100,28 @@ def run(args: argparse.Namespace) -> int:
         previous = json.loads(manifest_path.read_text()).get("config", {})
         if previous and previous != config:
             raise UsageError(f"{out} holds a different campaign; choose another --out")
-    run_dir = RunDirectory(out, "montecarlo", config)
-    if args.scheduler:
+    scheduler = args.scheduler
+    if scheduler:
         try:
             import distributed  # noqa: F401
         except ImportError:
             raise UsageError("--scheduler needs Dask: pip install 'quadsil[dask]'") from None
+        try:  # reached before anything is written
+            scheduler = dask_client(args.scheduler)
+        except SchedulerError as exc:
+            raise UsageError(str(exc)) from None
+    run_dir = RunDirectory(out, "montecarlo", config)
     try:
         runs_csv = run_campaign(out, mission.name.lower(), controllers, args.n, spec, args.seed,
                                 model=args.model, gains=args.gains, workers=args.workers,
-                                scheduler=args.scheduler, chunk_size=args.chunk,
+                                scheduler=scheduler, chunk_size=args.chunk,
                                 duration_s=args.duration)
     except KeyboardInterrupt:
         run_dir.finish("sigint")
         raise
+    finally:
+        if scheduler is not None and not isinstance(scheduler, str):
+            scheduler.close()
     rows = read_rows(runs_csv)
     summary = summarise(rows)
     run_dir.write_json("summary.json", summary)

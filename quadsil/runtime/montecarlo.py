@@ -248,11 +248,34 @@ def _run_local(chunks: list[Chunk], workers: int, on_rows: Callable[[list[dict]]
                 on_rows(failed_rows(chunk, reason))
 
 
+#: Wall seconds to reach a Dask scheduler before saying it is not there.
+SCHEDULER_TIMEOUT_S = 10.0
+
+
+class SchedulerError(ConnectionError):
+    """No Dask scheduler answers at the address given (the message names it and the fix)."""
+
+
+def dask_client(address: str, timeout_s: float | None = None):
+    """A distributed Client of the scheduler at ``address``; SchedulerError within
+    ``timeout_s`` (default SCHEDULER_TIMEOUT_S) when none answers."""
+    from distributed import Client
+
+    timeout_s = SCHEDULER_TIMEOUT_S if timeout_s is None else timeout_s
+    try:
+        return Client(address, timeout=timeout_s)
+    except (OSError, TimeoutError) as exc:
+        raise SchedulerError(
+            f"no Dask scheduler answers at {address} within {timeout_s:g} s ({exc}); start "
+            "one (`dask scheduler --host 127.0.0.1`, docs/formats.md) or leave out --scheduler"
+        ) from None
+
+
 def _run_dask(chunks: list[Chunk], scheduler: str | object,
               on_rows: Callable[[list[dict]], None]) -> None:
     from distributed import Client, as_completed
 
-    client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+    client = scheduler if isinstance(scheduler, Client) else dask_client(scheduler)
     try:
         futures = {client.submit(fly_chunk, c, retries=1, pure=False): c for c in chunks}
         for future in as_completed(list(futures)):
