@@ -112,9 +112,11 @@ def _fly(tmp_path: Path, *args: str, timeout_s: float = 120.0) -> tuple[int, str
 
 @pytest.mark.e2e
 @needs_example
-def test_fly_the_example_package_with_its_offline_comparison(tmp_path):
+def test_fly_the_example_package_with_its_offline_comparison(tmp_path, monkeypatch):
     """The installed example (examples/lqr-controller, entry point ``lqr``) flies SIL and the
-    same controller flies the offline comparison."""
+    same controller flies the offline comparison; the progress line (forced: stderr is not a
+    terminal here) shows the autopilot's time and the phase."""
+    monkeypatch.setenv("QUADSIL_PROGRESS", "1")
     rc, out, err, manifest = _fly(tmp_path / "lqr", "--controller", "lqr", "--duration", "3",
                                   "--speed", "max", "--controller-param", "q_pos_z=16")
     assert rc == 0, f"{out}\n{err}"
@@ -129,6 +131,10 @@ def test_fly_the_example_package_with_its_offline_comparison(tmp_path):
     late = data[(data["phase"] == 2) & (data["t_s"] > 2.5)]
     assert len(late) > 100 and np.max(np.abs(late["err_z"])) < 0.3  # up and holding height
     assert "lqr" in out
+    # drawn every 0.5 s of wall time: the 15 s before the mission are seconds of it
+    lines = err.splitlines()  # (text mode turned the carriage returns into line ends)
+    assert any(line.startswith("autopilot t = ") and ", phase preflight" in line
+               for line in lines), err
 
 
 @pytest.mark.e2e

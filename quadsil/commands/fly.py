@@ -44,6 +44,7 @@ from quadsil.runtime.fly_processes import (
     vehicle_final,
 )
 from quadsil.runtime.instance_ports import check_instance_ports
+from quadsil.runtime.progress_line import ProgressPoller, progress_wanted
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
 from quadsil.runtime.zenoh_options import check_zenoh_endpoints, telemetry_rates
 
@@ -90,6 +91,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "indices and the sensors' floor per axis (sensor_floor) as one JSON "
                         "object")
     p.add_argument("--no-plot", action="store_true", help="do not write PNG figures")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress line (drawn on a terminal only; QUADSIL_PROGRESS=1 forces it)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="an autopilot parameter set before it boots (repeatable): the "
                         "embedded autopilot reads it from the run's params/ directory, PX4 "
@@ -297,6 +300,7 @@ class _Flight:
         self.tel = fly_telemetry.FlyTelemetry(args)  # Zenoh telemetry (runtime/fly_telemetry.py)
         self.node = self.tel.node(plan.node_cfg, signing_key=plan.signing_key)
         self.procs: list[tuple[str, subprocess.Popen]] = []
+        self._progress_origin: tuple[float, float] | None = None
         self.px4 = None
         self.logs: list = []
         self.crash_watch = CrashWatch(plan.out / "vehicle.log")
@@ -333,6 +337,21 @@ class _Flight:
         if len(self.signals) == 1 and not self.stopping:
             raise KeyboardInterrupt  # once: a second signal must not cut the clean-up short
 
+    def _progress_text(self) -> str | None:
+        """``autopilot t = 18.2 s, mission 3.2 / 20 s, 4.1x real time, phase mission``."""
+        node, sample = self.node, self.node.last_sample
+        if sample is None:
+            return "waiting for the autopilot"
+        t = sample.time_usec * 1e-6
+        now = time.perf_counter()
+        if self._progress_origin is None:
+            self._progress_origin = (t, now)
+        t0, wall0 = self._progress_origin
+        rate = f", {(t - t0) / (now - wall0):.1f}x real time" if now - wall0 > 1.0 else ""
+        mission = (f", mission {node.t_mission:.1f} / {node.cfg.duration:g} s"
+                   if node.phase >= 2 else "")
+        return f"autopilot t = {t:.1f} s{mission}{rate}, phase {node.phase.name.lower()}"
+
     def fly(self) -> None:
         """Start the processes, fly the mission, stop everything (also on a signal)."""
         from quadsil.runtime.processes import stop_all
@@ -352,7 +371,8 @@ class _Flight:
                       f"{a.airframe}, "
                       f"{a.autopilot} autopilot, speed {a.speed}; run directory {self.plan.out}",
                       flush=True)
-                self.result = self.node.fly()
+                with ProgressPoller(self._progress_text, progress_wanted(a.quiet)):
+                    self.result = self.node.fly()
         except KeyboardInterrupt:
             self.failure = "interrupted"
         finally:

@@ -1,0 +1,62 @@
+"""A progress line on stderr for work that runs longer than a few seconds.
+
+One line rewritten in place (carriage return) while the work runs, ended by a newline: on a
+terminal only, so that logs and pipes stay clean; ``QUADSIL_PROGRESS=1`` forces it (for
+logs that want it, and tests), ``--quiet`` silences it. :class:`ProgressPoller` redraws it
+from a function every ``period_s`` in a thread of its own, so the work needs no hooks.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+from collections.abc import Callable
+from typing import TextIO
+
+
+def progress_wanted(quiet: bool = False, stream: TextIO | None = None) -> bool:
+    """Whether to draw: not ``quiet``, and a terminal or ``QUADSIL_PROGRESS=1``."""
+    stream = stream or sys.stderr
+    if quiet:
+        return False
+    if os.environ.get("QUADSIL_PROGRESS") == "1":
+        return True
+    return hasattr(stream, "isatty") and stream.isatty()
+
+
+class ProgressPoller:
+    """Calls ``text()`` every ``period_s`` and draws what it returns (None: nothing yet)."""
+
+    def __init__(self, text: Callable[[], str | None], enabled: bool,
+                 period_s: float = 0.5, stream: TextIO | None = None) -> None:
+        self.text, self.enabled, self.period_s = text, enabled, period_s
+        self.stream = stream or sys.stderr
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._width = 0
+
+    def __enter__(self) -> ProgressPoller:
+        if self.enabled:
+            self._thread = threading.Thread(target=self._run, name="progress", daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join(2.0)
+            if self._width:
+                self.stream.write("\n")
+                self.stream.flush()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            try:
+                line = self.text()
+            except Exception:  # a progress line must never end the work it reports on
+                continue
+            if line:
+                self._width = max(self._width, len(line))
+                self.stream.write("\r" + line.ljust(self._width))
+                self.stream.flush()
