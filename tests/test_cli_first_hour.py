@@ -151,3 +151,21 @@ def test_montecarlo_without_a_scheduler_is_one_line(tmp_path, capsys, monkeypatc
     assert code == 2 and len(err) == 1, err
     assert "no Dask scheduler answers at tcp://127.0.0.1:1 within 1 s" in err[0]
     assert "dask scheduler --host 127.0.0.1" in err[0] and not out.exists()
+
+
+def test_every_option_has_help():
+    """``--help`` of every command (and every benchmark) says what each option is."""
+    import argparse
+
+    missing = []
+
+    def walk(parser: argparse.ArgumentParser, path: list[str]) -> None:
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, child in action.choices.items():
+                    walk(child, [*path, name])
+            elif not action.help and action.dest != "help":
+                missing.append(" ".join([*path, *action.option_strings]) or action.dest)
+
+    walk(build_parser(), ["quadsil"])
+    assert missing == [], missing

@@ -45,7 +45,7 @@ _PROCESSES = ("fly", "autopilot", "vehicle")
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fly", help="wall time of quadsil fly --speed max (flight phase, start-up)")
-    p.add_argument("--mission", default="circle")
+    p.add_argument("--mission", default="circle", help="mission flown (default circle)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="fly only the first S seconds (default: the whole mission)")
     p.add_argument("--repeat", type=int, default=3, help="runs (best and median reported)")

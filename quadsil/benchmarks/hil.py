@@ -101,7 +101,8 @@ def measure(steps: int, airframe: str = "iris", seed: int = 0, peer_kind: str = 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("hil", help="HIL server steps/s in lockstep against an answering peer")
     p.add_argument("--steps", type=int, default=20000, help="lockstep steps to run")
-    p.add_argument("--airframe", default="iris", choices=("iris", "x500", "mambo"))
+    p.add_argument("--airframe", default="iris", choices=("iris", "x500", "mambo"),
+                   help="airframe (default iris)")
     p.add_argument("--peer", choices=("lean", "full"), default="lean",
                    help="lean: the peer only reads the framing and HIL_SENSOR time (as cheap as "
                         "a C autopilot); full: it decodes every message with pymavlink")

@@ -36,7 +36,7 @@ TARGET_P99_MS = 5.0
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("latency", help="Zenoh telemetry latency, publisher -> other process")
-    p.add_argument("--vehicles", type=int, default=4)
+    p.add_argument("--vehicles", type=int, default=4, help="vehicles published (default 4)")
     p.add_argument("--rate", type=float, default=250.0, help="Hz per vehicle")
     p.add_argument("--duration", type=float, default=20.0, help="seconds (real time)")
     p.add_argument("--tls", action="store_true", help="over tls/127.0.0.1 with mutual TLS")

@@ -71,7 +71,8 @@ class NumpyLqr(Controller):
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("plugin", help="plug-in interface cost (offline speed, SIL "
                                            "overhead per control step)")  # fmt: skip
-    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--repeat", type=int, default=5,
+                        help="runs; the median is reported (default 5)")
     parser.add_argument("--samples", type=int, default=2000,
                         help="control steps timed per SIL figure")
     add_json_option(parser)

@@ -30,8 +30,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sil", help="vehicle + embedded autopilot lockstep real-time factor")
     p.add_argument("--duration", type=float, default=60.0, help="hover window, simulated s")
     p.add_argument("--instance", type=int, default=None, help="default: the first free one")
-    p.add_argument("--airframe", default="iris")
-    p.add_argument("--estimator", choices=("ekf", "truth"), default="ekf")
+    p.add_argument("--airframe", default="iris", help="airframe (default iris)")
+    p.add_argument("--estimator", choices=("ekf", "truth"), default="ekf",
+                   help="the autopilot's estimator (default ekf)")
     add_json_option(p)
     p.set_defaults(func=run)
 

@@ -24,8 +24,9 @@ TARGET_RTF = 50.0
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("sim", help="offline runner speed (simulated s per wall s)")
-    parser.add_argument("--repeat", type=int, default=5)
-    parser.add_argument("--dt", type=float, default=1e-3)
+    parser.add_argument("--repeat", type=int, default=5,
+                        help="runs; the median is reported (default 5)")
+    parser.add_argument("--dt", type=float, default=1e-3, help="RK4 step, s (default 0.001)")
     parser.add_argument("--no-baseline", action="store_true",
                         help="skip the interpreted baseline (the same loop with numba disabled)")
     add_json_option(parser)

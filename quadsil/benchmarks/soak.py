@@ -61,7 +61,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="wall seconds between process samples (default 1)")
     p.add_argument("--instance", type=int, default=None,
                    help="vehicle instance (default: the highest one whose ports are free)")
-    p.add_argument("--airframe", default="iris")
+    p.add_argument("--airframe", default="iris", help="airframe (default iris)")
     p.add_argument("--estimator", choices=("ekf", "truth"), default="ekf",
                    help="the embedded autopilot's estimator (as quadsil up --estimator)")
     p.add_argument("--out", type=Path, default=None,

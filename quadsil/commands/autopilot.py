@@ -27,8 +27,10 @@ AUTOPILOT_RATES = {"setpoint": 0.0, "truth": 0.0, "actuators": 0.0, "reference":
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("autopilot", help="run the embedded PX4-compatible autopilot")
     p.add_argument("--instance", type=int, default=0, help="vehicle instance I (ports +I)")
-    p.add_argument("--estimator", choices=("ekf", "truth"), default="ekf")
-    p.add_argument("--attitude-controller", choices=("px4", "rfbl"), default="px4")
+    p.add_argument("--estimator", choices=("ekf", "truth"), default="ekf",
+                   help="ekf: estimate from the sensors (default); truth: the vehicle's state")
+    p.add_argument("--attitude-controller", choices=("px4", "rfbl"), default="px4",
+                   help="the inner loop: PX4's attitude/rate loops (default) or the RFBL")
     p.add_argument(
         "--airframe", default="iris", help="airframe the vehicle flies (hover thrust, geometry)"
     )

@@ -50,7 +50,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         help="fly every mission S seconds (default: each mission's duration)")
     parser.add_argument("--workers", type=int, default=2,
                         help="worker processes for the plug-ins' flights")
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="run directory (default: runs/compare-<local time>)")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE",
                         help="also write every flight's result as a JSON list")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")

@@ -37,7 +37,7 @@ from quadsil.sim.campaign import (
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("montecarlo", help="a Monte Carlo campaign (resumable)")
-    parser.add_argument("mission")
+    parser.add_argument("mission", help="step, circle, eight, square or spiral")
     parser.add_argument("--controller", default="rfbl", metavar="SPEC",
                         help="comma-separated built-ins or plug-ins, e.g. "
                              "rfbl,ismc,mypkg.lqr:Lqr")
@@ -49,14 +49,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("-n", type=int, default=100, help="runs per controller")
     parser.add_argument("--vary", default="", metavar="SPEC",
                         help="e.g. 'dist.amp=uniform:0.05:0.3,mass=normal:0:0.1'")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--model", default="paper")
-    parser.add_argument("--gains", default="paper")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the draws (run j of a seed is the same anywhere; default 0)")
+    parser.add_argument("--model", default="paper",
+                        help="paper (eq. 2) or physical (eq. 1); default paper")
+    parser.add_argument("--gains", default="paper",
+                        help="the built-ins' gains: paper, tuned or sil (default paper)")
     parser.add_argument("--workers", type=int, default=2, help="local worker processes")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="a Dask scheduler, e.g. tcp://127.0.0.1:8786 (needs quadsil[dask])")
     parser.add_argument("--chunk", type=int, default=50, help="runs per batch task")
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="run directory; an existing one resumes its campaign (default: "
+                             "runs/montecarlo-<mission>-seed<seed>)")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE",
                         help="write the summary as JSON")
     parser.set_defaults(func=run)

@@ -21,7 +21,8 @@ from quadsil.runtime.rundir import (
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("paper", help="reproduce the paper's Tables 1-16 side by side")
-    parser.add_argument("--out", type=Path, default=Path("runs/paper"), metavar="DIR")
+    parser.add_argument("--out", type=Path, default=Path("runs/paper"), metavar="DIR",
+                        help="run directory for the report, figures and runs (default: runs/paper)")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE",
                         help="write every run's result as a JSON list")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")

@@ -68,7 +68,8 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="built-ins: feed the reference's velocity and acceleration forward")
     parser.add_argument("--disturbance", default="paper", metavar="SPEC",
                         help="e.g. paper, none, 'x=harmonic:0.3:5,z=step:-0.5@8'")
-    parser.add_argument("--duration", type=float, default=None, metavar="S")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="seconds to fly (default: the mission's own)")
     parser.add_argument("--dt", type=float, default=1e-3, metavar="S", help="RK4 step (s)")
     parser.add_argument("--printed-circle", action="store_true",
                         help="the circle as printed (y = cos 0.5t), not as tabulated")

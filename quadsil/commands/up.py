@@ -106,8 +106,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--first-instance", type=int, default=0, help="instance of the first vehicle (ports +I)"
     )
     p.add_argument("--airframe", default="iris", help="airframe of every vehicle (iris, x500, ...)")
-    p.add_argument("--estimator", choices=("ekf", "truth"), default="ekf")
-    p.add_argument("--attitude-controller", choices=("px4", "rfbl"), default="px4")
+    p.add_argument("--estimator", choices=("ekf", "truth"), default="ekf",
+                   help="the autopilots' estimator: ekf (default) or truth")
+    p.add_argument("--attitude-controller", choices=("px4", "rfbl"), default="px4",
+                   help="the autopilots' inner loop: px4 (default) or rfbl")
     p.add_argument("--seed", type=int, default=0, help="seed of the first vehicle (then +1 each)")
     p.add_argument("--params-dir", type=Path, default=None, help="default: ~/.quadsil/params")
     p.add_argument(

@@ -248,7 +248,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     from quadsil.vehicle.flight_vehicle import FLIGHT_AIRFRAMES
 
-    p.add_argument("--airframe", choices=FLIGHT_AIRFRAMES, default="iris")
+    p.add_argument("--airframe", choices=FLIGHT_AIRFRAMES, default="iris",
+                   help="the airframe flown (default iris)")
     p.add_argument("--instance", type=int, default=0, help="vehicle instance i: TCP port 4560+i")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
@@ -260,7 +261,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="real-time factor for --realtime and for lockstep boot pacing")
     p.add_argument("--disturbance", metavar="SPEC", default=None,
                    help="disturbance spec (e.g. 'paper', 'x=harmonic:0.3:5,z=step:-0.5@8')")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the sensor noise (default 0)")
     p.add_argument("--home", metavar="LAT,LON,ALT", default=None,
                    help="home position (default PX4's Zurich home 47.397742,8.545594,488)")
     p.add_argument("--out", metavar="DIR", type=Path, default=None,
