@@ -341,7 +341,9 @@ class _Flight:
         """``autopilot t = 18.2 s, mission 3.2 / 20 s, 4.1x real time, phase mission``."""
         node, sample = self.node, self.node.last_sample
         if sample is None:
-            return "waiting for the autopilot"
+            wall = time.perf_counter() - self.wall0
+            return (f"waiting for the autopilot, {wall:.0f} s (the first run on a machine "
+                    "compiles the kernels, once)")
         t = sample.time_usec * 1e-6
         now = time.perf_counter()
         if self._progress_origin is None:
