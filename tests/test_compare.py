@@ -28,11 +28,11 @@ def test_compare_report_tables_and_observer_numbers(run_cli, tmp_path, monkeypat
         p for p in (TESTS, os.environ.get("PYTHONPATH")) if p))
     out = tmp_path / "cmp"
     proc = run_cli("compare", "--controllers",
-                   f"rfbl,campaign_plugins:PdAccel,quadsil.control.builtin:Rfbl{EXAMPLE}",
+                   f"rfbl,campaign_plugins:PdAccel{EXAMPLE}",
                    "--missions", "circle", "--scenarios", "steps", "--duration", "6",
                    "--workers", "1", "--controller-param", "pdaccel.kp=5", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
-    n = 7 if EXAMPLE else 6
+    n = 5 if EXAMPLE else 4
     assert f"[{n}/{n}]" in proc.stderr
     assert "sum IAE with" in proc.stdout and "## Indices" not in proc.stdout  # a summary only
     report = (out / "report.md").read_text()
@@ -47,11 +47,10 @@ def test_compare_report_tables_and_observer_numbers(run_cli, tmp_path, monkeypat
     assert all(numbers), cells
     x_with, x_without, x_ratio = (float(v) for v in numbers[0].groups())
     assert x_with < x_without and x_ratio < 0.8  # the steps at 5 s: the observer cancels them
-    # The kernel and the interface's offline path fly the paper's RFBL to the same numbers.
-    assert _observer_row(report, "rfbl") == _observer_row(report, "quadsil.control.builtin:Rfbl")
+    # (that the kernel and the interface's offline path fly the paper's RFBL to the same
+    # numbers is tests/test_plugin_sim.py's)
     runs = json.loads((out / "runs.json").read_text())
-    expected = [(c, o) for c in ("rfbl", "pdaccel", "quadsil.control.builtin:Rfbl")
-                for o in ("with", "without")]
+    expected = [(c, o) for c in ("rfbl", "pdaccel") for o in ("with", "without")]
     if EXAMPLE:
         expected.append(("lqr", "no observer switch"))
         assert "| lqr | `lqr` | run_plugin | defaults | no observer switch |" in report

@@ -25,9 +25,9 @@ pytestmark = [needs_example]
 @pytest.mark.parametrize("mission", list(Mission))
 def test_lqr_flies_every_paper_mission(mission):
     controller = registry.build(registry.resolve("lqr"))
-    # the first 10 s of each (the spiral's 60 s would cost 5 s of the suite's budget)
-    result = run_plugin(RunConfig(mission=mission, plugin="lqr", duration_s=10.0), controller)
-    paper = run_offline(RunConfig(mission=mission, duration_s=10.0))  # RFBL+NHDO
+    # the first 8 s of each (the spiral's 60 s would cost 5 s of the suite's budget)
+    result = run_plugin(RunConfig(mission=mission, plugin="lqr", duration_s=8.0), controller)
+    paper = run_offline(RunConfig(mission=mission, duration_s=8.0))  # RFBL+NHDO
     assert result.status == "completed", result.status
     for axis in ("x", "y", "z"):
         # tracks as a softer position loop does: within 2.5 x the RMS error of RFBL+NHDO

@@ -111,7 +111,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-class _InterruptedError(Exception):
+class _InterruptedError(BaseException):  # not swallowed by an `except Exception`
     def __init__(self, signum: int) -> None:
         super().__init__(signal.Signals(signum).name)
         self.signum = signum
