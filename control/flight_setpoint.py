@@ -33,11 +33,10 @@ from quadsil.control.options import ControlOptions
 from quadsil.control.plugin import (
     Command,
     Controller,
-    ControllerError,
     Reference,
     State,
     VehicleModel,
-    check_command,
+    checked_update,
     disturbance_or_zero,
 )
 from quadsil.model.airframe import PaperParams
@@ -75,6 +74,12 @@ class FlightSetpoint:
     output: DiscreteOutput
 
 
+#: The states logged for a controller that is not one of the paper's (shared, read-only).
+_NO_CONTROLLER_STATE = np.full(N_CONTROLLER_STATES, math.nan)
+_NO_OBSERVER_STATE = np.full(N_OBSERVER_STATES, math.nan)
+_NO_CONTROLLER_STATE.flags.writeable = _NO_OBSERVER_STATE.flags.writeable = False
+
+
 def output_of(controller: Controller, t: float, command: Command) -> DiscreteOutput:
     """What one update gives, as the logs and telemetry take it: a paper controller's
     inputs and states from its law; for any other controller Fz, its torques (NaN when it
@@ -87,26 +92,13 @@ def output_of(controller: Controller, t: float, command: Command) -> DiscreteOut
     else:
         tq = command.torque_nm or (math.nan,) * 3
         u = np.array([command.thrust_n, *tq, math.nan, math.nan], dtype=float)
-        cs, ob = np.full(N_CONTROLLER_STATES, math.nan), np.full(N_OBSERVER_STATES, math.nan)
+        cs, ob = _NO_CONTROLLER_STATE, _NO_OBSERVER_STATE
     att = command.attitude_rad
     return DiscreteOutput(
         t=float(t), thrust_n=float(command.thrust_n), phi_des_rad=float(att[0]),
         theta_des_rad=float(att[1]), psi_des_rad=float(att[2]),
         d_hat=disturbance_or_zero(controller), u=u, controller_state=cs, observer_state=ob,
     )  # fmt: skip
-
-
-def checked_update(controller: Controller, t: float, state: State, ref: Reference) -> Command:
-    """``controller.update`` with its misbehaviour as one :class:`ControllerError` naming the
-    controller and the cause (an exception it raised, a result that is not a finite
-    :class:`Command` of the right shape)."""
-    name = controller.name or type(controller).__name__
-    try:
-        command = controller.update(t, state, ref)
-    except Exception as exc:
-        raise ControllerError(f"controller {name} raised {type(exc).__name__} at "
-                              f"t = {t:.3f} s: {exc}") from exc
-    return check_command(name, command)
 
 
 class FlightSetpointLaw:
@@ -135,7 +127,7 @@ class FlightSetpointLaw:
 
     def update(self, t: float, x12: np.ndarray, ref12: np.ndarray) -> FlightSetpoint:
         """The setpoint for sample (t, x12, ref12); ControllerError if the controller
-        misbehaves (:func:`checked_update`)."""
+        misbehaves (control/plugin.py ``checked_update``)."""
         command = checked_update(self.controller, t, State.from_x12(x12), Reference.from_r12(ref12))
         out = output_of(self.controller, t, command)
         thrust = self.thrust_normalised(out.thrust_n)

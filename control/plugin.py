@@ -241,9 +241,40 @@ def parameter_fields(cls: type[Controller]) -> list[dataclasses.Field]:
     return list(dataclasses.fields(cls.Params)) if dataclasses.is_dataclass(cls.Params) else []
 
 
-def check_command(name: str, command: object) -> Command:
+def controller_name(controller: Controller) -> str:
+    """The name messages give a controller: its ``name``, else its class's."""
+    return controller.name or type(controller).__name__
+
+
+def checked_call(controller: Controller, what: str, t_s: float, fn, *args: object) -> object:
+    """``fn(*args)`` (the controller's ``what``: update, derivative, reset), anything it
+    raises turned into one :class:`ControllerError` naming the controller, ``what`` and t."""
+    try:
+        return fn(*args)
+    except Exception as exc:
+        raise ControllerError(f"controller {controller_name(controller)} raised "
+                              f"{type(exc).__name__} in {what} at t = {t_s:.3f} s: {exc}") from exc
+
+
+def checked_update(controller: Controller, t_s: float, state: State, ref: Reference) -> Command:
+    """``controller.update`` whose misbehaviour (an exception, a result that is not a finite
+    :class:`Command` of the right shape) is one :class:`ControllerError` naming it and t."""
+    command = checked_call(controller, "update", t_s, controller.update, t_s, state, ref)
+    return check_command(controller_name(controller), command, t_s)
+
+
+def check_command(name: str, command: object, t_s: float | None = None) -> Command:
     """``command`` if it is a finite :class:`Command`, else :class:`ControllerError` naming
-    the controller and what is wrong with it."""
+    the controller, what is wrong with it and (given) the time ``t_s``."""
+    try:
+        return _checked_command(name, command)
+    except ControllerError as exc:
+        if t_s is None:
+            raise
+        raise ControllerError(f"{exc} (at t = {t_s:.3f} s)") from None
+
+
+def _checked_command(name: str, command: object) -> Command:
     if type(command) is Command:  # the common case, checked in one sum (NaN/inf carry)
         att, tq, vi = command.attitude_rad, command.torque_nm, command.virtual_inputs
         try:

@@ -24,7 +24,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
 
 import numba
 import numpy as np
@@ -40,6 +39,8 @@ from quadsil.control.plugin import (
     State,
     VehicleModel,
     check_command,
+    checked_call,
+    checked_update,
     disturbance_or_zero,
 )
 from quadsil.missions.references import reference_at
@@ -214,34 +215,12 @@ def _lane(w: np.ndarray, row: int, n: int) -> np.ndarray:
     return w[row * B:(row + n) * B:B]
 
 
-def _raised(name: str, t_s: float, what: str, exc: Exception) -> ControllerError:
-    """The ControllerError for an exception the controller raised in ``what`` at t."""
-    return ControllerError(f"controller {name} raised {type(exc).__name__} in {what} at "
-                           f"t = {t_s:.3f} s: {exc}")
-
-
-def _call(name: str, t_s: float, what: str, fn: Callable, *args: object) -> object:
-    """``fn(*args)``; whatever it raises as ControllerError naming the controller and t."""
-    try:
-        return fn(*args)
-    except Exception as exc:
-        raise _raised(name, t_s, what, exc) from exc
-
-
-def _command(name: str, t_s: float, command: object) -> Command:
-    """check_command's verdict, with the time."""
-    try:
-        return check_command(name, command)
-    except ControllerError as exc:
-        raise ControllerError(f"{exc} (at t = {t_s:.3f} s)") from None
-
-
 def _derivative(controller: ContinuousController, name: str, t_s: float, x12: np.ndarray,
                 r: np.ndarray, z: np.ndarray) -> tuple[Command, np.ndarray]:
     """``controller.derivative`` at one stage, checked: a finite Command and a finite dz/dt
     of z's shape, else ControllerError."""
-    out = _call(name, t_s, "derivative", controller.derivative, t_s, State.from_x12(x12),
-                Reference.from_r12(r), z)
+    out = checked_call(controller, "derivative", t_s, controller.derivative, t_s,
+                       State.from_x12(x12), Reference.from_r12(r), z)
     try:
         command, zdot = out
         zdot = np.asarray(zdot, dtype=float)
@@ -254,7 +233,7 @@ def _derivative(controller: ContinuousController, name: str, t_s: float, x12: np
     if not np.isfinite(zdot).all():
         raise ControllerError(f"controller {name} returned a dz/dt that is not finite "
                               f"(at t = {t_s:.3f} s)")
-    return _command(name, t_s, command), zdot
+    return check_command(name, command, t_s), zdot
 
 
 def run_plugin(config: RunConfig, controller: Controller) -> RunResult:
@@ -295,7 +274,7 @@ def run_plugin(config: RunConfig, controller: Controller) -> RunResult:
     out["log_y"][:, :, N_STATE:] = math.nan
     status, t_end = out["status_out"], out["t_end_out"]
 
-    _call(name, 0.0, "reset", controller.reset, plugin_vehicle_model(config))
+    checked_call(controller, "reset", 0.0, controller.reset, plugin_vehicle_model(config))
     z = np.array(controller.initial_state(), dtype=float) if continuous else np.zeros(0)
     if continuous:
         controller.z = z  # the integrated state, live (updated in place)
@@ -320,12 +299,8 @@ def run_plugin(config: RunConfig, controller: Controller) -> RunResult:
             if continuous:
                 command, k = _derivative(controller, name, t, xm, r, z)
             else:
-                state, ref = State.from_x12(xm), Reference.from_r12(r)
-                try:
-                    command = controller.update(t, state, ref)
-                except Exception as exc:
-                    raise _raised(name, t, "update", exc) from exc
-                command = _command(name, t, command)
+                command = checked_update(controller, t, State.from_x12(xm),
+                                         Reference.from_r12(r))
             pack_command(command, cmd)
             logged = log_every > 0 and step % log_every == 0 and n_log < out["log_y"].shape[1]
             if logged:  # the values at t (the inputs once computed, below)

@@ -141,7 +141,7 @@ def test_fly_the_example_package_with_its_offline_comparison(tmp_path, monkeypat
 @pytest.mark.parametrize("mode, speed, cause", [
     # a NaN or a wrong shape is refused by the same check (checked_update) as an exception,
     # and ends the flight the same way (tests/test_controller_interface.py, the sim tests)
-    ("raise", "max", "raised RuntimeError at t = 0.5"),
+    ("raise", "max", "raised RuntimeError in update at t = 0.5"),
     # real time: the autopilot's truth estimator is ready in about 3 s of wall time (its
     # EKF in about 11), so the mission can start at 4 s instead of the default 15 s
     ("slow", "realtime --estimator truth --start-at 4", "overran the"),

@@ -260,7 +260,7 @@ def test_bad_plugin_choices_are_one_line(args, words):
     ("raise", "paper", "raised RuntimeError in update at t = 0.500 s: injected fault"),
     ("nan", "paper", "not finite"),
     ("shape", "physical", "wrong shape"),
-    ("raise", "flight", "raised RuntimeError at t = 0.504 s"),
+    ("raise", "flight", "raised RuntimeError in update at t = 0.504 s"),
 ])
 def test_quadsil_sim_misbehaving_plugin_one_line_and_the_run_until_then(
         tmp_path, capsys, monkeypatch, mode, model, cause):
