@@ -3,7 +3,8 @@
 Each subcommand lives in its own module under ``quadsil/commands/`` and exposes
 ``add_parser(subparsers)`` (which registers the subcommand and sets ``func``) and the
 function it runs. A bad value given by the user ends in one line on stderr and exit code 2,
-never a traceback.
+never a traceback; a failing path or resource (OSError) in one line and exit code 1; anything
+else in one line naming it a defect (the traceback with ``-v``).
 """
 
 from __future__ import annotations
@@ -84,6 +85,24 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write("quadsil: interrupted\n")
         return 130
+    except OSError as exc:  # a path or a resource the user named (the line names it)
+        if args.verbose:
+            raise
+        sys.stderr.write(f"quadsil: error: {os_error_text(exc)}\n")
+        return 1
+    except Exception as exc:  # a defect: one line, the traceback with -v
+        if args.verbose:
+            raise
+        sys.stderr.write(f"quadsil: error: {type(exc).__name__}: {exc} (a quadsil defect; "
+                         f"rerun with -v for the traceback and report it)\n")
+        return 1
+
+
+def os_error_text(exc: OSError) -> str:
+    """An OSError in one line: what failed, on which path, and the system's reason."""
+    reason = exc.strerror or str(exc)
+    names = [str(n) for n in (exc.filename, exc.filename2) if n is not None]
+    return f"{reason}: {' -> '.join(names)}" if names else reason
 
 
 if __name__ == "__main__":

@@ -29,7 +29,8 @@ def test_record_writes_one_flushed_file_per_vehicle_and_topic(tmp_path):
     session = open_session(listen=[endpoint])
     try:
         pubs = [TelemetryPublisher(session, f"v{i}", {"truth": 50, "status": 10}) for i in (0, 1)]
-        cmd = [*QUADSIL, "record", "--connect", endpoint, "--out", str(out), "--duration", "60"]
+        cmd = [*QUADSIL, "record", "--zenoh-connect", endpoint, "--out", str(out),
+               "--duration", "60"]
         with started(cmd) as proc:
             wait_until(
                 lambda: all(p.listened(ts.Topic.TRUTH) for p in pubs) or proc.poll() is not None,
@@ -81,12 +82,12 @@ def test_record_writes_one_flushed_file_per_vehicle_and_topic(tmp_path):
 @pytest.mark.parametrize(
     "args",
     [
-        ["record", "--connect", "tcp/10.0.0.1:7447"],
-        ["record", "--connect", "udp/127.0.0.1:7447"],
+        ["record", "--zenoh-connect", "tcp/10.0.0.1:7447"],
+        ["record", "--zenoh-connect", "udp/127.0.0.1:7447"],
         ["record", "--duration", "-1"],
         ["record", "--key", "quadsil//x"],
-        ["router", "--listen", "tcp/0.0.0.0:7447"],
-        ["router", "--listen", "tcp/127.0.0.1:7447", "--connect", "tcp/10.1.1.1:7447"],
+        ["router", "--zenoh-listen", "tcp/0.0.0.0:7447"],
+        ["router", "--zenoh-listen", "tcp/127.0.0.1:7447", "--zenoh-connect", "tcp/10.1.1.1:7447"],
     ],
 )
 def test_bad_values_are_one_line_errors(args, capsys):
@@ -105,9 +106,10 @@ def test_two_routers_join_sessions_of_two_hosts(tmp_path):
     client on B's side (docs/telemetry.md, Two machines)."""
     a, b = loopback_endpoint(free_tcp_port()), loopback_endpoint(free_tcp_port())
     with (
-        started([*QUADSIL, "router", "--listen", a], stdout=subprocess.PIPE, text=True) as ra,
+        started([*QUADSIL, "router", "--zenoh-listen", a], stdout=subprocess.PIPE, text=True) as ra,
         started(
-            [*QUADSIL, "router", "--listen", b, "--connect", a], stdout=subprocess.PIPE, text=True
+            [*QUADSIL, "router", "--zenoh-listen", b, "--zenoh-connect", a],
+            stdout=subprocess.PIPE, text=True,
         ) as rb,
     ):
         for r in (ra, rb):  # each prints its first line once it listens

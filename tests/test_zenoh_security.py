@@ -277,7 +277,7 @@ def test_security_file_and_its_errors(pki, tmp_path):
 
 def test_router_refuses_plain_tcp_off_host_before_binding(pki, tmp_path, capsys):
     bad = [sys.executable, "-m", "quadsil.cli", "router", "--allow-remote",
-           "--listen", "tcp/192.0.2.1:7447"]  # fmt: skip
+           "--zenoh-listen", "tcp/192.0.2.1:7447"]  # fmt: skip
     proc = subprocess.run(bad, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
@@ -287,14 +287,14 @@ def test_router_refuses_plain_tcp_off_host_before_binding(pki, tmp_path, capsys)
     d = Path(pki["dir"])
     sec = write_security_file(tmp_path / "r.toml", d / "quadsil-ca.pem",
                               (d / "router.pem", d / "router.key"))  # fmt: skip
-    ok = ["router", "--allow-remote", "--listen", "tls/192.0.2.1:7447", "--zenoh-security",
+    ok = ["router", "--allow-remote", "--zenoh-listen", "tls/192.0.2.1:7447", "--zenoh-security",
           str(sec), "--check"]  # fmt: skip
     assert quadsil_main(ok) == 0
     assert "mutual TLS" in capsys.readouterr().out
-    assert quadsil_main(["router", "--allow-remote", "--insecure", "--listen",
+    assert quadsil_main(["router", "--allow-remote", "--insecure", "--zenoh-listen",
                          "tcp/192.0.2.1:7447", "--check"]) == 0  # fmt: skip
     assert "INSECURE" in capsys.readouterr().out
-    assert quadsil_main(["record", "--connect", "tls/127.0.0.1:7447", "--duration", "1"]) == 2
+    assert quadsil_main(["record", "--zenoh-connect", "tls/127.0.0.1:7447", "--duration", "1"]) == 2
     assert "needs TLS files" in capsys.readouterr().err
 
 
@@ -313,7 +313,7 @@ def test_record_over_tls(pki, tmp_path, capsys):
         th = threading.Thread(target=put_until_stopped)
         th.start()
         try:
-            code = quadsil_main(["record", "--connect", tls, "--zenoh-security", str(sec),
+            code = quadsil_main(["record", "--zenoh-connect", tls, "--zenoh-security", str(sec),
                                  "--out", str(tmp_path / "rec"), "--duration", "1.5"])  # fmt: skip
         finally:
             stop.set()
@@ -377,7 +377,7 @@ def test_commands_share_one_spelling_and_hand_it_to_children(pki):
     args = p.parse_args(["--zenoh-connect", "tls/127.0.0.1:7500", *tls_options])
     assert check_zenoh_endpoints(args, "--zenoh-listen", "--zenoh-connect").tls
     [(_name, cmd)] = fly_telemetry.FlyTelemetry(args).commands([("vehicle", ["quadsil"])])
-    assert cmd == ["quadsil", "--zenoh", "tls/127.0.0.1:7500", *tls_options]
+    assert cmd == ["quadsil", "--zenoh-connect", "tls/127.0.0.1:7500", *tls_options]
     with pytest.raises(UsageError, match="--zenoh-connect: .*needs TLS files"):
         check_zenoh_endpoints(p.parse_args(["--zenoh-connect", "tls/127.0.0.1:7500"]),
                               "--zenoh-connect")  # fmt: skip

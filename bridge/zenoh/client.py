@@ -48,6 +48,7 @@ from quadsil.bridge.zenoh.session import (
     DEFAULT_ENDPOINT,
     SessionMode,
     open_session,
+    zenoh_error_text,
 )
 from quadsil.bridge.zenoh.telemetry_schema import (
     SchemaError,
@@ -184,7 +185,8 @@ class Vehicle:
                                        allow_remote=allow_remote, security=security)  # fmt: skip
             except zenoh.ZError as exc:
                 raise NoServerError(
-                    f"no quadsil Zenoh session at {connect} (is `quadsil up` running?): {exc}"
+                    f"no quadsil Zenoh session at {connect} (is `quadsil up` running?): "
+                    f"{zenoh_error_text(exc)}"
                 ) from None
         self.session = session
         self._ref_pub: zenoh.Publisher | None = None

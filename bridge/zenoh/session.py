@@ -25,6 +25,7 @@ import enum
 import ipaddress
 import json
 import logging
+import re
 import socket
 from collections.abc import Sequence
 
@@ -98,8 +99,9 @@ def validate_endpoint(
         return endpoint
     if not allow_remote:
         raise EndpointError(
-            f"endpoint {endpoint!r} is not on {LOOPBACK_HOST}; pass allow_remote=True "
-            "(--allow-remote) to span machines through a router, over tls"
+            f"endpoint {endpoint!r} is not on {LOOPBACK_HOST}: to span machines through a "
+            "router, allow remote endpoints (--allow-remote; allow_remote=True in Python) "
+            "and use tls"
         )
     try:
         addr = ipaddress.ip_address(host)
@@ -243,6 +245,19 @@ def open_process_session(
             raise
         log.info("%s is taken: joining the session that holds it", listen)
         return open_session(listen=[ANY_LOOPBACK_PORT], connect=[listen], **kw)
+
+
+def zenoh_error_text(exc: BaseException) -> str:
+    """A Zenoh error in a user's words: without the Rust source location zenoh appends
+    (`` at /.../orchestrator.rs:447.``) and with endpoints written as they are typed."""
+    text = _RUST_LOCATION.sub("", str(exc))
+    return _SINGLE_ENDPOINT.sub(r"\1", text).strip()
+
+
+#: `` at <path>.rs:<line>.`` at the end of a zenoh error's text.
+_RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+#: zenoh's ``Single(tcp/127.0.0.1:1)`` for one endpoint.
+_SINGLE_ENDPOINT = re.compile(r"Single\(([^()]*)\)")
 
 
 def free_tcp_port() -> int:

@@ -21,6 +21,8 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import re
+import sys
 import time
 from collections.abc import Callable
 
@@ -34,6 +36,8 @@ from quadsil.model.reference_layout import mission_from_name
 log = logging.getLogger(__name__)
 
 DEFAULT_CONNECTION = "udpin://127.0.0.1:14540"
+#: The connection URLs MAVSDK opens (checked before MAVSDK starts, so a typo is one line).
+CONNECTION_URL = re.compile(r"^(udpin|udpout|tcpin|tcpout|serial)://\S+$")
 
 
 class MavsdkMissionError(RuntimeError):
@@ -150,16 +154,21 @@ def fly_mission(
             "axes": axes}
 
 
-def main(mission: str) -> int:
+def main(mission: str, argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=f"Fly the {mission} mission through MAVSDK.")
-    ap.add_argument("--connection", default=DEFAULT_CONNECTION)
+    ap.add_argument("--connection", default=DEFAULT_CONNECTION,
+                    help=f"MAVSDK connection URL (default {DEFAULT_CONNECTION})")
     ap.add_argument("--duration", type=float, default=None, help="mission seconds")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    if not CONNECTION_URL.match(args.connection):
+        print(f"{mission}: --connection {args.connection!r} is not a MAVSDK connection URL "
+              f"(e.g. {DEFAULT_CONNECTION})", file=sys.stderr)
+        return 2
     logging.basicConfig(level=logging.INFO)
     try:
         result = fly_mission(mission, args.connection, args.duration)
     except MavsdkMissionError as exc:
-        print(f"{mission}: {exc}")
+        print(f"{mission}: {exc}", file=sys.stderr)
         return 1
     print(f"{mission}: flown for {result['t_s']:.2f} s ({result['samples']} samples)")
     for axis, idx in result["axes"].items():

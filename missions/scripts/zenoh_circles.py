@@ -83,7 +83,8 @@ def outcome_line(name: str, outcome: dict | BaseException) -> str:
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles", type=int, default=4)
-    ap.add_argument("--connect", default=DEFAULT_ENDPOINT)
+    ap.add_argument("--zenoh-connect", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+                    help=f"the quadsil session (default {DEFAULT_ENDPOINT})")
     ap.add_argument("--duration", type=float, default=None)
     ap.add_argument("--start-at", type=float, default=None, metavar="S",
                     help="vehicle time (s) of each mission's t = 0, for flights that repeat "
@@ -92,7 +93,7 @@ if __name__ == "__main__":
     a = ap.parse_args()
     names = [f"v{i}" for i in range(a.vehicles)]
     try:
-        outcomes = run_all(a.vehicles, a.connect, a.duration, names, a.start_at)
+        outcomes = run_all(a.vehicles, a.zenoh_connect, a.duration, names, a.start_at)
     except Exception as exc:  # no session: one line, not a traceback
         raise SystemExit(f"zenoh_circles: {exc}") from None
     for name, outcome in zip(names, outcomes):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 
 from quadsil.bridge.zenoh.client import (
     MissionError,
@@ -38,16 +39,17 @@ def fly_mission(
         return v.fly(mission, **params)
 
 
-def main(mission: str) -> int:
+def main(mission: str, argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=f"Fly the {mission} mission over Zenoh.")
     ap.add_argument("--vehicle", default="v0")
-    ap.add_argument("--connect", default=DEFAULT_ENDPOINT)
+    ap.add_argument("--zenoh-connect", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+                    help=f"the quadsil session (default {DEFAULT_ENDPOINT})")
     ap.add_argument("--duration", type=float, default=None, help="mission seconds")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     try:
-        final = fly_mission(mission, args.vehicle, args.connect, args.duration)
+        final = fly_mission(mission, args.vehicle, args.zenoh_connect, args.duration)
     except (MissionError, TimeoutError) as exc:
-        print(f"{mission}: {exc}")
+        print(f"{mission}: {exc}", file=sys.stderr)
         return 1
     print(f"{mission}: {final['state']} at t = {final['t']:.2f} s")
     for axis, idx in (final.get("indices") or {}).items():

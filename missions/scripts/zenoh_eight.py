@@ -1,6 +1,7 @@
 """Fly the paper's eight mission over Zenoh (the mission queryable of the offboard node).
 
-    python -m quadsil.missions.scripts.zenoh_eight [--vehicle v0] [--connect tcp/127.0.0.1:7447]
+    python -m quadsil.missions.scripts.zenoh_eight [--vehicle v0]
+        [--zenoh-connect tcp/127.0.0.1:7447]
 """
 
 from __future__ import annotations

@@ -69,8 +69,9 @@ def run(vehicle: str = "v0", connect: str = DEFAULT_ENDPOINT, duration_s: float 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", default="v0")
-    ap.add_argument("--connect", default=DEFAULT_ENDPOINT)
+    ap.add_argument("--zenoh-connect", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+                    help=f"the quadsil session (default {DEFAULT_ENDPOINT})")
     ap.add_argument("--duration", type=float, default=20.0)
     a = ap.parse_args()
-    final = run(a.vehicle, a.connect, a.duration)
+    final = run(a.vehicle, a.zenoh_connect, a.duration)
     print(f"external: {final['state']} at t = {final['t']:.2f} s")

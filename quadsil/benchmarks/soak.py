@@ -126,10 +126,10 @@ def _commands(instance: int, endpoint: str, airframe: str, out: Path,
     py = [sys.executable, "-m", "quadsil"]
     i = str(instance)
     vehicle = [*py, "vehicle", "--airframe", airframe, "--instance", i, "--lockstep",
-               "--no-log", "--out", str(out / "vehicle"), "--zenoh", endpoint]
+               "--no-log", "--out", str(out / "vehicle"), "--zenoh-connect", endpoint]
     autopilot = [*py, "autopilot", "--instance", i, "--airframe", airframe,
                  "--estimator", estimator, "--params-dir", str(out / "params"),
-                 "--offboard-lockstep", "--zenoh", endpoint]
+                 "--offboard-lockstep", "--zenoh-connect", endpoint]
     node = [sys.executable, "-c", "from quadsil.benchmarks.soak import _node_main; "
             f"_node_main({instance}, {endpoint!r}, {airframe!r})"]
     return [("vehicle", vehicle), ("autopilot", autopilot), ("node", node)]

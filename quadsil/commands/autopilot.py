@@ -13,7 +13,7 @@ from pathlib import Path
 
 from quadsil.bridge.px4.sitl import api_port  # the port the API link sends to
 from quadsil.runtime.errors import UsageError
-from quadsil.runtime.instance_ports import in_use_message, taken_port
+from quadsil.runtime.instance_ports import in_use_message, instance_number, taken_port
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
 from quadsil.runtime.zenoh_options import add_zenoh_argument, open_zenoh, telemetry_rates
 
@@ -26,7 +26,8 @@ AUTOPILOT_RATES = {"setpoint": 0.0, "truth": 0.0, "actuators": 0.0, "reference":
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("autopilot", help="run the embedded PX4-compatible autopilot")
-    p.add_argument("--instance", type=int, default=0, help="vehicle instance I (ports +I)")
+    p.add_argument("--instance", type=instance_number, default=0,
+                   help="vehicle instance I, 0..99 (ports +I; default 0)")
     p.add_argument("--estimator", choices=("ekf", "truth"), default="ekf",
                    help="ekf: estimate from the sensors (default); truth: the vehicle's state")
     p.add_argument("--attitude-controller", choices=("px4", "rfbl"), default="px4",
@@ -65,8 +66,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 0 <= args.instance <= 99:  # beyond 9 the API link sends to 14549, as PX4's does
-        raise UsageError("--instance must be between 0 and 99")
     if args.pace is not None and not args.pace > 0:
         raise UsageError("--pace must be positive")
     if args.hil_port is not None and not 1 <= args.hil_port <= 65535:

@@ -43,13 +43,11 @@ from quadsil.runtime.fly_processes import (
     run_ended,
     vehicle_final,
 )
-from quadsil.runtime.instance_ports import check_instance_ports
+from quadsil.runtime.instance_ports import check_instance_ports, instance_number
 from quadsil.runtime.progress_line import ProgressPoller, progress_wanted
+from quadsil.runtime.rundir import add_plot_argument
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
 from quadsil.runtime.zenoh_options import check_zenoh_endpoints, telemetry_rates
-
-#: Instances a fly run may use (the embedded autopilot supports 0..9).
-MAX_INSTANCE = 9
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -84,13 +82,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--start-at", type=float, default=None, metavar="S",
                    help="autopilot time (s) of the mission's t = 0 (default 15: a fixed "
                         "instant, so a seed repeats; later if the autopilot is ready later)")
-    p.add_argument("--instance", type=int, default=0, help="vehicle instance i (ports +i)")
+    p.add_argument("--instance", type=instance_number, default=0,
+                   help="vehicle instance i, 0..99 (ports +i; default 0)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="run directory")
     p.add_argument("--json", type=Path, default=None, metavar="FILE",
                    help="write mission, controller, sim_s, wall_s, the SIL and offline "
                         "indices and the sensors' floor per axis (sensor_floor) as one JSON "
                         "object")
-    p.add_argument("--no-plot", action="store_true", help="do not write PNG figures")
+    add_plot_argument(p, default=True)
     p.add_argument("--quiet", action="store_true",
                    help="no progress line (drawn on a terminal only; QUADSIL_PROGRESS=1 forces it)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
@@ -210,8 +209,6 @@ def _prepare(args: argparse.Namespace) -> _Plan:
     if signing_key is not None and args.autopilot != "embedded":
         raise UsageError("--signing-key works with the embedded autopilot only (PX4 SITL needs "
                          "its key provisioned with SETUP_SIGNING)")
-    if not 0 <= args.instance <= MAX_INSTANCE:
-        raise UsageError(f"--instance must be between 0 and {MAX_INSTANCE}")
     # the vehicle's, the autopilot's (embedded or PX4) and the node's ports, before anything
     check_instance_ports(args.instance, 1, "--instance", node=True)
     for option in ("connect_timeout", "ready_timeout"):
@@ -514,7 +511,7 @@ def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, sum
         print(f"quadsil fly: indices.json not written: {exc.strerror or exc}", file=sys.stderr)
     if args.json:
         write_json_atomic(args.json, summary)
-    if not args.no_plot and not write_errors and (out / "timeseries.csv").exists():
+    if args.plot and not write_errors and (out / "timeseries.csv").exists():
         try:
             write_plots(out / "timeseries.csv", offline, out)
         except (OSError, ValueError) as exc:

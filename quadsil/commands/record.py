@@ -1,9 +1,10 @@
 """``quadsil record``: every ``quadsil/**`` message into one JSON-lines file per vehicle/topic.
 
-    quadsil record [--connect tcp/127.0.0.1:7447] [--out DIR] [--duration S] [--key quadsil/**]
+    quadsil record [--zenoh-connect tcp/127.0.0.1:7447] [--out DIR] [--duration S]
+                   [--key quadsil/**]
                    [--allow-remote --zenoh-security FILE.toml]   (tls/ off this host)
 
-A client session to ``--connect`` subscribes to the key expression; each message is written as
+A client session to ``--zenoh-connect`` subscribes to the key expression; each message is written as
 one line of ``DIR/<vehicle>/<topic>.jsonl`` (a topic with several chunks, e.g. ``reference/in``,
 becomes ``reference.in.jsonl``), as received (payloads that are not JSON objects are wrapped
 as ``{"key", "raw"}``), and flushed at once, so the files can be read while it runs. It stops
@@ -23,7 +24,11 @@ from pathlib import Path
 from typing import IO
 
 from quadsil.runtime.errors import UsageError
-from quadsil.runtime.zenoh_options import add_zenoh_security_arguments, zenoh_security
+from quadsil.runtime.zenoh_options import (
+    add_renamed_option,
+    add_zenoh_security_arguments,
+    zenoh_security,
+)
 
 DEFAULT_KEY = "quadsil/**"
 
@@ -32,8 +37,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from quadsil.bridge.zenoh.session import DEFAULT_ENDPOINT
 
     p = sub.add_parser("record", help="record Zenoh telemetry to JSON-lines files")
-    p.add_argument("--connect", default=DEFAULT_ENDPOINT, help="endpoint of a quadsil session")
-    p.add_argument("--out", type=Path, default=Path("recording"), help="output directory")
+    p.add_argument("--zenoh-connect", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+                   help=f"the quadsil session to record (default {DEFAULT_ENDPOINT})")
+    add_renamed_option(p, "--connect", "--zenoh-connect")
+    p.add_argument("--out", type=Path, default=Path("recording"), metavar="DIR",
+                   help="output directory (default ./recording)")
     p.add_argument("--duration", type=float, default=None, help="wall seconds (default: until ^C)")
     p.add_argument("--key", default=DEFAULT_KEY, help="key expression to record")
     add_zenoh_security_arguments(p)
@@ -68,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         EndpointError,
         SessionMode,
         open_session,
+        zenoh_error_text,
     )
 
     if args.duration is not None and not args.duration > 0:
@@ -75,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         zenoh.KeyExpr(args.key)
     except zenoh.ZError as exc:
-        raise UsageError(f"--key {args.key!r} is not a key expression: {exc}") from None
+        raise UsageError(f"--key {args.key!r} is not a key expression: "
+                         f"{zenoh_error_text(exc)}") from None
     security = zenoh_security(args)
     stop = {"flag": False}
 
@@ -88,17 +98,19 @@ def run(args: argparse.Namespace) -> int:
     counts: dict[Path, int] = {}
     try:
         try:
-            session = open_session(mode=SessionMode.CLIENT, connect=[args.connect],
+            session = open_session(mode=SessionMode.CLIENT, connect=[args.zenoh_connect],
                                    allow_remote=args.allow_remote, security=security)  # fmt: skip
         except EndpointError as exc:
             raise UsageError(str(exc)) from None
         except zenoh.ZError as exc:
-            raise UsageError(f"cannot connect to {args.connect}: {exc}") from None
+            raise UsageError(f"cannot connect to {args.zenoh_connect} ({zenoh_error_text(exc)}): "
+                             "is quadsil up, fly or a router running there?") from None
         try:
             sub = session.declare_subscriber(
                 args.key, lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes()))
             )
-            print(f"quadsil record: {args.key} from {args.connect} into {args.out}", flush=True)
+            print(f"quadsil record: {args.key} from {args.zenoh_connect} into {args.out}",
+                  flush=True)
             deadline = None if args.duration is None else time.monotonic() + args.duration
             while not stop["flag"] and (deadline is None or time.monotonic() < deadline):
                 try:

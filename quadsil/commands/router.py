@@ -1,10 +1,11 @@
 """``quadsil router``: a Zenoh session in router mode (``zenohd`` is not needed).
 
-    quadsil router [--listen tcp/127.0.0.1:7447] [--connect ENDPOINT ...] [--allow-remote]
+    quadsil router [--zenoh-listen tcp/127.0.0.1:7447] [--zenoh-connect ENDPOINT ...]
+                   [--allow-remote]
                    [--zenoh-security FILE.toml] [--zenoh-tls-ca/-cert/-key FILE] [--insecure]
 
 It forwards data, queries and declarations between the sessions connected to it and, with
-``--connect``, to other routers — how sessions on two machines meet (docs/telemetry.md,
+``--zenoh-connect``, to other routers — how sessions on two machines meet (docs/telemetry.md,
 "Two machines"). Multicast scouting stays off; endpoints other than tcp/127.0.0.1 need
 ``--allow-remote`` and tls/ with TLS files (plain tcp only with ``--insecure``); the security
 file's roles become its access control. Every endpoint is checked before anything binds.
@@ -18,17 +19,23 @@ import signal
 import threading
 
 from quadsil.runtime.errors import UsageError
-from quadsil.runtime.zenoh_options import add_zenoh_security_arguments, zenoh_security
+from quadsil.runtime.zenoh_options import (
+    add_renamed_option,
+    add_zenoh_security_arguments,
+    zenoh_security,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from quadsil.bridge.zenoh.session import DEFAULT_ENDPOINT
 
     p = sub.add_parser("router", help="run a Zenoh router (sessions on several machines)")
-    p.add_argument(
-        "--listen", action="append", default=None, help=f"endpoint (default {DEFAULT_ENDPOINT})"
-    )
-    p.add_argument("--connect", action="append", default=None, help="router endpoint to reach")
+    p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
+                   help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
+    p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT",
+                   help="router or session endpoint to reach (repeatable; default none)")
+    add_renamed_option(p, "--listen", "--zenoh-listen")
+    add_renamed_option(p, "--connect", "--zenoh-connect")
     p.add_argument(
         "--check", action="store_true", help="validate the options and exit (binds nothing)"
     )
@@ -44,10 +51,11 @@ def run(args: argparse.Namespace) -> int:
         EndpointError,
         SessionMode,
         session_config,
+        zenoh_error_text,
     )
 
-    listen = args.listen or [DEFAULT_ENDPOINT]
-    connect = args.connect or []
+    listen = args.zenoh_listen or [DEFAULT_ENDPOINT]
+    connect = args.zenoh_connect or []
     security = zenoh_security(args)
     try:
         cfg = session_config(mode=SessionMode.ROUTER, listen=listen, connect=connect,
@@ -61,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         session = zenoh.open(cfg)
     except zenoh.ZError as exc:
-        raise UsageError(f"cannot start the router on {', '.join(listen)}: {exc}") from None
+        raise UsageError(f"cannot start the router on {', '.join(listen)}: "
+                         f"{zenoh_error_text(exc)}") from None
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:

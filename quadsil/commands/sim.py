@@ -40,6 +40,7 @@ from quadsil.runtime.offline_runs import (
 )
 from quadsil.runtime.rundir import (
     RunDirectory,
+    add_plot_argument,
     write_json_atomic,
 )
 from quadsil.sim.plugin_runner import plugin_params_of, run_plugin
@@ -105,7 +106,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("mission", help=f"one of {', '.join(MISSION_NAMES)}")
     add_run_arguments(parser)
     parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="run directory")
-    parser.add_argument("--plot", action="store_true", help="write PNG figures")
+    add_plot_argument(parser, default=False)
     parser.add_argument("--json", type=Path, default=None, metavar="FILE",
                         help="write the result as one JSON object")
     parser.set_defaults(func=run)

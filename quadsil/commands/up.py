@@ -31,7 +31,7 @@ from pathlib import Path
 
 from quadsil.runtime.controller_options import add_controller_arguments, flight_controller
 from quadsil.runtime.errors import UsageError
-from quadsil.runtime.instance_ports import check_instance_ports
+from quadsil.runtime.instance_ports import MAX_INSTANCE, check_instance_ports, instance_number
 from quadsil.runtime.processes import parse_priority, raise_priority, stop_all
 from quadsil.runtime.realtime_report import (
     DeadlineReports,
@@ -54,8 +54,6 @@ from quadsil.runtime.zenoh_options import (
 log = logging.getLogger(__name__)
 
 MAX_VEHICLES = 32
-#: Instances 0..MAX_INSTANCE (ports +i); from 10 on the API link sends to 14549, as PX4's.
-MAX_INSTANCE = 99
 DEFAULT_EP = "tcp/127.0.0.1:7447"
 
 
@@ -103,7 +101,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
              "machine delays their steps less (needs root or CAP_SYS_NICE; default: unchanged)",
     )  # fmt: skip
     p.add_argument(
-        "--first-instance", type=int, default=0, help="instance of the first vehicle (ports +I)"
+        "--first-instance", type=instance_number, default=0,
+        help="instance of the first vehicle, 0..99 (ports +I; default 0)"
     )
     p.add_argument("--airframe", default="iris", help="airframe of every vehicle (iris, x500, ...)")
     p.add_argument("--estimator", choices=("ekf", "truth"), default="ekf",
@@ -198,11 +197,11 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
 
 
 def _zenoh_args(args: argparse.Namespace) -> list[str]:
-    """``--zenoh [ENDPOINT]`` for a child (none with ``--no-zenoh``)."""
+    """``--zenoh`` or ``--zenoh-connect ENDPOINT`` for a child (none with ``--no-zenoh``)."""
     if not getattr(args, "zenoh", False):
         return []
     ep = getattr(args, "zenoh_connect", None)
-    return ((["--zenoh", ep] if ep else ["--zenoh"]) + telemetry_rate_args(args)
+    return ((["--zenoh-connect", ep] if ep else ["--zenoh"]) + telemetry_rate_args(args)
             + zenoh_security_args(args))
 
 

@@ -3,8 +3,8 @@
 ``quadsil vehicle --airframe iris --instance 0 --lockstep`` listens on TCP 127.0.0.1:4560,
 which PX4 SITL's ``simulator_mavlink`` (``PX4_SIM_MODEL=none_iris``) connects to. It logs
 to its run directory ``manifest.json`` (airframe, seed, instance, mode, home, disturbance,
-versions; rewritten at the end with the link statistics and ``"ended"``: ``stopped``,
-``max_steps`` or ``diverged``) and numbered npz chunks: ``steps_NNNNN`` (one row per HIL
+versions; rewritten at the end with the link statistics, ``"ended"``: ``stopped``,
+``max_steps``, ``diverged`` or ``crashed``, a ``reason`` in words and ``ended_utc``) and numbered npz chunks: ``steps_NNNNN`` (one row per HIL
 step: truth, IMU as sent, commands applied next), ``mag_``, ``baro_``, ``gps_`` (one row per
 new sample). A full chunk is written atomically, and the chunk being filled is rewritten once
 a second of wall time, so a run killed with SIGKILL keeps all but its last second; a chunk
@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from quadsil.runtime.errors import UsageError
+from quadsil.runtime.instance_ports import instance_number
 from quadsil.runtime.rundir import versions
 from quadsil.runtime.zenoh_options import add_zenoh_argument, open_zenoh, telemetry_rates
 from quadsil.vehicle.ground import CrashReason
@@ -250,7 +251,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     p.add_argument("--airframe", choices=FLIGHT_AIRFRAMES, default="iris",
                    help="the airframe flown (default iris)")
-    p.add_argument("--instance", type=int, default=0, help="vehicle instance i: TCP port 4560+i")
+    p.add_argument("--instance", type=instance_number, default=0,
+                   help="vehicle instance i, 0..99: TCP port 4560+i (default 0)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
                       help="one physics step per actuator answer (default)")
@@ -322,8 +324,6 @@ def run(args: argparse.Namespace) -> int:
         flight_airframe,
     )
 
-    if args.instance < 0 or args.instance > 1000:
-        raise UsageError(f"--instance must be 0..1000, got {args.instance}")
     if not args.speed > 0:
         raise UsageError("--speed must be positive")
     if args.pace is not None and not (args.pace > 0 and math.isfinite(args.pace)):
@@ -425,8 +425,11 @@ def run(args: argparse.Namespace) -> int:
         manifest["port"] = server.port
         _save_manifest(out, manifest, keep_dir)
 
+    stopped_by: list[str] = []
+
     def _on_signal(signum, _frame):
         log.info("signal %d: stopping", signum)
+        stopped_by.append(signal.Signals(signum).name)
         server.stop()
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -443,6 +446,7 @@ def run(args: argparse.Namespace) -> int:
             recorder.flush()
         manifest["ended"] = ("diverged" if watch.diverged
                              else result.value if result is not None else "crashed")
+        manifest["reason"] = _end_reason(manifest["ended"], stopped_by, vehicle)
         manifest["ended_utc"] = _dt.datetime.now(_dt.UTC).isoformat()
         manifest["stats"] = server.stats
         if realtime:  # missed deadlines (bridge/deadlines.py)
@@ -473,6 +477,17 @@ def run(args: argparse.Namespace) -> int:
         if realtime:
             print("quadsil " + format_summary("vehicle", manifest["deadlines"]), flush=True)
     return 1 if watch.diverged else 0
+
+
+def _end_reason(ended: str, stopped_by: list[str], vehicle) -> str:
+    """The manifest's ``reason``: why the run ended, in words."""
+    if ended == "diverged":
+        return f"the state diverged ({vehicle.crash_reason.value})"
+    if ended == "max_steps":
+        return "--max-steps reached"
+    if ended == "crashed":
+        return "the simulator link failed (see the log)"
+    return f"stopped by {stopped_by[0]}" if stopped_by else "stopped"
 
 
 def _save_manifest(out: Path, manifest: dict, keep_dir: bool) -> None:

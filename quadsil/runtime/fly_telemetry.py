@@ -156,6 +156,7 @@ class FlyTelemetry:
         from quadsil.bridge.zenoh.session import (
             open_process_session,
             open_session,
+            zenoh_error_text,
         )
         from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
 
@@ -167,7 +168,7 @@ class FlyTelemetry:
                 self.session = open_process_session(connect=self.connect, **kw)
         except (zenoh.ZError, OSError, ValueError) as exc:
             log.error("Zenoh telemetry off: cannot open the session at %s: %s",
-                      self.endpoint, exc)  # fmt: skip
+                      self.endpoint, zenoh_error_text(exc))  # fmt: skip
             self.enabled = False
             return
         # with PX4 the node also tells state and status (no embedded autopilot hook)
@@ -179,11 +180,11 @@ class FlyTelemetry:
     def commands(
         self, cmds: Iterable[tuple[str, list[str]]]
     ) -> list[tuple[str, list[str]]]:
-        """``cmds`` with ``--zenoh ENDPOINT`` added to the vehicle's and autopilot's."""
+        """``cmds`` with ``--zenoh-connect ENDPOINT`` added to the vehicle's and autopilot's."""
         out = []
         for name, cmd in cmds:
             if self.enabled and name in CHILDREN:
-                cmd = [*cmd, "--zenoh", self.endpoint, *self.child_args]
+                cmd = [*cmd, "--zenoh-connect", self.endpoint, *self.child_args]
             out.append((name, cmd))
         return out
 

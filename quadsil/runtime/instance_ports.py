@@ -8,9 +8,25 @@ instance, the link, the port and the option that picks other ports.
 
 from __future__ import annotations
 
+import argparse
 import socket
 
 from quadsil.runtime.errors import UsageError
+
+#: Instances of every command: 0..MAX_INSTANCE (from 10 on the API link sends to UDP 14549,
+#: as PX4's does).
+MAX_INSTANCE = 99
+
+
+def instance_number(text: str) -> int:
+    """argparse type of ``--instance`` / ``--first-instance``: an integer 0..MAX_INSTANCE."""
+    try:
+        i = int(text)
+    except ValueError:
+        i = -1
+    if not 0 <= i <= MAX_INSTANCE:
+        raise argparse.ArgumentTypeError(f"an instance is 0..{MAX_INSTANCE}, got {text!r}")
+    return i
 
 
 def instance_ports(i: int, vehicle: bool = True, autopilot: bool = True,

@@ -11,6 +11,7 @@ the run ended is still recorded; the reserve is removed when the run finishes.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import datetime as _dt
 import errno
@@ -34,6 +35,14 @@ from quadsil.runtime.errors import UsageError
 RESERVE_BYTES = 256 * 1024
 RESERVE_NAME = ".manifest-reserve"
 _NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
+
+
+def add_plot_argument(p: argparse.ArgumentParser, default: bool) -> None:
+    """``--plot`` / ``--no-plot``: whether a command writes its PNG figures (one spelling for
+    every command; the default is the command's)."""
+    p.add_argument("--plot", action=argparse.BooleanOptionalAction, default=default,
+                   help=f"write the PNG figures into the run directory (default: "
+                        f"{'yes' if default else 'no'})")  # fmt: skip
 
 
 def _jsonable(obj: object) -> object:

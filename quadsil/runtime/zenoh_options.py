@@ -1,12 +1,12 @@
 """The Zenoh telemetry options shared by the commands, and what they turn into.
 
-``--zenoh [ENDPOINT]`` and ``--telemetry-rate TOPIC=HZ`` on a parser; the topic rates a
-process publishes at once those options are applied; the items handed on to a child process;
-the process's Zenoh session for ``--zenoh``; the topic rates of the offboard mission service
-(``quadsil up --missions zenoh``, the soak benchmark). The security options, one spelling for
-every command: ``--zenoh-security FILE.toml``, ``--zenoh-tls-ca/-cert/-key FILE`` (override
-the file's [tls]), ``--allow-remote``, ``--insecure``; :func:`zenoh_security` turns them into
-a ZenohSecurity, :func:`zenoh_security_args` hands them on to a child.
+``--zenoh`` / ``--zenoh-connect ENDPOINT`` and ``--telemetry-rate TOPIC=HZ`` on a parser; the
+topic rates a process publishes at once those options are applied; the items handed on to a
+child process; the process's Zenoh session for ``--zenoh``; the topic rates of the offboard
+mission service (``quadsil up --missions zenoh``, the soak benchmark). The security options,
+one spelling for every command: ``--zenoh-security FILE.toml``, ``--zenoh-tls-ca/-cert/-key
+FILE`` (override the file's [tls]), ``--allow-remote``, ``--insecure``; :func:`zenoh_security`
+turns them into a ZenohSecurity, :func:`zenoh_security_args` hands them on to a child.
 """
 
 from __future__ import annotations
@@ -22,14 +22,52 @@ MISSION_RATES = {"reference": 50.0, "setpoint": 50.0, "tracking": 50.0, "truth":
 
 
 def add_zenoh_argument(p: argparse.ArgumentParser) -> None:
-    """``--zenoh [ENDPOINT]``: publish telemetry over Zenoh (loopback unless told otherwise)."""
-    p.add_argument(
-        "--zenoh", nargs="?", const="", default=None, metavar="ENDPOINT",
-        help="publish telemetry on Zenoh (quadsil/v<I>/...); without ENDPOINT listen on "
-             "tcp/127.0.0.1:7447 or join the session there, with it connect to it",
+    """``--zenoh`` | ``--zenoh-connect ENDPOINT``: publish telemetry over Zenoh (off by
+    default). Both set ``args.zenoh``: None (off), "" (the loopback mesh at 7447) or the
+    endpoint to join."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--zenoh", nargs="?", const="", default=None, action=_ZenohSwitch, metavar="",
+        help="publish telemetry on Zenoh (quadsil/v<I>/...): listen on tcp/127.0.0.1:7447 "
+             "or join the session there (default: off)",
+    )  # fmt: skip
+    g.add_argument(
+        "--zenoh-connect", dest="zenoh", type=zenoh_endpoint_syntax, default=None,
+        metavar="ENDPOINT",
+        help="publish telemetry on Zenoh, joining the session at ENDPOINT (a router, quadsil "
+             "up, a script's peer session) instead of 7447",
     )  # fmt: skip
     add_telemetry_rate_argument(p)
     add_zenoh_security_arguments(p)
+
+
+class _ZenohSwitch(argparse.Action):
+    """``--zenoh`` alone; an endpoint after it is named as ``--zenoh-connect``'s."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if values:
+            raise argparse.ArgumentError(
+                self, f"takes no endpoint: write --zenoh-connect {values}")
+        setattr(namespace, self.dest, "")
+
+
+class RenamedOption(argparse.Action):
+    """An option's old spelling, hidden from help: using it ends in one line naming the new
+    one (one spelling per option across the commands)."""
+
+    def __init__(self, option_strings, dest, new: str = "", **kwargs):
+        kwargs.setdefault("nargs", "?")
+        super().__init__(option_strings, dest=argparse.SUPPRESS, help=argparse.SUPPRESS,
+                         **kwargs)  # fmt: skip
+        self.new = new
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        raise argparse.ArgumentError(self, f"is spelled {self.new} now")
+
+
+def add_renamed_option(p: argparse.ArgumentParser, old: str, new: str) -> None:
+    """Register ``old`` as a :class:`RenamedOption` pointing at ``new``."""
+    p.add_argument(old, action=RenamedOption, new=new)
 
 
 #: (option, [tls] key) of the TLS file options.
@@ -162,16 +200,22 @@ def open_zenoh(endpoint: str | None, args: argparse.Namespace | None = None):
     ``args`` if given; UsageError on a bad endpoint or security setting."""
     if endpoint is None:
         return None
+    import zenoh
+
     from quadsil.bridge.zenoh.session import (
         EndpointError,
         open_process_session,
+        zenoh_error_text,
     )
 
     security = zenoh_security(args) if args is not None else None
     allow_remote = bool(getattr(args, "allow_remote", False))
+    option = "--zenoh-connect" if endpoint else "--zenoh"
     try:
         return open_process_session(
             connect=endpoint or None, allow_remote=allow_remote, security=security
         )
     except EndpointError as exc:
-        raise UsageError(f"--zenoh: {exc}") from None
+        raise UsageError(f"{option}: {exc}") from None
+    except zenoh.ZError as exc:
+        raise UsageError(f"{option}: {zenoh_error_text(exc)}") from None
