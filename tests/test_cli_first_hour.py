@@ -53,7 +53,7 @@ def test_a_taken_port_is_named_with_the_option_to_change(tmp_path, capsys, argv,
     try:
         holder.bind(("127.0.0.1", 18570 + i))
         code = main([a.replace("{i}", str(i)) for a in argv] + (
-            ["--out", str(tmp_path / "run")] if argv[0] == "fly" else []))
+            ["--out", str(tmp_path / "run")] if argv[0] in ("fly", "up") else []))
     finally:
         holder.close()
     err = capsys.readouterr().err.strip().splitlines()

@@ -150,6 +150,22 @@ def test_fly_signal_mid_flight_keeps_every_sample(tmp_path, signum):
     assert 1.0 <= (mission[-1] - mission[0]) * 1e-6 < 19.0
     summary = json.loads((tmp_path / "fly.json").read_text())
     assert summary["ended"] == name.lower()
+    # every manifest ended, with a reason and a time; the vehicle's final state is carried up
+    vehicle = json.loads((run / "vehicle" / "manifest.json").read_text())
+    assert vehicle["ended"] == "stopped" and vehicle["ended_utc"], vehicle
+    assert vehicle["reason"].startswith("stopped by SIG"), vehicle["reason"]
+    assert manifest["vehicle_final"] == vehicle["final"] and vehicle["final"]["time_s"] > 15
+    assert not [f for f in run.rglob("*") if f.name.endswith(".tmp")]
+    if signum == signal.SIGINT:  # Ctrl-C, then the same command again at once: it starts
+        again = tmp_path / "again"
+        again.mkdir()
+        second = _start_fly(again, i, "circle", "--duration", "1", "--speed", "max")
+        try:
+            out, err = _finish(second, 120)
+        finally:
+            _stop_fly(second)
+        assert second.returncode == 0, f"{out}\n{err}"
+        assert json.loads((again / "run" / "manifest.json").read_text())["ended"] == "completed"
 
 
 def test_fly_autopilot_sigkill_mid_flight_keeps_every_sample(tmp_path):

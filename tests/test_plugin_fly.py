@@ -115,7 +115,8 @@ def _fly(tmp_path: Path, *args: str, timeout_s: float = 120.0) -> tuple[int, str
 def test_fly_the_example_package_with_its_offline_comparison(tmp_path, monkeypatch):
     """The installed example (examples/lqr-controller, entry point ``lqr``) flies SIL and the
     same controller flies the offline comparison; the progress line (forced: stderr is not a
-    terminal here) shows the autopilot's time and the phase."""
+    terminal here) says that it waits and that a first run compiles, then shows the
+    autopilot's time, the mission's, the real-time factor and the phase."""
     monkeypatch.setenv("QUADSIL_PROGRESS", "1")
     rc, out, err, manifest = _fly(tmp_path / "lqr", "--controller", "lqr", "--duration", "3",
                                   "--speed", "max", "--controller-param", "q_pos_z=16")
@@ -135,6 +136,10 @@ def test_fly_the_example_package_with_its_offline_comparison(tmp_path, monkeypat
     lines = err.splitlines()  # (text mode turned the carriage returns into line ends)
     assert any(line.startswith("autopilot t = ") and ", phase preflight" in line
                for line in lines), err
+    # before the first sample: that it waits, and that a first run compiles, once
+    assert any(line.startswith("waiting for the autopilot, ") and "compiles the kernels, once"
+               in line for line in lines), err
+    assert any(" mission " in line and "x real time, phase mission" in line for line in lines)
 
 
 @pytest.mark.e2e

@@ -48,6 +48,32 @@ def _serving(first: int, n: int) -> set[tuple[str, int]]:
     return want | {("udp", base + i) for i in range(first, first + n) for base in (18570, 14580)}
 
 
+def start_up(tmp_path, first: int, n: int = 1, speed: float | str = 2.0,
+             extra: tuple[str, ...] = ()) -> tuple[subprocess.Popen | None, list]:
+    """``quadsil up`` on instances ``first`` ..; (process, children) once every vehicle
+    listens and every autopilot has bound its links, else (None, []) with it stopped."""
+    speed_arg = speed if isinstance(speed, str) else f"{speed:g}"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "quadsil", "up", "--vehicles", str(n),
+         "--first-instance", str(first), "--speed", speed_arg,
+         "--params-dir", str(tmp_path / f"params-{first}"), *extra],
+        cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+    )  # fmt: skip
+    want = _serving(first, n)
+    children: list[psutil.Process] = []
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while proc.poll() is None and time.monotonic() < deadline:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            children = psutil.Process(proc.pid).children()
+        if len(children) == 2 * n and want <= _bound(children):
+            return proc, children
+        time.sleep(0.1)
+    # a child exited (a port was taken after our check) or it never came up
+    stop_process(proc)
+    _reap(children)
+    return None, []
+
+
 @contextlib.contextmanager
 def running_up(
     tmp_path, n: int = 1, speed: float | str = 2.0, extra: tuple[str, ...] = (),
@@ -61,27 +87,9 @@ def running_up(
             first = next((i for i in candidates if i + n <= 10 and instances_free(i, n)), None)
             if first is None:
                 raise RuntimeError("no free instances for quadsil up")
-            speed_arg = speed if isinstance(speed, str) else f"{speed:g}"
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "quadsil", "up", "--vehicles", str(n),
-                 "--first-instance", str(first), "--speed", speed_arg,
-                 "--params-dir", str(tmp_path / f"params-{first}"), *extra],
-                cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-            )  # fmt: skip
-            want = _serving(first, n)
-            deadline = time.monotonic() + START_TIMEOUT_S
-            while proc.poll() is None and time.monotonic() < deadline:
-                with contextlib.suppress(psutil.NoSuchProcess):
-                    children = psutil.Process(proc.pid).children()
-                if len(children) == 2 * n and want <= _bound(children):
-                    break
-                time.sleep(0.1)
-            if proc.poll() is None and len(children) == 2 * n and want <= _bound(children):
+            proc, children = start_up(tmp_path, first, n, speed, extra)
+            if proc is not None:
                 break
-            # a child exited (a port was taken after our check) or it never came up
-            stop_process(proc)
-            _reap(children)
-            proc, children = None, []
         assert proc is not None, f"quadsil up did not come up in {ATTEMPTS} attempts"
         yield first, proc, children
         assert proc.poll() is None, "quadsil up (or one of its processes) died during the test"

@@ -276,9 +276,14 @@ def run(args: argparse.Namespace) -> int:
     print(f"host: a 3 M-iteration Python loop took {median['host_loop_s']:.3f} s before a run "
           f"(median; about 0.075 s at this host's usual speed); flight wall / loop "
           f"{median['wall_per_loop']:.1f} (median), {best['wall_per_loop']:.1f} (best)")
-    verdict = "meets" if best.get("wall_s", 1e9) <= TARGET_WALL_S else "misses"
     load = os.getloadavg()[0]
-    print(f"target: the 20 s circle in <= {TARGET_WALL_S:g} s wall; best run {verdict} it "
+    if args.mission == "circle" and args.duration in (None, 20.0):
+        verdict = "meets" if best.get("wall_s", 1e9) <= TARGET_WALL_S else "misses"
+        judged = f"best run {verdict} it"
+    else:  # another flight's wall time says nothing of the 20 s circle's
+        flown = f"{args.duration:g} s of the" if args.duration else "the whole"
+        judged = f"not judged: this run flew {flown} {args.mission}"
+    print(f"target: the 20 s circle in <= {TARGET_WALL_S:g} s wall; {judged} "
           f"(load average {load:.1f} on {os.cpu_count()} cpus)")
     if args.json:
         write_json_atomic(args.json, {

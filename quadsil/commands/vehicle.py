@@ -1,16 +1,17 @@
 """``quadsil vehicle``: the simulated airframe alone, serving PX4's simulator link.
 
 ``quadsil vehicle --airframe iris --instance 0 --lockstep`` listens on TCP 127.0.0.1:4560,
-which PX4 SITL's ``simulator_mavlink`` (``PX4_SIM_MODEL=none_iris``) connects to. It logs
-to its run directory ``manifest.json`` (airframe, seed, instance, mode, home, disturbance,
+which PX4 SITL's ``simulator_mavlink`` (``PX4_SIM_MODEL=none_iris``) connects to. It logs to
+its run directory ``manifest.json`` (airframe, seed, instance, mode, home, disturbance,
 versions; rewritten at the end with the link statistics, ``"ended"``: ``stopped``,
-``max_steps``, ``diverged`` or ``crashed``, a ``reason`` in words and ``ended_utc``) and numbered npz chunks: ``steps_NNNNN`` (one row per HIL
-step: truth, IMU as sent, commands applied next), ``mag_``, ``baro_``, ``gps_`` (one row per
-new sample). A full chunk is written atomically, and the chunk being filled is rewritten once
-a second of wall time, so a run killed with SIGKILL keeps all but its last second; a chunk
-that cannot be written stops recording, not the flight. A state that stops being finite (or
-leaves the ground's limits) ends the run as ``diverged``. ``--inject-nan-at S`` (tests, default
-``$QUADSIL_INJECT_NAN_AT``) sets the state to NaN at S s of simulated time.
+``max_steps``, ``diverged`` or ``crashed``, a ``reason`` in words and ``ended_utc``) and
+numbered npz chunks: ``steps_NNNNN`` (one row per HIL step: truth, IMU as sent, commands
+applied next), ``mag_``, ``baro_``, ``gps_`` (one row per new sample). A full chunk is written
+atomically, and the chunk being filled is rewritten once a second of wall time, so a run killed
+with SIGKILL keeps all but its last second; a chunk that cannot be written stops recording, not
+the flight. A state that stops being finite (or leaves the ground's limits) ends the run as
+``diverged``. ``--inject-nan-at S`` (tests, default ``$QUADSIL_INJECT_NAN_AT``) sets the state
+to NaN at S s of simulated time.
 """
 
 from __future__ import annotations
