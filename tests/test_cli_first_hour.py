@@ -169,3 +169,24 @@ def test_every_option_has_help():
 
     walk(build_parser(), ["quadsil"])
     assert missing == [], missing
+
+
+def test_counted_progress_says_runs_done_and_time_left(monkeypatch):
+    """Campaigns and reports: ``[k/n] label, <time> left`` rewritten in place, a newline at
+    the end; the pace counts only this run's units (a resumed campaign)."""
+    import io
+
+    from quadsil.runtime import progress_line
+
+    clock = iter([100.0, 130.0, 160.0])
+    monkeypatch.setattr(progress_line.time, "perf_counter", lambda: next(clock))
+    stream = io.StringIO()
+    shown = progress_line.CountProgress(10, enabled=True, stream=stream, start=4)
+    shown.show(4, "runs done")  # resumed: 4 of 10 already there
+    shown.show(5, "runs done")  # 30 s for one run: 5 left
+    shown.show(10, "runs done")
+    lines = stream.getvalue().split("\r")[1:]
+    assert lines[0].strip() == "[4/10] runs done"
+    assert lines[1].strip() == "[5/10] runs done, 2 min 30 s left"
+    assert lines[2].startswith("[10/10] runs done") and lines[2].endswith("\n")
+    assert progress_line.format_duration(7300) == "2 h 01 min"

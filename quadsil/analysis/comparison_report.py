@@ -27,13 +27,13 @@ from quadsil.analysis.paper_report import (
     MISSIONS,
     format_value,
     label_axes,
-    progress,
     save_figure,
 )
 from quadsil.control.plugin import ControllerError
 from quadsil.control.registry import describe_params, resolve
 from quadsil.runtime.montecarlo import builtin_options, fly_plugin
 from quadsil.runtime.offline_runs import make_config, result_summary
+from quadsil.runtime.progress_line import CountProgress
 from quadsil.sim.campaign import CampaignController
 from quadsil.sim.offline_kernel import TRACKED_AXES
 from quadsil.sim.runner import RunResult, run_batch
@@ -128,12 +128,12 @@ def fly_all(controllers: list[CampaignController], missions: list[str],
                                         config))
     total, done = len(batches) * len(names) + len(singles), 0
     results: Results = {}
+    shown = CountProgress(total, enabled=None if show_progress else False)
 
     def note(label: str, k: int = 1) -> None:
         nonlocal done
         done += k
-        if show_progress:
-            progress(done, total, label)
+        shown.show(done, f"runs done, last {label}")
 
     for (mission, label, observer), configs in batches:
         for s, result in zip(names, run_batch(configs)):

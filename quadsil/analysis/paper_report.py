@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 from quadsil.runtime.offline_runs import make_config, result_summary
+from quadsil.runtime.progress_line import CountProgress
 from quadsil.sim.runner import (
     RunResult,
     run_offline,
@@ -90,14 +90,6 @@ class Cell:
         return self.ours / self.published
 
 
-def progress(k: int, n: int, label: str) -> None:
-    """``[k/n] label`` over the previous one on stderr (a new line after the last)."""
-    sys.stderr.write(f"\r[{k}/{n}] {label:<40}")
-    sys.stderr.flush()
-    if k == n:
-        sys.stderr.write("\n")
-
-
 def run_all(with_tuned: bool = True, log_every: int = 10) -> dict[tuple[str, str, str], RunResult]:
     """All runs of the report: (column, controller, mission) -> result."""
     plan: list[tuple[str, str, str, dict]] = []
@@ -109,10 +101,12 @@ def run_all(with_tuned: bool = True, log_every: int = 10) -> dict[tuple[str, str
         if with_tuned:
             plan.append(("tuned", "rfbl", mission, {"gains": "tuned"}))
     results = {}
-    for k, (column, controller, mission, kwargs) in enumerate(plan, 1):
-        progress(k, len(plan), f"{column}: {controller} {mission}")
+    shown = CountProgress(len(plan))
+    for k, (column, controller, mission, kwargs) in enumerate(plan):
+        shown.show(k, f"runs done; flying {column}: {controller} {mission}")
         config = make_config(mission=mission, log_every=log_every, **kwargs)
         results[(column, controller, mission)] = run_offline(config)
+    shown.show(len(plan), "runs done")
     return results
 
 

@@ -209,8 +209,6 @@ def _prepare(args: argparse.Namespace) -> _Plan:
     if signing_key is not None and args.autopilot != "embedded":
         raise UsageError("--signing-key works with the embedded autopilot only (PX4 SITL needs "
                          "its key provisioned with SETUP_SIGNING)")
-    # the vehicle's, the autopilot's (embedded or PX4) and the node's ports, before anything
-    check_instance_ports(args.instance, 1, "--instance", node=True)
     for option in ("connect_timeout", "ready_timeout"):
         value = getattr(args, option)
         if not (value > 0 and math.isfinite(value)):
@@ -273,6 +271,9 @@ def _prepare(args: argparse.Namespace) -> _Plan:
         controller_deadline=speed == 0.0,  # real time: the autopilot does not wait
         **ctl.node_fields(),
     )
+    # the vehicle's, the autopilot's (embedded or PX4) and the node's ports, once every value
+    # is checked (a bad value is the cause to name first) and before anything is written
+    check_instance_ports(args.instance, 1, "--instance", node=True)
     paper = ctl.kind is not None
     run_dir = RunDirectory(out, "fly", {
         "mission": args.mission, **ctl.manifest,

@@ -20,13 +20,13 @@ import logging
 import math
 import multiprocessing
 import os
-import sys
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from quadsil.runtime.progress_line import CountProgress
 from quadsil.runtime.rundir import atomic_file
 from quadsil.sim.campaign import (
     NOISE_FIELDS,
@@ -217,11 +217,6 @@ def write_in_order(path: Path, order: list[str]) -> None:
         writer.writerows(ordered)
 
 
-def _progress(done: int, total: int) -> None:
-    sys.stderr.write(f"\rcampaign: {done}/{total} runs")
-    sys.stderr.flush()
-
-
 def _run_local(chunks: list[Chunk], workers: int, on_rows: Callable[[list[dict]], None]) -> None:
     ctx = multiprocessing.get_context("spawn")
     retry: list[Chunk] = []
@@ -317,14 +312,15 @@ def run_campaign(
     total = n * len(controllers)
     chunks = make_chunks(mission, model, gains, runs, chunk_size, duration_s)
 
+    # a resumed campaign: the time left comes from the pace of this run's runs
+    shown = CountProgress(total, enabled=None if progress else False, start=len(results.done))
+
     def on_rows(rows: list[dict]) -> None:
         results.append(rows)
-        if progress:
-            _progress(len(results.done), total)
+        shown.show(len(results.done), "campaign runs done")
 
     try:
-        if progress:
-            _progress(len(results.done), total)
+        shown.show(len(results.done), "campaign runs done")
         if chunks:
             if scheduler is not None:
                 _run_dask(chunks, scheduler, on_rows)
@@ -335,8 +331,7 @@ def run_campaign(
                 _run_local(chunks, workers, on_rows)
     finally:
         results.close()
-        if progress:
-            sys.stderr.write("\n")
+        shown.end()
     if len(results.done) >= total:
         write_in_order(out_dir / "runs.csv", [r.run_id for r in planned])
     return out_dir / "runs.csv"

@@ -3,7 +3,8 @@
 One line rewritten in place (carriage return) while the work runs, ended by a newline: on a
 terminal only, so that logs and pipes stay clean; ``QUADSIL_PROGRESS=1`` forces it (for
 logs that want it, and tests), ``--quiet`` silences it. :class:`ProgressPoller` redraws it
-from a function every ``period_s`` in a thread of its own, so the work needs no hooks.
+from a function every ``period_s`` in a thread of its own, so the work needs no hooks;
+:class:`CountProgress` counts runs done of a total, with the time left.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import time
 from collections.abc import Callable
 from typing import TextIO
 
@@ -60,3 +62,47 @@ class ProgressPoller:
                 self._width = max(self._width, len(line))
                 self.stream.write("\r" + line.ljust(self._width))
                 self.stream.flush()
+
+
+class CountProgress:
+    """``[k/n] label, 1 min 20 s left`` over the previous one (campaigns, reports): the time
+    left from the mean time per unit done since ``start`` (a resumed campaign's earlier runs
+    took no time here); a newline once ``k == n``."""
+
+    def __init__(self, total: int, enabled: bool | None = None,
+                 stream: TextIO | None = None, start: int = 0) -> None:
+        self.total, self.start, self.stream = total, start, stream or sys.stderr
+        self.enabled = progress_wanted(stream=self.stream) if enabled is None else enabled
+        self.t0 = time.perf_counter()
+        self._width = 0
+
+    def show(self, done: int, label: str = "") -> None:
+        if not self.enabled:
+            return
+        left = ""
+        if self.start < done < self.total:
+            per = (time.perf_counter() - self.t0) / (done - self.start)
+            left = f", {format_duration(per * (self.total - done))} left"
+        line = f"[{done}/{self.total}] {label}{left}".rstrip()
+        self._width = max(self._width, len(line))
+        self.stream.write("\r" + line.ljust(self._width))
+        if done >= self.total:
+            self.end()
+        self.stream.flush()
+
+    def end(self) -> None:
+        """End the line (once; also when the work stopped before the total)."""
+        if self.enabled and self._width:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._width = 0
+
+
+def format_duration(seconds: float) -> str:
+    """``45 s``, ``3 min 05 s``, ``2 h 04 min``."""
+    s = max(0, round(seconds))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {s % 3600 // 60:02d} min"
