@@ -231,6 +231,14 @@ def test_fly_circle_short_completes(tmp_path):
     assert counts.get("SET_ATTITUDE_TARGET", 0) >= len(mission)
     assert masks == {7}
     assert counts.get("COMMAND_ACK", 0) >= 3  # stream rate, OFFBOARD, arm, land
+    # the files of this fresh run against docs/formats.md: every column and key named there
+    from test_formats_doc import _header, same, table
+
+    same(table("fly"), _header(run / "timeseries.csv"), "fly timeseries.csv")
+    for path, name in ((run / "manifest.json", "manifest"), (tmp_path / "fly.json", "fly-indices"),
+                       (run / "vehicle" / "manifest.json", "vehicle-manifest")):
+        keys = set(json.loads(path.read_text()))
+        assert not keys - set(table(name)), f"{path.name}: undocumented {keys - set(table(name))}"
 
 
 @pytest.mark.e2e
