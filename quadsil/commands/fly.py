@@ -44,10 +44,13 @@ from quadsil.runtime.fly_processes import (
     vehicle_final,
 )
 from quadsil.runtime.instance_ports import check_instance_ports, instance_number
-from quadsil.runtime.progress_line import ProgressPoller, progress_wanted
+from quadsil.runtime.progress_line import ProgressPoller, elapsed_text, progress_wanted
 from quadsil.runtime.rundir import add_plot_argument
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
 from quadsil.runtime.zenoh_options import check_zenoh_endpoints, telemetry_rates
+
+#: What a progress line says while a step compiles on an empty numba cache.
+FIRST_RUN = "the first run on a machine compiles the kernels, once"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -181,7 +184,9 @@ class _Outcome:
 
 def run(args: argparse.Namespace) -> int:
     plan = _prepare(args)
-    flight = _Flight(args, plan)
+    with ProgressPoller(elapsed_text(f"preparing the offboard node ({FIRST_RUN})"),
+                        progress_wanted(args.quiet)):
+        flight = _Flight(args, plan)
     flight.bind()
     flight.fly()
     outcome = _land(plan, flight)
@@ -340,8 +345,7 @@ class _Flight:
         node, sample = self.node, self.node.last_sample
         if sample is None:
             wall = time.perf_counter() - self.wall0
-            return (f"waiting for the autopilot, {wall:.0f} s (the first run on a machine "
-                    "compiles the kernels, once)")
+            return f"waiting for the autopilot, {wall:.0f} s ({FIRST_RUN})"
         t = sample.time_usec * 1e-6
         now = time.perf_counter()
         if self._progress_origin is None:
@@ -455,26 +459,14 @@ def _land(plan: _Plan, flight: _Flight) -> _Outcome:
 def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
              outcome: _Outcome) -> tuple[dict, Any]:
     """The offline runs (skipped after a signal: out promptly) and the run's summary."""
-    from quadsil.sim.flight_runner import run_flight
-    from quadsil.sim.runner import run_offline
-
     result, node, ctl = flight.result, flight.node, plan.controller
     skip = ("stopped by a signal" if flight.signals
             else "the controller failed in flight" if outcome.status == "controller_failed"
             else None)  # fmt: skip
-    offline = paper = None
-    if skip is None and ctl.kind is not None:
-        offline, paper = run_flight(plan.flight_cfg), run_offline(plan.offline_cfg)
-    elif skip is None:  # a plug-in of its own: the same controller offline, built anew
-        from quadsil.control.plugin import ControllerError
-        from quadsil.sim.plugin_runner import run_plugin
-
-        record = {"plugin": ctl.spec, "plugin_params": ctl.params}
-        try:
-            offline = run_flight(dataclasses.replace(plan.flight_cfg, **record), ctl.build())
-            paper = run_plugin(dataclasses.replace(plan.offline_cfg, **record), ctl.build())
-        except ControllerError as exc:
-            skip = f"the controller failed offline: {exc}"
+    shown = ProgressPoller(elapsed_text(f"flying the offline comparison ({FIRST_RUN})"),
+                           progress_wanted(args.quiet) and skip is None)
+    with shown:
+        offline, paper, skip = _fly_offline(plan, skip)
     summary = {
         "mission": args.mission,
         "controller": ctl.spec,
@@ -496,6 +488,29 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
                          if result and args.estimator == "ekf" and result.sim_s > 0 else None),
     }
     return summary, offline
+
+
+def _fly_offline(plan: _Plan, skip: str | None) -> tuple[Any, Any, str | None]:
+    """The offline runs of the comparison: (flight model's, paper model's, why skipped)."""
+    from quadsil.sim.flight_runner import run_flight
+    from quadsil.sim.runner import run_offline
+
+    ctl = plan.controller
+    if skip is not None:
+        return None, None, skip
+    if ctl.kind is not None:
+        return run_flight(plan.flight_cfg), run_offline(plan.offline_cfg), None
+    # a plug-in of its own: the same controller offline, built anew
+    from quadsil.control.plugin import ControllerError
+    from quadsil.sim.plugin_runner import run_plugin
+
+    record = {"plugin": ctl.spec, "plugin_params": ctl.params}
+    try:
+        offline = run_flight(dataclasses.replace(plan.flight_cfg, **record), ctl.build())
+        paper = run_plugin(dataclasses.replace(plan.offline_cfg, **record), ctl.build())
+    except ControllerError as exc:
+        return None, None, f"the controller failed offline: {exc}"
+    return offline, paper, None
 
 
 def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, summary: dict,

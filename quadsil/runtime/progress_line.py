@@ -64,6 +64,12 @@ class ProgressPoller:
                 self.stream.flush()
 
 
+def elapsed_text(what: str) -> Callable[[], str]:
+    """A :class:`ProgressPoller` text for one step of work: ``what, 12 s``."""
+    t0 = time.perf_counter()
+    return lambda: f"{what}, {time.perf_counter() - t0:.0f} s"
+
+
 class CountProgress:
     """``[k/n] label, 1 min 20 s left`` over the previous one (campaigns, reports): the time
     left from the mean time per unit done since ``start`` (a resumed campaign's earlier runs
