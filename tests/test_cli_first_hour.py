@@ -186,7 +186,7 @@ def test_counted_progress_says_runs_done_and_time_left(monkeypatch):
     shown.show(5, "runs done")  # 30 s for one run: 5 left
     shown.show(10, "runs done")
     lines = stream.getvalue().split("\r")[1:]
-    assert lines[0].strip() == "[4/10] runs done"
+    assert lines[0].strip() == f"[4/10] runs done ({progress_line.FIRST_RUN})"
     assert lines[1].strip() == "[5/10] runs done, 2 min 30 s left"
     assert lines[2].startswith("[10/10] runs done") and lines[2].endswith("\n")
     assert progress_line.format_duration(7300) == "2 h 01 min"

@@ -129,6 +129,7 @@ def fly_all(controllers: list[CampaignController], missions: list[str],
     total, done = len(batches) * len(names) + len(singles), 0
     results: Results = {}
     shown = CountProgress(total, enabled=None if show_progress else False)
+    shown.show(0, "runs done")
 
     def note(label: str, k: int = 1) -> None:
         nonlocal done

@@ -44,13 +44,15 @@ from quadsil.runtime.fly_processes import (
     vehicle_final,
 )
 from quadsil.runtime.instance_ports import check_instance_ports, instance_number
-from quadsil.runtime.progress_line import ProgressPoller, elapsed_text, progress_wanted
+from quadsil.runtime.progress_line import (
+    FIRST_RUN,
+    ProgressPoller,
+    elapsed_text,
+    progress_wanted,
+)
 from quadsil.runtime.rundir import add_plot_argument
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
 from quadsil.runtime.zenoh_options import check_zenoh_endpoints, telemetry_rates
-
-#: What a progress line says while a step compiles on an empty numba cache.
-FIRST_RUN = "the first run on a machine compiles the kernels, once"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

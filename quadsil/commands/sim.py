@@ -38,6 +38,12 @@ from quadsil.runtime.offline_runs import (
     result_summary,
     write_run,
 )
+from quadsil.runtime.progress_line import (
+    FIRST_RUN,
+    ProgressPoller,
+    elapsed_text,
+    progress_wanted,
+)
 from quadsil.runtime.rundir import (
     RunDirectory,
     add_plot_argument,
@@ -196,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or default_out_dir(f"sim-{args.mission}-{_dir_label(args)}")
     run_dir = RunDirectory(out, "sim", config)
     try:
-        with _signals_end_run():
+        with _signals_end_run(), _flying(args):
             result = run_offline(config) if plugin is None else run_plugin(config, plugin)
             write_run(run_dir, result, args.plot)
     except _InterruptedError as exc:
@@ -237,13 +243,19 @@ def run_flight_model(args: argparse.Namespace, plugin: Controller | None = None)
     out = args.out or default_out_dir(f"sim-{args.mission}-{_dir_label(args)}-flight")
     run_dir = RunDirectory(out, "sim", config)
     try:
-        with _signals_end_run():
+        with _signals_end_run(), _flying(args):
             return _flight_model_run(args, config, out, run_dir,
                                      partial(run_flight, controller=plugin))
     except _InterruptedError as exc:
         return _interrupted(run_dir, exc)
     except ControllerError as exc:
         return _controller_failed(run_dir, exc, args.plot)
+
+
+def _flying(args: argparse.Namespace) -> ProgressPoller:
+    """A progress line on a terminal while the run flies (a first run compiles for a while)."""
+    return ProgressPoller(elapsed_text(f"flying {args.mission} offline ({FIRST_RUN})"),
+                          progress_wanted())
 
 
 def _dir_label(args: argparse.Namespace) -> str:

@@ -64,6 +64,10 @@ class ProgressPoller:
                 self.stream.flush()
 
 
+#: What a progress line says while a step may be compiling on an empty numba cache.
+FIRST_RUN = "the first run on a machine compiles the kernels, once"
+
+
 def elapsed_text(what: str) -> Callable[[], str]:
     """A :class:`ProgressPoller` text for one step of work: ``what, 12 s``."""
     t0 = time.perf_counter()
@@ -89,6 +93,8 @@ class CountProgress:
         if self.start < done < self.total:
             per = (time.perf_counter() - self.t0) / (done - self.start)
             left = f", {format_duration(per * (self.total - done))} left"
+        if done == self.start:  # nothing done yet: the first unit may be compiling
+            left = f" ({FIRST_RUN})"
         line = f"[{done}/{self.total}] {label}{left}".rstrip()
         self._width = max(self._width, len(line))
         self.stream.write("\r" + line.ljust(self._width))
