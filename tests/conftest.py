@@ -1,10 +1,13 @@
-"""Shared fixtures."""
+"""Shared fixtures, and the numba cache filled in the background on a long session
+(tests/warm_numba_cache.py; ``QUADSIL_WARM_CACHE=0`` turns it off)."""
 
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -30,3 +33,36 @@ def run_cli(tmp_path):
         )
 
     return _run
+
+
+#: Sessions with at least this many tests fill the numba cache in the background.
+WARM_CACHE_MIN_TESTS = 50
+_warm: dict[str, object] = {}
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Start the cache warm-up (niced, output discarded) for a long session."""
+    if os.environ.get("QUADSIL_WARM_CACHE") == "0" or len(session.items) < WARM_CACHE_MIN_TESTS:
+        return
+    out = Path(tempfile.mkdtemp(prefix="quadsil-warm-"))
+    _warm["dir"] = out
+    _warm["proc"] = subprocess.Popen(
+        [sys.executable, str(REPO / "tests" / "warm_numba_cache.py"), str(out)],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        preexec_fn=lambda: os.nice(10),
+    )  # fmt: skip
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    """Stop the warm-up if it still runs (by pid) and remove what it wrote."""
+    proc = _warm.pop("proc", None)
+    if isinstance(proc, subprocess.Popen) and proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    out = _warm.pop("dir", None)
+    if isinstance(out, Path):
+        shutil.rmtree(out, ignore_errors=True)

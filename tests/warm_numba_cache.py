@@ -1,0 +1,50 @@
+"""Fill numba's on-disk cache of a fresh checkout while the first tests run (conftest.py
+starts this at low priority at the session's start and stops it at its end).
+
+A fresh clone compiles every kernel once, on first use: the offline kernels of the three
+models, the batch kernel of campaigns, the offboard node's controller and observer, the
+vehicle's disturbance kernel. Serially, inside the tests that first need them, that is minutes
+of one core; here it runs on the other core while the unit tests run. It calls what the
+commands call (so the same signatures are compiled); it binds no port. With a warm cache it
+only loads the cache and exits.
+
+    python tests/warm_numba_cache.py OUT_DIR
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def warm(out: Path) -> None:
+    from quadsil.cli import build_parser, main
+
+    runs = [
+        ["sim", "circle", "--duration", "0.05"],
+        ["sim", "circle", "--duration", "0.05", "--model", "physical", "--feedforward"],
+        ["sim", "circle", "--duration", "0.1", "--model", "flight"],
+        *(["sim", "step", "--duration", "0.05", "--controller", c]
+          for c in ("pdfl", "ismc", "tsc", "ftstc")),
+        ["montecarlo", "circle", "-n", "2", "--duration", "0.1", "--workers", "1"],
+    ]
+    for k, argv in enumerate(runs):
+        main([*argv, "--out", str(out / f"run-{k}")])
+    # the offboard node quadsil fly builds before it starts its processes (no socket yet)
+    from autopilot_harness import free_instance
+
+    from quadsil.commands import fly
+
+    args = build_parser().parse_args(["fly", "circle", "--no-zenoh", "--no-plot", "--instance",
+                                      str(free_instance()), "--out", str(out / "fly")])
+    flight = fly._Flight(args, fly._prepare(args))
+    flight.node.close()
+    # the vehicle's disturbance kernel
+    from quadsil.vehicle.disturbances import parse_disturbance_spec
+
+    parse_disturbance_spec("paper").at(1.0)
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    warm(Path(sys.argv[1]))
