@@ -26,6 +26,7 @@ def _observer_row(report: str, label: str) -> list[str]:
 def test_compare_report_tables_and_observer_numbers(run_cli, tmp_path, monkeypatch):
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
         p for p in (TESTS, os.environ.get("PYTHONPATH")) if p))
+    monkeypatch.setenv("QUADSIL_PROGRESS", "1")  # the progress line (stderr is no terminal)
     out = tmp_path / "cmp"
     proc = run_cli("compare", "--controllers",
                    f"rfbl,campaign_plugins:PdAccel{EXAMPLE}",
@@ -33,7 +34,7 @@ def test_compare_report_tables_and_observer_numbers(run_cli, tmp_path, monkeypat
                    "--workers", "1", "--controller-param", "pdaccel.kp=5", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     n = 5 if EXAMPLE else 4
-    assert f"[{n}/{n}]" in proc.stderr
+    assert f"[{n}/{n}] runs done" in proc.stderr
     assert "sum IAE with" in proc.stdout and "## Indices" not in proc.stdout  # a summary only
     report = (out / "report.md").read_text()
     for heading in ("## Controllers", "## Scenarios", "## The observer's contribution",
