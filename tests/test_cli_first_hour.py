@@ -126,8 +126,8 @@ def test_tables_line_up_and_files_are_readable(tmp_path):
     cell = {"iae": -1.687e-07, "itae": 1.711e-07, "ise": 12345.6, "itse": 0.1, "ts": None,
             "rms": 1e-9, "max": 2.0}
     lines = format_axes_table({a: cell for a in ("x", "y", "z", "yaw")}).splitlines()
-    assert lines[1].split() == ["x", "-1.687e-07", "1.711e-07", "1.235e+04", "0.1", "-",
-                                "1e-09", "2"]
+    assert lines[1].split() == ["x", "-1.687e-07", "1.711e-07", "1.235e+04", "0.1000", "-",
+                                "1.000e-09", "2.000"]
     assert len({len(line) for line in lines}) == 1  # one width: the columns line up
     old = os.umask(0o022)
     try:

@@ -28,6 +28,7 @@ import numpy as np
 
 from quadsil.bridge.frames import enu_to_ned, ned_to_enu, wrap_pi
 from quadsil.control.indices import indices_of_signal
+from quadsil.control.number_text import format_value
 from quadsil.missions.references import Reference
 from quadsil.model.reference_layout import mission_from_name
 
@@ -163,5 +164,6 @@ def main(mission: str) -> int:
         return 1
     print(f"{mission}: flown for {result['t_s']:.2f} s ({result['samples']} samples)")
     for axis, idx in result["axes"].items():
-        print(f"  {axis}: IAE {idx['iae']:.4g}  ISE {idx['ise']:.4g}  max {idx['max']:.3g}")
+        print(f"  {axis}: IAE {format_value(idx['iae'])}  ISE {format_value(idx['ise'])}  "
+              f"max {format_value(idx['max'])}")
     return 0

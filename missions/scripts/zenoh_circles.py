@@ -20,6 +20,7 @@ from quadsil.bridge.zenoh.session import (
     SessionMode,
     open_session,
 )
+from quadsil.control.number_text import format_value
 
 
 async def _fly_all(
@@ -70,13 +71,13 @@ def outcome_line(name: str, outcome: dict | BaseException) -> str:
         reason = str(outcome).removeprefix(f"{name}: ")
         return f"{name}: failed: {reason or type(outcome).__name__}"
     iae = "  ".join(
-        f"{axis} {idx['iae']:.4g}" for axis, idx in (outcome.get("indices") or {}).items()
+        f"{axis} {format_value(idx['iae'])}" for axis, idx in (outcome.get("indices") or {}).items()
         if isinstance(idx, dict) and isinstance(idx.get("iae"), (int, float))
     )
     line = f"{name}: {outcome['state']} at t = {float(outcome['t']):.2f} s"
     factor = outcome.get("real_time_factor")
     if isinstance(factor, (int, float)):
-        line += f" ({factor:.3g}x real time)"
+        line += f" ({format_value(factor)}x real time)"
     return f"{line}, IAE {iae}" if iae else line
 
 

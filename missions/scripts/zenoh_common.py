@@ -15,6 +15,7 @@ from quadsil.bridge.zenoh.client import (
     Vehicle,
 )
 from quadsil.bridge.zenoh.session import DEFAULT_ENDPOINT
+from quadsil.control.number_text import format_value
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +39,16 @@ def fly_mission(
         return v.fly(mission, **params)
 
 
+def outcome_lines(mission: str, final: dict) -> list[str]:
+    """What :func:`main` prints of a final status: its state and time, then IAE and ISE per
+    axis (4 significant figures, control/number_text.py)."""
+    lines = [f"{mission}: {final['state']} at t = {float(final['t']):.2f} s"]
+    for axis, idx in (final.get("indices") or {}).items():
+        lines.append(f"  {axis}: IAE {format_value(idx.get('iae'))}  "
+                     f"ISE {format_value(idx.get('ise'))}")
+    return lines
+
+
 def main(mission: str) -> int:
     ap = argparse.ArgumentParser(description=f"Fly the {mission} mission over Zenoh.")
     ap.add_argument("--vehicle", default="v0")
@@ -49,7 +60,5 @@ def main(mission: str) -> int:
     except (MissionError, TimeoutError) as exc:
         print(f"{mission}: {exc}")
         return 1
-    print(f"{mission}: {final['state']} at t = {final['t']:.2f} s")
-    for axis, idx in (final.get("indices") or {}).items():
-        print(f"  {axis}: IAE {idx.get('iae')}  ISE {idx.get('ise')}")
+    print("\n".join(outcome_lines(mission, final)))
     return 0 if final["state"] == "completed" else 1

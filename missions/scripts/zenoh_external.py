@@ -19,6 +19,8 @@ from quadsil.bridge.zenoh.client import (
     Vehicle,
 )
 from quadsil.bridge.zenoh.session import DEFAULT_ENDPOINT
+from quadsil.control.number_text import format_value
+from quadsil.missions.scripts.zenoh_common import outcome_lines
 
 LEAD_S = 0.04
 W = 0.3  # rad/s
@@ -58,7 +60,8 @@ def run(vehicle: str = "v0", connect: str = DEFAULT_ENDPOINT, duration_s: float 
                 if t0 is None and status["state"] == "running":
                     t0 = float(status["t"]) - float(status.get("mission_t", 0.0))
             if t - t_begin > timeout_sim_s:
-                raise TimeoutError(f"external mission not over after {timeout_sim_s} s")
+                raise TimeoutError(
+                    f"external mission not over after {format_value(timeout_sim_s)} s")
             tau = 0.0 if t0 is None else max(t + LEAD_S - t0, 0.0)
             v.send_reference({"t": t + LEAD_S if t0 is not None else t, **saddle(tau)})
         if status["state"] == "failed":
@@ -73,4 +76,4 @@ if __name__ == "__main__":
     ap.add_argument("--duration", type=float, default=20.0)
     a = ap.parse_args()
     final = run(a.vehicle, a.connect, a.duration)
-    print(f"external: {final['state']} at t = {final['t']:.2f} s")
+    print("\n".join(outcome_lines("external", final)))

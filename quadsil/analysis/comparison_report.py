@@ -23,13 +23,8 @@ import multiprocessing
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from quadsil.analysis.paper_report import (
-    MISSIONS,
-    format_value,
-    label_axes,
-    progress,
-    save_figure,
-)
+from quadsil.analysis.paper_report import MISSIONS, progress
+from quadsil.control.number_text import format_ratio, format_table, format_value
 from quadsil.control.plugin import ControllerError
 from quadsil.control.registry import describe_params, resolve
 from quadsil.runtime.montecarlo import builtin_options, fly_plugin
@@ -176,7 +171,7 @@ def _row(cells: list[str]) -> str:
 def _ratio(with_v: float | None, without_v: float | None) -> str:
     if with_v is None or without_v is None or not without_v or math.isnan(without_v):
         return "-"
-    return f"{with_v / without_v:.3f}"
+    return format_ratio(with_v / without_v)
 
 
 def observer_table(controllers: list[CampaignController], results: Results, mission: str,
@@ -241,17 +236,18 @@ def format_summary(controllers: list[CampaignController], results: Results,
     x, y, z, with / without the observer and the ratio, and the observer's strongest effect
     (smallest ratio of one mission and axis)."""
     sums = totals(controllers, results, scenarios)
-    lines = [f"{'scenario':<10}{'controller':<18}{'sum IAE with':>14}{'without':>10}"
-             f"{'ratio':>8}   strongest (ratio, mission/axis)"]
+    rows = []
     for s in scenarios:
         for c in controllers:
             on = sums.get((s, c.label, WITH), sums.get((s, c.label, NO_SWITCH)))
             off = sums.get((s, c.label, WITHOUT))
             best = strongest_effect(results, s, c.label)
-            where = "-" if best is None else f"{best[0]:.3f} {best[1]}"
-            lines.append(f"{s:<10}{c.label:<18}{format_value(on):>14}{format_value(off):>10}"
-                         f"{_ratio(on, off):>8}   {where}")
-    return "\n".join(lines)
+            where = "-" if best is None else f"{format_ratio(best[0])} {best[1]}"
+            rows.append((s, c.label, format_value(on), format_value(off), _ratio(on, off),
+                         where))
+    header = ("scenario", "controller", "sum IAE with", "without", "ratio",
+              "strongest (ratio, mission/axis)")
+    return format_table(header, rows, align="llrrrl")
 
 
 def format_report(controllers: list[CampaignController], results: Results,
@@ -331,48 +327,53 @@ def summaries(controllers: list[CampaignController], results: Results) -> list[d
 def write_figures(controllers: list[CampaignController], results: Results,
                   missions: list[str], scenarios: list[str], out_dir: Path) -> list[Path]:
     """Per mission and scenario: the x-y path of each controller with its observer (or its
-    only flight) against the reference, and the x, y, z tracking errors over time (solid:
-    with the observer, dashed: without)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    only flight) against the reference, and the x, y, z tracking errors over time (a colour
+    and marker per controller; solid: with the observer, dotted: without)."""
     from quadsil.model.paper_model import S_X, S_Y, S_Z
     from quadsil.model.reference_layout import R_X, R_Y, R_Z
+    from quadsil.runtime.plots import (
+        REFERENCE_STYLE,
+        label,
+        legend,
+        line_style,
+        plt,
+        save,
+        set_ylim,
+    )
 
     out_dir.mkdir(parents=True, exist_ok=True)
+    labels = [c.label for c in controllers]
     paths = []
     for mission in missions:
         for s in scenarios:
-            fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+            fig, ax = plt.subplots(2, 2, figsize=(12, 7.5))
             path_ax, err_axes = ax[0, 0], (ax[0, 1], ax[1, 0], ax[1, 1])
             drew_ref = False
-            for label, observer, result in _rows(controllers, results, mission, s):
+            errors: dict[int, list] = {k: [] for k in range(3)}
+            for name, observer, result in _rows(controllers, results, mission, s):
                 if isinstance(result, str) or result.t is None:
                     continue
-                color = f"C{[c.label for c in controllers].index(label) % 10}"
-                style = "--" if observer == WITHOUT else "-"
+                style = line_style(labels.index(name), len(result.t))
+                style["linestyle"] = ":" if observer == WITHOUT else "-"
                 y, r = result.state, result.reference
                 if not drew_ref:
-                    path_ax.plot(r[:, R_X], r[:, R_Y], "k:", lw=1, label="reference")
+                    path_ax.plot(r[:, R_X], r[:, R_Y], label="reference", **REFERENCE_STYLE)
                     drew_ref = True
                 if observer != WITHOUT:
-                    path_ax.plot(y[:, S_X], y[:, S_Y], color=color, lw=1, label=label)
-                for axis, si, ri in zip(err_axes, (S_X, S_Y, S_Z), (R_X, R_Y, R_Z)):
-                    axis.plot(result.t, y[:, si] - r[:, ri], style, color=color, lw=0.8,
-                              label=f"{label} ({observer})")
-            path_ax.set_xlabel("x (m)")
-            path_ax.set_ylabel("y (m)")
-            path_ax.set_title(f"{mission}, {s}: path (with observer)")
-            path_ax.grid(alpha=0.3)
+                    path_ax.plot(y[:, S_X], y[:, S_Y], label=name, **style)
+                for k, (axis, si, ri) in enumerate(zip(err_axes, (S_X, S_Y, S_Z),
+                                                       (R_X, R_Y, R_Z))):
+                    e = y[:, si] - r[:, ri]
+                    axis.plot(result.t, e, label=f"{name} ({observer})", **style)
+                    errors[k].append(e)
+            label(path_ax, "y (m)", xlabel="x (m)", title="path (with observer)")
             path_ax.legend(fontsize=7)
-            for axis, name in zip(err_axes, ("x", "y", "z")):
-                axis.set_ylabel(f"e_{name} (m)")
-                axis.grid(alpha=0.3)
-            label_axes(list(err_axes), "tracking error (solid: with observer, dashed: without)",
-                       ncol=2)
-            paths.append(save_figure(plt, fig, out_dir / f"{mission}_{s}.png"))
+            for k, (axis, name) in enumerate(zip(err_axes, ("x", "y", "z"))):
+                set_ylim(axis, errors[k])
+                label(axis, f"e_{name} (m)", title=f"{name} tracking error")
+            legend(err_axes[0])
+            title = f"{mission}, scenario {s}: solid with the observer, dotted without"
+            paths.append(save(fig, out_dir / f"{mission}_{s}.png", title, dpi=100))
     return paths
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from quadsil.control.number_text import format_ratio, format_table, format_value
+
 
 def comparison_table(sil: dict, offline: dict, paper: dict | None = None,
                      floor: dict | None = None) -> str:
@@ -12,17 +14,18 @@ def comparison_table(sil: dict, offline: dict, paper: dict | None = None,
     floor (:func:`sensor_floor`) beside them."""
     from quadsil.sim.offline_kernel import TRACKED_AXES
 
-    lines = [f"{'axis':<5}{'IAE SIL':>11}{'IAE offline':>13}{'SIL/offline':>13}{'IAE paper':>11}"
-             f"{'floor':>9}{'ISE SIL':>10}{'RMS SIL':>10}{'max SIL':>10}"]
+    header = ("axis", "IAE SIL", "IAE offline", "SIL/offline", "IAE paper", "floor", "ISE SIL",
+              "RMS SIL", "max SIL")
+    rows = []
     for name in TRACKED_AXES:
         s, o = sil[name], offline[name]
         # a ratio to an offline error that is numerically zero (a held yaw) says nothing
-        ratio = f"{s['iae'] / o['iae']:.3g}" if o["iae"] > 1e-3 else "-"
-        pp = f"{paper[name]['iae']:.4g}" if paper else "-"
-        fl = f"{floor[name]:.3g}" if floor and name in floor else "-"
-        lines.append(f"{name:<5}{s['iae']:>11.4g}{o['iae']:>13.4g}{ratio:>13}{pp:>11}"
-                     f"{fl:>9}{s['ise']:>10.4g}{s['rms']:>10.4g}{s['max']:>10.4g}")
-    return "\n".join(lines)
+        ratio = format_ratio(s["iae"] / o["iae"]) if o["iae"] > 1e-3 else "-"
+        pp = format_value(paper[name]["iae"]) if paper else "-"
+        fl = format_value(floor.get(name)) if floor else "-"
+        rows.append((name, format_value(s["iae"]), format_value(o["iae"]), ratio, pp, fl,
+                     format_value(s["ise"]), format_value(s["rms"]), format_value(s["max"])))
+    return format_table(header, rows)
 
 
 def sensor_floor(airframe: str, duration_s: float) -> dict[str, float]:
@@ -38,47 +41,46 @@ def sensor_floor(airframe: str, duration_s: float) -> dict[str, float]:
     return iae_floor_by_axis(v.imu, v.gps, v.baro, v.home.alt_amsl_m, duration_s)
 
 
-def write_plots(csv_path: Path, offline, out: Path) -> None:
-    """SIL vs offline tracking per axis, and true d vs d_hat (PNG)."""
-    import matplotlib
+def run_title(run_dir: Path) -> str:
+    """``<controller> on <airframe>, <mission>`` from the run's manifest (``quadsil fly``)."""
+    import json
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    try:
+        c = json.loads((run_dir / "manifest.json").read_text())["config"]
+        return f"{c['controller']} on {c['airframe']}, {c['mission']}"
+    except (OSError, ValueError, KeyError, TypeError):
+        return run_dir.name
 
+
+def write_plots(csv_path: Path, offline, out: Path, title: str | None = None) -> list[Path]:
+    """SIL vs offline tracking per axis, and true d vs d_hat (PNG); their paths. ``title``
+    (default :func:`run_title` of ``out``) heads both figures."""
     from quadsil.analysis.truth_analysis import load_timeseries
     from quadsil.model.paper_model import S_PSI, S_X, S_Y, S_Z
+    from quadsil.runtime.plots import disturbance_figure, save, tracking_figure
 
     data = load_timeseries(csv_path)
     if data.size < 2:
-        return
+        return []
     data = data[data["phase"] == 2]  # the mission part
     if data.size < 2:
-        return
+        return []
+    title = title or run_title(out)
     t = data["t_s"]
-    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
-    for ax, name, ss in zip(axes, ("x", "y", "z", "yaw"), (S_X, S_Y, S_Z, S_PSI)):
-        col = "psi" if name == "yaw" else name
-        ax.plot(t, data[f"ref_{name}"], "k--", lw=1, label="reference")
-        ax.plot(t, data[f"state_{col}"], lw=1.3, label="SIL")
-        if offline is not None and offline.t is not None:
-            ax.plot(offline.t, offline.state[:, ss], lw=1, alpha=0.8, label="offline")
-        ax.set_ylabel(f"{name} ({'rad' if name == 'yaw' else 'm'})")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(out / "tracking_sil_vs_offline.png", dpi=110)
-    plt.close(fig)
+    names = ("x", "y", "z", "yaw")
+    ref = {n: data[f"ref_{n}"] for n in names}
+    flown = [("SIL", t, {n: data[f"state_{'psi' if n == 'yaw' else n}"] for n in names})]
+    if offline is not None and offline.t is not None:
+        flown.append(("offline", offline.t,
+                      {n: offline.state[:, s] for n, s in zip(names, (S_X, S_Y, S_Z, S_PSI))}))
+    fig = tracking_figure(f"tracking, SIL vs offline — {title}", t, ref, flown)
+    paths = [save(fig, out / "tracking_sil_vs_offline.png")]
     # The node flies the outer loop only: its x, y, z observers act on the flight; the attitude
     # axes' observers see torques the autopilot's inner loop never applies (not plotted).
-    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
-    for ax, name in zip(axes, ("x", "y", "z")):
-        ax.plot(t, data[f"d_{name}"], "k--", lw=1, label="true d")
-        ax.plot(t, data[f"dhat_{name}"], lw=1.2, label="d_hat (NHDO)")
-        ax.set_ylabel(f"d, {name} axis")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    axes[-1].set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(out / "disturbance_vs_estimate.png", dpi=110)
-    plt.close(fig)
+    channels = ("x", "y", "z")
+    fig = disturbance_figure(f"disturbance and the node's estimate — {title}", channels, t,
+                             {n: data[f"d_{n}"] for n in channels},
+                             [("d_hat", t, {n: data[f"dhat_{n}"] for n in channels})],
+                             ncols=1)
+    paths.append(save(fig, out / "disturbance_vs_estimate.png"))
+    return paths

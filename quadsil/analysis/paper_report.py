@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from quadsil.control.number_text import format_ratio, format_value
 from quadsil.runtime.offline_runs import make_config, result_summary
 from quadsil.sim.runner import (
     RunResult,
@@ -138,7 +139,8 @@ def checks(all_cells: list[Cell]) -> list[tuple[str, bool, str]]:
 
     def within(selected: list[Cell], tol: float) -> tuple[bool, str]:
         bad = [c for c in selected if c.ratio is not None and abs(c.ratio - 1) > tol]
-        detail = ", ".join(f"{c.mission}/{c.axis}/{c.index} x{c.ratio:.3f}" for c in bad[:6])
+        detail = ", ".join(f"{c.mission}/{c.axis}/{c.index} x{format_ratio(c.ratio)}"
+                           for c in bad[:6])
         return not bad, detail or f"{len(selected)} cells"
 
     rfbl = [c for c in all_cells if c.controller == "rfbl"
@@ -166,20 +168,12 @@ def _lower_bound(mission: str, axis: str) -> float | None:
     return float(step_lower_bounds(mission_from_name(mission))["joint"][axis])
 
 
-def format_value(v: float | None) -> str:
-    """A table cell: 4 significant digits, ``-`` for none, ``never`` for a NaN (no settling)."""
-    if v is None:
-        return "-"
-    if isinstance(v, float) and math.isnan(v):
-        return "never"
-    return f"{v:.4g}"
-
-
 def format_report(results: dict) -> str:
     all_cells = cells(results)
     lines = ["# quadsil paper report: Tables 1-16 reproduced", "",
              "Paper reading (eq. 2 literally, no feed-forward), Mambo of Table 17, RK4 at 1 ms, "
-             "disturbance 0.1 sin 2t on every axis. Each cell: published / ours (ratio). "
+             "disturbance 0.1 sin 2t on every axis. Each cell: published (as printed) / ours "
+             "(4 significant figures) (ratio). "
              "Columns 'physical' and 'tuned' are RFBL+NHDO on the physical model (eq. 1) with "
              "the paper's gains + feed-forward, and with the tuned configuration.", ""]
     by_key = {(c.controller, c.mission, c.axis, c.index): c for c in all_cells}
@@ -198,9 +192,10 @@ def format_report(results: dict) -> str:
                 if cell is None:
                     row.append("-")
                     continue
-                text = f"{format_value(cell.published)} / {format_value(cell.ours)}"
+                published = "-" if cell.published is None else f"{cell.published:g}"
+                text = f"{published} / {format_value(cell.ours)}"
                 if cell.ratio is not None:
-                    text += f" ({cell.ratio:.3f})"
+                    text += f" ({format_ratio(cell.ratio)})"
                 reason = known_difference(controller, mission, axis, i)
                 if reason and (cell.ratio is None or abs(cell.ratio - 1) > 0.02):
                     note = notes.setdefault(reason, len(notes) + 1)
@@ -216,9 +211,9 @@ def format_report(results: dict) -> str:
         bound = _lower_bound(mission, axis)
         if bound is not None:
             tuned = results.get(("tuned", "rfbl", mission))
-            text = f"{bound:.4g}"
+            text = format_value(bound)
             if tuned is not None:
-                text += f" (tuned / bound {tuned.axes[axis]['iae'] / bound:.3f})"
+                text += f" (tuned / bound {format_ratio(tuned.axes[axis]['iae'] / bound)})"
             lines.append("| physical lower bound (IAE; x and y share a 60 deg tilt budget) | "
                          + text + " |" + " |" * (len(idx) - 1))
         lines.append("")
@@ -255,70 +250,37 @@ def summaries(results: dict) -> list[dict]:
 
 
 def write_figures(results: dict, out_dir: Path) -> list[Path]:
-    """Section IV's figures: tracking per mission for the four controllers, and the
-    disturbance estimates of the NHDO (RFBL) and of [20]'s observer."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from quadsil.model.paper_model import AXIS_NAMES, S_X, S_Y, S_Z
-    from quadsil.model.reference_layout import (
-        R_X,
-        R_Y,
-        R_Z,
-    )
+    """Section IV's figures: tracking and control action per mission for the four
+    controllers, and the disturbance estimates of the NHDO (RFBL) and of [20]'s observer."""
+    from quadsil.model.paper_model import AXIS_NAMES, S_PSI, S_X, S_Y, S_Z
+    from quadsil.model.reference_layout import R_X, R_Y, R_YAW, R_Z
+    from quadsil.runtime.plots import disturbance_figure, effort_figure, save, tracking_figure
 
     paths = []
     out_dir.mkdir(parents=True, exist_ok=True)
+    slots = {"x": (S_X, R_X), "y": (S_Y, R_Y), "z": (S_Z, R_Z), "yaw": (S_PSI, R_YAW)}
     for mission in MISSIONS:
-        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
         ref = results[("paper", "rfbl", mission)]
-        for axis, s, rr, label in zip(axes, (S_X, S_Y, S_Z), (R_X, R_Y, R_Z), ("x", "y", "z")):
-            axis.plot(ref.t, ref.reference[:, rr], "k--", lw=1, label="reference")
-            for controller in PAPER_CONTROLLERS:
-                res = results[("paper", controller, mission)]
-                axis.plot(res.t, res.state[:, s], lw=1, label=CONTROLLER_LABELS[controller])
-            axis.set_ylabel(f"{label} (m)")
-            axis.grid(alpha=0.3)
-        label_axes(axes, f"{mission} (paper reading)", ncol=5)
-        paths.append(save_figure(plt, fig, out_dir / f"tracking_{mission}.png"))
-    inputs = ("Fz (N)", "tau_phi (N m)", "tau_theta (N m)", "tau_psi (N m)")
+        flown = []
+        for controller in PAPER_CONTROLLERS:
+            res = results[("paper", controller, mission)]
+            flown.append((CONTROLLER_LABELS[controller], res.t,
+                          {n: res.state[:, s] for n, (s, _) in slots.items()}))
+        fig = tracking_figure(f"tracking, {mission} (paper reading)", ref.t,
+                              {n: ref.reference[:, r] for n, (_, r) in slots.items()}, flown,
+                              axes_names=("x", "y", "z"))
+        paths.append(save(fig, out_dir / f"tracking_{mission}.png", dpi=100))
     for mission in MISSIONS:  # the control-action figures (Figs. 10-11, 13-14, 16-17, ...)
-        fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
-        for k, (axis, label) in enumerate(zip(axes, inputs)):
-            for controller in PAPER_CONTROLLERS:
-                res = results[("paper", controller, mission)]
-                axis.plot(res.t, res.u[:, k], lw=0.8, label=CONTROLLER_LABELS[controller])
-            axis.set_ylabel(label)
-            axis.grid(alpha=0.3)
-        label_axes(axes, f"control action, {mission} (paper reading)", ncol=4)
-        paths.append(save_figure(plt, fig, out_dir / f"control_{mission}.png"))
-    fig, axes = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
+        lines = [(CONTROLLER_LABELS[c], results[("paper", c, mission)].t,
+                  results[("paper", c, mission)].u) for c in PAPER_CONTROLLERS]
+        fig = effort_figure(f"control action, {mission} (paper reading)", lines)
+        paths.append(save(fig, out_dir / f"control_{mission}.png", dpi=100))
     nhdo = results[("paper", "rfbl", "circle")]
     ftdo = results[("paper", "ftstc", "circle")]
-    for k, axis in enumerate(axes.ravel()):
-        axis.plot(nhdo.t, nhdo.d[:, k], "k--", lw=1, label="d")
-        axis.plot(nhdo.t, nhdo.d_hat[:, k], lw=1, label="NHDO")
-        axis.plot(ftdo.t, ftdo.d_hat[:, k], lw=1, label="FTDO of [20]")
-        axis.set_ylabel(AXIS_NAMES[k])
-        axis.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle("disturbance estimation (Figs. 3-8), circle")
-    paths.append(save_figure(plt, fig, out_dir / "disturbance_estimation.png"))
+    fig = disturbance_figure(
+        "disturbance estimation (Figs. 3-8), circle", AXIS_NAMES, nhdo.t,
+        {n: nhdo.d[:, k] for k, n in enumerate(AXIS_NAMES)},
+        [(label, r.t, {n: r.d_hat[:, k] for k, n in enumerate(AXIS_NAMES)})
+         for label, r in (("NHDO (RFBL)", nhdo), ("FTDO of [20]", ftdo))])
+    paths.append(save(fig, out_dir / "disturbance_estimation.png", dpi=100))
     return paths
-
-
-def label_axes(axes, title: str, ncol: int) -> None:
-    """Legend and title on the top axis, time on the bottom one."""
-    axes[0].legend(fontsize=7, ncol=ncol)
-    axes[0].set_title(title)
-    axes[-1].set_xlabel("t (s)")
-
-
-def save_figure(plt, fig, path: Path) -> Path:
-    """Lay ``fig`` out, write it to ``path`` (PNG, 100 dpi) and close it."""
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path

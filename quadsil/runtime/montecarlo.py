@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quadsil.control.number_text import format_table, format_value
 from quadsil.runtime.rundir import atomic_file
 from quadsil.sim.campaign import (
     NOISE_FIELDS,
@@ -370,33 +371,33 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def format_summary(summary: dict) -> str:
-    lines = [f"{'controller':<10}{'axis':<6}{'IAE median':>12}{'IAE P95':>10}{'IAE worst':>11}"
-             f"{'failures':>10}"]
+    """Per controller and axis: median, P95 and worst IAE, and the failure rate."""
+    rows = []
     for controller, entry in summary.items():
         for axis, indices in entry["axes"].items():
             iae = indices.get("iae")
             if iae is None:
                 continue
-            lines.append(f"{controller:<10}{axis:<6}{iae['median']:>12.4g}{iae['p95']:>10.4g}"
-                         f"{iae['worst']:>11.4g}{entry['failure_rate']:>9.1%}")
-    return "\n".join(lines)
+            rows.append((controller, axis, format_value(iae["median"]), format_value(iae["p95"]),
+                         format_value(iae["worst"]), f"{entry['failure_rate']:.1%}"))
+    header = ("controller", "axis", "IAE median", "IAE P95", "IAE worst", "failures")
+    return format_table(header, rows, align="llrrrr")
 
 
 def plot_distributions(rows: list[dict], path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """Box plots of the completed runs' IAE per axis, a box (and colour) per controller."""
+    from quadsil.runtime.plots import AXIS_UNITS, label, plt, save
 
     controllers = sorted({r["controller"] for r in rows})
-    fig, axes = plt.subplots(1, len(TRACKED_AXES), figsize=(4 * len(TRACKED_AXES), 4))
+    fig, axes = plt.subplots(1, len(TRACKED_AXES), figsize=(4 * len(TRACKED_AXES), 4.5))
     for ax, axis in zip(axes, TRACKED_AXES):
         data = [[float(r[f"{axis}_iae"]) for r in rows
                  if r["controller"] == c and r["status"] == "completed"] for c in controllers]
-        ax.boxplot([d if d else [math.nan] for d in data], tick_labels=controllers)
-        ax.set_title(f"IAE {axis}")
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+        boxes = ax.boxplot([d if d else [math.nan] for d in data], tick_labels=controllers,
+                           patch_artist=True, medianprops={"color": "k"})
+        for k, box in enumerate(boxes["boxes"]):
+            box.set(facecolor=f"C{k % 10}", alpha=0.5)
+        label(ax, f"IAE {axis} ({AXIS_UNITS[axis]} s)", xlabel="controller",
+              title=f"IAE, {axis} axis")
+    runs = sum(r["status"] == "completed" for r in rows)
+    return save(fig, path, f"Monte Carlo: IAE over {runs} completed runs", dpi=100)

@@ -13,6 +13,7 @@ import numpy as np
 
 from quadsil.control.builtin import paired_observer
 from quadsil.control.laws import ControllerKind, ObserverKind, controller_from_name
+from quadsil.control.number_text import format_table, format_value
 from quadsil.control.options import ControlOptions
 from quadsil.model.paper_model import AXIS_NAMES, N_STATE, ModelReading
 from quadsil.model.reference_layout import (
@@ -186,21 +187,12 @@ def result_summary(result: RunResult) -> dict:
 
 
 def format_axes_table(axes: dict[str, dict]) -> str:
-    """The per-axis indices as a fixed-width text table."""
+    """The per-axis indices as a fixed-width text table (4 significant figures)."""
     header = ("axis", "IAE", "ITAE", "ISE", "ITSE", "ts (s)", "RMS", "max")
-    rows = []
-    for name in TRACKED_AXES:
-        a = axes[name]
-        ts = "-" if a["ts"] is None else ("never" if math.isnan(a["ts"]) else f"{a['ts']:.4f}")
-        rows.append((name, *(f"{a[k]:.4g}" for k in ("iae", "itae", "ise", "itse")), ts,
-                     f"{a['rms']:.4g}", f"{a['max']:.4g}"))
-    # every column as wide as its widest cell, two spaces apart: numbers never run together
-    widths = [max(len(r[c]) for r in (header, *rows)) for c in range(len(header))]
-    return "\n".join(
-        "  ".join(cell.ljust(w) if c == 0 else cell.rjust(w)
-                  for c, (cell, w) in enumerate(zip(r, widths)))
-        for r in (header, *rows)
-    )
+    rows = [(name, *(format_value(axes[name][k])
+                     for k in ("iae", "itae", "ise", "itse", "ts", "rms", "max")))
+            for name in TRACKED_AXES]
+    return format_table(header, rows)
 
 
 def time_series_columns(result: RunResult) -> dict[str, np.ndarray]:
