@@ -91,7 +91,11 @@ def panel(fig, ylabel: str):
 def test_offline_run_figures(tmp_path, figures):
     """quadsil sim --plot: four figures; the z channel's range is the true d's, the spike is
     clipped with a note naming it, the tracking z panel's range is the trajectory's."""
-    paths = plots.plot_run(fake_run(), tmp_path, "RFBL / circle")
+    run = fake_run()
+    run.d[:, 3] = 0.0  # psi: no disturbance, an estimate of rounding noise with a "spike"
+    run.d_hat[:, 3] = 1e-16 * np.sin(7 * T)
+    run.d_hat[:4, 3] = 1e-14
+    paths = plots.plot_run(run, tmp_path, "RFBL / circle")
     assert [p.name for p in paths] == ["trajectory_3d.png", "tracking.png",
                                        "control_effort.png", "disturbance.png"]
     for fig in figures:
@@ -100,6 +104,7 @@ def test_offline_run_figures(tmp_path, figures):
     assert -0.2 < lo < -0.1 and 0.1 < hi < 0.2, (lo, hi)  # 0.1 sin 2t, not the 40 spike
     notes = [t.get_text() for t in panel(figures[3], "d_z (m/s²)").texts]
     assert notes == ["d_hat clipped: peak 40.00 m/s² at t = 0.00 s"], notes
+    assert not panel(figures[3], "d_psi (rad/s²)").texts  # rounding noise is not clipped
     lo, hi = panel(figures[1], "z (m)").get_ylim()
     assert -0.15 < lo < 0.0 and 1.0 < hi < 1.15, (lo, hi)
 

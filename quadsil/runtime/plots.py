@@ -33,6 +33,8 @@ _DASHES = ("-", "--", "-.", ":")
 _MARKERS = ("o", "s", "^", "v", "D", "P", "X", "*")
 #: Markers per line: a few, so they mark the line without hiding it.
 MARKERS_PER_LINE = 10
+#: An estimate within this of the true value (in the panel's unit) is never clipped.
+CLIP_FLOOR = 1e-6
 #: Units of the tracked axes and of the disturbance channels (SI).
 AXIS_UNITS = {"x": "m", "y": "m", "z": "m", "yaw": "rad"}
 CHANNEL_UNITS = {"z": "m/s²", "x": "m/s²", "y": "m/s²", "phi": "rad/s²", "theta": "rad/s²",
@@ -92,9 +94,10 @@ def set_ylim(ax, keep: Sequence[np.ndarray], clip: Sequence[Line] = (), unit: st
     for _, t, y in clip:
         base = np.zeros(len(y)) if about is None else np.interp(t, *about)
         r = robust_range(np.asarray(y, dtype=float) - base)
-        if r is not None:
+        if r is not None:  # never narrower than CLIP_FLOOR: rounding noise is not clipped
             b = _finite(base)
-            spans.append((float(b.min()) + r[0], float(b.max()) + r[1]))
+            spans.append((float(b.min()) + min(r[0], -CLIP_FLOOR),
+                          float(b.max()) + max(r[1], CLIP_FLOOR)))
     if not spans:
         return ax.get_ylim()
     lo, hi = min(s[0] for s in spans), max(s[1] for s in spans)
