@@ -143,7 +143,7 @@ class _TopicReader:
         return self.limit is None or self.n < self.limit
 
     def timed_out(self) -> TimeoutError:
-        return TimeoutError(f"no {self.topic} message from {self.vehicle} in {self.timeout_s} s")
+        return TimeoutError(f"no {self.topic} message from {self.vehicle} in {self.timeout_s:g} s")
 
     def take(self, data: bytes) -> dict | None:
         """The decoded message, or None when it is skipped."""
