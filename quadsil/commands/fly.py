@@ -52,7 +52,11 @@ from quadsil.runtime.progress_line import (
 )
 from quadsil.runtime.rundir import add_plot_argument
 from quadsil.runtime.signing_options import add_signing_argument, signing_key_from
-from quadsil.runtime.zenoh_options import check_zenoh_endpoints, telemetry_rates
+from quadsil.runtime.zenoh_options import (
+    check_zenoh_endpoints,
+    check_zenoh_reachable,
+    telemetry_rates,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -227,7 +231,8 @@ def _prepare(args: argparse.Namespace) -> _Plan:
                          f"(choose from {', '.join(FLIGHT_AIRFRAMES)})")
     if args.zenoh:
         telemetry_rates(args, {})  # a bad --telemetry-rate, before anything
-        check_zenoh_endpoints(args, "--zenoh-listen", "--zenoh-connect")
+        security = check_zenoh_endpoints(args, "--zenoh-listen", "--zenoh-connect")
+        check_zenoh_reachable(args, "--zenoh-connect", security)
     ctl = flight_controller(args)
     if ctl.kind is None and (args.gains != "auto" or args.observer != "auto"
                              or args.feedforward):

@@ -44,6 +44,7 @@ from quadsil.runtime.zenoh_options import (
     add_telemetry_rate_argument,
     add_zenoh_security_arguments,
     check_zenoh_endpoints,
+    check_zenoh_reachable,
     telemetry_rate_args,
     telemetry_rates,
     zenoh_endpoint_syntax,
@@ -295,7 +296,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--zenoh-connect and --no-zenoh contradict each other")
     if args.zenoh:
         telemetry_rates(args, {})  # a bad --telemetry-rate: one line before anything starts
-        check_zenoh_endpoints(args, "--zenoh-connect")
+        security = check_zenoh_endpoints(args, "--zenoh-connect")
+        check_zenoh_reachable(args, "--zenoh-connect", security)
     check_instance_ports(args.first_instance, args.vehicles, "--first-instance")
     stop = {"flag": False}
 

@@ -153,6 +153,29 @@ def check_zenoh_endpoints(args: argparse.Namespace, *options: str):
     return security
 
 
+def check_zenoh_reachable(args: argparse.Namespace, option: str, security) -> None:
+    """UsageError in one line if nothing answers at the endpoint of ``option`` (e.g.
+    "--zenoh-connect"): a peer joining an endpoint nobody serves would publish into the void
+    without a word. A client session opened and closed at once; nothing when not given."""
+    endpoint = getattr(args, _dest(option), None)
+    if not endpoint:
+        return
+    import zenoh
+
+    from quadsil.bridge.zenoh.session import (
+        SessionMode,
+        open_session,
+        zenoh_error_text,
+    )
+
+    try:
+        open_session(mode=SessionMode.CLIENT, connect=[endpoint], security=security,
+                     allow_remote=bool(getattr(args, "allow_remote", False))).close()
+    except zenoh.ZError as exc:
+        raise UsageError(f"{option}: nothing answers at {endpoint} ({zenoh_error_text(exc)}); "
+                         "start the router or session there first") from None
+
+
 def zenoh_security_args(args: argparse.Namespace) -> list[str]:
     """The security options given, to hand on to a child process."""
     out: list[str] = []
