@@ -153,31 +153,11 @@ class TelemetryNode(OffboardNode):
         if not self.with_state or self.publisher is None or sample is None or sample is before:
             return
         t = sample.time_usec * 1e-6
-        self.publisher.publish(ts.Topic.STATE, t, lambda: self._state(sample))
+        self.publisher.publish(ts.Topic.STATE, t, lambda: ts.state_from_sample(sample))
         self.publisher.publish(
             ts.Topic.STATUS,
             t,
             lambda: {"armed": bool(self.hb_armed), "mode": ts.mode_name(self.hb_mode)},
-        )
-
-    @staticmethod
-    def _state(sample) -> ts.State:
-        from quadsil.bridge import frames
-        from quadsil.model.paper_model import S_PHI, S_PHID, S_PSID, S_THETA, S_THETAD
-
-        x = sample.x12
-        return ts.State(
-            pos_enu_m=(float(x[S_X]), float(x[S_Y]), float(x[S_Z])),
-            vel_enu_m_s=(float(x[S_XD]), float(x[S_YD]), float(x[S_ZD])),
-            q_enu_flu=tuple(float(v) for v in sample.q_enu_flu),
-            euler_rad=(float(x[S_PHI]), float(x[S_THETA]), float(x[S_PSI])),
-            # the paper state carries Euler-angle rates; body rates follow from them
-            rate_flu_rad_s=tuple(
-                float(v)
-                for v in frames.body_rates_from_euler_rates_zyx(
-                    float(x[S_PHI]), float(x[S_THETA]), x[S_PHID], x[S_THETAD], x[S_PSID]
-                )
-            ),
         )
 
     def _mission_step(self, sample) -> None:

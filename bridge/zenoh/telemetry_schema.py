@@ -355,6 +355,35 @@ def state_from_snapshot(snap) -> State:
     )
 
 
+def state_from_sample(sample) -> State:
+    """From an ODOMETRY sample (bridge/offboard/odometry.py ``StateSample``: the paper state in
+    ENU, ZYX Euler angles and their rates) to ENU/FLU; body rates from the Euler rates."""
+    from quadsil.model.paper_model import (
+        S_PHI,
+        S_PHID,
+        S_PSI,
+        S_PSID,
+        S_THETA,
+        S_THETAD,
+        S_X,
+        S_XD,
+        S_Y,
+        S_YD,
+        S_Z,
+        S_ZD,
+    )
+
+    x = sample.x12
+    return State(
+        pos_enu_m=(float(x[S_X]), float(x[S_Y]), float(x[S_Z])),
+        vel_enu_m_s=(float(x[S_XD]), float(x[S_YD]), float(x[S_ZD])),
+        q_enu_flu=tuple(float(v) for v in sample.q_enu_flu),
+        euler_rad=(float(x[S_PHI]), float(x[S_THETA]), float(x[S_PSI])),
+        rate_flu_rad_s=tuple(float(v) for v in frames.body_rates_from_euler_rates_zyx(
+            float(x[S_PHI]), float(x[S_THETA]), x[S_PHID], x[S_THETAD], x[S_PSID])),
+    )
+
+
 def mode_name(custom_mode: int) -> str:
     """PX4 custom mode name (``OFFBOARD``...), or the number when unknown."""
     from quadsil.bridge.mavlink.px4_enums import Px4Mode

@@ -33,6 +33,12 @@ from quadsil.runtime.controller_options import add_controller_arguments, flight_
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.instance_ports import MAX_INSTANCE, check_instance_ports, instance_number
 from quadsil.runtime.processes import parse_priority, raise_priority, stop_all
+from quadsil.runtime.px4_up import (
+    PX4_REPORT_RATES,
+    Px4Fleet,
+    check_px4_options,
+    vehicle_clock_args,
+)
 from quadsil.runtime.realtime_report import (
     DeadlineReports,
     format_lines,
@@ -45,6 +51,7 @@ from quadsil.runtime.zenoh_options import (
     add_zenoh_security_arguments,
     check_zenoh_endpoints,
     check_zenoh_reachable,
+    open_zenoh,
     telemetry_rate_args,
     telemetry_rates,
     zenoh_endpoint_syntax,
@@ -67,6 +74,11 @@ def default_params_dir() -> Path:
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("up", help="start vehicle(s) and autopilot(s) for a GCS or a script")
     p.add_argument("--vehicles", type=int, default=1, help="number of vehicles (instances 0..N-1)")
+    p.add_argument(
+        "--autopilot", choices=("embedded", "px4"), default="embedded",
+        help="embedded (default): quadsil's autopilot; px4: PX4 SITL from $QUADSIL_PX4_BUILD, "
+             "one instance per vehicle, in lockstep with its vehicle (1x real time, or --speed)",
+    )  # fmt: skip
     p.add_argument(
         "--speed",
         type=_lockstep_speed,
@@ -167,7 +179,9 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     for i in range(first, first + args.vehicles):
         veh = [*py, *verbosity, "vehicle", "--airframe", args.airframe, "--instance", str(i)]
         veh += ["--seed", str(args.seed + i - first)]
-        if args.speed is None:
+        if args.autopilot == "px4":
+            veh += vehicle_clock_args(args.speed)
+        elif args.speed is None:
             veh += ["--realtime"]
             if getattr(args, "deadline_dir", None) is not None:
                 veh += ["--deadline-report", str(report_path(args.deadline_dir, i))]
@@ -178,6 +192,8 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         veh += ["--out", str(args.out / f"vehicle-{i}")] if args.out else ["--no-log"]
         veh += _zenoh_args(args)
         out.append((f"vehicle {i}", veh))
+    if args.autopilot == "px4":
+        return out  # PX4 SITL is started by Px4Fleet (runtime/px4_up.py)
     for i in range(first, first + args.vehicles):
         ap = [*py, *verbosity, "autopilot", "--instance", str(i), "--airframe", args.airframe]
         ap += ["--estimator", args.estimator, "--attitude-controller", args.attitude_controller]
@@ -283,6 +299,7 @@ def run(args: argparse.Namespace) -> int:
                                  or args.signing_key is not None or args.missions != "none"):
         raise UsageError("--per-process K > 1 is real time only, and without Zenoh (add "
                          "--no-zenoh), --out, --signing-key and --missions for now")
+    px4_build = check_px4_options(args) if args.autopilot == "px4" else None
     signing_key_from(args)  # a bad key file: a one-line error before anything starts
     controller = flight_controller(args)  # a bad --controller, likewise
     if args.missions != "zenoh" and (controller.spec != "rfbl" or args.controller_param
@@ -306,14 +323,16 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     procs: list[tuple[str, subprocess.Popen]] = []
-    missions = None
+    missions = fleet = None
     code = 0
-    reports, tmp = _deadline_reports(args)
+    reports, tmp = _deadline_reports(args) if px4_build is None else (None, None)
     next_report = time.monotonic() + args.report_interval
     prioritised: set[int] = set()
     try:
         for name, cmd in _commands(args):
             procs.append((name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL)))
+        if px4_build is not None:
+            fleet = _start_px4(args, px4_build, procs)
         if args.missions == "zenoh":
             first = args.first_instance
             missions = _Missions(range(first, first + args.vehicles), args.airframe,
@@ -321,7 +340,8 @@ def run(args: argparse.Namespace) -> int:
                                  args.speed, controller.node_fields(), zenoh_security(args),
                                  args.allow_remote)
         clock = (
-            "real time" if args.speed is None
+            "PX4 SITL in lockstep at 1x real time" if fleet is not None and args.speed is None
+            else "real time" if args.speed is None
             else "lockstep, as fast as the machine goes" if math.isinf(args.speed)
             else f"lockstep at most {args.speed:g}x"
         )  # fmt: skip
@@ -367,6 +387,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if missions is not None:
             missions.close()
+        if fleet is not None:
+            fleet.stop()
         stop_all(procs)
         for s, h in old.items():
             signal.signal(s, h)
@@ -376,6 +398,22 @@ def run(args: argparse.Namespace) -> int:
             tmp.cleanup()
     print("quadsil up: stopped", flush=True)
     return code
+
+
+def _start_px4(args: argparse.Namespace, build, procs: list) -> Px4Fleet:
+    """PX4 SITL for every vehicle, and with Zenoh a reporter of what each one says."""
+    session = None
+    if args.zenoh:
+        session = open_zenoh(args.zenoh_connect or "", args)
+    from quadsil.bridge.px4.sitl import Px4SitlError
+
+    fleet = Px4Fleet(build, args, session, telemetry_rates(args, PX4_REPORT_RATES))
+    try:
+        fleet.start(procs)
+    except (Px4SitlError, OSError) as exc:
+        fleet.stop()  # its console is in --out/px4-<i>.log (with --out)
+        raise UsageError(f"PX4 SITL: {str(exc).splitlines()[0]}") from None
+    return fleet
 
 
 def _deadline_reports(args: argparse.Namespace):

@@ -1,0 +1,97 @@
+"""``quadsil up --autopilot px4``: N PX4 SITL instances, each flying its quadsil vehicle.
+
+Instance i: ``quadsil vehicle --instance i --lockstep`` on TCP 4560+i (paced to ``--speed`` x
+real time, 1x by default: PX4 paces nothing in lockstep), PX4 SITL ``-i i`` with its own
+links (GCS 18570+i -> 14550, API 14580+i -> 14540+i, as PX4's multi-vehicle SITL) and the
+airframe's MPC_THR_HOVER, its console and working directory in ``--out``/px4-i (a temporary
+directory without ``--out``). With Zenoh the vehicles publish their truth and one
+:class:`~quadsil.bridge.px4.report_link.Px4Reporter` per instance what PX4 reports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import subprocess
+from pathlib import Path
+
+from quadsil.runtime.errors import UsageError
+
+#: Topics of a PX4 instance's reporter: what PX4 estimates and says of itself.
+PX4_REPORT_RATES = {"setpoint": 0.0, "truth": 0.0, "actuators": 0.0, "reference": 0.0,
+                    "tracking": 0.0}
+#: Wall seconds a PX4 instance gets to start (its console says it is ready).
+PX4_START_TIMEOUT_S = 120.0
+
+
+def check_px4_options(args: argparse.Namespace):
+    """The PX4 build (``QUADSIL_PX4_BUILD``) for ``--autopilot px4``; UsageError in one line
+    for options the embedded autopilot alone has."""
+    from quadsil.bridge.px4.sitl import Px4Airframe, Px4Build, Px4SitlError
+
+    given = [o for o, on in (("--realtime", args.realtime), ("--per-process", args.per_process > 1),
+                             ("--missions zenoh", args.missions == "zenoh"),
+                             ("--signing-key", args.signing_key is not None),
+                             ("--estimator truth", args.estimator != "ekf"),
+                             ("--attitude-controller rfbl", args.attitude_controller != "px4"))
+             if on]  # fmt: skip
+    if given:
+        raise UsageError(f"{given[0]} is for the embedded autopilot; with --autopilot px4 the "
+                         "vehicle holds PX4 in lockstep at --speed N (default 1x real time)")
+    try:
+        Px4Airframe.for_vehicle(args.airframe)
+        return Px4Build.from_env()
+    except (Px4SitlError, ValueError) as exc:
+        raise UsageError(str(exc).splitlines()[0]) from None
+
+
+def vehicle_clock_args(speed: float | None) -> list[str]:
+    """A vehicle's clock under PX4: lockstep, paced to ``speed`` x (None: 1x, inf: unpaced)."""
+    if speed is not None and math.isinf(speed):
+        return ["--lockstep"]
+    return ["--lockstep", "--pace", f"{1.0 if speed is None else speed:g}"]
+
+
+class Px4Fleet:
+    """The PX4 instances of one ``up`` run and their reporters; stopped by pid."""
+
+    def __init__(self, build, args: argparse.Namespace, session=None, rates=None) -> None:
+        self.build, self.args, self.session, self.rates = build, args, session, rates
+        self.sitl: dict[int, object] = {}
+        self.reporters: list = []
+
+    def start(self, procs: list[tuple[str, subprocess.Popen]]) -> None:
+        """Start PX4 for every instance (its process joins ``procs`` as ``autopilot i``) and,
+        once each has started, its report link."""
+        from quadsil.bridge.px4.sitl import start_px4_sitl
+
+        first = self.args.first_instance
+        for i in range(first, first + self.args.vehicles):
+            run_dir = Path(self.args.out) if self.args.out else None
+            px4 = start_px4_sitl(instance=i, airframe=self.args.airframe, run_dir=run_dir,
+                                 build=self.build)
+            self.sitl[i] = px4
+            procs.append((f"autopilot {i}", px4.process))
+        for i, px4 in self.sitl.items():
+            px4.wait_started(timeout_s=PX4_START_TIMEOUT_S)
+            if self.session is not None:
+                self._report(i, px4)
+
+    def _report(self, i: int, px4) -> None:
+        from quadsil.bridge.px4.report_link import Px4Reporter, start_report_link
+        from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
+
+        reporter = Px4Reporter(i, TelemetryPublisher(self.session, f"v{i}", self.rates))
+        self.reporters.append(reporter.start())
+        start_report_link(self.build, i, px4.workdir)
+
+    def stop(self) -> None:
+        """Reporters closed, every PX4 stopped (SIGTERM, then SIGKILL: in lockstep PX4 may
+        not finish once its vehicle is gone)."""
+        for reporter in self.reporters:
+            reporter.close()
+        for px4 in self.sitl.values():
+            px4.stop()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
