@@ -39,6 +39,7 @@ CASES = [
     (["up", "--speed", "0"], ("--speed", "positive")),
     (["up", "--controller", "nope", "--first-instance", "{i}"], ("unknown controller 'nope'",)),
     (["up", "--first-instance", "99", "--vehicles", "2"], ("0..99",)),
+    (["up", "--autopilot", "px4", "--realtime"], ("--realtime is for the embedded autopilot",)),
     (["up", "--zenoh-connect", "tcp/127.0.0.1:1", "--first-instance", "{i}"],
      ("nothing answers at tcp/127.0.0.1:1", "start the router")),
     (["vehicle", "--airframe", "nope"], ("--airframe", "invalid choice")),
