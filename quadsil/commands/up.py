@@ -1,4 +1,4 @@
-"""``quadsil up``: vehicle(s) + embedded autopilot(s), up until Ctrl-C or SIGTERM.
+"""``quadsil up``: vehicle(s) + autopilot(s) (embedded or PX4), up until Ctrl-C or SIGTERM.
 
 Starts N ``quadsil vehicle`` processes (instance i listens on TCP 127.0.0.1:4560+i) and N
 ``quadsil autopilot`` processes connected to them, prints the MAVLink ports for ground
@@ -14,6 +14,8 @@ also serves the Zenoh mission interface (``quadsil/v<i>/mission/*``) from this p
 offboard mission service per vehicle, which binds UDP 14540+i only while a mission flies; the
 default ``--missions none`` leaves 14540+i to MAVSDK scripts. Its missions fly ``--controller``
 (a built-in or a plug-in, as ``quadsil fly`` takes it; checked before anything starts).
+``--autopilot px4``: PX4 SITL instead of the embedded autopilot, one instance per vehicle in
+lockstep with it (quadsil/runtime/px4_up.py).
 """
 
 from __future__ import annotations
