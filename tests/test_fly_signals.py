@@ -1,7 +1,7 @@
 """No data loss: ``quadsil fly`` (a real subprocess) stopped by SIGINT or
 SIGTERM mid-flight, or losing its autopilot to SIGKILL mid-flight, leaves a run directory with
 a valid manifest that says how the run ended, and every state sample up to the fault; an
-interrupted ``quadsil sim`` records ``"ended": "sigint"``.
+interrupted ``quadsil sim``, ``paper``, ``compare`` or ``montecarlo`` records the signal.
 
 "Every sample up to the fault": the mission rows of ``timeseries.csv`` are whole rows, one per
 250 Hz step without a gap from t = 0, and they end at the last ODOMETRY the node received (the
@@ -197,27 +197,37 @@ def test_fly_autopilot_sigkill_mid_flight_keeps_every_sample(tmp_path):
     assert 0.0 <= vehicle_s - mission[-1] * 1e-6 < 0.05, (vehicle_s, mission[-1])
 
 
-def test_sim_sigint_records_the_end(tmp_path):
-    """``quadsil sim`` interrupted: the manifest says so (the offline run is one compiled call;
-    the signal takes effect when it returns). A 600 s spiral keeps the kernel busy for a few
-    seconds, long enough to be inside it when the signal comes."""
-    out = tmp_path / "sim"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "quadsil", "sim", "spiral", "--duration", "600", "--out",
-         str(out)], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True)  # fmt: skip
+@pytest.mark.parametrize("argv, signum", [
+    # a 600 s spiral keeps the compiled kernel busy for seconds (one call: the signal takes
+    # effect when it returns)
+    (["sim", "spiral", "--duration", "600"], signal.SIGINT),
+    (["paper"], signal.SIGTERM),
+    (["compare", "--controllers", "rfbl,ismc", "--workers", "1"], signal.SIGTERM),
+    (["montecarlo", "circle", "-n", "100000", "--workers", "1"], signal.SIGTERM),
+], ids=["sim-sigint", "paper-sigterm", "compare-sigterm", "montecarlo-sigterm"])
+def test_offline_commands_record_a_signal(tmp_path, argv, signum):
+    """An offline command stopped by a signal: its manifest ends with the signal, a reason
+    and a time, one line says so, the exit code is 128 + the signal (the handler is in place
+    before the run directory exists, so no signal falls between)."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "quadsil", *argv, "--out", str(out)],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         deadline = time.monotonic() + 60
         while not (out / "manifest.json").exists():
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "no manifest"
             time.sleep(0.02)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         _, err = proc.communicate(timeout=120)
     finally:
         _stop_fly(proc)
-    assert proc.returncode == 128 + signal.SIGINT, err
-    assert "quadsil: sim stopped by SIGINT" in err
+    name = signal.Signals(signum).name
+    assert proc.returncode == 128 + signum, err
+    assert err.strip().splitlines()[-1].startswith(f"quadsil: {argv[0]} stopped by {name}"), err
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["ended"] == "sigint"
-    assert not (out / "timeseries.csv").exists()  # written atomically, or not at all
+    assert manifest["ended"] == name.lower() and manifest["ended_utc"], manifest
+    assert manifest["reason"].startswith(f"stopped by {name}")
+    if argv[0] == "sim":
+        assert not (out / "timeseries.csv").exists()  # written atomically, or not at all

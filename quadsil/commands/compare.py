@@ -21,6 +21,7 @@ from quadsil.analysis.comparison_report import (
 from quadsil.control.registry import ControllerLookupError, build, resolve
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.offline_runs import RUNNER_MODELS, default_out_dir, make_config
+from quadsil.runtime.run_signals import stoppable_run
 from quadsil.runtime.rundir import RunDirectory, write_json_atomic, write_text_atomic
 from quadsil.sim.campaign import resolve_controllers
 from quadsil.vehicle.disturbances import DisturbanceSpecError, parse_disturbance_spec
@@ -105,13 +106,9 @@ def run(args: argparse.Namespace) -> int:
               "controller_params": {c.label: dict(c.params) for c in controllers if c.params},
               "missions": missions, "scenarios": scenarios, "model": args.model,
               "duration_s": args.duration}
-    run_dir = RunDirectory(out, "compare", config)
-    try:
+    with stoppable_run("compare", lambda: RunDirectory(out, "compare", config)) as run_dir:
         results = fly_all(controllers, missions, scenarios, model=args.model,
                           duration_s=args.duration, workers=args.workers)
-    except KeyboardInterrupt:
-        run_dir.finish("sigint")
-        raise
     report = format_report(controllers, results, missions, scenarios, args.model,
                            args.duration)
     write_text_atomic(out / "report.md", report)

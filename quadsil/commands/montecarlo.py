@@ -24,6 +24,7 @@ from quadsil.runtime.montecarlo import (
     summarise,
 )
 from quadsil.runtime.offline_runs import make_config
+from quadsil.runtime.run_signals import stoppable_run
 from quadsil.runtime.rundir import (
     RunDirectory,
     write_json_atomic,
@@ -65,6 +66,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", type=Path, default=None, metavar="FILE",
                         help="write the summary as JSON")
     parser.set_defaults(func=run)
+
+
+#: What a stopped campaign's manifest says of its runs.
+RESUME_NOTE = "the runs done are in runs.csv; the same command resumes the campaign"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -115,15 +120,13 @@ def run(args: argparse.Namespace) -> int:
             scheduler = dask_client(args.scheduler)
         except SchedulerError as exc:
             raise UsageError(str(exc)) from None
-    run_dir = RunDirectory(out, "montecarlo", config)
     try:
-        runs_csv = run_campaign(out, mission.name.lower(), controllers, args.n, spec, args.seed,
-                                model=args.model, gains=args.gains, workers=args.workers,
-                                scheduler=scheduler, chunk_size=args.chunk,
-                                duration_s=args.duration)
-    except KeyboardInterrupt:
-        run_dir.finish("sigint")
-        raise
+        with stoppable_run("montecarlo", lambda: RunDirectory(out, "montecarlo", config),
+                           RESUME_NOTE) as run_dir:
+            runs_csv = run_campaign(out, mission.name.lower(), controllers, args.n, spec,
+                                    args.seed, model=args.model, gains=args.gains,
+                                    workers=args.workers, scheduler=scheduler,
+                                    chunk_size=args.chunk, duration_s=args.duration)
     finally:
         if scheduler is not None and not isinstance(scheduler, str):
             scheduler.close()

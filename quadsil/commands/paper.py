@@ -12,6 +12,7 @@ from quadsil.analysis.paper_report import (
     summaries,
     write_figures,
 )
+from quadsil.runtime.run_signals import stoppable_run
 from quadsil.runtime.rundir import (
     RunDirectory,
     write_json_atomic,
@@ -30,8 +31,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    run_dir = RunDirectory(args.out, "paper", {"tables": "1-16", "reading": "paper"})
-    results = run_all()
+    config = {"tables": "1-16", "reading": "paper"}
+    with stoppable_run("paper", lambda: RunDirectory(args.out, "paper", config)) as run_dir:
+        results = run_all()
     report = format_report(results)
     write_text_atomic(args.out / "report.md", report)
     runs = summaries(results)

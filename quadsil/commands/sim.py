@@ -15,10 +15,7 @@ misbehaves ends the run with ``"ended": "controller_error"``, one line on stderr
 from __future__ import annotations
 
 import argparse
-import contextlib
-import signal
 import sys
-from collections.abc import Iterator
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
@@ -44,6 +41,7 @@ from quadsil.runtime.progress_line import (
     elapsed_text,
     progress_wanted,
 )
+from quadsil.runtime.run_signals import stoppable_run
 from quadsil.runtime.rundir import (
     RunDirectory,
     add_plot_argument,
@@ -118,32 +116,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-class _InterruptedError(BaseException):  # not swallowed by an `except Exception`
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-
-
-@contextlib.contextmanager
-def _signals_end_run() -> Iterator[None]:
-    """SIGINT and SIGTERM raise :class:`_InterruptedError` (once) inside the block."""
-    def _on_signal(signum, _frame) -> None:
-        raise _InterruptedError(signum)
-
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
-def _interrupted(run_dir: RunDirectory, exc: _InterruptedError) -> int:
-    ended = "sigint" if exc.signum == signal.SIGINT else "sigterm"
-    run_dir.finish(ended, reason=f"stopped by {exc}; an interrupted offline run keeps no "
-                                 "samples (one compiled call)")
-    sys.stderr.write(f"quadsil: sim stopped by {exc}; run directory {run_dir.path} ({ended})\n")
-    return 128 + exc.signum
+#: Why an interrupted offline run has no time series.
+OFFLINE_NOTE = "an interrupted offline run keeps no samples (one compiled call)"
 
 
 def plugin_from_args(args: argparse.Namespace) -> Controller | None:
@@ -200,13 +174,11 @@ def run(args: argparse.Namespace) -> int:
     if plugin is not None:
         config = _plugin_config(config, args.controller.strip(), plugin)
     out = args.out or default_out_dir(f"sim-{args.mission}-{_dir_label(args)}")
-    run_dir = RunDirectory(out, "sim", config)
     try:
-        with _signals_end_run(), _flying(args):
+        with (stoppable_run("sim", lambda: RunDirectory(out, "sim", config), OFFLINE_NOTE)
+              as run_dir, _flying(args)):
             result = run_offline(config) if plugin is None else run_plugin(config, plugin)
             write_run(run_dir, result, args.plot)
-    except _InterruptedError as exc:
-        return _interrupted(run_dir, exc)
     except ControllerError as exc:
         return _controller_failed(run_dir, exc, args.plot)
     summary = result_summary(result)
@@ -241,13 +213,11 @@ def run_flight_model(args: argparse.Namespace, plugin: Controller | None = None)
     if plugin is not None:
         config = _plugin_config(config, args.controller.strip(), plugin)
     out = args.out or default_out_dir(f"sim-{args.mission}-{_dir_label(args)}-flight")
-    run_dir = RunDirectory(out, "sim", config)
     try:
-        with _signals_end_run(), _flying(args):
+        with (stoppable_run("sim", lambda: RunDirectory(out, "sim", config), OFFLINE_NOTE)
+              as run_dir, _flying(args)):
             return _flight_model_run(args, config, out, run_dir,
                                      partial(run_flight, controller=plugin))
-    except _InterruptedError as exc:
-        return _interrupted(run_dir, exc)
     except ControllerError as exc:
         return _controller_failed(run_dir, exc, args.plot)
 
