@@ -151,13 +151,21 @@ def test_fly_the_example_package_with_its_offline_comparison(tmp_path, monkeypat
     # EKF in about 11), so the mission can start at 4 s instead of the default 15 s
     ("slow", "realtime --estimator truth --start-at 4", "overran the"),
 ])
-def test_fly_misbehaving_plugin_ends_the_flight(tmp_path, plugins_importable, mode, speed,
-                                                cause):
+def test_fly_misbehaving_plugin_ends_the_flight(tmp_path, plugins_importable, monkeypatch,
+                                                mode, speed, cause):
+    realtime = speed.startswith("realtime")
+    if realtime:  # the progress line of a real-time flight (forced: stderr is no terminal)
+        monkeypatch.setenv("QUADSIL_PROGRESS", "1")
     rc, out, err, manifest = _fly(
         tmp_path, "--controller", FAULTY, "--controller-param", f"mode={mode}",
         "--controller-param", "after_s=0.5", "--duration", "1", "--speed", *speed.split(),
     )
     lines = err.strip().splitlines()
+    if realtime:  # the progress lines first, drawn every 0.5 s: time, factor about 1, phase
+        progress, lines = lines[:-1], lines[-1:]
+        rates = [float(x.split(", ")[-2].split("x")[0]) for x in progress
+                 if x.startswith("autopilot t = ") and "x real time" in x]
+        assert rates and all(0.5 < r < 1.5 for r in rates), progress
     assert rc == 1 and len(lines) == 1, err
     assert lines[0].startswith("quadsil: fly failed: controller_failed: controller faulty ")
     assert cause in lines[0] and "failsafe took over" in lines[0], lines[0]
