@@ -44,7 +44,6 @@ from quadsil.runtime.fly_processes import (
     vehicle_final,
 )
 from quadsil.runtime.instance_ports import check_instance_ports, instance_number
-from quadsil.runtime.offline_comparison import OfflineComparison
 from quadsil.runtime.progress_line import (
     FIRST_RUN,
     ProgressPoller,
@@ -191,18 +190,13 @@ class _Outcome:
 
 def run(args: argparse.Namespace) -> int:
     plan = _prepare(args)
-    # the offline comparison flies in a process of its own meanwhile (runtime/offline_comparison)
-    comparison = OfflineComparison(plan.flight_cfg, plan.offline_cfg, plan.controller)
-    try:
-        with ProgressPoller(elapsed_text(f"preparing the offboard node ({FIRST_RUN})"),
-                            progress_wanted(args.quiet)):
-            flight = _Flight(args, plan)
-        flight.bind()
-        flight.fly()
-        outcome = _land(plan, flight)
-        summary, offline = _compare(args, plan, flight, outcome, comparison)
-    finally:
-        comparison.stop()
+    with ProgressPoller(elapsed_text(f"preparing the offboard node ({FIRST_RUN})"),
+                        progress_wanted(args.quiet)):
+        flight = _Flight(args, plan)
+    flight.bind()
+    flight.fly()
+    outcome = _land(plan, flight)
+    summary, offline = _compare(args, plan, flight, outcome)
     _write_results(args, plan, outcome, summary, offline)
     return _report(args, plan, flight, outcome, summary, offline)
 
@@ -469,8 +463,8 @@ def _land(plan: _Plan, flight: _Flight) -> _Outcome:
     return _Outcome(status, ended, failure, final, write_errors, total_wall)
 
 
-def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _Outcome,
-             comparison: OfflineComparison) -> tuple[dict, Any]:
+def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
+             outcome: _Outcome) -> tuple[dict, Any]:
     """The offline runs (skipped after a signal: out promptly) and the run's summary."""
     result, node, ctl = flight.result, flight.node, plan.controller
     skip = ("stopped by a signal" if flight.signals
@@ -479,7 +473,7 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _O
     shown = ProgressPoller(elapsed_text(f"flying the offline comparison ({FIRST_RUN})"),
                            progress_wanted(args.quiet) and skip is None)
     with shown:
-        offline, paper, skip = comparison.result(skip)
+        offline, paper, skip = _fly_offline(plan, skip)
     summary = {
         "mission": args.mission,
         "controller": ctl.spec,
@@ -501,6 +495,29 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _O
                          if result and args.estimator == "ekf" and result.sim_s > 0 else None),
     }
     return summary, offline
+
+
+def _fly_offline(plan: _Plan, skip: str | None) -> tuple[Any, Any, str | None]:
+    """The offline runs of the comparison: (flight model's, paper model's, why skipped)."""
+    from quadsil.sim.flight_runner import run_flight
+    from quadsil.sim.runner import run_offline
+
+    ctl = plan.controller
+    if skip is not None:
+        return None, None, skip
+    if ctl.kind is not None:
+        return run_flight(plan.flight_cfg), run_offline(plan.offline_cfg), None
+    # a plug-in of its own: the same controller offline, built anew
+    from quadsil.control.plugin import ControllerError
+    from quadsil.sim.plugin_runner import run_plugin
+
+    record = {"plugin": ctl.spec, "plugin_params": ctl.params}
+    try:
+        offline = run_flight(dataclasses.replace(plan.flight_cfg, **record), ctl.build())
+        paper = run_plugin(dataclasses.replace(plan.offline_cfg, **record), ctl.build())
+    except ControllerError as exc:
+        return None, None, f"the controller failed offline: {exc}"
+    return offline, paper, None
 
 
 def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, summary: dict,
