@@ -757,3 +757,22 @@ def test_streams_continue_after_the_clock_goes_back(tmp_path):
     finally:
         c.close()
         ep.close()
+
+
+def test_airframe_sets_mpc_thr_hover_as_its_hover_command(tmp_path):
+    """MPC_THR_HOVER reads the hover thrust the core flies with (the airframe's hover command,
+    set as a default as PX4's ``param set-default`` does); a value the user set and saved stays."""
+    from quadsil.autopilot.flight.core import FlightCore
+    from quadsil.vehicle.flight_vehicle import flight_airframe
+
+    for name in ("iris", "x500"):
+        hover = flight_airframe(name).hover_command()
+        params = ParamStore(0, tmp_path / name)
+        core = FlightCore(params, 0, airframe=name)
+        assert params.get("MPC_THR_HOVER") == pytest.approx(hover) == core.posctl.hover_thrust
+    assert flight_airframe("iris").hover_command() == pytest.approx(0.705, abs=0.001)
+    params = ParamStore(0, tmp_path / "user")
+    assert params.set("MPC_THR_HOVER", 0.625)
+    reloaded = ParamStore(0, tmp_path / "user")
+    core = FlightCore(reloaded, 0, airframe="iris")
+    assert reloaded.get("MPC_THR_HOVER") == 0.625 == core.posctl.hover_thrust

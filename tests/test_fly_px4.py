@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -53,10 +54,10 @@ def px4_build() -> Px4Build:
 
 def _run_fly(tmp_path: Path, instance: int, *args: str) -> tuple[int, str, str]:
     cmd = [sys.executable, "-m", "quadsil", "fly", *args, "--autopilot", "px4",
-           "--instance", str(instance), "--out", str(tmp_path / "run"),
+           "--instance", str(instance), "--out", "run",  # relative: PX4 runs in its own dir
            "--json", str(tmp_path / "fly.json"), "--no-plot", "--no-zenoh"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            stdin=subprocess.DEVNULL)
+                            stdin=subprocess.DEVNULL, cwd=tmp_path)
     try:
         out, err = proc.communicate(timeout=WALL_TIMEOUT_S)
     except subprocess.TimeoutExpired:
@@ -95,6 +96,8 @@ def test_fly_circle_with_px4_attitude_control(px4_build: Px4Build, tmp_path: Pat
     assert manifest["ended"] == "completed"
     assert manifest["config"]["autopilot"] == "px4"
     # PX4's own account: armed by our command, landed and disarmed itself
+    # the airframe's hover thrust, as a PX4 airframe file sets it (none_iris leaves 0.5)
+    assert re.search(r"MPC_THR_HOVER: curr: 0\.5000 -> new: 0\.70\d\d", px4_log), px4_log[:3000]
     assert "Armed by external command" in px4_log
     assert "Disarmed by landing" in px4_log
 

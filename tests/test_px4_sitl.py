@@ -552,3 +552,19 @@ def test_px4_one_server_per_instance_and_stop_without_vehicle(
     while not instance_is_free(instance):
         assert time.monotonic() < deadline, f"instance {instance} still busy after PX4 stopped"
         time.sleep(0.05)
+
+
+def test_px4_config_airframe_hover_and_absolute_run_dir(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """PX4 gets the airframe's hover thrust as MPC_THR_HOVER (a caller's value wins), and a
+    relative run directory becomes absolute (PX4 resolves ``-w`` inside itself)."""
+    from quadsil.bridge.px4.sitl import airframe_params
+    from quadsil.vehicle.flight_vehicle import flight_airframe
+
+    hover = airframe_params("iris")["MPC_THR_HOVER"]
+    assert hover == pytest.approx(flight_airframe("iris").hover_command(), abs=1e-4)
+    assert hover == pytest.approx(0.705, abs=0.001)
+    monkeypatch.chdir(tmp_path)
+    cfg = Px4SitlConfig(run_dir=Path("run-step"))
+    assert cfg.run_dir == tmp_path / "run-step" and cfg.run_dir.is_absolute()

@@ -211,11 +211,12 @@ class FlightCore:
         self.nav = Navigator()
         self.home = Home()
         self.battery = Battery()
-        hover = self._p("MPC_THR_HOVER", 0.5)
         self.airframe_name = airframe
         geom = RotorGeometry()
+        hover = 0.5
         if airframe:
-            hover, geom = self._airframe_defaults(airframe, hover, geom)
+            hover, geom = self._airframe_defaults(airframe, params, hover, geom)
+        hover = self._p("MPC_THR_HOVER", hover)
         self.posctl = PositionControl(PositionGains(), hover_thrust=hover)
         self.hte = HoverThrustEstimator(hover)
         self.attctl = AttitudeControl(AttitudeGains())
@@ -245,9 +246,11 @@ class FlightCore:
 
     # ------------------------------------------------------------------ setup
     @staticmethod
-    def _airframe_defaults(name: str, hover: float, geom: RotorGeometry):
-        """Hover thrust from the airframe (as a PX4 airframe file sets MPC_THR_HOVER) and the
-        CA geometry (PX4's iris numbers for iris/x500, the model's own otherwise)."""
+    def _airframe_defaults(name: str, params, hover: float, geom: RotorGeometry):
+        """The airframe's defaults, as a PX4 airframe file sets them: MPC_THR_HOVER becomes
+        the airframe's hover command (``param set-default``, so the parameter reads the hover
+        thrust the core flies with) and the CA geometry (PX4's iris numbers for iris/x500, the
+        model's own otherwise)."""
         try:
             from quadsil.vehicle.flight_vehicle import flight_airframe
 
@@ -257,6 +260,8 @@ class FlightCore:
             return hover, geom
         with contextlib.suppress(AttributeError, ValueError):
             hover = min(0.8, max(0.1, float(af.hover_command())))
+            if hasattr(params, "set_default"):
+                params.set_default("MPC_THR_HOVER", hover)
         if name not in ("iris", "x500"):
             from quadsil.bridge.frames import flu_to_frd
 

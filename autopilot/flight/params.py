@@ -20,6 +20,7 @@ QGroundControl compares it with its cache.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import enum
 import json
 import logging
@@ -199,6 +200,7 @@ class ParamStore:
         self._names: list[str] = sorted(self._defs)
         self._index: dict[str, int] = {n: i for i, n in enumerate(self._names)}
         self._values: dict[str, float] = {n: self._defs[n].default for n in self._names}
+        self._assigned: set[str] = set()  # set by PARAM_SET or loaded from the file
         self.path: Path | None = (
             Path(directory) / f"params_{instance}.json" if directory is not None else None
         )
@@ -247,6 +249,13 @@ class ParamStore:
         return crc & 0xFFFFFFFF
 
     # ------------------------------------------------------------------ updates
+    def set_default(self, name: str, value: float) -> None:
+        """Change ``name``'s default, as a PX4 airframe file's ``param set-default`` does: a
+        value never assigned (by PARAM_SET or the saved file) follows, an assigned one stays."""
+        if name not in self._assigned:
+            self._values[name] = float(value)
+        self._defs[name] = dataclasses.replace(self._defs[name], default=float(value))
+
     def check(self, name: str, value: float) -> str:
         """'' if ``value`` may be assigned to ``name``, else the reason it may not."""
         d = self._defs.get(name)
@@ -279,6 +288,7 @@ class ParamStore:
             if d.type == ParamType.INT32
             else float(struct.unpack("<f", struct.pack("<f", float(value)))[0])
         )
+        self._assigned.add(name)
         if v != self._values[name]:
             self._values[name] = v
             self._save()
@@ -306,6 +316,7 @@ class ParamStore:
                 continue
             d = self._defs[name]
             self._values[name] = float(int(value)) if d.type == ParamType.INT32 else float(value)
+            self._assigned.add(name)
 
     def _save(self) -> None:
         if self.path is None:

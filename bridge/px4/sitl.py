@@ -193,6 +193,12 @@ class Px4SitlConfig:
     #: Start from PX4's stock parameters even if the working directory holds saved ones.
     fresh_params: bool = True
 
+    def __post_init__(self) -> None:
+        # PX4 runs in its working directory and creates ``-w`` from there: a relative run
+        # directory would be taken relative to itself
+        if self.run_dir is not None:
+            self.run_dir = Path(self.run_dir).resolve()
+
 
 def _lock_held(instance: int) -> bool:
     """True if a PX4 server holds its instance lock (the check PX4 itself makes)."""
@@ -454,6 +460,15 @@ class Px4Sitl:
         self.wait_for(Px4Marker.READY_FOR_TAKEOFF, timeout_s)
 
 
+def airframe_params(name: str) -> dict[str, float]:
+    """The PX4 parameters a PX4 airframe file for quadsil airframe ``name`` would set:
+    ``MPC_THR_HOVER``, the normalised command that holds the airframe in hover (PX4's
+    ``none_iris`` leaves it at 0.5; quadsil's iris hovers at 0.705)."""
+    from quadsil.vehicle.flight_vehicle import flight_airframe
+
+    return {"MPC_THR_HOVER": round(float(flight_airframe(name).hover_command()), 4)}
+
+
 def start_px4_sitl(
     instance: int = 0,
     airframe: str | Px4Airframe = Px4Airframe.IRIS,
@@ -461,8 +476,16 @@ def start_px4_sitl(
     build: Px4Build | None = None,
     **config: object,
 ) -> Px4Sitl:
-    """Start PX4 SITL from ``QUADSIL_PX4_BUILD`` (or ``build``) for instance ``instance``."""
-    frame = airframe if isinstance(airframe, Px4Airframe) else Px4Airframe.for_vehicle(airframe)
+    """Start PX4 SITL from ``QUADSIL_PX4_BUILD`` (or ``build``) for instance ``instance``.
+
+    With a quadsil airframe name, PX4 gets that airframe's parameters
+    (:func:`airframe_params`) under the caller's ``params``."""
+    if isinstance(airframe, Px4Airframe):
+        frame = airframe
+    else:
+        frame = Px4Airframe.for_vehicle(airframe)
+        given = config.pop("params", None) or {}
+        config["params"] = {**airframe_params(airframe), **given}  # type: ignore[dict-item]
     cfg = Px4SitlConfig(
         instance=instance,
         airframe=frame,
