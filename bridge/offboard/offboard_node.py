@@ -37,6 +37,7 @@ from quadsil.bridge.mavlink.signing import enable_signing
 from quadsil.bridge.offboard.arming import offboard_and_arm
 from quadsil.bridge.offboard.attitude_target import attitude_target_frame, attitude_target_message
 from quadsil.bridge.offboard.controller_budget import UpdateBudget
+from quadsil.bridge.offboard.lockstep_proof import PingProof
 from quadsil.bridge.offboard.logs import CsvLog, Tlog, log_columns, log_row
 from quadsil.bridge.offboard.odometry import (
     StateSample,
@@ -45,6 +46,7 @@ from quadsil.bridge.offboard.odometry import (
     state_from_odometry,
 )
 from quadsil.bridge.offboard.status import FlightAbortError, FlightStatus
+from quadsil.bridge.simulator_link.lockstep_participant import LockstepParticipant
 from quadsil.control.builtin import BUILTIN_CLASSES, PaperController, PaperLawParams
 from quadsil.control.discrete import DiscreteOutput
 from quadsil.control.flight_setpoint import (
@@ -169,6 +171,11 @@ class NodeConfig:
     log_path: Path | None = None
     tlog_path: Path | None = None
     host: str = "127.0.0.1"
+    #: Join the vehicle's lockstep as a participant (UDP port ``lockstep_port``, default the
+    #: vehicle's: 4560 + instance): each sample counts as answered when the PING sent after
+    #: its answer comes back from the autopilot (bridge/offboard/lockstep_proof.py)
+    lockstep_participant: bool = False
+    lockstep_port: int | None = None
 
     @property
     def duration(self) -> float:
@@ -303,6 +310,7 @@ class OffboardNode:
         self._fast_path = signing_key is None
         self.tlog: Tlog | None = None
         self.csv: CsvLog | None = None
+        self.proof: PingProof | None = None  # lockstep participant (open)
         # link state
         self.peer: tuple[str, int] | None = None
         self.target_system = 0
@@ -355,8 +363,15 @@ class OffboardNode:
             self.tlog = Tlog(self.cfg.tlog_path)
         if self.cfg.log_path is not None:
             self.csv = CsvLog(self.cfg.log_path, log_columns())
+        if self.cfg.lockstep_participant:
+            self.proof = PingProof(
+                LockstepParticipant(self.cfg.instance, "offboard node", self.cfg.lockstep_port),
+                SYSTEM_ID, COMPONENT_ID)
 
     def close(self) -> None:
+        if self.proof is not None:
+            self.proof.close()
+            self.proof = None
         if self.sock is not None:
             self.sock.close()
             self.sock = None
@@ -464,6 +479,8 @@ class OffboardNode:
             self._on_odometry(msg)
         elif mtype == "COMMAND_ACK":
             self.acks[int(msg.command)] = int(msg.result)
+        elif mtype == "PING" and self.proof is not None:
+            self.proof.on_ping(msg)
         elif mtype == "SYS_STATUS":
             # PX4 sets the bit in health alone (PX4 src/modules/mavlink/streams/SYS_STATUS.hpp)
             if msg.onboard_control_sensors_present & PREARM_BIT or self.hb_px4:
@@ -510,6 +527,8 @@ class OffboardNode:
                 # waits for one answering this sample, and leaves OFFBOARD on the command
                 self._send_attitude(sample.time_usec, *self.last_setpoint)
             self._log_row(sample, None, None)
+        if self.proof is not None and self.phase != Phase.CONNECT:  # streams are set up
+            self.proof.sent(self.mav, sample.time_usec)
 
     def _heartbeat(self, now_usec: int) -> None:
         if now_usec >= self.next_heartbeat_usec:

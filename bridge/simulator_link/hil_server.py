@@ -110,6 +110,9 @@ class HilConfig:
     # the flight, its logs and its indices end at the crash's simulated time, whatever the
     # wall time the watcher takes to read the crash report)
     hold_on_crash: bool = False
+    #: lockstep: serve lockstep participants on UDP at the HIL port's number and hold each
+    #: step until they answered (bridge/simulator_link/lockstep_gate.py)
+    participants: bool = False
 
     @property
     def tcp_port(self) -> int:
@@ -212,6 +215,7 @@ class HilServer:
         self._warn = _Limited(config.log_interval_s)
         self._stop = threading.Event()
         self._listen: socket.socket | None = None
+        self.gate = None  # LockstepGate, with config.participants (bind)
         self._conn: socket.socket | None = None
         self.listening = threading.Event()
         n = vehicle.rotors.n
@@ -258,6 +262,12 @@ class HilServer:
         self._listen = s
         log.info("HIL server listening on %s:%d (%s)", self.config.host, self.port,
                  self.config.mode.value)
+        if self.config.participants and self.config.mode is ClockMode.LOCKSTEP:
+            from quadsil.bridge.simulator_link.lockstep_gate import LockstepGate
+
+            self.gate = LockstepGate(self.port, self.step_us, self.config.host)
+            log.info("lockstep participants join on udp %s:%d", self.config.host,
+                     self.gate.port)
         self.listening.set()
 
     def stop(self) -> None:
@@ -266,7 +276,7 @@ class HilServer:
 
     def close(self) -> None:
         """Close the sockets."""
-        for s in (self._conn, self._listen):
+        for s in (self._conn, self._listen, self.gate):
             if s is not None:
                 with contextlib.suppress(OSError):
                     s.close()
@@ -460,9 +470,12 @@ class HilServer:
         first_step = True
         pace = WallPace(c.lockstep_pace, self._stop.wait) if c.lockstep_pace > 0 else None
         self._use_kernel_timeouts(conn)
+        gate = self.gate
         while not stop.is_set():
             t_us = vehicle.time_us + self.step_us
             frame = vehicle.frame
+            if gate is not None and self.engaged:
+                gate.hold(t_us, stop.is_set)  # the participants' answers are in
             self._send_step(conn, t_us, frame, hb_period_us)
             if self.on_step is not None:
                 self.on_step(t_us, frame, self.commands, self.armed)

@@ -10,10 +10,10 @@ mission on the same airframe physics (sim/flight_runner.py) and the paper model'
 offline runs fly the same plug-in, built anew); a plug-in that misbehaves in flight ends it
 (status controller_failed, bridge/offboard/offboard_node.py).
 
-``--speed``: ``max`` (lockstep, unpaced; the default), ``N`` (lockstep held at N x real time;
-with PX4 the vehicle paces and the default is 2) or ``realtime``. In lockstep the embedded
-autopilot waits for the node's answer to each ODOMETRY (``--offboard-lockstep``), so a seed
-repeats at any speed; what differs with PX4 SITL is in docs/px4-behaviour.md. A crash ends the
+``--speed``: ``max`` (lockstep, unpaced; the default), ``N`` (lockstep held at N x real time)
+or ``realtime``. In lockstep the embedded autopilot waits for the node's answer to each
+ODOMETRY (``--offboard-lockstep``), so a seed repeats at any speed; with PX4 the vehicle waits
+for it as a lockstep participant (docs/lockstep-participants.md). A crash ends the
 flight at its simulated time. The run directory holds manifest.json, timeseries.csv, link.tlog,
 indices.json, PNG plots, the vehicle's run directory and the processes' logs.
 """
@@ -72,8 +72,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="the embedded autopilot's estimator")
     p.add_argument("--airframe", default="iris", help="flight airframe (iris, x500, mambo)")
     p.add_argument("--speed", default=None, help="max (lockstep, as fast as possible), N "
-                   "(lockstep at N x real time; with PX4 the vehicle's wall clock at N x) or "
-                   "realtime; default max, with PX4 2 (see the module doc)")
+                   "(lockstep at N x real time) or realtime; default max (see the module doc)")
     p.add_argument("--disturbance", default="paper", metavar="SPEC",
                    help="disturbance on the vehicle and in the offline run (default paper)")
     p.add_argument("--feedforward", action="store_true",
@@ -200,7 +199,7 @@ def _prepare(args: argparse.Namespace) -> _Plan:
     from quadsil.vehicle.flight_vehicle import FLIGHT_AIRFRAMES, flight_airframe
 
     if args.speed is None:
-        args.speed = "2" if args.autopilot == "px4" else "max"
+        args.speed = "max"
     speed = parse_speed(args.speed)
     if args.autopilot == "px4" and (args.attitude_controller != "px4"
                                     or args.estimator != "ekf"):
@@ -274,6 +273,8 @@ def _prepare(args: argparse.Namespace) -> _Plan:
         connect_timeout_s=args.connect_timeout,
         ready_timeout_s=args.ready_timeout,
         controller_deadline=speed == 0.0,  # real time: the autopilot does not wait
+        # PX4: the node joins the vehicle's lockstep (docs/lockstep-participants.md)
+        lockstep_participant=args.autopilot == "px4" and speed != 0.0,
         **ctl.node_fields(),
     )
     paper = ctl.kind is not None

@@ -281,6 +281,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hold-on-crash", action="store_true",
                    help="lockstep: after a crash, step no more until stopped (the run's "
                         "simulated time ends at the crash; quadsil fly sets it)")
+    p.add_argument("--participants", action="store_true",
+                   help="lockstep: let programs join the lockstep on UDP 127.0.0.1 at the HIL "
+                        "port's number and hold each step until they answered "
+                        "(docs/lockstep-participants.md; quadsil fly --autopilot px4 sets it)")
     p.add_argument("--no-log", action="store_true",
                    help="record no time series; without --out, write no run directory at all")
     p.add_argument("--inject-nan-at", type=float, default=None, metavar="S",
@@ -357,6 +361,7 @@ def run(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         hold_on_crash=args.hold_on_crash,
         lockstep_pace=args.pace or 0.0,
+        participants=args.participants,
     )
     rates = telemetry_rates(args, VEHICLE_ONLY_RATES) if args.zenoh is not None else None
     out = args.out
@@ -445,6 +450,8 @@ def run(args: argparse.Namespace) -> int:
                              else result.value if result is not None else "crashed")
         manifest["ended_utc"] = _dt.datetime.now(_dt.UTC).isoformat()
         manifest["stats"] = server.stats
+        if server.gate is not None:  # holds and misses of the lockstep participants
+            manifest["lockstep_participants"] = server.gate.summary()
         if realtime:  # missed deadlines (bridge/deadlines.py)
             deadlines = server.deadlines.to_json()
             manifest["deadlines"] = summary(deadlines)

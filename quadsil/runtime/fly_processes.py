@@ -28,10 +28,12 @@ def process_commands(args: argparse.Namespace, out: Path, speed: float | None,
            "--seed", str(args.seed), "--out", str(out / "vehicle")]
     if speed == 0.0:
         veh += ["--realtime"]
-    elif speed is not None and args.autopilot == "px4":
-        # PX4 paces nothing: the vehicle waits for PX4's answer every step (lockstep, as
-        # Gazebo does) and holds its wall clock to at most N x (quadsil/commands/fly.py)
-        veh += ["--lockstep", "--pace", f"{speed:g}"]
+    elif args.autopilot == "px4":
+        # PX4 paces nothing: the vehicle waits for PX4's answer and the offboard node's (a
+        # lockstep participant) every step, and holds its wall clock to at most N x
+        veh += ["--lockstep", "--hold-on-crash", "--participants"]
+        if speed is not None:
+            veh += ["--pace", f"{speed:g}"]
     else:
         # the flight ends at the crash's simulated time, not when the watcher reads of it
         veh += ["--lockstep", "--hold-on-crash"]

@@ -1,0 +1,141 @@
+"""A lockstep participant: a program the vehicle waits for before it moves the clock on.
+
+The vehicle is the clock master of the lockstep (docs/lockstep-participants.md). A participant
+(the offboard node, a MAVSDK script, a Zenoh client) joins on the vehicle's participant port,
+UDP 127.0.0.1:4560+i (the HIL port's number), and after each state sample it has answered,
+and whose answer is inside the autopilot, says so with the sample's time. The vehicle then
+never sends sensors stamped ``T + period + deadline`` or later before the sample after T is
+answered, waiting at most ``timeout_s`` of wall time, counted.
+
+Datagrams are JSON objects, one per datagram:
+
+    -> {"op": "join", "name": "offboard", "period_us": 8000, "deadline_us": 8000, "timeout_s": 1}
+    <- {"op": "joined", "step_us": 4000, "time_usec": 15004000}
+    -> {"op": "answered", "t": 15008000}          (the sample's time_usec)
+    -> {"op": "leave"}
+
+    with LockstepParticipant(instance=0, name="my-script") as p:   # joins at the first answer
+        p.answered(odometry.time_usec, period_us=8000)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import socket
+import time
+
+log = logging.getLogger(__name__)
+
+#: The participant port of vehicle instance i is UDP 4560+i, the number of its HIL TCP port.
+PARTICIPANT_BASE_PORT = 4560
+DEFAULT_TIMEOUT_S = 1.0
+#: Equal sample spacings in a row that make a participant's period (when not given).
+STEADY = 4
+
+
+def participant_port(instance: int) -> int:
+    """The vehicle's participant port (UDP) for ``instance``."""
+    return PARTICIPANT_BASE_PORT + instance
+
+
+def encode(op: str, **fields: object) -> bytes:
+    """One protocol datagram."""
+    return json.dumps({"op": op, **fields}, separators=(",", ":")).encode()
+
+
+def decode(data: bytes) -> dict | None:
+    """A protocol datagram as a dict with a string ``op``, None if it is not one."""
+    try:
+        msg = json.loads(data)
+    except (ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(msg, dict) or not isinstance(msg.get("op"), str):
+        return None
+    return msg
+
+
+class LockstepParticipant:
+    """The client end: join, say which sample is answered, leave. ``port`` overrides
+    :func:`participant_port` (a vehicle on ``--port``: the same number)."""
+
+    def __init__(self, instance: int = 0, name: str = "participant", port: int | None = None,
+                 timeout_s: float = DEFAULT_TIMEOUT_S, host: str = "127.0.0.1") -> None:
+        self.name = name
+        self.timeout_s = timeout_s
+        self.address = (host, participant_port(instance) if port is None else port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, 0))
+        self.joined: dict | None = None
+        self.outside = False  # the join went unanswered: not retried
+        self.period_us = 0
+        self._last_t: int | None = None
+        self._spacing = 0
+        self._same = 0
+
+    def join(self, period_us: int, deadline_us: int | None = None,
+             wait_s: float = 2.0) -> dict | None:
+        """Join with samples every ``period_us``, each answer due ``deadline_us`` (default: one
+        period) after the next sample; the vehicle's reply, None (logged) when none came."""
+        msg = encode("join", name=self.name, period_us=int(period_us),
+                     deadline_us=int(deadline_us if deadline_us is not None else period_us),
+                     timeout_s=self.timeout_s)
+        self.sock.settimeout(0.1)
+        end = time.monotonic() + wait_s
+        while time.monotonic() < end:
+            self.sock.sendto(msg, self.address)
+            try:
+                data, _ = self.sock.recvfrom(4096)
+            except (TimeoutError, BlockingIOError):
+                continue
+            reply = decode(data)
+            if reply is not None and reply["op"] == "joined":
+                self.joined = reply
+                log.info("lockstep participant %r joined the vehicle at %s:%d (period %d us)",
+                         self.name, *self.address, period_us)
+                return reply
+        log.warning("no vehicle answered the lockstep join on udp %s:%d within %.1f s: "
+                    "%r runs outside the lockstep", *self.address, wait_s, self.name)
+        return None
+
+    def answered(self, time_usec: int, period_us: int | None = None) -> None:
+        """The answer to the sample stamped ``time_usec`` is inside the autopilot. Joins first
+        if not joined, with ``period_us`` or else the spacing of the samples once it has been
+        the same STEADY times in a row (and joins again when a new spacing is steady: a
+        stream whose rate was just set starts at its old rate)."""
+        if self.outside:
+            return
+        period = period_us or self._steady_spacing(time_usec)
+        if period and (self.joined is None or period != self.period_us):
+            if self.join(period) is None:
+                self.outside = True
+                return
+            self.period_us = period
+        if self.joined is not None:
+            self.sock.sendto(encode("answered", t=int(time_usec)), self.address)
+
+    def _steady_spacing(self, time_usec: int) -> int:
+        last, self._last_t = self._last_t, time_usec
+        spacing = time_usec - last if last is not None else 0
+        self._same = self._same + 1 if spacing == self._spacing else 1
+        self._spacing = spacing
+        return spacing if spacing > 0 and self._same >= STEADY else 0
+
+    def leave(self) -> None:
+        """Stop being waited for (also when the program ends: :meth:`close`)."""
+        if self.joined is not None:
+            self.joined = None
+            try:
+                self.sock.sendto(encode("leave"), self.address)
+            except OSError as exc:
+                log.debug("lockstep leave not sent: %s", exc)
+
+    def close(self) -> None:
+        self.leave()
+        self.sock.close()
+
+    def __enter__(self) -> LockstepParticipant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
