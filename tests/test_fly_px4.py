@@ -6,9 +6,8 @@ Needs a PX4 SITL build named by ``QUADSIL_PX4_BUILD`` (the directory holding ``b
 ``quadsil fly`` starts ``quadsil vehicle`` and PX4 (airframe 10016 none_iris, stock
 parameters), the offboard node streams SET_ATTITUDE_TARGET to PX4's API link (UDP
 127.0.0.1:14540+i), PX4's own attitude and rate loops and control allocation fly the vehicle.
-PX4 has no offboard lockstep, so the run is paced (``--speed 2``: the vehicle steps on the wall
-clock at 2x, PX4 follows it) to leave the node the CPU it needs to answer every sample in
-time; see the fly module's docstring.
+The vehicle waits for PX4 and for the node, a lockstep participant
+(docs/lockstep-participants.md), every step.
 """
 
 from __future__ import annotations
@@ -52,10 +51,10 @@ def px4_build() -> Px4Build:
     return Px4Build.from_env()  # set but wrong is a failure, not a skip
 
 
-def _run_fly(tmp_path: Path, instance: int, *args: str) -> tuple[int, str, str]:
+def _run_fly(tmp_path: Path, instance: int, *args: str, out: str = "run") -> tuple[int, str, str]:
     cmd = [sys.executable, "-m", "quadsil", "fly", *args, "--autopilot", "px4",
-           "--instance", str(instance), "--out", "run",  # relative: PX4 runs in its own dir
-           "--json", str(tmp_path / "fly.json"), "--no-plot", "--no-zenoh"]
+           "--instance", str(instance), "--out", out,  # relative: PX4 runs in its own dir
+           "--json", str(tmp_path / f"{out}.json"), "--no-plot", "--no-zenoh"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             stdin=subprocess.DEVNULL, cwd=tmp_path)
     try:
@@ -89,7 +88,7 @@ def test_fly_circle_with_px4_attitude_control(px4_build: Px4Build, tmp_path: Pat
     assert rc == 0, f"{out}\n{err}\nPX4:\n{px4_log[-3000:]}"
     _wait_instance_free(i)  # PX4's lock and ports, the vehicle's and the node's released
 
-    summary = json.loads((tmp_path / "fly.json").read_text())
+    summary = json.loads((tmp_path / "run.json").read_text())
     assert summary["status"] == "completed"
     assert summary["sim_s"] == pytest.approx(DURATION_S, abs=0.02)
     manifest = json.loads((run / "manifest.json").read_text())
@@ -133,3 +132,40 @@ def test_fly_circle_with_px4_attitude_control(px4_build: Px4Build, tmp_path: Pat
     assert masks == {7}
     assert targets >= len(mission)
     assert offboard_armed
+
+
+#: Run-to-run scatter of PX4 in full lockstep (bench/README.md, PX4 SITL): the same seed at any
+#: speed gives indices within this fraction of each other on every axis.
+SCATTER = 0.03
+ESTIMATOR_PERIOD_US = 8000  # EKF2 at 125 Hz on the 4 ms IMU
+
+
+def test_fly_px4_same_indices_and_latency_at_any_speed(px4_build: Px4Build,
+                                                      tmp_path: Path) -> None:
+    """The node is a lockstep participant: at --speed 1, 4 and max the same seed gives the same
+    indices within PX4's scatter, and every setpoint is in PX4's vehicle_attitude_setpoint
+    within one estimator period of its sample (PX4's own ulog)."""
+    pytest.importorskip("pyulog", reason="pip install pyulog to read PX4's ulog")
+    from quadsil.benchmarks.px4_lockstep import setpoint_latency_us
+
+    i = free_instance(0)
+    iae = {}
+    for speed in ("max", "4", "1"):
+        out = f"run-{speed}"
+        rc, stdout, err = _run_fly(tmp_path, i, "circle", "--duration", "8", "--speed", speed,
+                                   "--param", "SDLOG_PROFILE=17", out=out)
+        assert rc == 0, f"{stdout}\n{err}"
+        _wait_instance_free(i)
+        run = tmp_path / out
+        summary = json.loads((tmp_path / f"{out}.json").read_text())
+        assert summary["status"] == "completed"
+        iae[speed] = [summary["sil"][a]["iae"] for a in ("x", "y", "z")]
+        gate = json.loads((run / "vehicle" / "manifest.json").read_text())["lockstep_participants"]
+        assert gate["joins"] == 1 and gate["misses"] == 0 and gate["holds"] > 1000, gate
+        (ulog,) = run.glob("px4-*/log/*/*.ulg")
+        latency = setpoint_latency_us(ulog, run / "timeseries.csv")
+        assert len(latency) > 900  # 8 s at 125 Hz, nearly all matched
+        assert np.percentile(latency, 99) <= ESTIMATOR_PERIOD_US, (speed, np.unique(latency))
+    for speed in ("4", "1"):
+        for a, b in zip(iae[speed], iae["max"], strict=True):
+            assert abs(a - b) <= SCATTER * b, (speed, iae)

@@ -6,11 +6,14 @@ component 0 from that thread at once (``handle_message_ping``). So a PING sent a
 setpoint (and the commands) answering the sample stamped T, carrying T, comes back only once
 PX4 has taken all of them in: SET_ATTITUDE_TARGET is published to ``vehicle_attitude_setpoint``
 while it is handled. The echo tells the vehicle that the sample is answered
-(:class:`~quadsil.bridge.simulator_link.lockstep_participant.LockstepParticipant`);
-docs/lockstep-participants.md.
+(:class:`~quadsil.bridge.simulator_link.lockstep_participant.LockstepParticipant`). In release
+mode the answer leaves only while the vehicle holds for it, between two of PX4's steps, so it
+reaches PX4 at the same step at any speed; docs/lockstep-participants.md.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -18,20 +21,42 @@ from quadsil.bridge.simulator_link.lockstep_participant import LockstepParticipa
 
 
 class PingProof:
-    """After each answered sample, a PING; its echo makes the sample answered."""
+    """After each answered sample, a PING; its echo makes the sample answered. With a
+    participant in release mode, what answers a sample is held (:meth:`begin`, :meth:`hold`)
+    and goes out, PING last, when the vehicle releases it (:meth:`sent`)."""
 
     def __init__(self, participant: LockstepParticipant, system_id: int,
-                 component_id: int) -> None:
+                 component_id: int, transmit: Callable[[bytes], None]) -> None:
         self.participant = participant
         self.system_id = system_id
         self.component_id = component_id
+        self.transmit = transmit
         self.seq = 0
         self.echoes = 0
+        self._pending: list[bytes] | None = None
+
+    def begin(self) -> None:
+        """A sample's answer starts: hold what is sent until :meth:`sent` (release mode)."""
+        if self.participant.releasing:
+            self._pending = []
+
+    def hold(self, buf: bytes) -> bool:
+        """Keep ``buf`` for the release; False when it should go out now."""
+        if self._pending is None:
+            return False
+        self._pending.append(buf)
+        return True
 
     def sent(self, mav: mavlink2.MAVLink, time_usec: int) -> None:
-        """Everything answering the sample stamped ``time_usec`` has gone out on ``mav``."""
+        """Everything answering the sample stamped ``time_usec`` has been sent on ``mav``:
+        the PING follows, and in release mode all of it leaves at the vehicle's release."""
         self.seq = (self.seq + 1) & 0xFFFFFFFF
         mav.ping_send(int(time_usec), self.seq, 0, 0)
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            self.participant.wait_release(int(time_usec))
+            for buf in pending:  # in order: PX4's receiver takes them in order
+                self.transmit(buf)
 
     def on_ping(self, msg) -> None:
         """A PING from the autopilot: the echo of ours makes its sample answered."""

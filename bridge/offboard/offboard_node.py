@@ -176,6 +176,7 @@ class NodeConfig:
     #: its answer comes back from the autopilot (bridge/offboard/lockstep_proof.py)
     lockstep_participant: bool = False
     lockstep_port: int | None = None
+    lockstep_timeout_s: float = 0.5  # wall: the vehicle's longest wait for one answer
 
     @property
     def duration(self) -> float:
@@ -365,8 +366,9 @@ class OffboardNode:
             self.csv = CsvLog(self.cfg.log_path, log_columns())
         if self.cfg.lockstep_participant:
             self.proof = PingProof(
-                LockstepParticipant(self.cfg.instance, "offboard node", self.cfg.lockstep_port),
-                SYSTEM_ID, COMPONENT_ID)
+                LockstepParticipant(self.cfg.instance, "offboard node", self.cfg.lockstep_port,
+                                    timeout_s=self.cfg.lockstep_timeout_s, release=True),
+                SYSTEM_ID, COMPONENT_ID, self._transmit)
 
     def close(self) -> None:
         if self.proof is not None:
@@ -381,6 +383,11 @@ class OffboardNode:
             self.csv.close()
 
     def _send_raw(self, buf: bytes) -> None:
+        if self.proof is not None and self.proof.hold(buf):
+            return  # leaves with the sample's other answers at the vehicle's release
+        self._transmit(buf)
+
+    def _transmit(self, buf: bytes) -> None:
         if self.peer is None or self.sock is None:
             return
         try:
@@ -504,6 +511,8 @@ class OffboardNode:
             return  # not a new sample
         self.last_sample = sample
         self.samples += 1
+        if self.proof is not None and self.phase != Phase.CONNECT:
+            self.proof.begin()
         self._heartbeat(sample.time_usec)
         # Commands leave just before the setpoint that answers this sample, so an autopilot
         # that waits for that answer (offboard lockstep) also sees them at a fixed step.

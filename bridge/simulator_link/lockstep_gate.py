@@ -33,9 +33,12 @@ class Participant:
     """One joined participant and its account."""
 
     name: str
+    address: tuple
     period_us: int
     deadline_us: int
     timeout_s: float
+    release: bool = False  # told when the vehicle holds for it, and answers only then
+    released_after: int | None = -1  # answered_usec when it was last released
     answered_usec: int | None = None  # the latest answered sample
     lapsed: bool = False  # missed its deadline; not waited for until it answers again
     holds: int = 0  # steps the vehicle held for it
@@ -87,6 +90,7 @@ class LockstepGate:
         if not due:
             return
         waiting = list(due)
+        self._release(due, t_usec)
         start = time.monotonic()
         end = start + max(p.timeout_s for p in due)
         while due and not stopped():
@@ -106,6 +110,7 @@ class LockstepGate:
             if select.select([self.sock], [], [], max(0.0, min(POLL_S, end - now)))[0]:
                 self._drain()
                 due = [p for p in due if p.due(t_usec)]
+                self._release(due, t_usec)  # one behind (catching up): the next, at once
         waited = time.monotonic() - start
         for p in waiting:
             p.holds += 1
@@ -114,6 +119,14 @@ class LockstepGate:
         self.stats.holds += 1
         self.stats.hold_s += waited
         self.stats.max_hold_s = max(self.stats.max_hold_s, waited)
+
+    def _release(self, due: list[Participant], t_usec: int) -> None:
+        """Tell each release-mode participant in ``due`` that the vehicle holds for it, once
+        per answer it still owes."""
+        for p in due:
+            if p.release and p.released_after != p.answered_usec:
+                p.released_after = p.answered_usec
+                self._tell(p.address, encode("release", t=t_usec))
 
     def _drain(self) -> None:
         while True:
@@ -150,6 +163,7 @@ class LockstepGate:
             period = int(msg["period_us"])
             deadline = int(msg.get("deadline_us", period))
             timeout = min(MAX_TIMEOUT_S, float(msg.get("timeout_s", 1.0)))
+            release = bool(msg.get("release", False))
         except (KeyError, TypeError, ValueError):
             log.warning("lockstep join from %s:%d without a valid period_us ignored", *addr)
             return
@@ -159,21 +173,24 @@ class LockstepGate:
             return
         p = self.participants.get(addr)
         name = str(msg.get("name", "participant"))[:64]
-        if p is not None and (p.period_us, p.deadline_us, p.timeout_s) != (period, deadline,
-                                                                            timeout):
-            p.period_us, p.deadline_us, p.timeout_s = period, deadline, timeout
+        if p is not None and (p.period_us, p.deadline_us, p.timeout_s, p.release) != (
+                period, deadline, timeout, release):
+            p.period_us, p.deadline_us, p.timeout_s, p.release = (period, deadline, timeout,
+                                                                   release)
             log.info("lockstep participant %r now: period %d us, deadline %d us, timeout "
                      "%.2f s", name, period, deadline, timeout)
         elif p is None:
-            self.participants[addr] = Participant(name, period, deadline, timeout)
+            self.participants[addr] = Participant(name, addr, period, deadline, timeout, release)
             self.stats.joins += 1
             log.info("lockstep participant %r joined from %s:%d: period %d us, deadline %d us, "
                      "timeout %.2f s", name, *addr, period, deadline, timeout)
-        reply = encode("joined", step_us=self.step_us, time_usec=self._now_usec)
+        self._tell(addr, encode("joined", step_us=self.step_us, time_usec=self._now_usec))
+
+    def _tell(self, addr: tuple, data: bytes) -> None:
         try:
-            self.sock.sendto(reply, addr)
+            self.sock.sendto(data, addr)
         except OSError as exc:
-            log.debug("lockstep joined reply not sent: %s", exc)
+            log.debug("lockstep participant %s:%d not told: %s", *addr, exc)
 
     @staticmethod
     def _account(p: Participant) -> dict:

@@ -13,9 +13,11 @@ Datagrams are JSON objects, one per datagram:
     <- {"op": "joined", "step_us": 4000, "time_usec": 15004000}
     -> {"op": "answered", "t": 15008000}          (the sample's time_usec)
     -> {"op": "leave"}
+    <- {"op": "release", "t": 15016000}           (joined with "release": true: the vehicle
+                                                   holds the sensors stamped t for an answer)
 
-    with LockstepParticipant(instance=0, name="my-script") as p:   # joins at the first answer
-        p.answered(odometry.time_usec, period_us=8000)
+    with LockstepParticipant(instance=0, name="my-script") as p:
+        p.answered(odometry.time_usec)   # joins once the samples' spacing is steady
 """
 
 from __future__ import annotations
@@ -60,15 +62,19 @@ class LockstepParticipant:
     :func:`participant_port` (a vehicle on ``--port``: the same number)."""
 
     def __init__(self, instance: int = 0, name: str = "participant", port: int | None = None,
-                 timeout_s: float = DEFAULT_TIMEOUT_S, host: str = "127.0.0.1") -> None:
+                 timeout_s: float = DEFAULT_TIMEOUT_S, host: str = "127.0.0.1",
+                 release: bool = False) -> None:
         self.name = name
         self.timeout_s = timeout_s
+        self.release = release  # answers go out only when the vehicle holds for them
         self.address = (host, participant_port(instance) if port is None else port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, 0))
         self.joined: dict | None = None
         self.outside = False  # the join went unanswered: not retried
         self.period_us = 0
+        self.answers = 0  # answered samples told to the vehicle
+        self.late_releases = 0  # releases waited for in vain (timeout_s)
         self._last_t: int | None = None
         self._spacing = 0
         self._same = 0
@@ -79,7 +85,7 @@ class LockstepParticipant:
         period) after the next sample; the vehicle's reply, None (logged) when none came."""
         msg = encode("join", name=self.name, period_us=int(period_us),
                      deadline_us=int(deadline_us if deadline_us is not None else period_us),
-                     timeout_s=self.timeout_s)
+                     timeout_s=self.timeout_s, release=self.release)
         self.sock.settimeout(0.1)
         end = time.monotonic() + wait_s
         while time.monotonic() < end:
@@ -90,7 +96,7 @@ class LockstepParticipant:
                 continue
             reply = decode(data)
             if reply is not None and reply["op"] == "joined":
-                self.joined = reply
+                self.joined, self.period_us = reply, int(period_us)
                 log.info("lockstep participant %r joined the vehicle at %s:%d (period %d us)",
                          self.name, *self.address, period_us)
                 return reply
@@ -106,13 +112,40 @@ class LockstepParticipant:
         if self.outside:
             return
         period = period_us or self._steady_spacing(time_usec)
-        if period and (self.joined is None or period != self.period_us):
-            if self.join(period) is None:
-                self.outside = True
-                return
-            self.period_us = period
+        rejoin = period and (self.joined is None or period != self.period_us)
+        if rejoin and self.join(period) is None:
+            self.outside = True
+            return
         if self.joined is not None:
             self.sock.sendto(encode("answered", t=int(time_usec)), self.address)
+            self.answers += 1
+
+    @property
+    def releasing(self) -> bool:
+        """The vehicle holds for this participant's answers, which wait for its release."""
+        return self.release and self.joined is not None and self.answers > 0
+
+    def wait_release(self, time_usec: int) -> bool:
+        """Release mode: wait until the vehicle holds for the answer to the sample stamped
+        ``time_usec`` (a release stamped later than it), at most ``timeout_s``. Sending the
+        answer then puts it into the autopilot between two of its steps, at the same step
+        whatever the speed. False (counted) when no release came."""
+        if not self.releasing:
+            return True
+        end = time.monotonic() + self.timeout_s
+        while (left := end - time.monotonic()) > 0:
+            self.sock.settimeout(left)
+            try:
+                data, _ = self.sock.recvfrom(4096)
+            except (TimeoutError, BlockingIOError):
+                break
+            msg = decode(data)
+            if msg is not None and msg["op"] == "release" and int(msg.get("t", 0)) > time_usec:
+                return True
+        self.late_releases += 1
+        log.warning("no lockstep release for the answer to t=%d us within %.2f s: sent anyway",
+                    time_usec, self.timeout_s)
+        return False
 
     def _steady_spacing(self, time_usec: int) -> int:
         last, self._last_t = self._last_t, time_usec

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -77,10 +78,16 @@ def _one(args: argparse.Namespace, speed: str, k: int, work: Path) -> dict:
     if args.duration is not None:
         cmd += ["--duration", f"{args.duration:g}"]
     load0 = os.getloadavg()[0]
-    proc = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                          timeout=WALL_TIMEOUT_S)
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=WALL_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGTERM)  # quadsil fly stops PX4 and the vehicle on SIGTERM
+        stdout, stderr = proc.communicate()
+        stderr = f"no end within {WALL_TIMEOUT_S:g} s\n{stderr}"
     if proc.returncode != 0 or not summary.exists():
-        return {"speed": speed, "run": k, "failed": (proc.stderr or proc.stdout)[-400:]}
+        return {"speed": speed, "run": k, "failed": (stderr or stdout)[-400:]}
     res = json.loads(summary.read_text())
     veh = json.loads((out / "vehicle" / "manifest.json").read_text())
     row = {"speed": speed, "run": k, "status": res["status"], "load": round(load0, 2),
