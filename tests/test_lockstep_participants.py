@@ -93,6 +93,9 @@ def test_release_mode_tells_the_participant_when_the_vehicle_holds_for_it() -> N
         assert part.releasing
         gate.hold(20000, _never)  # not yet due: no release
         assert not part.wait_release(16000) and part.late_releases == 1
+        assert part.lapsed and not part.releasing  # the next answer goes out at once
+        part.answered(8000)  # (the vehicle takes an answer it has as none)
+        assert part.releasing
         released = []
 
         def answer() -> None:

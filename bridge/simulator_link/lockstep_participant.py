@@ -75,6 +75,10 @@ class LockstepParticipant:
         self.period_us = 0
         self.answers = 0  # answered samples told to the vehicle
         self.late_releases = 0  # releases waited for in vain (timeout_s)
+        #: A release did not come: the vehicle stepped on without this participant (it does
+        #: after timeout_s) and will hold for it again only after its next answer, which
+        #: therefore goes out at once.
+        self.lapsed = False
         self._last_t: int | None = None
         self._spacing = 0
         self._same = 0
@@ -119,11 +123,12 @@ class LockstepParticipant:
         if self.joined is not None:
             self.sock.sendto(encode("answered", t=int(time_usec)), self.address)
             self.answers += 1
+            self.lapsed = False
 
     @property
     def releasing(self) -> bool:
         """The vehicle holds for this participant's answers, which wait for its release."""
-        return self.release and self.joined is not None and self.answers > 0
+        return self.release and self.joined is not None and self.answers > 0 and not self.lapsed
 
     def wait_release(self, time_usec: int) -> bool:
         """Release mode: wait until the vehicle holds for the answer to the sample stamped
@@ -143,8 +148,10 @@ class LockstepParticipant:
             if msg is not None and msg["op"] == "release" and int(msg.get("t", 0)) > time_usec:
                 return True
         self.late_releases += 1
-        log.warning("no lockstep release for the answer to t=%d us within %.2f s: sent anyway",
-                    time_usec, self.timeout_s)
+        self.lapsed = True
+        log.warning("no lockstep release for the answer to t=%d us within %.2f s: sent at once "
+                    "until the vehicle holds for this participant again", time_usec,
+                    self.timeout_s)
         return False
 
     def _steady_spacing(self, time_usec: int) -> int:
