@@ -107,6 +107,10 @@ def test_release_mode_tells_the_participant_when_the_vehicle_holds_for_it() -> N
         gate.hold(24000, _never)  # releases, and holds until the answer
         worker.join()
         assert released == [True] and gate.stats.holds == 1 and gate.stats.misses == 0
+        gate.hold(40000, _never)  # the answer to 24000 does not come: a miss, and it is told
+        start = time.monotonic()
+        assert not part.wait_release(24000) and time.monotonic() - start < 0.05
+        assert gate.stats.misses == 1 and part.lapsed
     finally:
         part.close()
         gate.close()

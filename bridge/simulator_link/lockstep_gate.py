@@ -100,6 +100,8 @@ class LockstepGate:
                     p.lapsed = True
                     p.misses += 1
                     self.stats.misses += 1
+                    if p.release:  # it is waiting for a release that will not come
+                        self._tell(p.address, encode("lapsed", t=t_usec))
                     log.warning(
                         "lockstep participant %r missed its answer to the sample after "
                         "t=%d us (%.2f s of wall time): stepping on without it until it "

@@ -15,6 +15,7 @@ Datagrams are JSON objects, one per datagram:
     -> {"op": "leave"}
     <- {"op": "release", "t": 15016000}           (joined with "release": true: the vehicle
                                                    holds the sensors stamped t for an answer)
+    <- {"op": "lapsed", "t": 15016000}            (release mode: it stepped on without it)
 
     with LockstepParticipant(instance=0, name="my-script") as p:
         p.answered(odometry.time_usec)   # joins once the samples' spacing is steady
@@ -145,8 +146,12 @@ class LockstepParticipant:
             except (TimeoutError, BlockingIOError):
                 break
             msg = decode(data)
-            if msg is not None and msg["op"] == "release" and int(msg.get("t", 0)) > time_usec:
+            if msg is None:
+                continue
+            if msg["op"] == "release" and int(msg.get("t", 0)) > time_usec:
                 return True
+            if msg["op"] == "lapsed":  # the vehicle stepped on without this participant
+                break
         self.late_releases += 1
         self.lapsed = True
         log.warning("no lockstep release for the answer to t=%d us within %.2f s: sent at once "
