@@ -149,7 +149,9 @@ class LockstepParticipant:
             if msg is None:
                 continue
             if msg["op"] == "release" and int(msg.get("t", 0)) > time_usec:
-                return True
+                if not self._lapsed_since():
+                    return True
+                break
             if msg["op"] == "lapsed":  # the vehicle stepped on without this participant
                 break
         self.late_releases += 1
@@ -165,6 +167,19 @@ class LockstepParticipant:
         self._same = self._same + 1 if spacing == self._spacing else 1
         self._spacing = spacing
         return spacing if spacing > 0 and self._same >= STEADY else 0
+
+    def _lapsed_since(self) -> bool:
+        """A ``lapsed`` queued right behind a release: that release has run out (consumed);
+        anything else stays queued for the next wait."""
+        try:
+            data = self.sock.recv(4096, socket.MSG_PEEK | socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return False
+        msg = decode(data)
+        if msg is None or msg["op"] != "lapsed":
+            return False
+        self.sock.recv(4096, socket.MSG_DONTWAIT)
+        return True
 
     def leave(self) -> None:
         """Stop being waited for (also when the program ends: :meth:`close`)."""
