@@ -171,15 +171,15 @@ class LockstepParticipant:
     def _lapsed_since(self) -> bool:
         """A ``lapsed`` queued right behind a release: that release has run out (consumed);
         anything else stays queued for the next wait."""
+        self.sock.setblocking(False)
         try:
-            data = self.sock.recv(4096, socket.MSG_PEEK | socket.MSG_DONTWAIT)
+            msg = decode(self.sock.recv(4096, socket.MSG_PEEK))
+            if msg is None or msg["op"] != "lapsed":
+                return False
+            self.sock.recv(4096)
+            return True
         except (BlockingIOError, InterruptedError):
             return False
-        msg = decode(data)
-        if msg is None or msg["op"] != "lapsed":
-            return False
-        self.sock.recv(4096, socket.MSG_DONTWAIT)
-        return True
 
     def leave(self) -> None:
         """Stop being waited for (also when the program ends: :meth:`close`)."""
