@@ -134,9 +134,11 @@ def test_fly_circle_with_px4_attitude_control(px4_build: Px4Build, tmp_path: Pat
     assert offboard_armed
 
 
-#: Run-to-run scatter of PX4 in full lockstep (bench/README.md, PX4 SITL): the same seed at any
-#: speed gives indices within this fraction of each other on every axis.
-SCATTER = 0.03
+#: Run-to-run scatter of PX4 in full lockstep (bench/README.md, PX4 SITL): the same seed comes
+#: out as one of a few discrete outcomes fixed at PX4's boot, whatever the speed (within one,
+#: runs agree within 0.5 %); between them the circle's IAE differed by up to 8 % (x), 38 % (y)
+#: and 12 % (z).
+SCATTER = (0.08, 0.38, 0.12)
 ESTIMATOR_PERIOD_US = 8000  # EKF2 at 125 Hz on the 4 ms IMU
 
 
@@ -167,5 +169,5 @@ def test_fly_px4_same_indices_and_latency_at_any_speed(px4_build: Px4Build,
         assert len(latency) > 900  # 8 s at 125 Hz, nearly all matched
         assert np.percentile(latency, 99) <= ESTIMATOR_PERIOD_US, (speed, np.unique(latency))
     for speed in ("4", "1"):
-        for a, b in zip(iae[speed], iae["max"], strict=True):
-            assert abs(a - b) <= SCATTER * b, (speed, iae)
+        for a, b, scatter in zip(iae[speed], iae["max"], SCATTER, strict=True):
+            assert abs(a - b) <= scatter * min(a, b), (speed, iae)
