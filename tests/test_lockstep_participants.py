@@ -114,3 +114,21 @@ def test_release_mode_tells_the_participant_when_the_vehicle_holds_for_it() -> N
     finally:
         part.close()
         gate.close()
+
+
+def test_fly_puts_the_vehicle_in_full_lockstep_with_px4_only(tmp_path) -> None:
+    """quadsil fly: with PX4 the vehicle serves participants (paced only with --speed N);
+    with the embedded autopilot it does not (its own offboard lockstep)."""
+    import argparse
+
+    from quadsil.runtime.fly_processes import process_commands
+
+    def vehicle(autopilot: str, speed: float | None) -> list[str]:
+        args = argparse.Namespace(airframe="iris", instance=0, seed=0, autopilot=autopilot,
+                                  estimator="ekf", attitude_controller="px4", verbose=0)
+        return dict(process_commands(args, tmp_path, speed, "none"))["vehicle"]
+
+    assert "--participants" in vehicle("px4", None) and "--pace" not in vehicle("px4", None)
+    paced = vehicle("px4", 4.0)
+    assert "--participants" in paced and paced[paced.index("--pace") + 1] == "4"
+    assert "--participants" not in vehicle("embedded", None)
