@@ -132,3 +132,23 @@ def test_fly_puts_the_vehicle_in_full_lockstep_with_px4_only(tmp_path) -> None:
     paced = vehicle("px4", 4.0)
     assert "--participants" in paced and paced[paced.index("--pace") + 1] == "4"
     assert "--participants" not in vehicle("embedded", None)
+
+
+def test_a_sample_the_participant_never_saw_is_skipped_quickly_and_counted() -> None:
+    gate = LockstepGate(0, 4000)
+    part = LockstepParticipant(port=gate.port, timeout_s=TIMEOUT_S, seen_timeout_s=0.03)
+    try:
+        joiner = threading.Thread(target=part.join, args=(8000,))
+        joiner.start()
+        while joiner.is_alive():
+            gate.hold(4000, _never)
+            time.sleep(0.001)
+        part.seen(8000)
+        part.answered(8000)
+        waited = _timed_hold(gate, 24000)  # the sample 16000 never reached it
+        assert 0.03 <= waited < TIMEOUT_S and gate.stats.unseen == 1 and gate.stats.misses == 0
+        part.seen(24000)  # seen but not answered: the long wait, then a miss
+        assert _timed_hold(gate, 32000) >= TIMEOUT_S and gate.stats.misses == 1
+    finally:
+        part.close()
+        gate.close()

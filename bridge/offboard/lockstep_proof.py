@@ -35,8 +35,10 @@ class PingProof:
         self.echoes = 0
         self._pending: list[bytes] | None = None
 
-    def begin(self) -> None:
-        """A sample's answer starts: hold what is sent until :meth:`sent` (release mode)."""
+    def begin(self, time_usec: int) -> None:
+        """The sample stamped ``time_usec`` arrived and its answer starts: hold what is sent
+        until :meth:`sent` (release mode)."""
+        self.participant.seen(time_usec)
         if self.participant.releasing:
             self._pending = []
 

@@ -177,6 +177,9 @@ class NodeConfig:
     lockstep_participant: bool = False
     lockstep_port: int | None = None
     lockstep_timeout_s: float = 0.5  # wall: the vehicle's longest wait for one answer
+    #: wall: how long the vehicle waits for a sample the node has not received (PX4 skipped
+    #: it) before it owes none
+    lockstep_seen_timeout_s: float = 0.05
 
     @property
     def duration(self) -> float:
@@ -367,7 +370,8 @@ class OffboardNode:
         if self.cfg.lockstep_participant:
             self.proof = PingProof(
                 LockstepParticipant(self.cfg.instance, "offboard node", self.cfg.lockstep_port,
-                                    timeout_s=self.cfg.lockstep_timeout_s, release=True),
+                                    timeout_s=self.cfg.lockstep_timeout_s, release=True,
+                                    seen_timeout_s=self.cfg.lockstep_seen_timeout_s),
                 SYSTEM_ID, COMPONENT_ID, self._transmit)
 
     def close(self) -> None:
@@ -512,7 +516,7 @@ class OffboardNode:
         self.last_sample = sample
         self.samples += 1
         if self.proof is not None and self.phase != Phase.CONNECT:
-            self.proof.begin()
+            self.proof.begin(sample.time_usec)
         self._heartbeat(sample.time_usec)
         # Commands leave just before the setpoint that answers this sample, so an autopilot
         # that waits for that answer (offboard lockstep) also sees them at a fixed step.

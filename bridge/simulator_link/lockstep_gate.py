@@ -39,6 +39,11 @@ class Participant:
     timeout_s: float
     release: bool = False  # told when the vehicle holds for it, and answers only then
     released_after: int | None = -1  # answered_usec when it was last released
+    #: Wall seconds the vehicle waits for a sample the participant has not even seen (it
+    #: says "seen" on receipt) before it takes that sample as never sent (None: no such wait)
+    seen_timeout_s: float | None = None
+    seen_usec: int = -1  # the latest sample it has seen
+    unseen: int = 0  # samples taken as never sent to it (skipped by the autopilot)
     answered_usec: int | None = None  # the latest answered sample
     lapsed: bool = False  # missed its deadline; not waited for until it answers again
     holds: int = 0  # steps the vehicle held for it
@@ -62,6 +67,7 @@ class GateStats:
     hold_s: float = 0.0
     max_hold_s: float = 0.0
     misses: int = 0
+    unseen: int = 0
     participants: dict = field(default_factory=dict)  # address -> that participant's account
 
 
@@ -96,7 +102,13 @@ class LockstepGate:
         while due and not stopped():
             now = time.monotonic()
             for p in due:
-                if now - start >= p.timeout_s:
+                if (p.seen_timeout_s is not None and now - start >= p.seen_timeout_s
+                        and p.seen_usec < p.answered_usec + p.period_us):
+                    # the sample never reached it (the autopilot skipped it): no answer owed
+                    p.answered_usec += p.period_us
+                    p.unseen += 1
+                    self.stats.unseen += 1
+                elif now - start >= p.timeout_s:
                     p.lapsed = True
                     p.misses += 1
                     self.stats.misses += 1
@@ -147,7 +159,11 @@ class LockstepGate:
             return
         op = msg["op"]
         p = self.participants.get(addr)
-        if op == "answered" and p is not None:
+        if op == "seen" and p is not None:
+            t = msg.get("t")
+            if isinstance(t, int) and t > p.seen_usec:
+                p.seen_usec = t
+        elif op == "answered" and p is not None:
             t = msg.get("t")
             if isinstance(t, int) and (p.answered_usec is None or t > p.answered_usec):
                 if p.lapsed:
@@ -166,6 +182,8 @@ class LockstepGate:
             deadline = int(msg.get("deadline_us", period))
             timeout = min(MAX_TIMEOUT_S, float(msg.get("timeout_s", 1.0)))
             release = bool(msg.get("release", False))
+            seen = msg.get("seen_timeout_s")
+            seen_timeout = None if seen is None else min(MAX_TIMEOUT_S, float(seen))
         except (KeyError, TypeError, ValueError):
             log.warning("lockstep join from %s:%d without a valid period_us ignored", *addr)
             return
@@ -182,7 +200,8 @@ class LockstepGate:
             log.info("lockstep participant %r now: period %d us, deadline %d us, timeout "
                      "%.2f s", name, period, deadline, timeout)
         elif p is None:
-            self.participants[addr] = Participant(name, addr, period, deadline, timeout, release)
+            self.participants[addr] = Participant(name, addr, period, deadline, timeout, release,
+                                                  seen_timeout_s=seen_timeout)
             self.stats.joins += 1
             log.info("lockstep participant %r joined from %s:%d: period %d us, deadline %d us, "
                      "timeout %.2f s", name, *addr, period, deadline, timeout)
@@ -198,7 +217,7 @@ class LockstepGate:
     def _account(p: Participant) -> dict:
         return {"name": p.name, "period_us": p.period_us, "holds": p.holds,
                 "hold_s": round(p.hold_s, 3), "max_hold_s": round(p.max_hold_s, 4),
-                "misses": p.misses, "answered_usec": p.answered_usec}
+                "misses": p.misses, "unseen": p.unseen, "answered_usec": p.answered_usec}
 
     def summary(self) -> dict:
         """The account of every participant (joined now or left) and the totals."""
@@ -207,5 +226,5 @@ class LockstepGate:
             parts[f"{addr[0]}:{addr[1]}"] = self._account(p)
         s = self.stats
         return {"joins": s.joins, "holds": s.holds, "hold_s": round(s.hold_s, 3),
-                "max_hold_s": round(s.max_hold_s, 4), "misses": s.misses,
+                "max_hold_s": round(s.max_hold_s, 4), "misses": s.misses, "unseen": s.unseen,
                 "participants": parts}

@@ -11,6 +11,7 @@ Datagrams are JSON objects, one per datagram:
 
     -> {"op": "join", "name": "offboard", "period_us": 8000, "deadline_us": 8000, "timeout_s": 1}
     <- {"op": "joined", "step_us": 4000, "time_usec": 15004000}
+    -> {"op": "seen", "t": 15008000}              (joined with "seen_timeout_s": on receipt)
     -> {"op": "answered", "t": 15008000}          (the sample's time_usec)
     -> {"op": "leave"}
     <- {"op": "release", "t": 15016000}           (joined with "release": true: the vehicle
@@ -64,10 +65,13 @@ class LockstepParticipant:
 
     def __init__(self, instance: int = 0, name: str = "participant", port: int | None = None,
                  timeout_s: float = DEFAULT_TIMEOUT_S, host: str = "127.0.0.1",
-                 release: bool = False) -> None:
+                 release: bool = False, seen_timeout_s: float | None = None) -> None:
         self.name = name
         self.timeout_s = timeout_s
         self.release = release  # answers go out only when the vehicle holds for them
+        #: Says "seen" on each sample's receipt (:meth:`seen`); a sample not seen within this
+        #: many wall seconds of the vehicle's hold counts as never sent (the autopilot skipped it)
+        self.seen_timeout_s = seen_timeout_s
         self.address = (host, participant_port(instance) if port is None else port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, 0))
@@ -90,7 +94,8 @@ class LockstepParticipant:
         period) after the next sample; the vehicle's reply, None (logged) when none came."""
         msg = encode("join", name=self.name, period_us=int(period_us),
                      deadline_us=int(deadline_us if deadline_us is not None else period_us),
-                     timeout_s=self.timeout_s, release=self.release)
+                     timeout_s=self.timeout_s, release=self.release,
+                     seen_timeout_s=self.seen_timeout_s)
         self.sock.settimeout(0.1)
         end = time.monotonic() + wait_s
         while time.monotonic() < end:
@@ -125,6 +130,11 @@ class LockstepParticipant:
             self.sock.sendto(encode("answered", t=int(time_usec)), self.address)
             self.answers += 1
             self.lapsed = False
+
+    def seen(self, time_usec: int) -> None:
+        """The sample stamped ``time_usec`` has arrived (with ``seen_timeout_s``)."""
+        if self.seen_timeout_s is not None and self.joined is not None:
+            self.sock.sendto(encode("seen", t=int(time_usec)), self.address)
 
     @property
     def releasing(self) -> bool:
