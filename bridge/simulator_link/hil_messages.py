@@ -155,9 +155,8 @@ class HilEncoder:
             time_usec, ax, ay, az, gx, gy, gz, mx, my, mz, p_hpa, 0.0, p_alt, temp, fields, 0
         )))
 
-    def gps(self, utc_usec: int, frame: SensorFrame, fix: bool = True) -> None:
-        """HIL_GPS for the frame's fix (exact geodetic conversion), if it has one; ``fix``
-        False sends it as no fix (fix_type 0)."""
+    def gps(self, utc_usec: int, frame: SensorFrame) -> None:
+        """HIL_GPS for the frame's fix (exact geodetic conversion), if it has one."""
         g = frame.gps
         if g is None:
             return
@@ -168,7 +167,7 @@ class HilEncoder:
         cog = math.degrees(math.atan2(ve, vn)) % 360.0
         msg = _GPS(
             utc_usec,
-            g.fix_type if fix else 0,
+            g.fix_type,
             _i32(lat * 1e7),
             _i32(lon * 1e7),
             _i32(alt * 1e3),

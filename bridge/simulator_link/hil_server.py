@@ -113,10 +113,6 @@ class HilConfig:
     #: lockstep: serve lockstep participants on UDP at the HIL port's number and hold each
     #: step until they answered (bridge/simulator_link/lockstep_gate.py)
     participants: bool = False
-    #: HIL_GPS says "no fix" before this simulated time (us): PX4's EKF2 then starts its GPS
-    #: checks, and takes its origin, at the same simulated time in every run, whenever its
-    #: wall-clock boot started it (docs/lockstep-participants.md)
-    gps_fix_from_us: int = 0
 
     @property
     def tcp_port(self) -> int:
@@ -518,8 +514,7 @@ class HilServer:
         vehicle = self.vehicle
         enc.sensor(t_us, frame)
         if frame.gps is not None:
-            enc.gps(self.utc_start_usec + vehicle.time_us, frame,
-                    vehicle.time_us >= self.config.gps_fix_from_us)
+            enc.gps(self.utc_start_usec + vehicle.time_us, frame)
         if self.config.groundtruth:
             enc.groundtruth(t_us)
         if vehicle.time_us >= self._next_heartbeat_us:

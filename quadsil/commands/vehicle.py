@@ -285,10 +285,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: let programs join the lockstep on UDP 127.0.0.1 at the HIL "
                         "port's number and hold each step until they answered "
                         "(docs/lockstep-participants.md; quadsil fly --autopilot px4 sets it)")
-    p.add_argument("--gps-fix-from", type=float, default=0.0, metavar="S",
-                   help="HIL_GPS reports no fix before S simulated seconds, so that PX4's EKF2 "
-                        "takes its origin at the same time in every run (quadsil fly "
-                        "--autopilot px4 sets it)")
     p.add_argument("--no-log", action="store_true",
                    help="record no time series; without --out, write no run directory at all")
     p.add_argument("--inject-nan-at", type=float, default=None, metavar="S",
@@ -366,7 +362,6 @@ def run(args: argparse.Namespace) -> int:
         hold_on_crash=args.hold_on_crash,
         lockstep_pace=args.pace or 0.0,
         participants=args.participants,
-        gps_fix_from_us=int(round(args.gps_fix_from * 1e6)),
     )
     rates = telemetry_rates(args, VEHICLE_ONLY_RATES) if args.zenoh is not None else None
     out = args.out

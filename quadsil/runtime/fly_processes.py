@@ -17,11 +17,6 @@ from pathlib import Path
 
 from quadsil.runtime.errors import UsageError
 
-#: With PX4 the vehicle's GPS has a fix from this simulated second on: EKF2, started at a time
-#: set by PX4's wall-clock boot, then passes its 10 s of GPS checks and takes its origin from
-#: the same GPS sample in every run (the origin decided between discrete outcomes of a seed).
-PX4_GPS_FIX_FROM_S = 2.0
-
 
 def process_commands(args: argparse.Namespace, out: Path, speed: float | None,
                      vehicle_disturbance: str) -> list[tuple[str, list[str]]]:
@@ -36,8 +31,7 @@ def process_commands(args: argparse.Namespace, out: Path, speed: float | None,
     elif args.autopilot == "px4":
         # PX4 paces nothing: the vehicle waits for PX4's answer and the offboard node's (a
         # lockstep participant) every step, and holds its wall clock to at most N x
-        veh += ["--lockstep", "--hold-on-crash", "--participants",
-                "--gps-fix-from", f"{PX4_GPS_FIX_FROM_S:g}"]
+        veh += ["--lockstep", "--hold-on-crash", "--participants"]
         if speed is not None:
             veh += ["--pace", f"{speed:g}"]
     else:
