@@ -1,13 +1,10 @@
 """A lockstep participant: a program the vehicle waits for before it moves the clock on.
 
-The vehicle is the clock master of the lockstep (docs/lockstep-participants.md). A participant
-(the offboard node, a MAVSDK script, a Zenoh client) joins on the vehicle's participant port,
-UDP 127.0.0.1:4560+i (the HIL port's number), and after each state sample it has answered,
-and whose answer is inside the autopilot, says so with the sample's time. The vehicle then
-never sends sensors stamped ``T + period + deadline`` or later before the sample after T is
-answered, waiting at most ``timeout_s`` of wall time, counted.
-
-Datagrams are JSON objects, one per datagram:
+A participant (the offboard node, a MAVSDK script, a Zenoh client) joins on the vehicle's
+participant port, UDP 127.0.0.1:4560+i, and says, for each state sample, when its answer is
+inside the autopilot. The vehicle then never sends sensors stamped ``T + period + deadline``
+or later before the sample after T is answered, waiting at most ``timeout_s`` of wall time,
+counted. JSON datagrams (docs/lockstep-participants.md):
 
     -> {"op": "join", "name": "offboard", "period_us": 8000, "deadline_us": 8000, "timeout_s": 1}
     <- {"op": "joined", "step_us": 4000, "time_usec": 15004000}
