@@ -43,7 +43,8 @@ class Participant:
     #: says "seen" on receipt) before it takes that sample as never sent (None: no such wait)
     seen_timeout_s: float | None = None
     seen_usec: int = -1  # the latest sample it has seen
-    unseen: int = 0  # samples taken as never sent to it (skipped by the autopilot)
+    unseen: int = 0  # steps on which a due sample had not reached it (not waited for)
+    expect_from_usec: int = 0  # after such a step: the next step to look for it again
     answered_usec: int | None = None  # the latest answered sample
     lapsed: bool = False  # missed its deadline; not waited for until it answers again
     holds: int = 0  # steps the vehicle held for it
@@ -52,10 +53,24 @@ class Participant:
     misses: int = 0  # holds that ran out of time
 
     def due(self, t_usec: int) -> bool:
-        """The sensors stamped ``t_usec`` must wait for this participant's next answer."""
+        """The sensors stamped ``t_usec`` must wait for this participant's next answer: the
+        next sample (one period after the answered one) is due. A participant that says what
+        it has seen is waited for, fully, only for a sample it has seen, from that sample's
+        own deadline on (the autopilot's samples need not come at a fixed period); for one it
+        has not seen, only briefly (:meth:`LockstepGate.hold`)."""
         a = self.answered_usec
-        return (a is not None and not self.lapsed
-                and t_usec >= a + self.period_us + self.deadline_us)
+        if a is None or self.lapsed:
+            return False
+        if self.seen_timeout_s is None:
+            return t_usec >= a + self.period_us + self.deadline_us
+        if self.seen_usec > a:
+            return t_usec >= self.seen_usec + self.deadline_us
+        return t_usec >= max(a + self.period_us + self.deadline_us, self.expect_from_usec)
+
+    @property
+    def owes_seen(self) -> bool:
+        """It has seen a sample it has not answered yet."""
+        return self.answered_usec is not None and self.seen_usec > self.answered_usec
 
 
 @dataclass
@@ -102,10 +117,11 @@ class LockstepGate:
         while due and not stopped():
             now = time.monotonic()
             for p in due:
-                if (p.seen_timeout_s is not None and now - start >= p.seen_timeout_s
-                        and p.seen_usec < p.answered_usec + p.period_us):
-                    # the sample never reached it (the autopilot skipped it): no answer owed
-                    p.answered_usec += p.period_us
+                if (p.seen_timeout_s is not None and not p.owes_seen
+                        and now - start >= p.seen_timeout_s):
+                    # no sample has reached it: none owed at this step (the autopilot's next
+                    # one is later, or comes with the next step)
+                    p.expect_from_usec = t_usec + self.step_us
                     p.unseen += 1
                     self.stats.unseen += 1
                 elif now - start >= p.timeout_s:
@@ -138,8 +154,15 @@ class LockstepGate:
         """Tell each release-mode participant in ``due`` that the vehicle holds for it, once
         per answer it still owes."""
         for p in due:
-            if p.release and p.released_after != p.answered_usec:
+            if p.seen_timeout_s is not None:
+                if not p.owes_seen or p.released_after == p.seen_usec:
+                    continue  # released only for a sample it has
+                p.released_after = p.seen_usec
+            elif p.released_after == p.answered_usec:
+                continue
+            else:
                 p.released_after = p.answered_usec
+            if p.release:
                 self._tell(p.address, encode("release", t=t_usec))
 
     def _drain(self) -> None:
