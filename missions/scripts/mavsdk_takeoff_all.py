@@ -17,6 +17,9 @@ import time
 
 from quadsil.missions.scripts.mavsdk_common import MavsdkMissionError, _wait
 
+#: Wall seconds an arming or takeoff that PX4 denies is tried again.
+ARM_RETRY_S = 30.0
+
 
 def takeoff_and_land(instance: int, altitude_m: float, hold_s: float) -> float:
     """Arm, take off to ``altitude_m``, hold ``hold_s`` (wall), land; the altitude reached."""
@@ -35,12 +38,19 @@ def takeoff_and_land(instance: int, altitude_m: float, hold_s: float) -> float:
             raise MavsdkMissionError(f"no autopilot on {url}")
         tel, action = Telemetry(system), Action(system)
         _wait(tel.health_all_ok, 120.0, "health (position, home, armable)")
-        try:
-            action.set_takeoff_altitude(altitude_m)
-            action.arm()
-            action.takeoff()
-        except ActionError as exc:
-            raise MavsdkMissionError(f"takeoff refused: {exc}") from None
+        # PX4's own pre-arm checks may lag MAVSDK's health by a moment (heading estimate not
+        # yet stable): an arming denied is tried again, for ARM_RETRY_S
+        deadline = time.monotonic() + ARM_RETRY_S
+        while True:
+            try:
+                action.set_takeoff_altitude(altitude_m)
+                action.arm()
+                action.takeoff()
+                break
+            except ActionError as exc:
+                if time.monotonic() > deadline:
+                    raise MavsdkMissionError(f"takeoff refused: {exc}") from None
+                time.sleep(1.0)
         _wait(lambda: tel.position().relative_altitude_m > 0.9 * altitude_m, 120.0,
               f"{0.9 * altitude_m:.2f} m")  # fmt: skip
         time.sleep(hold_s)

@@ -1,9 +1,9 @@
 """``quadsil up --autopilot px4``: N PX4 SITL instances, each flying its quadsil vehicle.
 
-Instance i: ``quadsil vehicle --instance i --lockstep`` on TCP 4560+i (paced to ``--speed`` x
-real time, 1x by default: PX4 paces nothing in lockstep), PX4 SITL ``-i i`` with its own
-links (GCS 18570+i -> 14550, API 14580+i -> 14540+i, as PX4's multi-vehicle SITL) and the
-airframe's MPC_THR_HOVER, its console and working directory in ``--out``/px4-i (a temporary
+Instance i: ``quadsil vehicle --instance i --lockstep --participants`` on TCP 4560+i (paced to
+``--speed`` x real time, 1x by default: PX4 paces nothing in lockstep), PX4 SITL ``-i i`` with
+its own links (GCS 18570+i -> 14550, API 14580+i -> 14540+i, as PX4's multi-vehicle SITL) and
+the airframe's MPC_THR_HOVER, its console and working directory in ``--out``/px4-i (a temporary
 directory without ``--out``). With Zenoh the vehicles publish their truth and one
 :class:`~quadsil.bridge.px4.report_link.Px4Reporter` per instance what PX4 reports.
 """
@@ -46,10 +46,12 @@ def check_px4_options(args: argparse.Namespace):
 
 
 def vehicle_clock_args(speed: float | None) -> list[str]:
-    """A vehicle's clock under PX4: lockstep, paced to ``speed`` x (None: 1x, inf: unpaced)."""
+    """A vehicle's clock under PX4: lockstep, paced to ``speed`` x (None: 1x, inf: unpaced),
+    open to lockstep participants (a script that joins is waited for, as fly's node is)."""
+    clock = ["--lockstep", "--participants"]
     if speed is not None and math.isinf(speed):
-        return ["--lockstep"]
-    return ["--lockstep", "--pace", f"{1.0 if speed is None else speed:g}"]
+        return clock
+    return [*clock, "--pace", f"{1.0 if speed is None else speed:g}"]
 
 
 class Px4Fleet:
