@@ -142,6 +142,22 @@ class _Disturbance:
     spec: object = None
     wrench: WrenchFn | None = None
     out: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    #: ``disturbance_at`` and the D_X, D_Y, D_Z, D_PHI, D_THETA, D_PSI slots, imported once
+    #: a spec is given (they import numba, which a vehicle without disturbance never needs)
+    evaluate: Callable | None = None
+    slots: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.spec is None:
+            return
+        from quadsil.model.paper_model import D_PHI, D_PSI, D_THETA, D_X, D_Y, D_Z
+        from quadsil.vehicle.disturbances import disturbance_at
+
+        self.evaluate = disturbance_at
+        self.slots = (D_X, D_Y, D_Z, D_PHI, D_THETA, D_PSI)
+        # the first call loads the compiled function (numba's start-up, about a second):
+        # paid here, while the autopilot starts, rather than in the first lockstep step
+        disturbance_at(0.0, self.spec.table, self.out)
 
 
 class FlightVehicle:
@@ -272,18 +288,16 @@ class FlightVehicle:
         tx, ty, tz = tau
         d = self._dist
         if d.spec is not None:
-            from quadsil.model.paper_model import D_PHI, D_PSI, D_THETA, D_X, D_Y, D_Z
-            from quadsil.vehicle.disturbances import disturbance_at
-
-            disturbance_at(t_s, d.spec.table, d.out)
+            d.evaluate(t_s, d.spec.table, d.out)
             out = d.out.tolist()  # plain floats keep the state list free of NumPy scalars
+            sx, sy, sz, sphi, stheta, spsi = d.slots
             ix, iy, iz = self._inertia
-            ax += out[D_X]
-            ay += out[D_Y]
-            az += out[D_Z]
-            tx += ix * out[D_PHI]
-            ty += iy * out[D_THETA]
-            tz += iz * out[D_PSI]
+            ax += out[sx]
+            ay += out[sy]
+            az += out[sz]
+            tx += ix * out[sphi]
+            ty += iy * out[stheta]
+            tz += iz * out[spsi]
         if d.wrench is not None:
             (fx, fy, fz), (ux, uy, uz) = d.wrench(t_s)
             m = self.airframe.mass_kg
