@@ -17,13 +17,14 @@ from pymavlink.dialects.v20 import common as mavlink2
 HEADER = struct.Struct("<BBBBBBBHB")  # STX, len, incompat, compat, seq, sysid, compid, msgid
 CRC16 = struct.Struct("<H")
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX, if pymavlink has it
+_BYTE = tuple(bytes((i,)) for i in range(256))  # the CRC extra as one byte, prebuilt
 
 
 def mavlink_crc(data: bytes | bytearray | memoryview, crc_extra: int) -> int:
     """MAVLink's CRC-16/MCRF4XX of a frame's header and payload (``data``: everything after
     the start byte, before the checksum) with the message's CRC extra."""
-    if _MCRF4XX is not None:
-        return _MCRF4XX(bytes(data) + bytes((crc_extra,)), 0xFFFF)
+    if _MCRF4XX is not None:  # no copy: fastcrc reads any buffer and chains its state
+        return _MCRF4XX(_BYTE[crc_extra], _MCRF4XX(data, 0xFFFF))
     c = mavlink2.x25crc(bytes(data))
     c.accumulate(bytes((crc_extra,)))
     return c.crc
