@@ -476,3 +476,17 @@ def test_unrolled_rk4_equals_the_reference_step():
         b.step_reference(DT, f, (0.1, -0.2, 0.05), tau, 0.01)
     assert a.x == pytest.approx(b.x, abs=1e-12)
     assert a.accel_enu_m_s2 == pytest.approx(b.accel_enu_m_s2, abs=1e-9)
+
+
+def test_compiled_rk4_step_equals_its_interpreted_source_bit_for_bit():
+    from quadsil.vehicle.rigid_body import rk4_free_step
+
+    b = RigidBody(1.5, (0.029, 0.03, 0.055), (0.1, 0.2, 0.3), (0.001, 0.002, 0.003))
+    b.set_state((1, 2, 3), (0.5, -0.3, 0.2), (0.9, 0.1, -0.2, 0.3), (0.4, -0.5, 0.6))
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        inputs = (*rng.uniform(-1, 1, 2), rng.uniform(10, 20), *rng.uniform(-0.3, 0.3, 3),
+                  *rng.uniform(-0.1, 0.1, 3), rng.uniform(-0.01, 0.01))
+        args = (*b.x, *(float(v) for v in inputs), DT, b._consts)
+        assert rk4_free_step(*args) == rk4_free_step.py_func(*args)
+        b.x = list(rk4_free_step(*args)[:13])

@@ -22,6 +22,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 #: Indices into :attr:`RigidBody.x`.
@@ -82,6 +83,9 @@ class RigidBody:
         self._inv_i = (1.0 / ix, 1.0 / iy, 1.0 / iz)
         self._i_diff = (iz - iy, ix - iz, iy - ix)
         self._dang = tuple(float(d) for d in angular_damping_n_m_s_rad)
+        #: what :func:`rk4_free_step` reads: 1/m, drag/m, 1/I, the Euler terms, damping
+        self._consts = np.array((self._inv_m, *self._dlin, *self._inv_i, *self._i_diff,
+                                 *self._dang))
         self.x: list[float] = [0.0] * 13
         self.x[QW] = 1.0
         #: Mean world acceleration over the last step (m/s^2, ENU); what an IMU integrates.
@@ -157,82 +161,16 @@ class RigidBody:
     def step(self, dt_s: float, f_body, a_ext, tau_body, h_rotor_z: float = 0.0) -> None:
         """Advance one fixed RK4 step of dt_s seconds with the inputs held.
 
-        The same equations as :meth:`derivative`, written out on local floats (no lists, no
-        method calls per stage): this is the hot path of every HIL step.
+        The same equations as :meth:`derivative`, written out on scalars in the compiled
+        :func:`rk4_free_step` (no lists, no calls per stage): the hot path of every HIL step.
         """
-        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = self.x
         fx, fy, fz = f_body
-        gx, gy, gz = a_ext[0], a_ext[1], a_ext[2] - self.gravity_m_s2
         tx, ty, tz = tau_body
-        im = self._inv_m
-        cx, cy, cz = self._dlin
-        iix, iiy, iiz = self._inv_i
-        d1, d2, d3 = self._i_diff
-        ex, ey, ez = self._dang
-        h = h_rotor_z
-
-        def f(vx, vy, vz, w, x, y, z, p, q, r):
-            return (
-                ((1 - 2 * (y * y + z * z)) * fx + 2 * (x * y - w * z) * fy
-                 + 2 * (x * z + w * y) * fz) * im + gx - cx * vx,
-                (2 * (x * y + w * z) * fx + (1 - 2 * (x * x + z * z)) * fy
-                 + 2 * (y * z - w * x) * fz) * im + gy - cy * vy,
-                (2 * (x * z - w * y) * fx + 2 * (y * z + w * x) * fy
-                 + (1 - 2 * (x * x + y * y)) * fz) * im + gz - cz * vz,
-                -0.5 * (x * p + y * q + z * r),
-                0.5 * (w * p + y * r - z * q),
-                0.5 * (w * q + z * p - x * r),
-                0.5 * (w * r + x * q - y * p),
-                (tx - d1 * q * r - h * q - ex * p) * iix,
-                (ty - d2 * r * p + h * p - ey * q) * iiy,
-                (tz - d3 * p * q - ez * r) * iiz,
-            )
-
-        a1x, a1y, a1z, b1w, b1x, b1y, b1z, c1x, c1y, c1z = f(vx, vy, vz, qw, qx, qy, qz,
-                                                            wx, wy, wz)
-        k = 0.5 * dt_s
-        v2x, v2y, v2z = vx + k * a1x, vy + k * a1y, vz + k * a1z
-        a2x, a2y, a2z, b2w, b2x, b2y, b2z, c2x, c2y, c2z = f(
-            v2x, v2y, v2z, qw + k * b1w, qx + k * b1x, qy + k * b1y, qz + k * b1z,
-            wx + k * c1x, wy + k * c1y, wz + k * c1z,
-        )
-        v3x, v3y, v3z = vx + k * a2x, vy + k * a2y, vz + k * a2z
-        a3x, a3y, a3z, b3w, b3x, b3y, b3z, c3x, c3y, c3z = f(
-            v3x, v3y, v3z, qw + k * b2w, qx + k * b2x, qy + k * b2y, qz + k * b2z,
-            wx + k * c2x, wy + k * c2y, wz + k * c2z,
-        )
-        k = dt_s
-        v4x, v4y, v4z = vx + k * a3x, vy + k * a3y, vz + k * a3z
-        a4x, a4y, a4z, b4w, b4x, b4y, b4z, c4x, c4y, c4z = f(
-            v4x, v4y, v4z, qw + k * b3w, qx + k * b3x, qy + k * b3y, qz + k * b3z,
-            wx + k * c3x, wy + k * c3y, wz + k * c3z,
-        )
-        c = dt_s / 6.0
-        nvx = vx + c * (a1x + 2.0 * (a2x + a3x) + a4x)
-        nvy = vy + c * (a1y + 2.0 * (a2y + a3y) + a4y)
-        nvz = vz + c * (a1z + 2.0 * (a2z + a3z) + a4z)
-        nqw = qw + c * (b1w + 2.0 * (b2w + b3w) + b4w)
-        nqx = qx + c * (b1x + 2.0 * (b2x + b3x) + b4x)
-        nqy = qy + c * (b1y + 2.0 * (b2y + b3y) + b4y)
-        nqz = qz + c * (b1z + 2.0 * (b2z + b3z) + b4z)
-        n = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
-        inv_dt = 1.0 / dt_s
-        self.accel_enu_m_s2 = ((nvx - vx) * inv_dt, (nvy - vy) * inv_dt, (nvz - vz) * inv_dt)
-        self.x = [
-            px + c * (vx + 2.0 * (v2x + v3x) + v4x),
-            py + c * (vy + 2.0 * (v2y + v3y) + v4y),
-            pz + c * (vz + 2.0 * (v2z + v3z) + v4z),
-            nvx,
-            nvy,
-            nvz,
-            nqw * n,
-            nqx * n,
-            nqy * n,
-            nqz * n,
-            wx + c * (c1x + 2.0 * (c2x + c3x) + c4x),
-            wy + c * (c1y + 2.0 * (c2y + c3y) + c4y),
-            wz + c * (c1z + 2.0 * (c2z + c3z) + c4z),
-        ]
+        r = rk4_free_step(*self.x, fx, fy, fz, a_ext[0], a_ext[1],
+                          a_ext[2] - self.gravity_m_s2, tx, ty, tz, h_rotor_z, dt_s,
+                          self._consts)  # fmt: skip
+        self.x = list(r[:13])
+        self.accel_enu_m_s2 = r[13:]
 
     def step_reference(self, dt_s: float, f_body, a_ext, tau_body, h_rotor_z: float = 0.0) -> None:
         """The same RK4 step written generically over :meth:`derivative` (kept as the
@@ -304,3 +242,80 @@ def _rk4(s0: list[float], f: Callable[[list[float]], tuple], h: float) -> list[f
     s[8] *= n
     s[9] *= n
     return s
+
+
+@numba.njit(cache=True)
+def rk4_free_step(px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, fx, fy, fz, gx, gy, gz,
+                  tx, ty, tz, h, dt_s, consts):  # fmt: skip
+    """One RK4 step of :meth:`RigidBody.derivative`'s equations on scalars: the 13 states,
+    the body force, the external plus gravity acceleration (g*), the body torque, the rotor
+    momentum h, the step and ``RigidBody._consts``; returns the 13 new states (quaternion
+    renormalised) and the mean world acceleration over the step."""
+    im, cx, cy, cz, iix, iiy, iiz, d1, d2, d3, ex, ey, ez = (
+        consts[0], consts[1], consts[2], consts[3], consts[4], consts[5], consts[6],
+        consts[7], consts[8], consts[9], consts[10], consts[11], consts[12])  # fmt: skip
+
+    def f(vx, vy, vz, w, x, y, z, p, q, r):
+        return (
+            ((1 - 2 * (y * y + z * z)) * fx + 2 * (x * y - w * z) * fy
+             + 2 * (x * z + w * y) * fz) * im + gx - cx * vx,
+            (2 * (x * y + w * z) * fx + (1 - 2 * (x * x + z * z)) * fy
+             + 2 * (y * z - w * x) * fz) * im + gy - cy * vy,
+            (2 * (x * z - w * y) * fx + 2 * (y * z + w * x) * fy
+             + (1 - 2 * (x * x + y * y)) * fz) * im + gz - cz * vz,
+            -0.5 * (x * p + y * q + z * r),
+            0.5 * (w * p + y * r - z * q),
+            0.5 * (w * q + z * p - x * r),
+            0.5 * (w * r + x * q - y * p),
+            (tx - d1 * q * r - h * q - ex * p) * iix,
+            (ty - d2 * r * p + h * p - ey * q) * iiy,
+            (tz - d3 * p * q - ez * r) * iiz,
+        )
+
+    a1x, a1y, a1z, b1w, b1x, b1y, b1z, c1x, c1y, c1z = f(vx, vy, vz, qw, qx, qy, qz,
+                                                        wx, wy, wz)
+    k = 0.5 * dt_s
+    v2x, v2y, v2z = vx + k * a1x, vy + k * a1y, vz + k * a1z
+    a2x, a2y, a2z, b2w, b2x, b2y, b2z, c2x, c2y, c2z = f(
+        v2x, v2y, v2z, qw + k * b1w, qx + k * b1x, qy + k * b1y, qz + k * b1z,
+        wx + k * c1x, wy + k * c1y, wz + k * c1z,
+    )
+    v3x, v3y, v3z = vx + k * a2x, vy + k * a2y, vz + k * a2z
+    a3x, a3y, a3z, b3w, b3x, b3y, b3z, c3x, c3y, c3z = f(
+        v3x, v3y, v3z, qw + k * b2w, qx + k * b2x, qy + k * b2y, qz + k * b2z,
+        wx + k * c2x, wy + k * c2y, wz + k * c2z,
+    )
+    k = dt_s
+    v4x, v4y, v4z = vx + k * a3x, vy + k * a3y, vz + k * a3z
+    a4x, a4y, a4z, b4w, b4x, b4y, b4z, c4x, c4y, c4z = f(
+        v4x, v4y, v4z, qw + k * b3w, qx + k * b3x, qy + k * b3y, qz + k * b3z,
+        wx + k * c3x, wy + k * c3y, wz + k * c3z,
+    )
+    c = dt_s / 6.0
+    nvx = vx + c * (a1x + 2.0 * (a2x + a3x) + a4x)
+    nvy = vy + c * (a1y + 2.0 * (a2y + a3y) + a4y)
+    nvz = vz + c * (a1z + 2.0 * (a2z + a3z) + a4z)
+    nqw = qw + c * (b1w + 2.0 * (b2w + b3w) + b4w)
+    nqx = qx + c * (b1x + 2.0 * (b2x + b3x) + b4x)
+    nqy = qy + c * (b1y + 2.0 * (b2y + b3y) + b4y)
+    nqz = qz + c * (b1z + 2.0 * (b2z + b3z) + b4z)
+    n = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
+    inv_dt = 1.0 / dt_s
+    return (
+        px + c * (vx + 2.0 * (v2x + v3x) + v4x),
+        py + c * (vy + 2.0 * (v2y + v3y) + v4y),
+        pz + c * (vz + 2.0 * (v2z + v3z) + v4z),
+        nvx,
+        nvy,
+        nvz,
+        nqw * n,
+        nqx * n,
+        nqy * n,
+        nqz * n,
+        wx + c * (c1x + 2.0 * (c2x + c3x) + c4x),
+        wy + c * (c1y + 2.0 * (c2y + c3y) + c4y),
+        wz + c * (c1z + 2.0 * (c2z + c3z) + c4z),
+        (nvx - vx) * inv_dt,
+        (nvy - vy) * inv_dt,
+        (nvz - vz) * inv_dt,
+    )
