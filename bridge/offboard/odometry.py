@@ -14,6 +14,7 @@ that an ODOMETRY sharing it still takes the fast decoder.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,8 @@ from quadsil.model.paper_model import (
 )
 
 M = mavlink2
+_BODY_FRAMES = (M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_NED)
+_ZERO12 = [0.0] * N_STATE
 
 
 @dataclass(frozen=True)
@@ -56,17 +59,21 @@ def state_from_odometry(msg) -> StateSample | None:
     Plain floats throughout (bridge/frames.py scalar paths): this runs at 250 Hz of
     simulated time, several times faster than real time.
     """
-    qw, qx, qy, qz = (float(v) for v in msg.q)
+    qw, qx, qy, qz = msg.q
+    qw, qx, qy, qz = float(qw), float(qx), float(qy), float(qz)
     px, py, pz = float(msg.x), float(msg.y), float(msg.z)
     vx, vy, vz = float(msg.vx), float(msg.vy), float(msg.vz)
     rr, pr, yr = float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)
-    if not all(math.isfinite(v) for v in (qw, qx, qy, qz, px, py, pz, vx, vy, vz, rr, pr, yr)):
+    # all finite: each times 0 is 0 (an inf or a NaN gives NaN), and a sum of zeros is 0
+    if not math.isfinite(qw * 0.0 + qx * 0.0 + qy * 0.0 + qz * 0.0 + px * 0.0 + py * 0.0
+                         + pz * 0.0 + vx * 0.0 + vy * 0.0 + vz * 0.0 + rr * 0.0 + pr * 0.0
+                         + yr * 0.0):  # fmt: skip
         return None
     norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     if not 0.5 < norm < 1.5:
         return None
     q_ned_frd = (qw / norm, qx / norm, qy / norm, qz / norm)
-    if int(msg.child_frame_id) in (M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_NED):
+    if int(msg.child_frame_id) in _BODY_FRAMES:
         vel_ned = frames.vector_frd_to_ned(q_ned_frd, (vx, vy, vz))
     else:  # MAV_FRAME_LOCAL_NED / LOCAL_FRD: already in the world frame
         vel_ned = (vx, vy, vz)
@@ -74,11 +81,12 @@ def state_from_odometry(msg) -> StateSample | None:
     phi, theta, psi = frames.euler_zyx_from_quat(q_enu_flu)
     rate_flu = frames.flu_to_frd_xyz(rr, pr, yr)  # the same sign flip both ways
     phid, thetad, psid = frames.euler_rates_zyx(phi, theta, rate_flu)
-    x = np.empty(N_STATE)
-    x[S_X], x[S_Y], x[S_Z] = frames.enu_to_ned_xyz(px, py, pz)  # NED->ENU is the same swap
-    x[S_XD], x[S_YD], x[S_ZD] = frames.enu_to_ned_xyz(*vel_ned)
-    x[S_PHI], x[S_THETA], x[S_PSI] = phi, theta, psi
-    x[S_PHID], x[S_THETAD], x[S_PSID] = phid, thetad, psid
+    v = _ZERO12.copy()  # the S_* slots filled in a list, then one array
+    v[S_X], v[S_Y], v[S_Z] = frames.enu_to_ned_xyz(px, py, pz)  # NED->ENU is the same swap
+    v[S_XD], v[S_YD], v[S_ZD] = frames.enu_to_ned_xyz(*vel_ned)
+    v[S_PHI], v[S_THETA], v[S_PSI] = phi, theta, psi
+    v[S_PHID], v[S_THETAD], v[S_PSID] = phid, thetad, psid
+    x = np.array(v)
     return StateSample(int(msg.time_usec), x, q_enu_flu)
 
 
@@ -102,19 +110,18 @@ class FastOdometry:
         return self._frame
 
 
-def _field_index(cls, names: tuple[str, ...]) -> tuple[tuple[str, int, int], ...]:
-    """(name, first index, array length or 0) of ``names`` in ``cls``'s unpacked tuple."""
-    where, i = {}, 0
-    for name, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
-        where[name] = (i, n)
-        i += n or 1
-    return tuple((name, *where[name]) for name in names)
-
-
 _ODOMETRY = M.MAVLink_odometry_message
 _ODOMETRY_ID = M.MAVLINK_MSG_ID_ODOMETRY
-_ODOMETRY_FIELDS = _field_index(_ODOMETRY, FastOdometry.__slots__[:12])
 _ODOMETRY_SIZE = _ODOMETRY.unpacker.size
+#: The fields the node reads, straight from the payload: time_usec, x, y, z, q[4], vx, vy, vz,
+#: rollspeed, pitchspeed, yawspeed lead the wire layout; child_frame_id is one byte further on.
+_ODOMETRY_HEAD = struct.Struct("<Qfff4fffffff")
+_CHILD_FRAME_AT = struct.calcsize("<Qfff4fffffff21f21fB")
+if not _ODOMETRY.unpacker.format.startswith("<Qfff4fffffff21f21fBB") or list(
+        _ODOMETRY.ordered_fieldnames[:15]) != ["time_usec", "x", "y", "z", "q", "vx", "vy",
+        "vz", "rollspeed", "pitchspeed", "yawspeed", "pose_covariance",
+        "velocity_covariance", "frame_id", "child_frame_id"]:  # fmt: skip
+    raise ImportError("pymavlink's ODOMETRY layout is not the one fast_odometry reads")
 
 
 def fast_odometry(data: bytes) -> FastOdometry | None:
@@ -138,10 +145,11 @@ def fast_odometry(data: bytes) -> FastOdometry | None:
     payload = data[10:end]
     if len(payload) < _ODOMETRY_SIZE:
         payload = payload + bytes(_ODOMETRY_SIZE - len(payload))
-    vals = _ODOMETRY.unpacker.unpack_from(payload)
     msg = FastOdometry()
-    for name, i, length in _ODOMETRY_FIELDS:
-        setattr(msg, name, vals[i : i + length] if length else vals[i])
+    (msg.time_usec, msg.x, msg.y, msg.z, qw, qx, qy, qz, msg.vx, msg.vy, msg.vz,
+     msg.rollspeed, msg.pitchspeed, msg.yawspeed) = _ODOMETRY_HEAD.unpack_from(payload)
+    msg.q = (qw, qx, qy, qz)
+    msg.child_frame_id = payload[_CHILD_FRAME_AT]
     msg._src = (data[5], data[6])
     msg._frame = bytes(data)
     return msg
