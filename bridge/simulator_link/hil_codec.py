@@ -13,7 +13,7 @@ Frames are packed by :func:`quadsil.bridge.mavlink.mavlink_v2.frame_payload_v2`.
 from __future__ import annotations
 
 import struct
-from types import SimpleNamespace
+from collections import namedtuple
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -25,7 +25,8 @@ SIGNATURE_LEN = 13
 IFLAG_SIGNED = 0x01
 
 class _Decoder:
-    """Unpacks one message type into a SimpleNamespace with the MAVLink field names."""
+    """Unpacks one message type into a light message object: a named tuple with the MAVLink
+    field names (arrays as tuples) and the message name as ``mtype``."""
 
     def __init__(self, cls) -> None:
         self.type = cls.msgname
@@ -35,25 +36,26 @@ class _Decoder:
         self.names = list(cls.ordered_fieldnames)
         self.lengths = list(cls.array_lengths)
         self.simple = all(n == 0 for n in self.lengths)
+        base = namedtuple(cls.msgname.lower(), self.names)
+        self.message = type(cls.msgname.lower(), (base,), {"__slots__": (),
+                                                          "mtype": cls.msgname})
 
-    def decode(self, payload: bytes) -> SimpleNamespace:
+    def decode(self, payload: bytes):
         if len(payload) < self.size:
             payload = payload + bytes(self.size - len(payload))
         vals = self.struct.unpack_from(payload)
         if self.simple:
-            d = dict(zip(self.names, vals, strict=True))
-        else:
-            d = {}
-            i = 0
-            for name, n in zip(self.names, self.lengths, strict=True):
-                if n:
-                    d[name] = vals[i : i + n]
-                    i += n
-                else:
-                    d[name] = vals[i]
-                    i += 1
-        d["mtype"] = self.type
-        return SimpleNamespace(**d)
+            return self.message._make(vals)
+        grouped = []
+        i = 0
+        for n in self.lengths:
+            if n:
+                grouped.append(vals[i : i + n])
+                i += n
+            else:
+                grouped.append(vals[i])
+                i += 1
+        return self.message._make(grouped)
 
 
 DECODERS = {
@@ -75,10 +77,10 @@ class HilParser:
         self.bad_frames = 0
         self.last_error = ""
 
-    def feed(self, data: bytes) -> list[SimpleNamespace]:
+    def feed(self, data: bytes) -> list:
         buf = self.buf
         buf += data
-        out: list[SimpleNamespace] = []
+        out: list = []
         i = 0
         n = len(buf)
         crc_map = mavlink2.mavlink_map
