@@ -223,8 +223,9 @@ class _AxisKf:
         k = ph / s
         x = np.array(self.x)
         innov = z - h @ x
-        self.x = (x + np.outer(k, innov)).tolist()
-        self.P = P - np.outer(k, ph)
+        kc = k[:, None]  # outer products by broadcasting: np.outer's products, without its calls
+        self.x = (x + kc * innov[None, :]).tolist()
+        self.P = P - kc * ph[None, :]
 
 
 class SensorEstimator:
