@@ -215,6 +215,9 @@ class UdpLink:
             self.sock.close()
             raise
         self.sock.setblocking(False)
+        # poll(0) says "nothing to read" without the exception of a recvfrom that would block
+        self._readable = select.poll()
+        self._readable.register(self.sock, select.POLLIN)
         self.mav = self._new_mav(system_id, component_id)
         self.mav.file = _Fanout(self)
         self._destinations: list[Address] = [self.default_remote]
@@ -382,7 +385,10 @@ class UdpLink:
         """All valid messages received since the last call, with their source address."""
         self._now_usec = now_usec
         out: list[tuple[mavlink2.MAVLink_message, Address]] = []
+        readable = self._readable.poll
         for _ in range(self.max_datagrams_per_poll):
+            if not readable(0):
+                break
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -510,5 +516,7 @@ class UdpLink:
         """Send what a batch holds, then close the socket (idempotent)."""
         with contextlib.suppress(OSError):
             self.flush()
+        with contextlib.suppress(OSError, KeyError, ValueError):
+            self._readable.unregister(self.sock)
         with contextlib.suppress(OSError):
             self.sock.close()
