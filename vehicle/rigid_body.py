@@ -86,6 +86,8 @@ class RigidBody:
         #: what :func:`rk4_free_step` reads: 1/m, drag/m, 1/I, the Euler terms, damping
         self._consts = np.array((self._inv_m, *self._dlin, *self._inv_i, *self._i_diff,
                                  *self._dang))
+        # load the compiled step now (from numba's cache), not in the first lockstep step
+        rk4_free_step(*(1.0,) * 13, *(0.0,) * 10, 1.0, self._consts)
         self.x: list[float] = [0.0] * 13
         self.x[QW] = 1.0
         #: Mean world acceleration over the last step (m/s^2, ENU); what an IMU integrates.
