@@ -1,0 +1,133 @@
+"""``quadsil bench step``: the per-step hot functions of a lockstep flight, timed in one process.
+
+What one 4 ms step of ``quadsil fly`` runs in each of its processes, without sockets: the
+vehicle's physics step (iris, the paper's disturbance, in the air at hover) and its HIL
+encoding (HIL_SENSOR + HIL_STATE_QUATERNION), the autopilot's parse of those frames, the node's
+ODOMETRY decode and state conversion, and a MAVLink CRC. Each is the median over ``--repeat``
+blocks of ``--calls`` calls, in microseconds and in units of the host's speed (``host_loop_s``,
+quadsil/benchmarks/common.py: microseconds per millisecond of the host loop). Two have their
+baseline in the same process: the compiled RK4 step against its own interpreted source
+(``rk4_free_step.py_func``), and ``mavlink_crc`` against pymavlink's ``x25crc``.
+
+In a lockstep flight each of these costs about twice its figure here: every step wakes the
+process up with its caches cold (bench/README.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+from quadsil.benchmarks.common import add_json_option, host_loop_s, write_json_atomic
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("step", help="the per-step hot functions of a lockstep flight in one "
+                       "process (vehicle physics, HIL codec, ODOMETRY)")
+    p.add_argument("--calls", type=int, default=200, help="calls per timed block")
+    p.add_argument("--repeat", type=int, default=15, help="timed blocks (the median is given)")
+    add_json_option(p)
+    p.set_defaults(func=run)
+
+
+def _time(fn: Callable[[], object], calls: int, repeat: int,
+          before: Callable[[], None] | None = None) -> float:
+    """Median microseconds per call of ``fn`` over ``repeat`` blocks of ``calls`` calls
+    (``before`` runs untimed ahead of each block)."""
+    blocks = []
+    for _ in range(repeat):
+        if before is not None:
+            before()
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        blocks.append((time.perf_counter() - t0) / calls * 1e6)
+    return statistics.median(blocks)
+
+
+def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
+    """name -> (one call, what to run before each block)."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from quadsil.bridge.mavlink.mavlink_v2 import mavlink_crc
+    from quadsil.bridge.offboard.odometry import fast_odometry, state_from_odometry
+    from quadsil.bridge.simulator_link.hil_codec import HilParser
+    from quadsil.bridge.simulator_link.hil_messages import HilEncoder
+    from quadsil.vehicle.disturbances import parse_disturbance_spec
+    from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
+    from quadsil.vehicle.rigid_body import rk4_free_step
+
+    iris = flight_airframe("iris")
+    vehicle = FlightVehicle(FlightVehicleConfig(airframe=iris, seed=0),
+                            disturbance=parse_disturbance_spec("paper"))
+    hover_w = iris.hover_speed_rad_s()
+    u = iris.hover_command()
+    commands = (u, u, u, u)
+
+    def hover() -> None:  # open loop: back to hover in the air before each block
+        vehicle.set_pose((0.0, 0.0, 10.0), (1.0, 0.0, 0.0, 0.0), rotor_speed_rad_s=[hover_w] * 4)
+
+    hover()
+    encoder = HilEncoder(vehicle, 1)
+
+    def encode() -> bytes:
+        encoder.sensor(vehicle.time_us, vehicle.frame)
+        encoder.groundtruth(vehicle.time_us)
+        return encoder.take()
+
+    frames = encode()
+    parser = HilParser()
+    body = vehicle.body
+    rk4_args = (*body.x, 0.1, -0.1, 15.0, 0.05, -0.05, 0.1 - iris.gravity_m_s2, 0.01, -0.01,
+                0.002, 0.001, 0.004, body._consts)  # fmt: skip
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    odometry = mavlink2.MAVLink_odometry_message(
+        123_456_789, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.0, 2.0, -3.0,
+        [0.99, 0.01, 0.02, 0.1], 0.1, 0.2, 0.3, 0.01, 0.02, 0.03, [float("nan")] * 21,
+        [float("nan")] * 21, 0, 0, 0).pack(mav)  # fmt: skip
+    header_and_payload = frames[1:frames[1] + 10]
+
+    def x25() -> int:
+        c = mavlink2.x25crc(header_and_payload)
+        c.accumulate(bytes((107,)))
+        return c.crc
+
+    return {
+        "vehicle: FlightVehicle.step": (lambda: vehicle.step(0.004, commands, True), hover),
+        "vehicle: RigidBody.step": (lambda: body.step(0.004, (0.1, -0.1, 15.0), (0.05, -0.05, 0.1),
+                                                      (0.01, -0.01, 0.002), 0.001), None),
+        "vehicle: RK4 step, compiled": (lambda: rk4_free_step(*rk4_args), None),
+        "vehicle: RK4 step, interpreted": (lambda: rk4_free_step.py_func(*rk4_args), None),
+        "vehicle: HIL encode (sensor + truth)": (encode, None),
+        "autopilot: HIL parse (sensor + truth)": (lambda: parser.feed(frames), None),
+        "node: ODOMETRY decode + state": (
+            lambda: state_from_odometry(fast_odometry(odometry)), None),
+        "mavlink_crc (one HIL_SENSOR)": (lambda: mavlink_crc(header_and_payload, 107), None),
+        "pymavlink x25crc (the same)": (x25, None),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    cases = _cases()
+    loop_ms = host_loop_s() * 1e3
+    results: dict[str, dict[str, float]] = {}
+    print(f"{'function':<40}{'us/call':>9}{'us per host-loop ms':>21}")
+    for name, (fn, before) in cases.items():
+        us = _time(fn, args.calls, args.repeat, before)
+        results[name] = {"us": us, "us_per_loop_ms": us / loop_ms}
+        print(f"{name:<40}{us:>9.2f}{us / loop_ms:>21.3f}")
+    ratio_rk4 = (results["vehicle: RK4 step, interpreted"]["us"]
+                 / results["vehicle: RK4 step, compiled"]["us"])  # fmt: skip
+    ratio_crc = (results["pymavlink x25crc (the same)"]["us"]
+                 / results["mavlink_crc (one HIL_SENSOR)"]["us"])  # fmt: skip
+    print(f"compiled RK4 step: {ratio_rk4:.1f}x its interpreted source; mavlink_crc: "
+          f"{ratio_crc:.1f}x pymavlink's x25crc (same process)")
+    print(f"host: a 3 M-iteration Python loop took {loop_ms / 1e3:.3f} s (about 0.075 s at "
+          "this project's host's usual speed)")
+    if args.json is not None:
+        write_json_atomic(args.json, {"functions": results, "host_loop_s": loop_ms / 1e3,
+                                      "rk4_compiled_speedup": ratio_rk4,
+                                      "crc_speedup": ratio_crc})  # fmt: skip
+    return 0
