@@ -13,7 +13,8 @@ h = I_r sum(spin_i omega_i) the rotors' angular momentum (the gyroscopic term) a
 the angular damping. F_b, a_ext, tau_b and h are held over a step; drag, damping and the
 gyroscopic and Euler terms are evaluated at every stage; q is renormalised every step.
 :meth:`RigidBody.step_with_wrench` adds a state-dependent wrench (ground contact) at every
-stage. Plain Python floats: faster than small NumPy arrays in the 250 Hz HIL loop.
+stage. The state is a list of plain floats; the free step runs compiled (:func:`rk4_free_step`,
+numba, bit for bit its interpreted source), the contact step interpreted.
 """
 
 from __future__ import annotations
