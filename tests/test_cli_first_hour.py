@@ -190,3 +190,23 @@ def test_counted_progress_says_runs_done_and_time_left(monkeypatch):
     assert lines[1].strip() == "[5/10] runs done, 2 min 30 s left"
     assert lines[2].startswith("[10/10] runs done") and lines[2].endswith("\n")
     assert progress_line.format_duration(7300) == "2 h 01 min"
+
+
+def test_fly_progress_says_it_waits_and_that_a_first_run_compiles():
+    """Before the first sample the line says what it waits for and that a first run on a
+    machine compiles (once); then the autopilot's time, the mission's and the phase."""
+    import time
+    from types import SimpleNamespace
+
+    from quadsil.bridge.offboard.offboard_node import Phase
+    from quadsil.commands.fly import _Flight
+    from quadsil.runtime.progress_line import FIRST_RUN
+
+    node = SimpleNamespace(last_sample=None, t_mission=3.25, phase=Phase.MISSION,
+                           cfg=SimpleNamespace(duration=20.0))
+    flight = SimpleNamespace(node=node, wall0=time.perf_counter() - 2.0,
+                             _progress_origin=None)
+    assert _Flight._progress_text(flight) == f"waiting for the autopilot, 2 s ({FIRST_RUN})"
+    node.last_sample = SimpleNamespace(time_usec=18_250_000)
+    assert _Flight._progress_text(flight) == ("autopilot t = 18.2 s, mission 3.2 / 20 s, "
+                                              "phase mission")
