@@ -3,10 +3,10 @@ starts this at low priority at the session's start and stops it at its end).
 
 A fresh clone compiles every kernel once, on first use: the offline kernels of the three
 models, the batch kernel of campaigns, the offboard node's controller and observer, the
-vehicle's disturbance kernel. Serially, inside the tests that first need them, that is minutes
-of one core; here it runs on the other core while the unit tests run. It calls what the
-commands call (so the same signatures are compiled); it binds no port. With a warm cache it
-only loads the cache and exits.
+vehicle's disturbance kernel and rigid-body step. Serially, inside the tests that first need
+them, that is minutes of one core; here it runs on the other core while the unit tests run. It
+calls what the commands call (so the same signatures are compiled); it binds no port. With a
+warm cache it only loads the cache and exits.
 
     python tests/warm_numba_cache.py OUT_DIR
 """
@@ -39,10 +39,17 @@ def warm(out: Path) -> None:
                                       str(free_instance()), "--out", str(out / "fly")])
     flight = fly._Flight(args, fly._prepare(args))
     flight.node.close()
-    # the vehicle's disturbance kernel
+    # the vehicle's disturbance kernel and compiled rigid-body step (loaded when it is built)
     from quadsil.vehicle.disturbances import parse_disturbance_spec
+    from quadsil.vehicle.flight_vehicle import (
+        FlightVehicle,
+        FlightVehicleConfig,
+        flight_airframe,
+    )
 
-    parse_disturbance_spec("paper").at(1.0)
+    spec = parse_disturbance_spec("paper")
+    spec.at(1.0)
+    FlightVehicle(FlightVehicleConfig(airframe=flight_airframe("iris")), disturbance=spec)
 
 
 if __name__ == "__main__":
