@@ -184,7 +184,7 @@ def test_offboard_state_from_the_paper_state():
     from types import SimpleNamespace
 
     from quadsil.bridge import frames
-    from quadsil.bridge.zenoh.offboard import TelemetryNode
+    from quadsil.bridge.zenoh.telemetry_schema import state_from_sample
     from quadsil.model import paper_model as pm
 
     x = np.zeros(pm.N_STATE)
@@ -192,7 +192,7 @@ def test_offboard_state_from_the_paper_state():
     x[[pm.S_PHI, pm.S_THETA, pm.S_PSI]] = (0.1, -0.2, 0.3)
     x[[pm.S_PHID, pm.S_THETAD, pm.S_PSID]] = (0.4, 0.5, 0.6)
     q = frames.quat_from_euler_zyx(0.1, -0.2, 0.3)
-    st = TelemetryNode._state(SimpleNamespace(x12=x, q_enu_flu=tuple(q)))
+    st = state_from_sample(SimpleNamespace(x12=x, q_enu_flu=tuple(q)))
     np.testing.assert_allclose(st.pos_enu_m, (1.0, 2.0, 3.0))
     back = frames.euler_rates_zyx(0.1, -0.2, st.rate_flu_rad_s)
     np.testing.assert_allclose(back, (0.4, 0.5, 0.6), atol=1e-12)
