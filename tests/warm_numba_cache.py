@@ -18,27 +18,11 @@ from pathlib import Path
 
 
 def warm(out: Path) -> None:
+    """In the order the test files (alphabetical) first need them: the vehicle's kernels
+    (test_autopilot_*), the batch kernel (test_batch_*), the node's (test_controller_*,
+    test_fly*), the offline models (test_cli_*, test_compare, ...)."""
     from quadsil.cli import build_parser, main
 
-    runs = [
-        ["sim", "circle", "--duration", "0.05"],
-        ["sim", "circle", "--duration", "0.05", "--model", "physical", "--feedforward"],
-        ["sim", "circle", "--duration", "0.1", "--model", "flight"],
-        *(["sim", "step", "--duration", "0.05", "--controller", c]
-          for c in ("pdfl", "ismc", "tsc", "ftstc")),
-        ["montecarlo", "circle", "-n", "2", "--duration", "0.1", "--workers", "1"],
-    ]
-    for k, argv in enumerate(runs):
-        main([*argv, "--out", str(out / f"run-{k}")])
-    # the offboard node quadsil fly builds before it starts its processes (no socket yet)
-    from autopilot_harness import free_instance
-
-    from quadsil.commands import fly
-
-    args = build_parser().parse_args(["fly", "circle", "--no-zenoh", "--no-plot", "--instance",
-                                      str(free_instance()), "--out", str(out / "fly")])
-    flight = fly._Flight(args, fly._prepare(args))
-    flight.node.close()
     # the vehicle's disturbance kernel and compiled rigid-body step (loaded when it is built)
     from quadsil.vehicle.disturbances import parse_disturbance_spec
     from quadsil.vehicle.flight_vehicle import (
@@ -50,6 +34,26 @@ def warm(out: Path) -> None:
     spec = parse_disturbance_spec("paper")
     spec.at(1.0)
     FlightVehicle(FlightVehicleConfig(airframe=flight_airframe("iris")), disturbance=spec)
+    main(["montecarlo", "circle", "-n", "2", "--duration", "0.1", "--workers", "1", "--out",
+          str(out / "campaign")])
+    # the offboard node quadsil fly builds before it starts its processes (no socket yet)
+    from autopilot_harness import free_instance
+
+    from quadsil.commands import fly
+
+    args = build_parser().parse_args(["fly", "circle", "--no-zenoh", "--no-plot", "--instance",
+                                      str(free_instance()), "--out", str(out / "fly")])
+    flight = fly._Flight(args, fly._prepare(args))
+    flight.node.close()
+    runs = [
+        ["sim", "circle", "--duration", "0.05"],
+        ["sim", "circle", "--duration", "0.05", "--model", "physical", "--feedforward"],
+        ["sim", "circle", "--duration", "0.1", "--model", "flight"],
+        *(["sim", "step", "--duration", "0.05", "--controller", c]
+          for c in ("pdfl", "ismc", "tsc", "ftstc")),
+    ]
+    for k, argv in enumerate(runs):
+        main([*argv, "--out", str(out / f"run-{k}")])
 
 
 if __name__ == "__main__":
