@@ -91,7 +91,8 @@ class Cell:
         return self.ours / self.published
 
 
-def run_all(with_tuned: bool = True, log_every: int = 10) -> dict[tuple[str, str, str], RunResult]:
+def run_all(with_tuned: bool = True, log_every: int = 10,
+            show_progress: bool = True) -> dict[tuple[str, str, str], RunResult]:
     """All runs of the report: (column, controller, mission) -> result."""
     plan: list[tuple[str, str, str, dict]] = []
     for controller in PAPER_CONTROLLERS:
@@ -102,7 +103,7 @@ def run_all(with_tuned: bool = True, log_every: int = 10) -> dict[tuple[str, str
         if with_tuned:
             plan.append(("tuned", "rfbl", mission, {"gains": "tuned"}))
     results = {}
-    shown = CountProgress(len(plan))
+    shown = CountProgress(len(plan), enabled=None if show_progress else False)
     for k, (column, controller, mission, kwargs) in enumerate(plan):
         shown.show(k, f"runs done; flying {column}: {controller} {mission}")
         config = make_config(mission=mission, log_every=log_every, **kwargs)

@@ -21,6 +21,7 @@ from quadsil.analysis.comparison_report import (
 from quadsil.control.registry import ControllerLookupError, build, resolve
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.offline_runs import RUNNER_MODELS, default_out_dir, make_config
+from quadsil.runtime.progress_line import add_quiet_argument
 from quadsil.runtime.run_signals import stoppable_run
 from quadsil.runtime.rundir import RunDirectory, write_json_atomic, write_text_atomic
 from quadsil.sim.campaign import resolve_controllers
@@ -56,6 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", type=Path, default=None, metavar="FILE",
                         help="also write every flight's result as a JSON list")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    add_quiet_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -108,7 +110,8 @@ def run(args: argparse.Namespace) -> int:
               "duration_s": args.duration}
     with stoppable_run("compare", lambda: RunDirectory(out, "compare", config)) as run_dir:
         results = fly_all(controllers, missions, scenarios, model=args.model,
-                          duration_s=args.duration, workers=args.workers)
+                          duration_s=args.duration, workers=args.workers,
+                          show_progress=not args.quiet)
     report = format_report(controllers, results, missions, scenarios, args.model,
                            args.duration)
     write_text_atomic(out / "report.md", report)

@@ -47,6 +47,7 @@ from quadsil.runtime.instance_ports import check_instance_ports, instance_number
 from quadsil.runtime.progress_line import (
     FIRST_RUN,
     ProgressPoller,
+    add_quiet_argument,
     elapsed_text,
     progress_wanted,
 )
@@ -98,8 +99,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "indices and the sensors' floor per axis (sensor_floor) as one JSON "
                         "object")
     add_plot_argument(p, default=True)
-    p.add_argument("--quiet", action="store_true",
-                   help="no progress line (drawn on a terminal only; QUADSIL_PROGRESS=1 forces it)")
+    add_quiet_argument(p)
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="an autopilot parameter set before it boots (repeatable): the "
                         "embedded autopilot reads it from the run's params/ directory, PX4 "

@@ -24,6 +24,7 @@ from quadsil.runtime.montecarlo import (
     summarise,
 )
 from quadsil.runtime.offline_runs import make_config
+from quadsil.runtime.progress_line import add_quiet_argument
 from quadsil.runtime.run_signals import stoppable_run
 from quadsil.runtime.rundir import (
     RunDirectory,
@@ -57,6 +58,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--gains", default="paper",
                         help="the built-ins' gains: paper, tuned or sil (default paper)")
     parser.add_argument("--workers", type=int, default=2, help="local worker processes")
+    add_quiet_argument(parser)
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="a Dask scheduler, e.g. tcp://127.0.0.1:8786 (needs quadsil[dask])")
     parser.add_argument("--chunk", type=int, default=50, help="runs per batch task")
@@ -126,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
             runs_csv = run_campaign(out, mission.name.lower(), controllers, args.n, spec,
                                     args.seed, model=args.model, gains=args.gains,
                                     workers=args.workers, scheduler=scheduler,
-                                    chunk_size=args.chunk, duration_s=args.duration)
+                                    chunk_size=args.chunk, duration_s=args.duration,
+                                    progress=not args.quiet)
     finally:
         if scheduler is not None and not isinstance(scheduler, str):
             scheduler.close()

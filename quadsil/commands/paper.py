@@ -12,6 +12,7 @@ from quadsil.analysis.paper_report import (
     summaries,
     write_figures,
 )
+from quadsil.runtime.progress_line import add_quiet_argument
 from quadsil.runtime.run_signals import stoppable_run
 from quadsil.runtime.rundir import (
     RunDirectory,
@@ -27,13 +28,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", type=Path, default=None, metavar="FILE",
                         help="write every run's result as a JSON list")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    add_quiet_argument(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     config = {"tables": "1-16", "reading": "paper"}
     with stoppable_run("paper", lambda: RunDirectory(args.out, "paper", config)) as run_dir:
-        results = run_all()
+        results = run_all(show_progress=not args.quiet)
     report = format_report(results)
     write_text_atomic(args.out / "report.md", report)
     runs = summaries(results)

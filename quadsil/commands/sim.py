@@ -38,6 +38,7 @@ from quadsil.runtime.offline_runs import (
 from quadsil.runtime.progress_line import (
     FIRST_RUN,
     ProgressPoller,
+    add_quiet_argument,
     elapsed_text,
     progress_wanted,
 )
@@ -111,6 +112,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_run_arguments(parser)
     parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="run directory")
     add_plot_argument(parser, default=False)
+    add_quiet_argument(parser)
     parser.add_argument("--json", type=Path, default=None, metavar="FILE",
                         help="write the result as one JSON object")
     parser.set_defaults(func=run)
@@ -225,7 +227,7 @@ def run_flight_model(args: argparse.Namespace, plugin: Controller | None = None)
 def _flying(args: argparse.Namespace) -> ProgressPoller:
     """A progress line on a terminal while the run flies (a first run compiles for a while)."""
     return ProgressPoller(elapsed_text(f"flying {args.mission} offline ({FIRST_RUN})"),
-                          progress_wanted())
+                          progress_wanted(args.quiet))
 
 
 def _dir_label(args: argparse.Namespace) -> str:

@@ -17,6 +17,12 @@ from collections.abc import Callable
 from typing import TextIO
 
 
+def add_quiet_argument(p) -> None:
+    """``--quiet``: no progress line (one spelling on every command that draws one)."""
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress line (drawn on a terminal only; QUADSIL_PROGRESS=1 forces it)")
+
+
 def progress_wanted(quiet: bool = False, stream: TextIO | None = None) -> bool:
     """Whether to draw: not ``quiet``, and a terminal or ``QUADSIL_PROGRESS=1``."""
     stream = stream or sys.stderr
