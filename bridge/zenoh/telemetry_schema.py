@@ -358,29 +358,17 @@ def state_from_snapshot(snap) -> State:
 def state_from_sample(sample) -> State:
     """From an ODOMETRY sample (bridge/offboard/odometry.py ``StateSample``: the paper state in
     ENU, ZYX Euler angles and their rates) to ENU/FLU; body rates from the Euler rates."""
-    from quadsil.model.paper_model import (
-        S_PHI,
-        S_PHID,
-        S_PSI,
-        S_PSID,
-        S_THETA,
-        S_THETAD,
-        S_X,
-        S_XD,
-        S_Y,
-        S_YD,
-        S_Z,
-        S_ZD,
-    )
+    from quadsil.model import paper_model as pm
 
     x = sample.x12
+    phi, theta = float(x[pm.S_PHI]), float(x[pm.S_THETA])
     return State(
-        pos_enu_m=(float(x[S_X]), float(x[S_Y]), float(x[S_Z])),
-        vel_enu_m_s=(float(x[S_XD]), float(x[S_YD]), float(x[S_ZD])),
+        pos_enu_m=tuple(float(x[i]) for i in (pm.S_X, pm.S_Y, pm.S_Z)),
+        vel_enu_m_s=tuple(float(x[i]) for i in (pm.S_XD, pm.S_YD, pm.S_ZD)),
         q_enu_flu=tuple(float(v) for v in sample.q_enu_flu),
-        euler_rad=(float(x[S_PHI]), float(x[S_THETA]), float(x[S_PSI])),
+        euler_rad=(phi, theta, float(x[pm.S_PSI])),
         rate_flu_rad_s=tuple(float(v) for v in frames.body_rates_from_euler_rates_zyx(
-            float(x[S_PHI]), float(x[S_THETA]), x[S_PHID], x[S_THETAD], x[S_PSID])),
+            phi, theta, x[pm.S_PHID], x[pm.S_THETAD], x[pm.S_PSID])),
     )
 
 
