@@ -18,6 +18,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from quadsil.bridge.offboard.odometry import state_from_odometry
 from quadsil.bridge.px4.sitl import Px4Build, Px4SitlError
 from quadsil.bridge.zenoh import telemetry_schema as ts
 
@@ -59,10 +60,8 @@ class Px4Reporter:
         self.instance, self.publisher = instance, publisher
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{report_port(instance)}",
                                                dialect="common")
-        self.t_s = 0.0
         self.armed, self.custom_mode, self.system_status = False, 0, 0
         self.landed, self.battery = "undefined", (None, None, None)
-        self.received = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"px4-report-{instance}",
                                         daemon=True)
@@ -83,17 +82,13 @@ class Px4Reporter:
 
     def _on_message(self, msg) -> None:
         kind = msg.get_type()
-        self.received += 1
         if kind == "ODOMETRY":
-            from quadsil.bridge.offboard.odometry import state_from_odometry
-
             sample = state_from_odometry(msg)
             if sample is None:
                 return
-            self.t_s = sample.time_usec * 1e-6
-            self.publisher.publish(ts.Topic.STATE, self.t_s,
-                                   lambda: ts.state_from_sample(sample))
-            self.publisher.publish(ts.Topic.STATUS, self.t_s, self._status)
+            t_s = sample.time_usec * 1e-6  # PX4's time: the vehicle's in lockstep
+            self.publisher.publish(ts.Topic.STATE, t_s, lambda: ts.state_from_sample(sample))
+            self.publisher.publish(ts.Topic.STATUS, t_s, self._status)
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
             self.armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             self.custom_mode, self.system_status = int(msg.custom_mode), int(msg.system_status)
