@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from quadsil.runtime.errors import UsageError
+from quadsil.runtime.px4_up import vehicle_clock_args
 
 
 def process_commands(args: argparse.Namespace, out: Path, speed: float | None,
@@ -31,9 +32,7 @@ def process_commands(args: argparse.Namespace, out: Path, speed: float | None,
     elif args.autopilot == "px4":
         # PX4 paces nothing: the vehicle waits for PX4's answer and the offboard node's (a
         # lockstep participant) every step, and holds its wall clock to at most N x
-        veh += ["--lockstep", "--hold-on-crash", "--participants"]
-        if speed is not None:
-            veh += ["--pace", f"{speed:g}"]
+        veh += [*vehicle_clock_args(math.inf if speed is None else speed), "--hold-on-crash"]
     else:
         # the flight ends at the crash's simulated time, not when the watcher reads of it
         veh += ["--lockstep", "--hold-on-crash"]
