@@ -48,14 +48,17 @@ def _serving(first: int, n: int) -> set[tuple[str, int]]:
     return want | {("udp", base + i) for i in range(first, first + n) for base in (18570, 14580)}
 
 
-def start_up(tmp_path, first: int, n: int = 1, speed: float | str = 2.0,
-             extra: tuple[str, ...] = ()) -> tuple[subprocess.Popen | None, list]:
-    """``quadsil up`` on instances ``first`` ..; (process, children) once every vehicle
+def start_up(tmp_path, first: int, n: int = 1, speed: float | str | None = 2.0,
+             extra: tuple[str, ...] = (), processes: int | None = None,
+             ) -> tuple[subprocess.Popen | None, list]:
+    """``quadsil up`` on instances ``first`` .. (``speed`` None: real time); (process,
+    children) once its ``processes`` children (default two per vehicle) run, every vehicle
     listens and every autopilot has bound its links, else (None, []) with it stopped."""
-    speed_arg = speed if isinstance(speed, str) else f"{speed:g}"
+    speed_args = [] if speed is None else [
+        "--speed", speed if isinstance(speed, str) else f"{speed:g}"]
     proc = subprocess.Popen(
         [sys.executable, "-m", "quadsil", "up", "--vehicles", str(n),
-         "--first-instance", str(first), "--speed", speed_arg,
+         "--first-instance", str(first), *speed_args,
          "--params-dir", str(tmp_path / f"params-{first}"), *extra],
         cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
     )  # fmt: skip
@@ -65,7 +68,7 @@ def start_up(tmp_path, first: int, n: int = 1, speed: float | str = 2.0,
     while proc.poll() is None and time.monotonic() < deadline:
         with contextlib.suppress(psutil.NoSuchProcess):
             children = psutil.Process(proc.pid).children()
-        if len(children) == 2 * n and want <= _bound(children):
+        if len(children) == (processes or 2 * n) and want <= _bound(children):
             return proc, children
         time.sleep(0.1)
     # a child exited (a port was taken after our check) or it never came up
@@ -76,10 +79,11 @@ def start_up(tmp_path, first: int, n: int = 1, speed: float | str = 2.0,
 
 @contextlib.contextmanager
 def running_up(
-    tmp_path, n: int = 1, speed: float | str = 2.0, extra: tuple[str, ...] = (),
-    candidates: tuple[int, ...] = (6, 7, 8, 9, 3, 4, 5, 2, 1, 0),
+    tmp_path, n: int = 1, speed: float | str | None = 2.0, extra: tuple[str, ...] = (),
+    candidates: tuple[int, ...] = (6, 7, 8, 9, 3, 4, 5, 2, 1, 0), processes: int | None = None,
 ) -> Iterator[tuple[int, subprocess.Popen, list[psutil.Process]]]:
-    """Yields (first instance, the ``up`` process, its children) once all serve."""
+    """Yields (first instance, the ``up`` process, its children) once all serve
+    (:func:`start_up`)."""
     proc = None
     children: list[psutil.Process] = []
     try:
@@ -87,7 +91,7 @@ def running_up(
             first = next((i for i in candidates if i + n <= 10 and instances_free(i, n)), None)
             if first is None:
                 raise RuntimeError("no free instances for quadsil up")
-            proc, children = start_up(tmp_path, first, n, speed, extra)
+            proc, children = start_up(tmp_path, first, n, speed, extra, processes)
             if proc is not None:
                 break
         assert proc is not None, f"quadsil up did not come up in {ATTEMPTS} attempts"

@@ -274,6 +274,11 @@ class HilServer:
         """Ask :meth:`run` to return soon (thread- and signal-safe)."""
         self._stop.set()
 
+    @property
+    def stopping(self) -> bool:
+        """:meth:`stop` was called."""
+        return self._stop.is_set()
+
     def close(self) -> None:
         """Close the sockets."""
         for s in (self._conn, self._listen, self.gate):

@@ -61,7 +61,7 @@ class RealtimeHost:
                 if clock.release >= next_accept:
                     next_accept = clock.release + CONNECT_PERIOD_S
                     for k, s in enumerate(servers):
-                        if conns[k] is None:
+                        if conns[k] is None and not s.stopping:
                             conns[k] = s.rt_connect(clock.release)
                 now, behind = clock.wait()
                 if behind is not None:
@@ -69,7 +69,12 @@ class RealtimeHost:
                         if conns[k]:
                             s.rt_skip(*behind)
                 for k, s in enumerate(servers):
-                    if conns[k] is not None and not s.rt_step(conns[k], now, clock.deadline):
+                    if conns[k] is None:
+                        continue
+                    if s.stopping:  # its vehicle's state diverged: this one stops alone
+                        s.close()
+                        conns[k] = None
+                    elif not s.rt_step(conns[k], now, clock.deadline):
                         conns[k] = None
                 clock.advance()
         finally:

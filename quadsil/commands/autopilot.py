@@ -65,7 +65,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def build_autopilot(args: argparse.Namespace):
+    """The :class:`~quadsil.autopilot.process.Autopilot` of ``quadsil autopilot`` arguments,
+    its ports open; a value it cannot run with or a port taken is a one-line UsageError."""
     if args.pace is not None and not args.pace > 0:
         raise UsageError("--pace must be positive")
     if args.hil_port is not None and not 1 <= args.hil_port <= 65535:
@@ -74,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     from quadsil.autopilot.process import Autopilot
 
     try:
-        ap = Autopilot(
+        return Autopilot(
             instance=args.instance,
             estimator=args.estimator,
             attitude_controller=args.attitude_controller,
@@ -91,21 +93,33 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(in_use_message(args.instance, *taken, "--instance")) from exc
         raise UsageError(f"cannot open the autopilot's ports: {exc}") from exc
 
+
+def publish_telemetry(ap, session, args: argparse.Namespace):
+    """The autopilot's Zenoh telemetry on ``session`` (its step hook); the publisher, to
+    close at the end."""
+    from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
+    from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
+    from quadsil.bridge.zenoh.telemetry_sources import autopilot_step_hook
+
+    # setpoint 0: the offboard node owns it; truth and actuators are the vehicle's
+    zp = TelemetryPublisher(session, vehicle_name(args.instance),
+                            telemetry_rates(args, AUTOPILOT_RATES))
+    ap.on_step = autopilot_step_hook(zp)
+    return zp
+
+
+def run(args: argparse.Namespace) -> int:
+    ap = build_autopilot(args)
     zs = zp = None
     try:
-        rates = telemetry_rates(args, AUTOPILOT_RATES) if args.zenoh is not None else None
+        if args.zenoh is not None:
+            telemetry_rates(args, AUTOPILOT_RATES)  # a bad --telemetry-rate before the session
         zs = open_zenoh(args.zenoh, args)
     except BaseException:
         ap.close()
         raise
     if zs is not None:
-        from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
-        from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
-        from quadsil.bridge.zenoh.telemetry_sources import autopilot_step_hook
-
-        # setpoint 0: the offboard node owns it; truth and actuators are the vehicle's
-        zp = TelemetryPublisher(zs, vehicle_name(args.instance), rates)
-        ap.on_step = autopilot_step_hook(zp)
+        zp = publish_telemetry(ap, zs, args)
 
     def _stop(signum, _frame) -> None:
         log.info("signal %d: stopping", signum)

@@ -21,6 +21,7 @@ lockstep with it (quadsil/runtime/px4_up.py).
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import os
@@ -106,8 +107,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--per-process", type=int, default=1, metavar="K",
         help="real time: host K vehicles in one process and their K autopilots in another "
-             "(one wake-up per step for K; python -m quadsil.runtime.swarm_host; no logs, Zenoh or "
-             "signing there yet); default 1: two processes per vehicle",
+             "(one wake-up per step for K; each keeps its logs, Zenoh telemetry and signing; "
+             "python -m quadsil.runtime.swarm_host); default 1: two processes per vehicle",
     )  # fmt: skip
     p.add_argument(
         "--priority", type=parse_priority, default=None, metavar="fifo:N|nice:N",
@@ -171,48 +172,66 @@ def _lockstep_speed(text: str) -> float:
 
 
 def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
-    py = [sys.executable, "-m", "quadsil"]
+    """The processes to start, named: a vehicle and an autopilot per instance, or with
+    ``--per-process K`` groups of K of each in a swarm host (quadsil/runtime/swarm_host.py)."""
     verbosity = ["-v"] * int(getattr(args, "verbose", 0) or 0)
     params_dir = args.params_dir or default_params_dir()
-    out = []
     first = args.first_instance
-    if getattr(args, "per_process", 1) > 1:
-        return _host_commands(args, params_dir)
-    for i in range(first, first + args.vehicles):
-        veh = [*py, *verbosity, "vehicle", "--airframe", args.airframe, "--instance", str(i)]
-        veh += ["--seed", str(args.seed + i - first)]
-        if args.autopilot == "px4":
-            veh += vehicle_clock_args(args.speed)
-        elif args.speed is None:
-            veh += ["--realtime"]
-            if getattr(args, "deadline_dir", None) is not None:
-                veh += ["--deadline-report", str(report_path(args.deadline_dir, i))]
-        elif math.isinf(args.speed):
-            veh += ["--lockstep"]
-        else:
-            veh += ["--lockstep", "--speed", f"{args.speed:g}"]
-        veh += ["--out", str(args.out / f"vehicle-{i}")] if args.out else ["--no-log"]
-        veh += _zenoh_args(args)
-        out.append((f"vehicle {i}", veh))
-    if args.autopilot == "px4":
-        return out  # PX4 SITL is started by Px4Fleet (runtime/px4_up.py)
-    for i in range(first, first + args.vehicles):
-        ap = [*py, *verbosity, "autopilot", "--instance", str(i), "--airframe", args.airframe]
-        ap += ["--estimator", args.estimator, "--attitude-controller", args.attitude_controller]
-        ap += ["--params-dir", str(params_dir)]
-        if args.speed is not None and not math.isinf(args.speed):
-            # The vehicle steps in lockstep as fast as answers come; the autopilot holds its
-            # answers to keep simulated time at N x real time.
-            ap += ["--pace", f"{args.speed:g}"]
-        if args.speed is not None and args.missions == "zenoh":
-            # The mission service's offboard nodes answer each ODOMETRY before the vehicle
-            # steps on, so a mission flies the same at any speed and load.
-            ap += ["--offboard-lockstep"]
-        ap += _zenoh_args(args)
-        if getattr(args, "signing_key", None) is not None:
-            ap += ["--signing-key", str(args.signing_key)]
-        out.append((f"autopilot {i}", ap))
+    instances = range(first, first + args.vehicles)
+    vehicles = [_vehicle_args(args, i) for i in instances]
+    autopilots = [] if args.autopilot == "px4" else [  # PX4 SITL: Px4Fleet (runtime/px4_up.py)
+        _autopilot_args(args, i, params_dir) for i in instances]
+    k = getattr(args, "per_process", 1)
+    if k <= 1:
+        py = [sys.executable, "-m", "quadsil", *verbosity]
+        return ([(f"vehicle {i}", [*py, "vehicle", *a]) for i, a in zip(instances, vehicles)]
+                + [(f"autopilot {i}", [*py, "autopilot", *a])
+                   for i, a in zip(instances, autopilots)])
+    host = [sys.executable, "-m", "quadsil.runtime.swarm_host", *verbosity]
+    out = []
+    for what, lists in (("vehicles", vehicles), ("autopilots", autopilots)):
+        for g in range(0, len(lists), k):
+            last = min(first + g + k, first + args.vehicles) - 1
+            out.append((f"{what} {first + g}..{last}",
+                        [*host, what, json.dumps(lists[g:g + k])]))
     return out
+
+
+def _vehicle_args(args: argparse.Namespace, i: int) -> list[str]:
+    """``quadsil vehicle`` arguments of instance ``i``."""
+    veh = ["--airframe", args.airframe, "--instance", str(i)]
+    veh += ["--seed", str(args.seed + i - args.first_instance)]
+    if args.autopilot == "px4":
+        veh += vehicle_clock_args(args.speed)
+    elif args.speed is None:
+        veh += ["--realtime"]
+        if getattr(args, "deadline_dir", None) is not None:
+            veh += ["--deadline-report", str(report_path(args.deadline_dir, i))]
+    elif math.isinf(args.speed):
+        veh += ["--lockstep"]
+    else:
+        veh += ["--lockstep", "--speed", f"{args.speed:g}"]
+    veh += ["--out", str(args.out / f"vehicle-{i}")] if args.out else ["--no-log"]
+    return veh + _zenoh_args(args)
+
+
+def _autopilot_args(args: argparse.Namespace, i: int, params_dir: Path) -> list[str]:
+    """``quadsil autopilot`` arguments of instance ``i``."""
+    ap = ["--instance", str(i), "--airframe", args.airframe]
+    ap += ["--estimator", args.estimator, "--attitude-controller", args.attitude_controller]
+    ap += ["--params-dir", str(params_dir)]
+    if args.speed is not None and not math.isinf(args.speed):
+        # The vehicle steps in lockstep as fast as answers come; the autopilot holds its
+        # answers to keep simulated time at N x real time.
+        ap += ["--pace", f"{args.speed:g}"]
+    if args.speed is not None and args.missions == "zenoh":
+        # The mission service's offboard nodes answer each ODOMETRY before the vehicle
+        # steps on, so a mission flies the same at any speed and load.
+        ap += ["--offboard-lockstep"]
+    ap += _zenoh_args(args)
+    if getattr(args, "signing_key", None) is not None:
+        ap += ["--signing-key", str(args.signing_key)]
+    return ap
 
 
 def _zenoh_args(args: argparse.Namespace) -> list[str]:
@@ -223,25 +242,6 @@ def _zenoh_args(args: argparse.Namespace) -> list[str]:
     return ((["--zenoh-connect", ep] if ep else ["--zenoh"]) + telemetry_rate_args(args)
             + zenoh_security_args(args))
 
-
-def _host_commands(args: argparse.Namespace, params_dir: Path) -> list[tuple[str, list[str]]]:
-    """``--per-process K``: groups of K vehicles / K autopilots per process."""
-    first, k = args.first_instance, args.per_process
-    end = first + args.vehicles
-    groups = [(i, min(k, end - i)) for i in range(first, end, k)]
-    out = []
-    for i, n in groups:
-        cmd = [sys.executable, "-m", "quadsil.runtime.swarm_host", "vehicles", "--first", str(i),
-               "--count", str(n), "--airframe", args.airframe, "--seed", str(args.seed + i - first)]
-        if args.deadline_dir is not None:
-            cmd += ["--deadline-dir", str(args.deadline_dir)]
-        out.append((f"vehicles {i}..{i + n - 1}", cmd))
-    for i, n in groups:
-        cmd = [sys.executable, "-m", "quadsil.runtime.swarm_host", "autopilots", "--first", str(i),
-               "--count", str(n), "--airframe", args.airframe, "--estimator", args.estimator,
-               "--attitude-controller", args.attitude_controller, "--params-dir", str(params_dir)]
-        out.append((f"autopilots {i}..{i + n - 1}", cmd))
-    return out
 
 
 class _Missions:
@@ -284,6 +284,7 @@ class _Missions:
         self.session.close()
 
 
+
 def run(args: argparse.Namespace) -> int:
     if not 1 <= args.vehicles <= MAX_VEHICLES:
         raise UsageError(f"--vehicles must be between 1 and {MAX_VEHICLES}")
@@ -297,10 +298,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--report-interval must be >= 0 seconds")
     if args.per_process < 1:
         raise UsageError("--per-process must be at least 1")
-    if args.per_process > 1 and (args.speed is not None or args.zenoh or args.out
-                                 or args.signing_key is not None or args.missions != "none"):
-        raise UsageError("--per-process K > 1 is real time only, and without Zenoh (add "
-                         "--no-zenoh), --out, --signing-key and --missions for now")
+    if args.per_process > 1 and (args.speed is not None or args.autopilot == "px4"):
+        raise UsageError("--per-process K > 1 hosts real-time vehicles and embedded "
+                         "autopilots; drop --speed (or --autopilot px4), or --per-process")
     px4_build = check_px4_options(args) if args.autopilot == "px4" else None
     signing_key_from(args)  # a bad key file: a one-line error before anything starts
     controller = flight_controller(args)  # a bad --controller, likewise

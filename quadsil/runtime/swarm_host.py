@@ -1,28 +1,28 @@
 """One process hosting several real-time vehicles or several autopilots (``quadsil up
 --realtime --per-process K`` starts these; see :mod:`quadsil.bridge.simulator_link.realtime_host`).
 
-    python -m quadsil.runtime.swarm_host vehicles --first I --count K [--airframe A] [--seed S]
-        [--deadline-dir DIR]
-    python -m quadsil.runtime.swarm_host autopilots --first I --count K [--airframe A]
-        [--estimator ekf|truth] [--attitude-controller px4|rfbl] [--params-dir DIR]
+    python -m quadsil.runtime.swarm_host vehicles ARGS_JSON
+    python -m quadsil.runtime.swarm_host autopilots ARGS_JSON
 
-Vehicle i listens on TCP 127.0.0.1:4560+i (seed S + i - I) and writes its deadline
-statistics to DIR/vehicle-<i>.json every second and at exit; autopilot i connects to it and
-serves UDP 18570+i / 14580+i, as ``quadsil vehicle --realtime`` and ``quadsil autopilot``
-do. Not here (yet): time-series logs, Zenoh telemetry, signing. Stops on SIGINT/SIGTERM.
+``ARGS_JSON`` is a JSON list with one argument list per hosted vehicle (of ``quadsil vehicle
+--realtime``) or autopilot (of ``quadsil autopilot``), parsed by that command's own parser,
+so each one is what its own process would be: its ports, seed, run directory with logs and
+manifest, deadline report, Zenoh telemetry, signing. The vehicles of one process share one
+Zenoh session, as do the autopilots (the first one's Zenoh options open it). Stops on
+SIGINT/SIGTERM; a vehicle whose state diverged stops alone, the others go on.
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import json
 import logging
 import signal
 import sys
 import threading
-from pathlib import Path
 
-from quadsil.runtime.realtime_report import report_path
+from quadsil.runtime.errors import UsageError
 
 log = logging.getLogger(__name__)
 
@@ -31,93 +31,98 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m quadsil.runtime.swarm_host",
                                 description=__doc__.replace("``", ""))
     p.add_argument("-v", "--verbose", action="count", default=0)
-    sub = p.add_subparsers(dest="what", required=True)
-    for what in ("vehicles", "autopilots"):
-        q = sub.add_parser(what)
-        q.add_argument("--first", type=int, required=True)
-        q.add_argument("--count", type=int, required=True)
-        q.add_argument("--airframe", default="iris")
-        if what == "vehicles":
-            q.add_argument("--seed", type=int, default=0)
-            q.add_argument("--deadline-dir", type=Path, default=None)
-        else:
-            q.add_argument("--estimator", choices=("ekf", "truth"), default="ekf")
-            q.add_argument("--attitude-controller", choices=("px4", "rfbl"), default="px4")
-            q.add_argument("--params-dir", type=Path, default=None)
+    p.add_argument("what", choices=("vehicles", "autopilots"))
+    p.add_argument("args_json", metavar="ARGS_JSON",
+                   help="a JSON list of the hosted ones' argument lists")
     return p
 
 
-def _vehicles(args: argparse.Namespace) -> int:
-    import json
-    import os
+def command_args(command: str, args_json: str) -> list[argparse.Namespace]:
+    """Each argument list of ``args_json`` parsed as ``quadsil <command>`` would."""
+    from quadsil.commands import autopilot, vehicle
 
-    from quadsil.bridge.deadlines import format_summary, summary
-    from quadsil.bridge.simulator_link.hil_server import (
-        ClockMode,
-        HilConfig,
-        HilServer,
-    )
+    lists = json.loads(args_json)
+    if not (isinstance(lists, list) and lists
+            and all(isinstance(a, list) and all(isinstance(x, str) for x in a) for a in lists)):
+        raise UsageError("ARGS_JSON must be a non-empty JSON list of argument lists")
+    top = argparse.ArgumentParser(prog="quadsil")
+    sub = top.add_subparsers(dest="command")
+    (vehicle if command == "vehicle" else autopilot).add_parser(sub)
+    parsed = []
+    for a in lists:
+        ns = top.parse_args([command, *a])
+        ns.argv = [command, *a]  # what its manifest records as its command
+        parsed.append(ns)
+    return parsed
+
+
+def _vehicles(all_args: list[argparse.Namespace]) -> int:
+    from quadsil.bridge.simulator_link.hil_server import ServerStop
     from quadsil.bridge.simulator_link.realtime_host import RealtimeHost
-    from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
+    from quadsil.commands.vehicle import VehicleRun
+    from quadsil.runtime.zenoh_options import open_zenoh
 
-    airframe = flight_airframe(args.airframe)
-    servers = []
-    for i in range(args.first, args.first + args.count):
-        seed = args.seed + i - args.first
-        vehicle = FlightVehicle(FlightVehicleConfig(airframe=airframe, seed=seed))
-        servers.append(HilServer(vehicle, HilConfig(instance=i, mode=ClockMode.REALTIME)))
-
-    def writer(path: Path):
-        def write(stats: dict) -> None:
-            tmp = path.with_name("." + path.name + ".tmp")
-            tmp.write_text(json.dumps(stats))
-            os.replace(tmp, path)
-
-        return write
-
-    if args.deadline_dir is not None:
-        args.deadline_dir.mkdir(parents=True, exist_ok=True)
-        for s in servers:
-            s.on_deadline_report = writer(report_path(args.deadline_dir, s.config.instance))
-    host = RealtimeHost(servers)
-    _on_signals(host.stop)
-    _freeze_garbage()
-    for s in servers:
-        s.bind()
-    print(f"swarm host: {args.count} x {args.airframe} (realtime) on 127.0.0.1:"
-          f"{servers[0].port}..{servers[-1].port}", flush=True)
+    if any(a.mode != "realtime" for a in all_args):
+        raise UsageError("a swarm host's vehicles run --realtime")
+    session = open_zenoh(all_args[0].zenoh, all_args[0])
+    runs: list[VehicleRun] = []
     try:
-        host.run()
+        for a in all_args:
+            runs.append(VehicleRun(a, session))
+        host = RealtimeHost([r.server for r in runs])
+        stopped_by: list[str] = []
+
+        def stop(signum, _frame) -> None:
+            stopped_by.append(signal.Signals(signum).name)
+            host.stop()
+
+        _on_signals(stop)
+        _freeze_garbage()
+        for r in runs:
+            r.bind()
+        airframes = sorted({a.airframe for a in all_args})
+        print(f"swarm host: {len(runs)} x {'/'.join(airframes)} (realtime) on 127.0.0.1:"
+              f"{runs[0].server.port}..{runs[-1].server.port}", flush=True)
+        try:
+            host.run()
+        finally:
+            for r in runs:
+                r.stopped_by.extend(stopped_by)
+                r.finish(ServerStop.STOPPED)
     finally:
-        for s in servers:
-            if s.on_deadline_report is not None:
-                s.on_deadline_report(s.deadlines.to_json())
-    for s in servers:
-        print("quadsil " + format_summary(f"vehicle {s.config.instance}",
-                                          summary(s.deadlines.to_json())), flush=True)
-    return 0
+        if session is not None:
+            session.close()
+    for r in runs:
+        r.print_summary(f"quadsil vehicle {r.manifest['instance']}")
+    return 1 if any(r.watch.diverged for r in runs) else 0
 
 
-def _autopilots(args: argparse.Namespace) -> int:
-    from quadsil.autopilot.process import Autopilot
+def _autopilots(all_args: list[argparse.Namespace]) -> int:
     from quadsil.bridge.simulator_link.realtime_host import run_autopilots
+    from quadsil.commands.autopilot import build_autopilot, publish_telemetry
+    from quadsil.runtime.zenoh_options import open_zenoh
 
-    aps = []
+    aps, publishers = [], []
+    session = None
     try:
-        for i in range(args.first, args.first + args.count):
-            aps.append(Autopilot(i, args.estimator, args.attitude_controller,
-                                 params_dir=args.params_dir, airframe=args.airframe))
-    except OSError as exc:
+        for a in all_args:
+            aps.append(build_autopilot(a))
+        session = open_zenoh(all_args[0].zenoh, all_args[0])
+        if session is not None:
+            publishers = [publish_telemetry(ap, session, a) for ap, a in zip(aps, all_args)]
+        stop = threading.Event()
+        _on_signals(lambda *_: stop.set())
+        _freeze_garbage()
+        first, last = all_args[0].instance, all_args[-1].instance
+        print(f"swarm host: {len(aps)} autopilots, instances {first}..{last}", flush=True)
+        run_autopilots(aps, stop)
+    finally:
         for ap in aps:
             ap.close()
-        print(f"swarm host: cannot open the autopilots' ports: {exc}", file=sys.stderr)
-        return 2
-    stop = threading.Event()
-    _on_signals(stop.set)
-    _freeze_garbage()
-    print(f"swarm host: {args.count} autopilots, instances {args.first}.."
-          f"{args.first + args.count - 1}", flush=True)
-    run_autopilots(aps, stop)
+        for zp in publishers:
+            zp.close()
+        if session is not None:
+            session.close()
     return 0
 
 
@@ -128,19 +133,22 @@ def _freeze_garbage() -> None:
     gc.freeze()
 
 
-def _on_signals(stop) -> None:
+def _on_signals(handler) -> None:
     for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop())
+        signal.signal(s, handler)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 1),
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s")  # fmt: skip
-    if args.first < 0 or args.count < 1 or args.first + args.count > 100:
-        print("swarm host: instances must be within 0..99", file=sys.stderr)
+    try:
+        if args.what == "vehicles":
+            return _vehicles(command_args("vehicle", args.args_json))
+        return _autopilots(command_args("autopilot", args.args_json))
+    except (UsageError, ValueError) as exc:
+        print(f"swarm host: error: {exc}", file=sys.stderr)
         return 2
-    return _vehicles(args) if args.what == "vehicles" else _autopilots(args)
 
 
 if __name__ == "__main__":
