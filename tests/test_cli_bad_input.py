@@ -101,3 +101,18 @@ def test_mission_scripts_fail_in_one_line(capsys, script, argv, words):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and all(w in err[0] for w in words), err
     assert ".rs:" not in err[0]
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--instance", "12"], ("--instance 12", "0..9")),
+    (["--connection", "garbage"], ("not a MAVSDK connection URL",)),
+    (["--start-at", "1"], ("--start-at 1", "at least 1.5 s")),
+    (["--duration", "0"], ("--duration 0", "positive")),
+])
+def test_the_mavsdk_lockstep_script_fails_in_one_line(capsys, argv, words):
+    """missions/scripts/mavsdk_lockstep_circle.py: bad options before MAVSDK starts."""
+    from quadsil.missions.scripts import mavsdk_lockstep_circle
+
+    assert mavsdk_lockstep_circle.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and all(w in err[0] for w in words), err

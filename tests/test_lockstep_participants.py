@@ -152,3 +152,31 @@ def test_a_sample_the_participant_never_saw_is_skipped_quickly_and_counted() -> 
     finally:
         part.close()
         gate.close()
+
+
+def test_the_ping_proof_counts_only_echoes_of_its_own_pings(joined) -> None:
+    """bridge/offboard/lockstep_proof.py: an echo makes its sample answered once; an echo of
+    a PING the proof did not send (MAVSDK pings by itself) or for another system does not."""
+    from types import SimpleNamespace
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from quadsil.bridge.offboard.lockstep_proof import PingProof
+
+    _, part = joined
+    sent: list[bytes] = []
+    mav = mavlink2.MAVLink(SimpleNamespace(write=sent.append), 245, 190)
+    proof = PingProof(part, 245, 190, sent.append)
+    proof.begin(8000)
+    proof.sent(mav, 8000)
+    assert len(sent) == 1 and mav.parse_char(sent[0]).get_type() == "PING"
+
+    def echo(time_usec: int, system: int = 245) -> SimpleNamespace:
+        return SimpleNamespace(target_system=system, target_component=190, time_usec=time_usec)
+
+    proof.on_ping(echo(1_766_000_000_000_000))  # MAVSDK's own ping, its own clock
+    proof.on_ping(echo(8000, system=1))
+    assert part.answers == 0 and proof.echoes == 0
+    proof.on_ping(echo(8000))
+    proof.on_ping(echo(8000))  # a second echo of the same PING
+    assert part.answers == 1 and proof.echoes == 1
