@@ -26,7 +26,7 @@ from quadsil.bridge.px4.sitl import instance_is_free
 pytestmark = [pytest.mark.px4, pytest.mark.e2e]
 
 DURATION_S = 20.0  # the whole circle
-START_AT_S = 25.0  # PX4 time of t = 0: reachable at --speed max after the script's setup
+START_AT_S = 50.0  # PX4 time of t = 0: --speed max is at ~42 s when the script has set up
 #: Relative difference of the IAE per axis between the two speeds that PX4's own scatter
 #: covers (measured: bench/README.md, "A MAVSDK script as participant").
 SCATTER = {"x": 0.10, "y": 0.40, "z": 0.15}

@@ -3,24 +3,17 @@
     quadsil up --autopilot px4 --speed max        # the vehicle takes lockstep participants
     python -m quadsil.missions.scripts.mavsdk_lockstep_circle [--instance 0] [--json out.json]
 
-Everything goes through MAVSDK (``mavsdk.plugins.mavlink_direct``): the state is PX4's raw
-ODOMETRY (EKF2's estimate, asked for at 250 Hz), the answer one SET_ATTITUDE_TARGET from the
-project's SIL controller (RFBL + NHDO, control/sil_gains.py, through
-control/flight_setpoint.py, as the offboard node flies it), then a PING to system 0,
-component 0. PX4's MAVLink receiver handles one link's messages in order in one thread and
-echoes such a PING at once, so the echo proves the setpoint is inside PX4; the script then
-tells the vehicle the sample is answered (bridge/offboard/lockstep_proof.py, the node's
-proof, through bridge/simulator_link/lockstep_participant.py, docs/lockstep-participants.md).
-In release mode the setpoint and PING leave only when the vehicle holds PX4 for them, so they
-reach PX4 between the same two steps whatever the speed.
-
-The flight: stream level zero-thrust setpoints, switch to OFFBOARD and arm (MAVSDK commands,
-sent without blocking so every sample is still answered), join the lockstep, fly the mission
-from t = 0 at ``--start-at`` seconds of PX4 time (a fixed instant of simulated time: the same
-sensor noise and EKF2 phase at any speed), leave the lockstep, land. Mission time is PX4's
-ODOMETRY ``time_usec``; the wall clock only bounds waits. Against an autopilot without
-participants (the embedded one) the join goes unanswered and the script flies outside the
-lockstep (logged).
+All MAVLink goes through MAVSDK's ``mavlink_direct``: PX4's ODOMETRY in; out, per sample, one
+SET_ATTITUDE_TARGET from the SIL RFBL + NHDO (control/sil_gains.py, control/flight_setpoint.py,
+as the offboard node flies it), then a PING that PX4's receiver echoes once it has handled the
+setpoint; the echo makes the sample answered for the vehicle (bridge/offboard/lockstep_proof.py
+through bridge/simulator_link/lockstep_participant.py, release mode: the answer leaves only
+when the vehicle holds PX4 for it). The flight: join with the first ODOMETRY, stream level
+zero-thrust setpoints, OFFBOARD and arming (COMMAND_LONGs that do not block), the mission from
+t = 0 at ``--start-at`` seconds of PX4 time (the same instant at any speed), leave, land. Time
+is PX4's ``time_usec``; the wall clock only bounds waits. An autopilot that echoes no PING (the
+embedded one) is flown outside the lockstep (logged). docs/lockstep-participants.md, "A MAVSDK
+script as participant".
 """
 
 from __future__ import annotations
@@ -236,7 +229,9 @@ class _Flight:
         self.wall0 = self.wall1 = 0.0
 
     def run(self, proof: PingProof | None, in_offboard) -> None:
+        """From the first sample on every answer is proven (and the vehicle waits for it)."""
         mode = arm = None
+        self.link.proof = proof
         while True:
             try:
                 name, fields = self.link.inbox.get(timeout=STALL_S)
@@ -262,8 +257,6 @@ class _Flight:
                 arm = self.link.command(ARM_DISARM, 1)
             if arm and arm["result"] != 0:
                 raise MavsdkMissionError(f"arming refused (MAV_RESULT {arm['result']})")
-            if arm and proof is not None and self.link.proof is None:
-                self.link.proof = proof  # armed in OFFBOARD: from here every answer is proven
             if self.link.proof is not None:
                 proof.begin(now)
             if now >= self.start_usec and arm:
@@ -331,6 +324,9 @@ class _Flight:
             p = proof.participant
             stats = {"joined": p.answers > 0, "answers": p.answers, "echoes": proof.echoes,
                      "late_releases": p.late_releases}
+            if proof.echoes == 0:
+                log.warning("the autopilot echoed none of the PINGs (the embedded one answers "
+                            "no PING): flown outside the lockstep")
         return {"mission": mission, "start_s": self.start_usec * 1e-6, "t_s": float(t[-1]),
                 "samples": int(t.size), "wall_s": wall,
                 "rtf": float(t[-1]) / wall if wall > 0 else math.inf, "lockstep": stats,
