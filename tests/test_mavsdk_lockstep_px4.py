@@ -69,9 +69,12 @@ def test_mavsdk_participant_flies_the_circle_as_exactly_at_max_as_at_1(px4_build
     pytest.importorskip("mavsdk")
     slow = _fly(px4_build, tmp_path, None)
     fast = _fly(px4_build, tmp_path, "max")
+    for speed, run in (("1", slow), ("max", fast)):  # the figures (pytest -s)
+        print(f"--speed {speed}: {run['rtf']:.2f}x real time, IAE "
+              + ", ".join(f"{a} {run['axes'][a]['iae']:.4f}" for a in SCATTER))
     for run in (slow, fast):
         ls = run["lockstep"]
-        assert ls["joined"] and ls["late_releases"] == 0, ls
+        assert ls["joined"] and ls["late_releases_in_mission"] == 0, ls
         assert ls["echoes"] >= run["samples"], ls  # every mission answer proven inside PX4
         assert run["start_s"] == START_AT_S and run["t_s"] >= DURATION_S - 0.01
     assert fast["rtf"] > 1.5 * slow["rtf"], (slow["rtf"], fast["rtf"])

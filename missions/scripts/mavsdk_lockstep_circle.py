@@ -195,8 +195,8 @@ def fly_lockstep(mission: str = "circle", instance: int = 0, connection: str | N
                                               timeout_s=LOCKSTEP_TIMEOUT_S, release=True,
                                               seen_timeout_s=LOCKSTEP_SEEN_TIMEOUT_S)
             proof = PingProof(participant, cfg.system_id, cfg.component_id, lambda f: f())
-        flight = _Flight(link, law, reference, duration, int(round(start_at_s * 1e6)))
-        flight.run(proof, lambda: tel.flight_mode() == FlightMode.OFFBOARD)
+        flight = _Flight(link, law, reference, duration, int(round(start_at_s * 1e6)), proof)
+        flight.run(lambda: tel.flight_mode() == FlightMode.OFFBOARD)
         if proof is not None:
             proof.close()  # leave: landing is not part of the lockstep
         link.proof = None
@@ -211,15 +211,15 @@ def fly_lockstep(mission: str = "circle", instance: int = 0, connection: str | N
         if proof is not None:
             proof.close()
         sdk.destroy()
-    return flight.result(mission, proof)
+    return flight.result(mission)
 
 
 class _Flight:
     """The main thread's loop: one answer per ODOMETRY, from preflight to the mission's end."""
 
     def __init__(self, link: _Link, law: FlightSetpointLaw, reference: Reference,
-                 duration_s: float, start_usec: int) -> None:
-        self.link, self.law, self.reference = link, law, reference
+                 duration_s: float, start_usec: int, proof: PingProof | None) -> None:
+        self.link, self.law, self.reference, self.proof = link, law, reference, proof
         self.duration_s, self.start_usec = duration_s, start_usec
         self.times: list[float] = []
         self.errors: list[tuple[float, ...]] = []
@@ -227,11 +227,12 @@ class _Flight:
         self.last_usec = -1
         self.started = False
         self.wall0 = self.wall1 = 0.0
+        self.late_before = 0  # late releases before the mission (the join, PX4's start)
 
-    def run(self, proof: PingProof | None, in_offboard) -> None:
+    def run(self, in_offboard) -> None:
         """From the first sample on every answer is proven (and the vehicle waits for it)."""
         mode = arm = None
-        self.link.proof = proof
+        self.link.proof = proof = self.proof
         while True:
             try:
                 name, fields = self.link.inbox.get(timeout=STALL_S)
@@ -300,6 +301,8 @@ class _Flight:
             self.started = True
             self.law.start(sample.x12)
             self.wall0 = time.perf_counter()
+            if self.proof is not None:
+                self.late_before = self.proof.participant.late_releases
         t = (sample.time_usec - self.start_usec) * 1e-6
         r = self.reference.vector(t)
         sp = self.law.update(t, sample.x12, r)
@@ -314,16 +317,18 @@ class _Flight:
             return False
         return True
 
-    def result(self, mission: str, proof: PingProof | None) -> dict:
+    def result(self, mission: str) -> dict:
         t, e = np.array(self.times), np.array(self.errors)
         if t.size < 2:
             raise MavsdkMissionError("too few ODOMETRY samples in the mission")
         wall = self.wall1 - self.wall0
         stats = {"joined": False}
+        proof = self.proof
         if proof is not None:
             p = proof.participant
             stats = {"joined": p.answers > 0, "answers": p.answers, "echoes": proof.echoes,
-                     "late_releases": p.late_releases}
+                     "late_releases": p.late_releases,
+                     "late_releases_in_mission": p.late_releases - self.late_before}
             if proof.echoes == 0:
                 log.warning("the autopilot echoed none of the PINGs (the embedded one answers "
                             "no PING): flown outside the lockstep")
@@ -378,7 +383,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{name}: circle from {result['start_s']:.3f} s for {result['t_s']:.2f} s "
           f"({result['samples']} samples) in {result['wall_s']:.1f} s wall "
           f"({result['rtf']:.2f}x real time); lockstep: "
-          + (f"{ls['echoes']} answers proven, {ls['late_releases']} late releases"
+          + (f"{ls['echoes']} answers proven, {ls['late_releases']} late releases "
+             f"({ls['late_releases_in_mission']} in the mission)"
              if ls["joined"] else "not joined"))
     for axis, idx in result["axes"].items():
         print(f"  {axis}: IAE {format_value(idx['iae'])}  ISE {format_value(idx['ise'])}  "
