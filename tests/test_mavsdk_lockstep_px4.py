@@ -4,9 +4,9 @@
 ``quadsil up --autopilot px4`` (its vehicle takes lockstep participants), then
 missions/scripts/mavsdk_lockstep_circle.py in this process: MAVSDK's mavlink_direct for
 ODOMETRY in, SET_ATTITUDE_TARGET and the PING proof out, the project's participant client for
-the vehicle (docs/lockstep-participants.md). Without the lockstep the answers race PX4's steps
-and the indices move with the speed; with it they may differ only by PX4's own run-to-run
-scatter (the few outcomes fixed at its boot, bench/README.md), bounded by ``SCATTER``.
+the vehicle (docs/lockstep-participants.md). Without the lockstep the answers would race
+PX4's steps; with it the indices may differ only by PX4's own run-to-run scatter (the few
+outcomes fixed at its boot, bench/README.md), bounded by ``SCATTER``.
 Needs ``QUADSIL_PX4_BUILD`` (skips otherwise).
 """
 
