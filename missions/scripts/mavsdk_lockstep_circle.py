@@ -233,6 +233,8 @@ class _Flight:
         """From the first sample on every answer is proven (and the vehicle waits for it)."""
         mode = arm = None
         self.link.proof = proof = self.proof
+        while not self.link.inbox.empty():  # queued during the setup: stale, not answered
+            self.link.inbox.get_nowait()
         while True:
             try:
                 name, fields = self.link.inbox.get(timeout=STALL_S)
