@@ -1,6 +1,8 @@
 """The five MAVSDK example scripts fly their missions to completion against ``quadsil up``
 (offboard position setpoints: the autopilot's own position control as the baseline), each for
-its first 10 s: the same script, connection, offboard loop and indices as a whole mission."""
+its first 5 s: the same script, connection, offboard loop and indices as a whole mission. Then
+the lockstep participant script (mavsdk_lockstep_circle.py) flies 3 s of the circle with
+attitude setpoints: the embedded autopilot echoes no PING, so it flies outside the lockstep."""
 
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ def test_every_mavsdk_example_flies_its_mission(tmp_path):
         connection = f"udpin://127.0.0.1:{14540 + first}"
         for mission in ("step", "circle", "eight", "square", "spiral"):
             script = importlib.import_module(f"quadsil.missions.scripts.mavsdk_{mission}")
-            duration = 6.0
+            duration = 5.0
             result = script.run(connection, duration)
             # the last sample before the end (odometry comes at ~30 Hz, later under load)
             assert duration - 1.0 < result["t_s"] <= duration, (mission, result["t_s"])
@@ -35,3 +37,11 @@ def test_every_mavsdk_example_flies_its_mission(tmp_path):
             assert axes["z"]["rms"] < 0.6, (mission, axes["z"])
             assert axes["yaw"]["rms"] < 0.2, (mission, axes["yaw"])
             assert max(axes[a]["rms"] for a in ("x", "y")) < 1.5, (mission, axes)
+        from quadsil.missions.scripts.mavsdk_lockstep_circle import fly_lockstep
+
+        result = fly_lockstep("circle", first, start_at_s=1.5, duration_s=3.0, land=False)
+        assert not result["lockstep"]["joined"] and result["lockstep"]["echoes"] == 0
+        assert result["t_s"] >= 3.0 - 0.01 and result["samples"] > 100 * 3.0  # ODOMETRY 125 Hz
+        axes = result["axes"]
+        assert max(axes[a]["rms"] for a in ("x", "y", "z")) < 1.0, axes
+        assert axes["yaw"]["rms"] < 0.2, axes["yaw"]

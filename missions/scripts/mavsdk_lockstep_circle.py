@@ -278,7 +278,8 @@ class _Flight:
         if now + lead > self.start_usec:
             planned, self.start_usec = self.start_usec, (now + lead) // 1_000_000 * 1_000_000 \
                 + 1_000_000
-            log.warning("PX4 is at %.3f s, past the planned start %.3f s - %.1f s: the mission "
+            log.warning("the autopilot is at %.3f s, past the planned start %.3f s - %.1f s: "
+                        "the mission "
                         "starts at %.3f s (a later --start-at keeps it fixed)", now * 1e-6,
                         planned * 1e-6, lead * 1e-6, self.start_usec * 1e-6)
 
