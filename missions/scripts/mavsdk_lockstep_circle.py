@@ -186,7 +186,7 @@ def fly_lockstep(mission: str = "circle", instance: int = 0, connection: str | N
         while "result" not in answer and time.monotonic() < deadline:
             time.sleep(0.01)
         if answer.get("result") != 0:
-            raise MavsdkMissionError("PX4 did not take SET_MESSAGE_INTERVAL for ODOMETRY "
+            raise MavsdkMissionError("the autopilot did not take SET_MESSAGE_INTERVAL for ODOMETRY "
                                      f"(MAV_RESULT {answer.get('result', 'none')})")
         for msg_id in NodeConfig().disable_streams:
             link.command(SET_MESSAGE_INTERVAL, msg_id, -1)
