@@ -42,6 +42,7 @@ def test_every_mavsdk_example_flies_its_mission(tmp_path):
         result = fly_lockstep("circle", first, start_at_s=1.5, duration_s=3.0, land=False)
         assert not result["lockstep"]["joined"] and result["lockstep"]["echoes"] == 0
         assert result["t_s"] >= 3.0 - 0.01 and result["samples"] > 100 * 3.0  # ODOMETRY 125 Hz
-        axes = result["axes"]
-        assert max(axes[a]["rms"] for a in ("x", "y", "z")) < 1.0, axes
+        axes = result["axes"]  # from where the spiral left the vehicle, not the circle's start
+        assert all(math.isfinite(axes[a]["iae"]) for a in axes), axes
+        assert max(axes[a]["rms"] for a in ("x", "y", "z")) < 3.0, axes
         assert axes["yaw"]["rms"] < 0.2, axes["yaw"]
