@@ -233,7 +233,7 @@ def test_disarmed_vehicle_sits_still_whatever_the_controls():
         msgs, peer = collect(srv.port, 500, constant_policy([1.0] * 4, False))
         assert not srv.armed
         peer.close()
-    assert v.body.x == x0 and v.rotors.speed_rad_s == [0.0] * 4
+    assert v.body.x == x0 and v.rotors.speed_rad_s.tolist() == [0.0] * 4
     acc = np.mean([(m.xacc, m.yacc, m.zacc) for m in of_type(msgs, "HIL_SENSOR")], axis=0)
     assert acc == pytest.approx((0.0, 0.0, -9.81), abs=0.05)
 

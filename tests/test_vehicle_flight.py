@@ -171,7 +171,7 @@ def test_sits_still_on_the_ground_while_disarmed():
         acc.append(f.imu.accel_flu_m_s2)
         gyro.append(f.imu.gyro_flu_rad_s)
     assert v.body.x == x0  # exactly: no sinking, no jitter
-    assert v.rotors.speed_rad_s == [0.0] * 4
+    assert v.rotors.speed_rad_s.tolist() == [0.0] * 4
     assert v.contact is ContactState.LANDED
     assert np.mean(acc, axis=0) == pytest.approx((0.0, 0.0, 9.80665), abs=0.02)
     assert np.mean(gyro, axis=0) == pytest.approx((0.0, 0.0, 0.0), abs=0.003)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from quadsil.vehicle import air_step as _air
 from quadsil.vehicle.airframes.flight_airframe import FlightAirframe
 from quadsil.vehicle.ground import ContactState, CrashReason, Ground, GroundParams
 from quadsil.vehicle.rigid_body import RigidBody, rotate_world_to_body
@@ -197,6 +198,19 @@ class FlightVehicle:
         # NED -> ENU by component swap (the vehicle works in ENU; frames.py is bridge-side).
         self.mag_field_enu_gauss = (field_ned[1], field_ned[0], -field_ned[2])
         self._dist = _Disturbance(spec=_nonzero_spec(disturbance), wrench=external_wrench)
+        # the compiled air step's constants and output (vehicle/air_step.py)
+        self._air_params, self._air_out = _air.new_buffers()
+        p = self._air_params
+        p[_air.P_G] = self.body.gravity_m_s2
+        p[_air.P_IX], p[_air.P_IY], p[_air.P_IZ] = af.inertia_kg_m2
+        p[_air.P_Z_TOUCH] = self.ground._z_touch
+        p[_air.P_REACH] = self.ground._reach_m
+        p[_air.P_HEIGHT] = config.ground.height_m
+        p[_air.P_MAX_DISTANCE] = config.ground.max_distance_m
+        spec = self._dist.spec
+        p[_air.P_DISTURBED] = 1.0 if spec is not None else 0.0
+        self._air_table = spec.table if spec is not None else np.zeros((6, 1, 4))
+        self._cmds = np.zeros(self.rotors.n)
         self._imu_sched = _Schedule(_period_us(config.imu.rate_hz))
         self._mag_sched = _Schedule(_period_us(config.mag.rate_hz))
         self._baro_sched = _Schedule(_period_us(config.baro.rate_hz))
@@ -244,10 +258,11 @@ class FlightVehicle:
         if dt_us <= 0:
             raise ValueError("dt must be at least 1 microsecond")
         cmds = self.commands
+        arr = self._cmds
         for i in range(len(cmds)):
             u = motor_cmds[i]
             if u == u and u not in (math.inf, -math.inf):
-                cmds[i] = 0.0 if u < 0.0 else (1.0 if u > 1.0 else float(u))
+                arr[i] = cmds[i] = 0.0 if u < 0.0 else (1.0 if u > 1.0 else float(u))
         self.armed = bool(armed)
         n = self.config.substeps
         h = dt_us * 1e-6 / n
@@ -261,14 +276,28 @@ class FlightVehicle:
     def _integrate(self, t_s: float, h: float) -> None:
         body, rotors, ground = self.body, self.rotors, self.ground
         x = body.x
-        v_body = rotate_world_to_body((x[6], x[7], x[8], x[9]), (x[3], x[4], x[5]))
-        rotors.step(h, self.commands, self.armed, v_body)
-        f_b = rotors.force_body_flu_n
-        tau = rotors.torque_body_flu_nm
-        a_ext = (0.0, 0.0, 0.0)
-        d = self._dist
-        if d.spec is not None or d.wrench is not None:
-            a_ext, tau = self._add_disturbances(t_s, a_ext, tau)
+        if self._dist.wrench is None:  # the compiled chain (vehicle/air_step.py)
+            status = _air.air_step(
+                *x, t_s, h, ground.state is ContactState.AIRBORNE, self._cmds, self.armed,
+                rotors.consts_for(h), rotors.geometry, rotors.state, rotors.wrench,
+                body._consts, self._air_params, ground.feet_array, self._air_table,
+                self._dist.out, self._air_out)  # fmt: skip
+            o = self._air_out.tolist()
+            if status == _air.AIR_DONE:
+                body.x = o[:13]
+                body.accel_enu_m_s2 = (o[13], o[14], o[15])
+                return
+            f_b, a_ext, tau = (o[16], o[17], o[18]), (o[19], o[20], o[21]), (o[22], o[23], o[24])
+            if status == _air.NEEDS_CLASSIFY:
+                body.x = o[:13]
+                body.accel_enu_m_s2 = (o[13], o[14], o[15])
+                ground.after_step(body, o[26], h, f_b, a_ext, tau)
+                return
+        else:  # an external wrench (a Python callable): the chain step by step
+            v_body = rotate_world_to_body((x[6], x[7], x[8], x[9]), (x[3], x[4], x[5]))
+            rotors.step(h, self.commands, self.armed, v_body)
+            a_ext, tau = self._add_disturbances(t_s, (0.0, 0.0, 0.0), rotors.torque_body_flu_nm)
+            f_b = rotors.force_body_flu_n
         if ground.state is ContactState.CRASHED:
             ground.hold(body)
             return

@@ -24,7 +24,41 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
+import numpy as np
+
 from quadsil.vehicle.rigid_body import PX, PY, PZ, QW, QX, QY, QZ, VX, VY, VZ, RigidBody
+
+
+@numba.njit(cache=True)
+def gear_may_touch(pz: float, vz: float, wx: float, wy: float, wz: float, reach_m: float,
+                   z_touch_m: float, dt_s: float) -> bool:
+    """True if a foot of an airborne body may touch the ground within dt_s (its lowest
+    possible point: the reach of the feet below the centre, moving at the body's speeds)."""
+    gap = pz - reach_m - z_touch_m
+    return gap < 0.05 + 2.0 * dt_s * (abs(vz) + reach_m * (abs(wx) + abs(wy) + abs(wz)))
+
+
+@numba.njit(cache=True)
+def state_diverged(px: float, py: float, pz: float, vx: float, vy: float, vz: float,
+                   qw: float, wx: float, wy: float, wz: float, max_distance_m: float) -> bool:
+    """True if the state is not finite or beyond ``max_distance_m`` on an axis."""
+    return not (abs(px) < max_distance_m and abs(py) < max_distance_m
+                and abs(pz) < max_distance_m and math.isfinite(qw + wx + wy + wz)
+                and math.isfinite(vx + vy + vz))
+
+
+@numba.njit(cache=True)
+def lowest_foot_m(qw: float, qx: float, qy: float, qz: float, feet: np.ndarray) -> float:
+    """World z of the lowest foot relative to the centre of mass (``feet``: rows x, y, z
+    in body FLU, one column per foot)."""
+    r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+    lowest = math.inf
+    for i in range(feet.shape[1]):
+        z = r20 * feet[0, i] + r21 * feet[1, i] + r22 * feet[2, i]
+        if z < lowest:
+            lowest = z
+    return lowest
 
 
 class ContactState(enum.Enum):
@@ -94,6 +128,8 @@ class Ground:
         self.rebound_damping_n_s_m = params.rebound_damping_ratio * critical
         self._mu = params.friction_coefficient
         self._z_touch = params.height_m + params.static_sag_m  # unloaded foot touches here
+        #: the feet as rows x, y, z (body FLU), one column per foot (for the compiled checks)
+        self.feet_array = np.array(self.feet).T.copy()
         self._reach_m = max(math.sqrt(x * x + y * y + z * z) for x, y, z in self.feet)
         self._cos_max_tilt = math.cos(math.radians(params.max_tilt_deg))
         self._wake_force_n = params.wake_force_fraction * self.weight_n
@@ -162,9 +198,8 @@ class Ground:
         """True if a foot may touch the ground within the next dt_s (use the contact step)."""
         if self.state is not ContactState.AIRBORNE:
             return True
-        gap = x[PZ] - self._reach_m - self._z_touch
-        return gap < 0.05 + 2.0 * dt_s * (abs(x[VZ]) + self._reach_m * (
-            abs(x[10]) + abs(x[11]) + abs(x[12])))
+        return gear_may_touch(x[PZ], x[VZ], x[10], x[11], x[12], self._reach_m, self._z_touch,
+                              dt_s)
 
     def wrench(self, s) -> tuple[float, float, float, float, float, float]:
         """Contact at state s: (world ENU acceleration (m/s^2), body FLU torque (N m))."""
@@ -265,15 +300,14 @@ class Ground:
         """Classify the integrated state: touchdown, lift-off, rest, crash or divergence."""
         x = body.x
         p = self.params
-        if not (abs(x[PX]) < p.max_distance_m and abs(x[PY]) < p.max_distance_m
-                and abs(x[PZ]) < p.max_distance_m and math.isfinite(x[QW] + x[10] + x[11] + x[12])
-                and math.isfinite(x[VX] + x[VY] + x[VZ])):
+        if state_diverged(x[PX], x[PY], x[PZ], x[VX], x[VY], x[VZ], x[QW], x[10], x[11], x[12],
+                          p.max_distance_m):
             body.set_state(pos_enu_m=(0.0, 0.0, p.height_m))
             self._crash(CrashReason.DIVERGED, body)
             return
         w, qx, qy, qz = x[QW], x[QX], x[QY], x[QZ]
         r20, r21, r22 = 2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)
-        lowest = min(r20 * bx + r21 * by + r22 * bz for bx, by, bz in self.feet)
+        lowest = lowest_foot_m(w, qx, qy, qz, self.feet_array)
         if x[PZ] + lowest >= self._z_touch and x[PZ] >= p.height_m:
             if self.state is not ContactState.AIRBORNE:
                 self.release()  # lift-off
