@@ -187,4 +187,5 @@ class Rotors:
         for i in range(self.n):
             cmds[i] = commands[i]
         vbx, vby, vbz = vel_body_flu_m_s
-        rotor_step(cmds, bool(armed), float(vbx), float(vby), float(vbz), consts, self.geometry, self.state, self.wrench)
+        rotor_step(cmds, bool(armed), float(vbx), float(vby), float(vbz), consts, self.geometry,
+                   self.state, self.wrench)
