@@ -8,9 +8,19 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from quadsil.bridge.frames import enu_to_ned_xyz, flu_to_frd_xyz, quat_enu_flu_to_ned_frd_wxyz
 from quadsil.bridge.simulator_link.hil_messages import (
+    _i16,
+    _i32,
+    _u16,
     decode_actuator_frame,
     frame_v2,
+)
+from quadsil.bridge.simulator_link.hil_pack import (
+    MAX_FRAME,
+    float32_scratch,
+    pack_hil_sensor,
+    pack_hil_state_quaternion,
 )
 
 
@@ -77,3 +87,44 @@ def test_zero_trimming_keeps_one_byte(payload):
     m = mavlink2.MAVLink_heartbeat_message
     f = frame_v2(ours, m, payload.ljust(m.unpacker.size, b"\x00"))
     assert f[1] == 1  # one payload byte left, as pymavlink does
+
+
+def test_compiled_packers_equal_pymavlink_send():
+    """HIL_SENSOR and HIL_STATE_QUATERNION from the compiled packers (hil_pack.py) against
+    pymavlink's send of the same fields converted and clamped in Python: rounding halves to
+    even, clamps, NaN, long zero runs, sequence wrap."""
+    rng = np.random.default_rng(5)
+    sink, ref, _ = _pair(sysid=3, compid=200)
+    S, Q = mavlink2.MAVLink_hil_sensor_message, mavlink2.MAVLink_hil_state_quaternion_message
+    buf, bits = np.zeros(MAX_FRAME, np.uint8), float32_scratch()
+    seq = 0
+    for k in range(300):
+        t = int(rng.integers(1, 2**40))
+        if k % 2 == 0:
+            v = [0.0] * 12 if k % 10 == 0 else [float(a) for a in rng.standard_normal(12) * 50]
+            fields = int(rng.choice([0, 63, 511, 6719, 7167]))
+            acc, gyro, mag = tuple(v[0:3]), tuple(v[3:6]), tuple(v[6:9])
+            ref.send(S(t, *flu_to_frd_xyz(*acc), *flu_to_frd_xyz(*gyro), *flu_to_frd_xyz(*mag),
+                       v[9], 0.0, v[10], v[11], fields, 0))
+            end = pack_hil_sensor(buf, 0, seq, 3, 200, t, acc, gyro, mag, v[9], v[10], v[11],
+                                  fields, bits)
+        else:
+            x = [float(a) for a in rng.standard_normal(13) * 3]
+            x[3:6] = [float(a) for a in rng.choice([0.005, -0.015, 400.0, 0.3], 3)]  # halves
+            if k % 7 == 0:
+                x[4] = math.nan
+            n = math.sqrt(sum(c * c for c in x[6:10]))
+            x[6:10] = [c / n for c in x[6:10]]
+            a = tuple(float(c) for c in rng.choice([0.0005, -33.0, 2.5e-3, 1.0], 3))
+            lat, lon, alt = 47.3977 + x[0] * 1e-5, 8.5456 + x[1] * 1e-5, 488.0 + x[2]
+            vn, ve, vd = enu_to_ned_xyz(x[3], x[4], x[5])
+            an, ae, ad = enu_to_ned_xyz(*a)
+            speed = _u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0)
+            ref.send(Q(t, quat_enu_flu_to_ned_frd_wxyz(*x[6:10]), *flu_to_frd_xyz(*x[10:13]),
+                       _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1e3), _i16(vn * 100.0),
+                       _i16(ve * 100.0), _i16(vd * 100.0), speed, speed, _i16(an * 1000.0),
+                       _i16(ae * 1000.0), _i16(ad * 1000.0)))
+            end = pack_hil_state_quaternion(buf, 0, seq, 3, 200, t, tuple(x), a, lat, lon, alt,
+                                            bits)
+        assert buf[:end].tobytes() == sink.frames[-1], k
+        seq = (seq + 1) & 0xFF

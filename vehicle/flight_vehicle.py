@@ -211,11 +211,21 @@ class FlightVehicle:
         p[_air.P_DISTURBED] = 1.0 if spec is not None else 0.0
         self._air_table = spec.table if spec is not None else np.zeros((6, 1, 4))
         self._cmds = np.zeros(self.rotors.n)
+        self._load_air_step()
         self._imu_sched = _Schedule(_period_us(config.imu.rate_hz))
         self._mag_sched = _Schedule(_period_us(config.mag.rate_hz))
         self._baro_sched = _Schedule(_period_us(config.baro.rate_hz))
         self._gps_sched = _Schedule(_period_us(config.gps.rate_hz))
         self.reset()
+
+    def _load_air_step(self) -> None:
+        """Load the compiled air step now (from numba's cache), not in the first lockstep
+        step: one call on copies of every array it writes."""
+        r = self.rotors
+        _air.air_step(*(0.0,) * 6, 1.0, *(0.0,) * 6, 0.0, 0.004, False, self._cmds.copy(),
+                      False, r.consts.copy(), r.geometry, r.state.copy(), r.wrench.copy(),
+                      self.body._consts, self._air_params, self.ground.feet_array,
+                      self._air_table, self._dist.out.copy(), self._air_out.copy())
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self) -> SensorFrame:

@@ -19,18 +19,20 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.frames import (
-    FlatLocalTangentPlane,
-    enu_to_ned_xyz,
-    flu_to_frd_xyz,
-    quat_enu_flu_to_ned_frd_wxyz,
-)
+from quadsil.bridge.frames import FlatLocalTangentPlane, enu_to_ned_xyz
 from quadsil.bridge.mavlink.mavlink_v2 import (
     CRC16,
     frame_payload_v2,
     mavlink_crc,
+)
+from quadsil.bridge.simulator_link.hil_pack import (
+    MAX_FRAME,
+    float32_scratch,
+    pack_hil_sensor,
+    pack_hil_state_quaternion,
 )
 from quadsil.vehicle.flight_vehicle import FlightVehicle, SensorFrame
 
@@ -42,6 +44,7 @@ FIELDS_MAG = 0b111000000  # 448
 FIELDS_BARO = 0b1101000000000  # 6656: abs_pressure | pressure_alt | temperature
 
 MAV_MODE_FLAG_SAFETY_ARMED = 128
+_ZERO3 = (0.0, 0.0, 0.0)
 HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP = 1
 
 
@@ -93,20 +96,33 @@ def decode_actuator_frame(data: bytes) -> tuple[int, tuple, int] | None:
     return v[0], v[2:18], v[18]
 
 
-class _Collect:
-    """File-like sink that gathers packed frames for one ``sendall``."""
+class _FrameBuffer:
+    """File-like sink: the step's frames in one preallocated byte array (the compiled
+    packers write into it, pymavlink's ``send`` through :meth:`write`), taken for one
+    ``sendall``."""
 
-    __slots__ = ("parts",)
+    __slots__ = ("buf", "pos")
 
-    def __init__(self) -> None:
-        self.parts: list[bytes] = []
+    def __init__(self, size: int = 4096) -> None:
+        self.buf = np.zeros(size, np.uint8)
+        self.pos = 0
 
-    def write(self, buf: bytes) -> None:
-        self.parts.append(buf)
+    def room(self, n: int) -> None:
+        """Make room for ``n`` more bytes."""
+        if self.pos + n > len(self.buf):
+            grown = np.zeros(2 * (self.pos + n), np.uint8)
+            grown[: self.pos] = self.buf[: self.pos]
+            self.buf = grown
+
+    def write(self, data: bytes) -> None:
+        n = len(data)
+        self.room(n)
+        self.buf[self.pos : self.pos + n] = np.frombuffer(data, np.uint8)
+        self.pos += n
 
     def take(self) -> bytes:
-        data = b"".join(self.parts)
-        self.parts.clear()
+        data = self.buf[: self.pos].tobytes()
+        self.pos = 0
         return data
 
 
@@ -117,15 +133,22 @@ class HilEncoder:
         self.vehicle = vehicle
         home = vehicle.config.home
         self.ltp = FlatLocalTangentPlane(home.lat_deg, home.lon_deg, home.alt_amsl_m)
-        self._out = _Collect()
+        self._out = _FrameBuffer()
         self.mav = mavlink2.MAVLink(self._out, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
+        self._bits = float32_scratch()
+        # load the compiled packers now (from numba's cache), not in the first lockstep step
+        scratch = np.zeros(MAX_FRAME, np.uint8)
+        pack_hil_sensor(scratch, 0, 0, 1, 1, 0, _ZERO3, _ZERO3, _ZERO3, 0.0, 0.0, 0.0, 0,
+                        self._bits)
+        pack_hil_state_quaternion(scratch, 0, 0, 1, 1, 0, (1.0,) + (0.0,) * 12, _ZERO3, 0.0,
+                                  0.0, 0.0, self._bits)
         f = vehicle.frame
-        # Last mag/baro values, re-sent (with their group bit clear) when not new.
+        # Last mag (FLU) / baro values, re-sent (with their group bit clear) when not new.
         self._mag = (0.0, 0.0, 0.0)
         self._baro = (0.0, 0.0, 0.0)
         if f.mag is not None:
-            self._mag = flu_to_frd_xyz(*f.mag.field_flu_gauss)
+            self._mag = f.mag.field_flu_gauss
         if f.baro is not None:
             self._baro = (f.baro.pressure_pa * 0.01, f.baro.pressure_alt_m, f.baro.temperature_c)
 
@@ -137,23 +160,24 @@ class HilEncoder:
         """HIL_SENSOR (+ HIL_GPS when the frame has a fix is done by :meth:`gps`)."""
         imu = frame.imu
         fields = 0
-        ax = ay = az = gx = gy = gz = 0.0
+        accel = gyro = _ZERO3
         if imu is not None:
-            ax, ay, az = flu_to_frd_xyz(*imu.accel_flu_m_s2)
-            gx, gy, gz = flu_to_frd_xyz(*imu.gyro_flu_rad_s)
+            accel, gyro = imu.accel_flu_m_s2, imu.gyro_flu_rad_s
             fields = FIELDS_IMU
         if frame.mag is not None:
-            self._mag = flu_to_frd_xyz(*frame.mag.field_flu_gauss)
+            self._mag = frame.mag.field_flu_gauss
             fields |= FIELDS_MAG
         if frame.baro is not None:
             b = frame.baro
             self._baro = (b.pressure_pa * 0.01, b.pressure_alt_m, b.temperature_c)
             fields |= FIELDS_BARO
-        mx, my, mz = self._mag
         p_hpa, p_alt, temp = self._baro
-        self._out.parts.append(frame_v2(self.mav, _SENSOR, _SENSOR.unpacker.pack(
-            time_usec, ax, ay, az, gx, gy, gz, mx, my, mz, p_hpa, 0.0, p_alt, temp, fields, 0
-        )))
+        out, mav = self._out, self.mav
+        out.room(MAX_FRAME)
+        out.pos = pack_hil_sensor(out.buf, out.pos, mav.seq, mav.srcSystem, mav.srcComponent,
+                                  time_usec, accel, gyro, self._mag, p_hpa, p_alt, temp, fields,
+                                  self._bits)  # fmt: skip
+        mav.seq = (mav.seq + 1) & 0xFF
 
     def gps(self, utc_usec: int, frame: SensorFrame) -> None:
         """HIL_GPS for the frame's fix (exact geodetic conversion), if it has one."""
@@ -186,19 +210,15 @@ class HilEncoder:
 
     def groundtruth(self, time_usec: int) -> None:
         """HIL_STATE_QUATERNION from the vehicle's true state."""
-        x = self.vehicle.body.x
-        q = quat_enu_flu_to_ned_frd_wxyz(x[6], x[7], x[8], x[9])
-        p, qr, r = flu_to_frd_xyz(x[10], x[11], x[12])
+        body = self.vehicle.body
+        x = body.x
         lat, lon, alt = self.ltp.geodetic_from_enu_xyz(x[0], x[1], x[2])
-        vn, ve, vd = enu_to_ned_xyz(x[3], x[4], x[5])
-        an, ae, ad = enu_to_ned_xyz(*self.vehicle.body.accel_enu_m_s2)
-        speed = _u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0)
-        self._out.parts.append(frame_v2(self.mav, _STATE_Q, _STATE_Q.unpacker.pack(
-            time_usec, q[0], q[1], q[2], q[3], p, qr, r,
-            _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1e3),
-            _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), speed, speed,
-            _i16(an * 1000.0), _i16(ae * 1000.0), _i16(ad * 1000.0),
-        )))
+        out, mav = self._out, self.mav
+        out.room(MAX_FRAME)
+        out.pos = pack_hil_state_quaternion(out.buf, out.pos, mav.seq, mav.srcSystem,
+                                            mav.srcComponent, time_usec, tuple(x),
+                                            body.accel_enu_m_s2, lat, lon, alt, self._bits)
+        mav.seq = (mav.seq + 1) & 0xFF
 
     def heartbeat(self) -> None:
         """A simulator HEARTBEAT (MAV_TYPE_GENERIC, no autopilot)."""

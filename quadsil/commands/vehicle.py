@@ -37,7 +37,7 @@ from quadsil.runtime.errors import UsageError
 from quadsil.runtime.instance_ports import instance_number
 from quadsil.runtime.rundir import versions
 from quadsil.runtime.zenoh_options import add_zenoh_argument, open_zenoh, telemetry_rates
-from quadsil.vehicle.ground import CrashReason
+from quadsil.vehicle.ground import ContactState, CrashReason
 
 log = logging.getLogger(__name__)
 
@@ -51,35 +51,41 @@ STEP_COLUMNS = (
 MAG_COLUMNS = ("time_usec", "mag_x_flu", "mag_y_flu", "mag_z_flu")
 BARO_COLUMNS = ("time_usec", "pressure_pa", "temperature_c", "pressure_alt_m")
 GPS_COLUMNS = ("time_usec", "e", "n", "u", "ve", "vn", "vu", "eph", "epv", "fix", "sats")
-_CONTACT_CODE = {"airborne": 0, "landed": 1, "crashed": 2}
+_CONTACT_CODE = {ContactState.AIRBORNE: 0, ContactState.LANDED: 1, ContactState.CRASHED: 2}
 #: Zenoh topics the vehicle does not publish (the autopilot and offboard node do).
 VEHICLE_ONLY_RATES = {"state": 0.0, "status": 0.0, "reference": 0.0, "setpoint": 0.0,
                       "tracking": 0.0}
 
 
 class _Table:
-    """Rows buffered in a preallocated array, written as numbered npz chunks."""
+    """Rows (tuples of numbers) gathered in a list and written as numbered npz chunks: one
+    array is built per chunk write, not one row copy per step."""
 
     def __init__(self, out_dir: Path, name: str, columns: tuple[str, ...], rows: int) -> None:
         self.out_dir, self.name, self.columns = out_dir, name, columns
-        self.buf = np.zeros((rows, len(columns)))
-        self.n = 0
+        self.rows: list[tuple] = []
+        self.chunk_rows = rows
         self.chunk = 0
         self.error: str | None = None  # set once a chunk could not be written
 
-    def add(self, row) -> None:
+    @property
+    def n(self) -> int:
+        """Rows in the chunk being filled."""
+        return len(self.rows)
+
+    def add(self, row: tuple) -> None:
         if self.error is not None:
             return
-        self.buf[self.n] = row
-        self.n += 1
-        if self.n == len(self.buf):
+        rows = self.rows
+        rows.append(row)
+        if len(rows) == self.chunk_rows:
             self.flush()
 
     def flush(self) -> None:
         """Write the chunk and start the next one."""
         if self._write():
             self.chunk += 1
-            self.n = 0
+            self.rows = []
 
     def checkpoint(self) -> None:
         """Write the rows so far to the chunk being filled (rewritten as it grows: a reader
@@ -87,13 +93,14 @@ class _Table:
         self._write()
 
     def _write(self) -> bool:
-        if self.n == 0 or self.error is not None:
+        if not self.rows or self.error is not None:
             return False
         path = self.out_dir / f"{self.name}_{self.chunk:05d}.npz"
         tmp = path.with_name("." + path.name + ".tmp")
         try:
             with open(tmp, "wb") as fh:  # complete file or none (rename); no fsync in the loop
-                np.savez(fh, data=self.buf[: self.n], columns=np.array(self.columns))
+                np.savez(fh, data=np.array(self.rows, dtype=float).reshape(-1, len(self.columns)),
+                         columns=np.array(self.columns))
             os.replace(tmp, path)
         except OSError as exc:  # e.g. ENOSPC: the flight must go on without the log
             with contextlib.suppress(OSError):
@@ -101,7 +108,7 @@ class _Table:
             self.error = f"{path.name}: {exc.strerror or exc}"
             log.error("vehicle log: cannot write %s (%s); %s recording stops here, the flight "
                       "goes on", path, exc.strerror or exc, self.name)
-            self.n = 0
+            self.rows = []
             return False
         return True
 
@@ -131,9 +138,9 @@ class RunRecorder:
         imu = frame.imu
         a = imu.accel_flu_m_s2 if imu is not None else (np.nan,) * 3
         g = imu.gyro_flu_rad_s if imu is not None else (np.nan,) * 3
-        w = v.rotors.speed_rad_s
+        w = v.rotors.speed_rad_s.tolist()
         self.steps.add(
-            (time_usec, *v.body.x, w[0], w[1], w[2], w[3], _CONTACT_CODE[v.ground.state.value],
+            (time_usec, *v.body.x, w[0], w[1], w[2], w[3], _CONTACT_CODE[v.ground.state],
              *a, *g, commands[0], commands[1], commands[2], commands[3], float(armed))
         )
         if frame.mag is not None:
