@@ -490,3 +490,33 @@ def test_compiled_rk4_step_equals_its_interpreted_source_bit_for_bit():
         args = (*b.x, *(float(v) for v in inputs), DT, b._consts)
         assert rk4_free_step(*args) == rk4_free_step.py_func(*args)
         b.x = list(rk4_free_step(*args)[:13])
+
+
+def test_compiled_air_step_equals_the_chain_step_by_step_bit_for_bit():
+    """vehicle/air_step.py against the interpreted chain (the path of a vehicle with an
+    external wrench, here zero): the same states, rotor speeds and sensors through a landing,
+    rest and a take-off with the paper's disturbance."""
+    from quadsil.vehicle.disturbances import parse_disturbance_spec
+
+    spec = parse_disturbance_spec("paper")
+    cfg = FlightVehicleConfig(airframe=IRIS, seed=2)
+    fast = FlightVehicle(cfg, disturbance=spec)
+    chain = FlightVehicle(cfg, disturbance=spec,
+                          external_wrench=lambda _t: ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    w, u = IRIS.hover_speed_rad_s(), IRIS.hover_command()
+    for v in (fast, chain):
+        v.set_pose((0.0, 0.0, 0.4), (1.0, 0.0, 0.0, 0.0), rotor_speed_rad_s=[w] * 4)
+    seen = set()
+    for k in range(1500):
+        t = k * DT
+        c = u * (0.9 if t < 2.0 else 1.15)
+        cmds = (c + 0.01 * math.sin(7 * t), c, c - 0.01 * math.sin(5 * t), c)
+        a, b = fast.step(DT, cmds, True), chain.step(DT, cmds, True)
+        assert fast.body.x == chain.body.x, k
+        assert fast.body.accel_enu_m_s2 == chain.body.accel_enu_m_s2, k
+        assert fast.rotors.state.tolist() == chain.rotors.state.tolist(), k
+        assert a == b and fast.contact is chain.contact, k
+        seen.add((fast.contact, fast.ground.resting))
+    assert {(ContactState.AIRBORNE, False), (ContactState.LANDED, False),
+            (ContactState.LANDED, True)} <= seen
+    assert fast.contact is ContactState.AIRBORNE

@@ -5,9 +5,12 @@ vehicle's physics step (iris, the paper's disturbance, in the air at hover) and 
 encoding (HIL_SENSOR + HIL_STATE_QUATERNION), the autopilot's parse of those frames, the node's
 ODOMETRY decode and state conversion, and a MAVLink CRC. Each is the median over ``--repeat``
 blocks of ``--calls`` calls, in microseconds and in units of the host's speed (``host_loop_s``,
-quadsil/benchmarks/common.py: microseconds per millisecond of the host loop). Two have their
-baseline in the same process: the compiled RK4 step against its own interpreted source
-(``rk4_free_step.py_func``), and ``mavlink_crc`` against pymavlink's ``x25crc``.
+quadsil/benchmarks/common.py: microseconds per millisecond of the host loop). Four have their
+baseline in the same process: the vehicle's step through its compiled air step
+(vehicle/air_step.py) against the same step through the chain step by step (the path a
+vehicle with an external wrench takes, here a zero one), the compiled HIL packers against
+pymavlink's ``send`` of the same two frames, the compiled RK4 step against its own interpreted
+source (``rk4_free_step.py_func``), and ``mavlink_crc`` against pymavlink's ``x25crc``.
 
 In a lockstep flight each of these costs about twice its figure here: every step wakes the
 process up with its caches cold (bench/README.md).
@@ -62,12 +65,16 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
     iris = flight_airframe("iris")
     vehicle = FlightVehicle(FlightVehicleConfig(airframe=iris, seed=0),
                             disturbance=parse_disturbance_spec("paper"))
+    chained = FlightVehicle(FlightVehicleConfig(airframe=iris, seed=0),
+                            disturbance=parse_disturbance_spec("paper"),
+                            external_wrench=lambda _t: ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
     hover_w = iris.hover_speed_rad_s()
     u = iris.hover_command()
     commands = (u, u, u, u)
 
     def hover() -> None:  # open loop: back to hover in the air before each block
-        vehicle.set_pose((0.0, 0.0, 10.0), (1.0, 0.0, 0.0, 0.0), rotor_speed_rad_s=[hover_w] * 4)
+        for v in (vehicle, chained):
+            v.set_pose((0.0, 0.0, 10.0), (1.0, 0.0, 0.0, 0.0), rotor_speed_rad_s=[hover_w] * 4)
 
     hover()
     encoder = HilEncoder(vehicle, 1)
@@ -76,6 +83,13 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
         encoder.sensor(vehicle.time_us, vehicle.frame)
         encoder.groundtruth(vehicle.time_us)
         return encoder.take()
+
+    sensor_msg, truth_msg = _pymavlink_pair(encode(), mavlink2)
+    ref_mav = mavlink2.MAVLink(_Discard(), srcSystem=1, srcComponent=200)
+
+    def encode_pymavlink() -> None:
+        ref_mav.send(sensor_msg)
+        ref_mav.send(truth_msg)
 
     frames = encode()
     parser = HilParser()
@@ -96,17 +110,34 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
 
     return {
         "vehicle: FlightVehicle.step": (lambda: vehicle.step(0.004, commands, True), hover),
+        "vehicle: FlightVehicle.step, step by step": (
+            lambda: chained.step(0.004, commands, True), hover),
         "vehicle: RigidBody.step": (lambda: body.step(0.004, (0.1, -0.1, 15.0), (0.05, -0.05, 0.1),
                                                       (0.01, -0.01, 0.002), 0.001), None),
         "vehicle: RK4 step, compiled": (lambda: rk4_free_step(*rk4_args), None),
         "vehicle: RK4 step, interpreted": (lambda: rk4_free_step.py_func(*rk4_args), None),
         "vehicle: HIL encode (sensor + truth)": (encode, None),
+        "vehicle: pymavlink send (the same)": (encode_pymavlink, None),
         "autopilot: HIL parse (sensor + truth)": (lambda: parser.feed(frames), None),
         "node: ODOMETRY decode + state": (
             lambda: state_from_odometry(fast_odometry(odometry)), None),
         "mavlink_crc (one HIL_SENSOR)": (lambda: mavlink_crc(header_and_payload, 107), None),
         "pymavlink x25crc (the same)": (x25, None),
     }
+
+
+class _Discard:
+    """A file-like sink that drops what pymavlink writes."""
+
+    def write(self, _data: bytes) -> None:
+        pass
+
+
+def _pymavlink_pair(frames: bytes, mavlink2):
+    """pymavlink's HIL_SENSOR and HIL_STATE_QUATERNION messages decoded from ``frames``."""
+    parser = mavlink2.MAVLink(None)
+    sensor, truth = parser.parse_buffer(frames)
+    return sensor, truth
 
 
 def run(args: argparse.Namespace) -> int:
@@ -122,12 +153,20 @@ def run(args: argparse.Namespace) -> int:
                  / results["vehicle: RK4 step, compiled"]["us"])  # fmt: skip
     ratio_crc = (results["pymavlink x25crc (the same)"]["us"]
                  / results["mavlink_crc (one HIL_SENSOR)"]["us"])  # fmt: skip
-    print(f"compiled RK4 step: {ratio_rk4:.1f}x its interpreted source; mavlink_crc: "
-          f"{ratio_crc:.1f}x pymavlink's x25crc (same process)")
+    ratio_step = (results["vehicle: FlightVehicle.step, step by step"]["us"]
+                  / results["vehicle: FlightVehicle.step"]["us"])  # fmt: skip
+    ratio_encode = (results["vehicle: pymavlink send (the same)"]["us"]
+                    / results["vehicle: HIL encode (sensor + truth)"]["us"])  # fmt: skip
+    print(f"vehicle step through the compiled air step: {ratio_step:.1f}x the chain step by "
+          f"step; HIL encode: {ratio_encode:.1f}x pymavlink's send; compiled RK4 step: "
+          f"{ratio_rk4:.1f}x its interpreted source; mavlink_crc: {ratio_crc:.1f}x pymavlink's "
+          "x25crc (same process)")
     print(f"host: a 3 M-iteration Python loop took {loop_ms / 1e3:.3f} s (about 0.075 s at "
           "this project's host's usual speed)")
     if args.json is not None:
         write_json_atomic(args.json, {"functions": results, "host_loop_s": loop_ms / 1e3,
                                       "rk4_compiled_speedup": ratio_rk4,
+                                      "air_step_speedup": ratio_step,
+                                      "hil_encode_speedup": ratio_encode,
                                       "crc_speedup": ratio_crc})  # fmt: skip
     return 0
