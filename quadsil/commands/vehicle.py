@@ -51,41 +51,35 @@ STEP_COLUMNS = (
 MAG_COLUMNS = ("time_usec", "mag_x_flu", "mag_y_flu", "mag_z_flu")
 BARO_COLUMNS = ("time_usec", "pressure_pa", "temperature_c", "pressure_alt_m")
 GPS_COLUMNS = ("time_usec", "e", "n", "u", "ve", "vn", "vu", "eph", "epv", "fix", "sats")
-_CONTACT_CODE = {ContactState.AIRBORNE: 0, ContactState.LANDED: 1, ContactState.CRASHED: 2}
+_AIRBORNE, _LANDED = ContactState.AIRBORNE, ContactState.LANDED  # step codes 0, 1 (crashed 2)
 #: Zenoh topics the vehicle does not publish (the autopilot and offboard node do).
 VEHICLE_ONLY_RATES = {"state": 0.0, "status": 0.0, "reference": 0.0, "setpoint": 0.0,
                       "tracking": 0.0}
 
 
 class _Table:
-    """Rows (tuples of numbers) gathered in a list and written as numbered npz chunks: one
-    array is built per chunk write, not one row copy per step."""
+    """Rows buffered in a preallocated array, written as numbered npz chunks."""
 
     def __init__(self, out_dir: Path, name: str, columns: tuple[str, ...], rows: int) -> None:
         self.out_dir, self.name, self.columns = out_dir, name, columns
-        self.rows: list[tuple] = []
-        self.chunk_rows = rows
+        self.buf = np.zeros((rows, len(columns)))
+        self.n = 0
         self.chunk = 0
         self.error: str | None = None  # set once a chunk could not be written
 
-    @property
-    def n(self) -> int:
-        """Rows in the chunk being filled."""
-        return len(self.rows)
-
-    def add(self, row: tuple) -> None:
+    def add(self, row) -> None:
         if self.error is not None:
             return
-        rows = self.rows
-        rows.append(row)
-        if len(rows) == self.chunk_rows:
+        self.buf[self.n] = row
+        self.n += 1
+        if self.n == len(self.buf):
             self.flush()
 
     def flush(self) -> None:
         """Write the chunk and start the next one."""
         if self._write():
             self.chunk += 1
-            self.rows = []
+            self.n = 0
 
     def checkpoint(self) -> None:
         """Write the rows so far to the chunk being filled (rewritten as it grows: a reader
@@ -93,14 +87,13 @@ class _Table:
         self._write()
 
     def _write(self) -> bool:
-        if not self.rows or self.error is not None:
+        if self.n == 0 or self.error is not None:
             return False
         path = self.out_dir / f"{self.name}_{self.chunk:05d}.npz"
         tmp = path.with_name("." + path.name + ".tmp")
         try:
             with open(tmp, "wb") as fh:  # complete file or none (rename); no fsync in the loop
-                np.savez(fh, data=np.array(self.rows, dtype=float).reshape(-1, len(self.columns)),
-                         columns=np.array(self.columns))
+                np.savez(fh, data=self.buf[: self.n], columns=np.array(self.columns))
             os.replace(tmp, path)
         except OSError as exc:  # e.g. ENOSPC: the flight must go on without the log
             with contextlib.suppress(OSError):
@@ -108,7 +101,7 @@ class _Table:
             self.error = f"{path.name}: {exc.strerror or exc}"
             log.error("vehicle log: cannot write %s (%s); %s recording stops here, the flight "
                       "goes on", path, exc.strerror or exc, self.name)
-            self.rows = []
+            self.n = 0
             return False
         return True
 
@@ -139,8 +132,10 @@ class RunRecorder:
         a = imu.accel_flu_m_s2 if imu is not None else (np.nan,) * 3
         g = imu.gyro_flu_rad_s if imu is not None else (np.nan,) * 3
         w = v.rotors.speed_rad_s.tolist()
+        state = v.ground.state  # its code by identity (an Enum's hash and value are slow)
+        contact = 0 if state is _AIRBORNE else (1 if state is _LANDED else 2)
         self.steps.add(
-            (time_usec, *v.body.x, w[0], w[1], w[2], w[3], _CONTACT_CODE[v.ground.state],
+            (time_usec, *v.body.x, w[0], w[1], w[2], w[3], contact,
              *a, *g, commands[0], commands[1], commands[2], commands[3], float(armed))
         )
         if frame.mag is not None:
@@ -322,20 +317,175 @@ def _env_float(name: str) -> float | None:
         raise UsageError(f"${name} wants a number of seconds, got {text!r}") from None
 
 
-def run(args: argparse.Namespace) -> int:
-    from quadsil.bridge.deadlines import format_summary, summary
-    from quadsil.bridge.simulator_link.hil_server import (
-        ClockMode,
-        HilConfig,
-        HilServer,
-    )
-    from quadsil.vehicle.flight_vehicle import (
-        FlightVehicle,
-        FlightVehicleConfig,
-        Home,
-        flight_airframe,
-    )
+class VehicleRun:
+    """One vehicle's run around its HIL server, from ``quadsil vehicle`` arguments: the
+    vehicle, the server, the run directory with its logs and manifest (module doc), the Zenoh
+    telemetry on ``session`` (shared by the vehicles of one process) and the fault watch.
+    ``quadsil vehicle`` runs one; ``quadsil up --per-process K`` hosts K in one process
+    (quadsil/runtime/swarm_host.py)."""
 
+    def __init__(self, args: argparse.Namespace, session=None) -> None:
+        from quadsil.bridge.simulator_link.hil_server import ClockMode, HilConfig, HilServer
+        from quadsil.vehicle.flight_vehicle import (
+            FlightVehicle,
+            FlightVehicleConfig,
+            Home,
+            flight_airframe,
+        )
+
+        _check_vehicle_args(args)
+        home = _parse_home(args.home) if args.home else Home()
+        disturbance = None
+        if args.disturbance:
+            from quadsil.vehicle.disturbances import DisturbanceSpecError, parse_disturbance_spec
+
+            try:
+                disturbance = parse_disturbance_spec(args.disturbance)
+            except DisturbanceSpecError as exc:
+                raise UsageError(str(exc)) from None
+        airframe = flight_airframe(args.airframe)
+        vcfg = FlightVehicleConfig(airframe=airframe, seed=args.seed, home=home)
+        self.vehicle = vehicle = FlightVehicle(vcfg, disturbance=disturbance)
+        hcfg = HilConfig(
+            instance=args.instance,
+            port=args.port,
+            mode=ClockMode(args.mode),
+            speed=args.speed,
+            stall_timeout_s=args.stall_timeout,
+            utc_start_usec=_parse_utc(args.utc_start),
+            max_steps=args.max_steps,
+            hold_on_crash=args.hold_on_crash,
+            lockstep_pace=args.pace or 0.0,
+            participants=args.participants,
+        )
+        rates = telemetry_rates(args, VEHICLE_ONLY_RATES) if session is not None else None
+        out = args.out
+        if out is None:
+            stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+            out = Path("runs") / f"vehicle-{args.instance}-{stamp}"
+        self.out = out
+        # --no-log without --out: no run directory at all (``quadsil up`` without --out)
+        self.keep_dir = args.out is not None or not args.no_log
+        if self.keep_dir:
+            out.mkdir(parents=True, exist_ok=True)
+        self.recorder = recorder = None if args.no_log else RunRecorder(out, vehicle)
+        hook, self.publisher = recorder, None
+        if session is not None:
+            from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
+            from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
+            from quadsil.bridge.zenoh.telemetry_sources import chain, vehicle_step_hook
+
+            # the vehicle knows truth and the commands it applies; the rest is the autopilot's
+            self.publisher = TelemetryPublisher(session, vehicle_name(args.instance), rates)
+            hook = chain(recorder, vehicle_step_hook(self.publisher, vehicle))
+        self.server = server = HilServer(vehicle, hcfg)
+        self.watch = FaultWatch(vehicle, server.stop, hook, args.inject_nan_at)
+        server.on_step = self.watch
+        self.realtime = hcfg.mode is ClockMode.REALTIME
+        self.deadline_report = args.deadline_report if self.realtime else None
+        if self.deadline_report is not None:
+            server.on_deadline_report = lambda stats: _write_json(self.deadline_report, stats)
+        self.stopped_by: list[str] = []
+        self.manifest = {
+            "schema": "quadsil.vehicle.manifest/1",
+            # a vehicle of a swarm host: the command that would run it alone
+            "command": ["quadsil", *getattr(args, "argv", sys.argv[1:])],
+            "airframe": airframe,
+            "vehicle": vcfg,
+            "seed": args.seed,
+            "instance": args.instance,
+            "mode": args.mode,
+            "speed": args.speed,
+            "port": hcfg.tcp_port,
+            "home": home,
+            "disturbance": args.disturbance,
+            "inject_nan_at_s": args.inject_nan_at,
+            "ended": "running",
+            "utc_start_usec": server.utc_start_usec,
+            "hil_step_us": server.step_us,
+            "versions": _versions(),
+            "started_utc": _dt.datetime.now(_dt.UTC).isoformat(),
+            "logs": {"steps": STEP_COLUMNS, "mag": MAG_COLUMNS, "baro": BARO_COLUMNS,
+                     "gps": GPS_COLUMNS} if recorder else None,
+        }
+        _save_manifest(out, self.manifest, self.keep_dir)
+
+    def bind(self) -> None:
+        """Listen on the HIL port; a port taken is a one-line UsageError, and the manifest
+        says so."""
+        server, manifest = self.server, self.manifest
+        try:
+            server.bind()
+        except OSError as exc:
+            reason = (f"cannot listen on 127.0.0.1:{manifest['port']}: {exc.strerror or exc} "
+                      "(another quadsil vehicle, up or fly?); try another --instance or --port")
+            manifest.update(ended="failed to start", reason=reason,
+                            ended_utc=_dt.datetime.now(_dt.UTC).isoformat())
+            with contextlib.suppress(OSError):
+                _save_manifest(self.out, manifest, self.keep_dir)
+            if self.recorder is not None:
+                self.recorder.flush()
+            raise UsageError(reason) from None
+        if server.port != manifest["port"]:  # --port 0: the port the kernel gave
+            manifest["port"] = server.port
+            _save_manifest(self.out, manifest, self.keep_dir)
+
+    def where(self) -> str:
+        """The run directory, in words, for the start line."""
+        return f"run directory {self.out}" if self.keep_dir else "no run directory (--no-log)"
+
+    def finish(self, result) -> None:
+        """The end of the run (``result``: the server's ServerStop, None when its link
+        failed): logs flushed, the manifest's end written, the telemetry closed."""
+        from quadsil.bridge.deadlines import summary
+
+        server, vehicle, manifest = self.server, self.vehicle, self.manifest
+        recorder = self.recorder
+        if recorder is not None:
+            recorder.flush()
+        manifest["ended"] = ("diverged" if self.watch.diverged
+                             else result.value if result is not None else "crashed")
+        manifest["reason"] = _end_reason(manifest["ended"], self.stopped_by, vehicle)
+        manifest["ended_utc"] = _dt.datetime.now(_dt.UTC).isoformat()
+        manifest["stats"] = server.stats
+        if server.gate is not None:  # holds and misses of the lockstep participants
+            manifest["lockstep_participants"] = server.gate.summary()
+        if self.realtime:  # missed deadlines (bridge/deadlines.py)
+            deadlines = server.deadlines.to_json()
+            manifest["deadlines"] = summary(deadlines)
+            if self.deadline_report is not None:
+                with contextlib.suppress(OSError):
+                    _write_json(self.deadline_report, deadlines)
+        manifest["final"] = {
+            "time_s": vehicle.time_s,
+            "contact": vehicle.contact.value,
+            "crash_reason": vehicle.crash_reason.value,
+            "log_errors": recorder.errors() if recorder is not None else [],
+        }
+        try:
+            _save_manifest(self.out, manifest, self.keep_dir)
+        except OSError as exc:  # a full disk: the manifest of the start stays
+            log.error("cannot write %s: %s", self.out / "manifest.json", exc.strerror or exc)
+        if self.publisher is not None:
+            self.publisher.close()
+
+    def print_summary(self, name: str = "quadsil vehicle") -> None:
+        """The end of the run in a line (and the deadlines in real time) on stdout."""
+        from quadsil.bridge.deadlines import format_summary
+
+        st, manifest = self.server.stats, self.manifest
+        with contextlib.suppress(OSError):  # stdout may be a file on a full disk
+            print(f"{name}: {manifest['ended']} after {st.steps} steps "
+                  f"({self.vehicle.time_s:.3f} s), {st.connections} connection(s), "
+                  f"{st.answers} answers, {st.stalls} stalls, {st.bad_frames} bad frames",
+                  flush=True)
+            if self.realtime:
+                print("quadsil " + format_summary(name.removeprefix("quadsil "),
+                                                  manifest["deadlines"]), flush=True)
+
+
+def _check_vehicle_args(args: argparse.Namespace) -> None:
+    """One-line UsageErrors for values ``quadsil vehicle`` cannot run with."""
     if not args.speed > 0:
         raise UsageError("--speed must be positive")
     if args.pace is not None and not (args.pace > 0 and math.isfinite(args.pace)):
@@ -347,151 +497,36 @@ def run(args: argparse.Namespace) -> int:
     if args.inject_nan_at is not None and not (args.inject_nan_at >= 0
                                                and math.isfinite(args.inject_nan_at)):
         raise UsageError("--inject-nan-at wants a time >= 0 in seconds")
-    home = _parse_home(args.home) if args.home else Home()
-    disturbance = None
-    if args.disturbance:
-        from quadsil.vehicle.disturbances import DisturbanceSpecError, parse_disturbance_spec
 
+
+def run(args: argparse.Namespace) -> int:
+    _check_vehicle_args(args)
+    session = open_zenoh(args.zenoh, args)
+    try:
+        vr = VehicleRun(args, session)
+        vr.bind()
+        stopped_by, server = vr.stopped_by, vr.server
+
+        def _on_signal(signum, _frame):
+            log.info("signal %d: stopping", signum)
+            stopped_by.append(signal.Signals(signum).name)
+            server.stop()
+
+        old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        print(f"quadsil vehicle: {vr.vehicle.config.airframe.name} on 127.0.0.1:{server.port} "
+              f"({args.mode}), {vr.where()}", flush=True)
+        result = None
         try:
-            disturbance = parse_disturbance_spec(args.disturbance)
-        except DisturbanceSpecError as exc:
-            raise UsageError(str(exc)) from None
-    airframe = flight_airframe(args.airframe)
-    vcfg = FlightVehicleConfig(airframe=airframe, seed=args.seed, home=home)
-    vehicle = FlightVehicle(vcfg, disturbance=disturbance)
-    hcfg = HilConfig(
-        instance=args.instance,
-        port=args.port,
-        mode=ClockMode(args.mode),
-        speed=args.speed,
-        stall_timeout_s=args.stall_timeout,
-        utc_start_usec=_parse_utc(args.utc_start),
-        max_steps=args.max_steps,
-        hold_on_crash=args.hold_on_crash,
-        lockstep_pace=args.pace or 0.0,
-        participants=args.participants,
-    )
-    rates = telemetry_rates(args, VEHICLE_ONLY_RATES) if args.zenoh is not None else None
-    out = args.out
-    if out is None:
-        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-        out = Path("runs") / f"vehicle-{args.instance}-{stamp}"
-    # --no-log without --out: no run directory at all (``quadsil up`` without --out)
-    keep_dir = args.out is not None or not args.no_log
-    if keep_dir:
-        out.mkdir(parents=True, exist_ok=True)
-    recorder = None if args.no_log else RunRecorder(out, vehicle)
-    hook, zp = recorder, None
-    zs = open_zenoh(args.zenoh, args)
-    if zs is not None:
-        from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
-        from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
-        from quadsil.bridge.zenoh.telemetry_sources import (
-            chain,
-            vehicle_step_hook,
-        )
-
-        # the vehicle knows truth and the commands it applies; the rest is the autopilot's
-        zp = TelemetryPublisher(zs, vehicle_name(args.instance), rates)
-        hook = chain(recorder, vehicle_step_hook(zp, vehicle))
-    server = HilServer(vehicle, hcfg)
-    watch = FaultWatch(vehicle, server.stop, hook, args.inject_nan_at)
-    server.on_step = watch
-    realtime = hcfg.mode is ClockMode.REALTIME
-    if realtime and args.deadline_report is not None:
-        server.on_deadline_report = lambda stats: _write_json(args.deadline_report, stats)
-    manifest = {
-        "schema": "quadsil.vehicle.manifest/1",
-        "command": ["quadsil", *sys.argv[1:]],
-        "airframe": airframe,
-        "vehicle": vcfg,
-        "seed": args.seed,
-        "instance": args.instance,
-        "mode": args.mode,
-        "speed": args.speed,
-        "port": hcfg.tcp_port,
-        "home": home,
-        "disturbance": args.disturbance,
-        "inject_nan_at_s": args.inject_nan_at,
-        "ended": "running",
-        "utc_start_usec": server.utc_start_usec,
-        "hil_step_us": server.step_us,
-        "versions": _versions(),
-        "started_utc": _dt.datetime.now(_dt.UTC).isoformat(),
-        "logs": {"steps": STEP_COLUMNS, "mag": MAG_COLUMNS, "baro": BARO_COLUMNS,
-                 "gps": GPS_COLUMNS} if recorder else None,
-    }
-    _save_manifest(out, manifest, keep_dir)
-    try:
-        server.bind()
-    except OSError as exc:
-        reason = (f"cannot listen on 127.0.0.1:{hcfg.tcp_port}: {exc.strerror or exc} (another "
-                  "quadsil vehicle, up or fly?); try another --instance or --port")
-        manifest.update(ended="failed to start", reason=reason,
-                        ended_utc=_dt.datetime.now(_dt.UTC).isoformat())
-        with contextlib.suppress(OSError):
-            _save_manifest(out, manifest, keep_dir)
-        if recorder is not None:
-            recorder.flush()
-        raise UsageError(reason) from None
-    if server.port != manifest["port"]:  # --port 0: the port the kernel gave
-        manifest["port"] = server.port
-        _save_manifest(out, manifest, keep_dir)
-
-    stopped_by: list[str] = []
-
-    def _on_signal(signum, _frame):
-        log.info("signal %d: stopping", signum)
-        stopped_by.append(signal.Signals(signum).name)
-        server.stop()
-
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    where = f"run directory {out}" if keep_dir else "no run directory (--no-log)"
-    print(f"quadsil vehicle: {airframe.name} on 127.0.0.1:{server.port} ({args.mode}), {where}",
-          flush=True)
-    result = None
-    try:
-        result = server.run()
+            result = server.run()
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+            vr.finish(result)
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-        if recorder is not None:
-            recorder.flush()
-        manifest["ended"] = ("diverged" if watch.diverged
-                             else result.value if result is not None else "crashed")
-        manifest["reason"] = _end_reason(manifest["ended"], stopped_by, vehicle)
-        manifest["ended_utc"] = _dt.datetime.now(_dt.UTC).isoformat()
-        manifest["stats"] = server.stats
-        if server.gate is not None:  # holds and misses of the lockstep participants
-            manifest["lockstep_participants"] = server.gate.summary()
-        if realtime:  # missed deadlines (bridge/deadlines.py)
-            deadlines = server.deadlines.to_json()
-            manifest["deadlines"] = summary(deadlines)
-            if args.deadline_report is not None:
-                with contextlib.suppress(OSError):
-                    _write_json(args.deadline_report, deadlines)
-        manifest["final"] = {
-            "time_s": vehicle.time_s,
-            "contact": vehicle.contact.value,
-            "crash_reason": vehicle.crash_reason.value,
-            "log_errors": recorder.errors() if recorder is not None else [],
-        }
-        try:
-            _save_manifest(out, manifest, keep_dir)
-        except OSError as exc:  # a full disk: the manifest of the start stays
-            log.error("cannot write %s: %s", out / "manifest.json", exc.strerror or exc)
-        if zp is not None:
-            zp.close()
-        if zs is not None:
-            zs.close()
-    st = server.stats
-    with contextlib.suppress(OSError):  # stdout may be a file on a full disk
-        print(f"quadsil vehicle: {manifest['ended']} after {st.steps} steps "
-              f"({vehicle.time_s:.3f} s), {st.connections} connection(s), {st.answers} answers, "
-              f"{st.stalls} stalls, {st.bad_frames} bad frames", flush=True)
-        if realtime:
-            print("quadsil " + format_summary("vehicle", manifest["deadlines"]), flush=True)
-    return 1 if watch.diverged else 0
+        if session is not None:
+            session.close()
+    vr.print_summary()
+    return 1 if vr.watch.diverged else 0
 
 
 def _end_reason(ended: str, stopped_by: list[str], vehicle) -> str:
