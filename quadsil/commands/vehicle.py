@@ -317,175 +317,20 @@ def _env_float(name: str) -> float | None:
         raise UsageError(f"${name} wants a number of seconds, got {text!r}") from None
 
 
-class VehicleRun:
-    """One vehicle's run around its HIL server, from ``quadsil vehicle`` arguments: the
-    vehicle, the server, the run directory with its logs and manifest (module doc), the Zenoh
-    telemetry on ``session`` (shared by the vehicles of one process) and the fault watch.
-    ``quadsil vehicle`` runs one; ``quadsil up --per-process K`` hosts K in one process
-    (quadsil/runtime/swarm_host.py)."""
+def run(args: argparse.Namespace) -> int:
+    from quadsil.bridge.deadlines import format_summary, summary
+    from quadsil.bridge.simulator_link.hil_server import (
+        ClockMode,
+        HilConfig,
+        HilServer,
+    )
+    from quadsil.vehicle.flight_vehicle import (
+        FlightVehicle,
+        FlightVehicleConfig,
+        Home,
+        flight_airframe,
+    )
 
-    def __init__(self, args: argparse.Namespace, session=None) -> None:
-        from quadsil.bridge.simulator_link.hil_server import ClockMode, HilConfig, HilServer
-        from quadsil.vehicle.flight_vehicle import (
-            FlightVehicle,
-            FlightVehicleConfig,
-            Home,
-            flight_airframe,
-        )
-
-        _check_vehicle_args(args)
-        home = _parse_home(args.home) if args.home else Home()
-        disturbance = None
-        if args.disturbance:
-            from quadsil.vehicle.disturbances import DisturbanceSpecError, parse_disturbance_spec
-
-            try:
-                disturbance = parse_disturbance_spec(args.disturbance)
-            except DisturbanceSpecError as exc:
-                raise UsageError(str(exc)) from None
-        airframe = flight_airframe(args.airframe)
-        vcfg = FlightVehicleConfig(airframe=airframe, seed=args.seed, home=home)
-        self.vehicle = vehicle = FlightVehicle(vcfg, disturbance=disturbance)
-        hcfg = HilConfig(
-            instance=args.instance,
-            port=args.port,
-            mode=ClockMode(args.mode),
-            speed=args.speed,
-            stall_timeout_s=args.stall_timeout,
-            utc_start_usec=_parse_utc(args.utc_start),
-            max_steps=args.max_steps,
-            hold_on_crash=args.hold_on_crash,
-            lockstep_pace=args.pace or 0.0,
-            participants=args.participants,
-        )
-        rates = telemetry_rates(args, VEHICLE_ONLY_RATES) if session is not None else None
-        out = args.out
-        if out is None:
-            stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-            out = Path("runs") / f"vehicle-{args.instance}-{stamp}"
-        self.out = out
-        # --no-log without --out: no run directory at all (``quadsil up`` without --out)
-        self.keep_dir = args.out is not None or not args.no_log
-        if self.keep_dir:
-            out.mkdir(parents=True, exist_ok=True)
-        self.recorder = recorder = None if args.no_log else RunRecorder(out, vehicle)
-        hook, self.publisher = recorder, None
-        if session is not None:
-            from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
-            from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
-            from quadsil.bridge.zenoh.telemetry_sources import chain, vehicle_step_hook
-
-            # the vehicle knows truth and the commands it applies; the rest is the autopilot's
-            self.publisher = TelemetryPublisher(session, vehicle_name(args.instance), rates)
-            hook = chain(recorder, vehicle_step_hook(self.publisher, vehicle))
-        self.server = server = HilServer(vehicle, hcfg)
-        self.watch = FaultWatch(vehicle, server.stop, hook, args.inject_nan_at)
-        server.on_step = self.watch
-        self.realtime = hcfg.mode is ClockMode.REALTIME
-        self.deadline_report = args.deadline_report if self.realtime else None
-        if self.deadline_report is not None:
-            server.on_deadline_report = lambda stats: _write_json(self.deadline_report, stats)
-        self.stopped_by: list[str] = []
-        self.manifest = {
-            "schema": "quadsil.vehicle.manifest/1",
-            # a vehicle of a swarm host: the command that would run it alone
-            "command": ["quadsil", *getattr(args, "argv", sys.argv[1:])],
-            "airframe": airframe,
-            "vehicle": vcfg,
-            "seed": args.seed,
-            "instance": args.instance,
-            "mode": args.mode,
-            "speed": args.speed,
-            "port": hcfg.tcp_port,
-            "home": home,
-            "disturbance": args.disturbance,
-            "inject_nan_at_s": args.inject_nan_at,
-            "ended": "running",
-            "utc_start_usec": server.utc_start_usec,
-            "hil_step_us": server.step_us,
-            "versions": _versions(),
-            "started_utc": _dt.datetime.now(_dt.UTC).isoformat(),
-            "logs": {"steps": STEP_COLUMNS, "mag": MAG_COLUMNS, "baro": BARO_COLUMNS,
-                     "gps": GPS_COLUMNS} if recorder else None,
-        }
-        _save_manifest(out, self.manifest, self.keep_dir)
-
-    def bind(self) -> None:
-        """Listen on the HIL port; a port taken is a one-line UsageError, and the manifest
-        says so."""
-        server, manifest = self.server, self.manifest
-        try:
-            server.bind()
-        except OSError as exc:
-            reason = (f"cannot listen on 127.0.0.1:{manifest['port']}: {exc.strerror or exc} "
-                      "(another quadsil vehicle, up or fly?); try another --instance or --port")
-            manifest.update(ended="failed to start", reason=reason,
-                            ended_utc=_dt.datetime.now(_dt.UTC).isoformat())
-            with contextlib.suppress(OSError):
-                _save_manifest(self.out, manifest, self.keep_dir)
-            if self.recorder is not None:
-                self.recorder.flush()
-            raise UsageError(reason) from None
-        if server.port != manifest["port"]:  # --port 0: the port the kernel gave
-            manifest["port"] = server.port
-            _save_manifest(self.out, manifest, self.keep_dir)
-
-    def where(self) -> str:
-        """The run directory, in words, for the start line."""
-        return f"run directory {self.out}" if self.keep_dir else "no run directory (--no-log)"
-
-    def finish(self, result) -> None:
-        """The end of the run (``result``: the server's ServerStop, None when its link
-        failed): logs flushed, the manifest's end written, the telemetry closed."""
-        from quadsil.bridge.deadlines import summary
-
-        server, vehicle, manifest = self.server, self.vehicle, self.manifest
-        recorder = self.recorder
-        if recorder is not None:
-            recorder.flush()
-        manifest["ended"] = ("diverged" if self.watch.diverged
-                             else result.value if result is not None else "crashed")
-        manifest["reason"] = _end_reason(manifest["ended"], self.stopped_by, vehicle)
-        manifest["ended_utc"] = _dt.datetime.now(_dt.UTC).isoformat()
-        manifest["stats"] = server.stats
-        if server.gate is not None:  # holds and misses of the lockstep participants
-            manifest["lockstep_participants"] = server.gate.summary()
-        if self.realtime:  # missed deadlines (bridge/deadlines.py)
-            deadlines = server.deadlines.to_json()
-            manifest["deadlines"] = summary(deadlines)
-            if self.deadline_report is not None:
-                with contextlib.suppress(OSError):
-                    _write_json(self.deadline_report, deadlines)
-        manifest["final"] = {
-            "time_s": vehicle.time_s,
-            "contact": vehicle.contact.value,
-            "crash_reason": vehicle.crash_reason.value,
-            "log_errors": recorder.errors() if recorder is not None else [],
-        }
-        try:
-            _save_manifest(self.out, manifest, self.keep_dir)
-        except OSError as exc:  # a full disk: the manifest of the start stays
-            log.error("cannot write %s: %s", self.out / "manifest.json", exc.strerror or exc)
-        if self.publisher is not None:
-            self.publisher.close()
-
-    def print_summary(self, name: str = "quadsil vehicle") -> None:
-        """The end of the run in a line (and the deadlines in real time) on stdout."""
-        from quadsil.bridge.deadlines import format_summary
-
-        st, manifest = self.server.stats, self.manifest
-        with contextlib.suppress(OSError):  # stdout may be a file on a full disk
-            print(f"{name}: {manifest['ended']} after {st.steps} steps "
-                  f"({self.vehicle.time_s:.3f} s), {st.connections} connection(s), "
-                  f"{st.answers} answers, {st.stalls} stalls, {st.bad_frames} bad frames",
-                  flush=True)
-            if self.realtime:
-                print("quadsil " + format_summary(name.removeprefix("quadsil "),
-                                                  manifest["deadlines"]), flush=True)
-
-
-def _check_vehicle_args(args: argparse.Namespace) -> None:
-    """One-line UsageErrors for values ``quadsil vehicle`` cannot run with."""
     if not args.speed > 0:
         raise UsageError("--speed must be positive")
     if args.pace is not None and not (args.pace > 0 and math.isfinite(args.pace)):
@@ -497,36 +342,151 @@ def _check_vehicle_args(args: argparse.Namespace) -> None:
     if args.inject_nan_at is not None and not (args.inject_nan_at >= 0
                                                and math.isfinite(args.inject_nan_at)):
         raise UsageError("--inject-nan-at wants a time >= 0 in seconds")
+    home = _parse_home(args.home) if args.home else Home()
+    disturbance = None
+    if args.disturbance:
+        from quadsil.vehicle.disturbances import DisturbanceSpecError, parse_disturbance_spec
 
-
-def run(args: argparse.Namespace) -> int:
-    _check_vehicle_args(args)
-    session = open_zenoh(args.zenoh, args)
-    try:
-        vr = VehicleRun(args, session)
-        vr.bind()
-        stopped_by, server = vr.stopped_by, vr.server
-
-        def _on_signal(signum, _frame):
-            log.info("signal %d: stopping", signum)
-            stopped_by.append(signal.Signals(signum).name)
-            server.stop()
-
-        old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        print(f"quadsil vehicle: {vr.vehicle.config.airframe.name} on 127.0.0.1:{server.port} "
-              f"({args.mode}), {vr.where()}", flush=True)
-        result = None
         try:
-            result = server.run()
-        finally:
-            for s, h in old.items():
-                signal.signal(s, h)
-            vr.finish(result)
+            disturbance = parse_disturbance_spec(args.disturbance)
+        except DisturbanceSpecError as exc:
+            raise UsageError(str(exc)) from None
+    airframe = flight_airframe(args.airframe)
+    vcfg = FlightVehicleConfig(airframe=airframe, seed=args.seed, home=home)
+    vehicle = FlightVehicle(vcfg, disturbance=disturbance)
+    hcfg = HilConfig(
+        instance=args.instance,
+        port=args.port,
+        mode=ClockMode(args.mode),
+        speed=args.speed,
+        stall_timeout_s=args.stall_timeout,
+        utc_start_usec=_parse_utc(args.utc_start),
+        max_steps=args.max_steps,
+        hold_on_crash=args.hold_on_crash,
+        lockstep_pace=args.pace or 0.0,
+        participants=args.participants,
+    )
+    rates = telemetry_rates(args, VEHICLE_ONLY_RATES) if args.zenoh is not None else None
+    out = args.out
+    if out is None:
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+        out = Path("runs") / f"vehicle-{args.instance}-{stamp}"
+    # --no-log without --out: no run directory at all (``quadsil up`` without --out)
+    keep_dir = args.out is not None or not args.no_log
+    if keep_dir:
+        out.mkdir(parents=True, exist_ok=True)
+    recorder = None if args.no_log else RunRecorder(out, vehicle)
+    hook, zp = recorder, None
+    zs = open_zenoh(args.zenoh, args)
+    if zs is not None:
+        from quadsil.bridge.zenoh.telemetry import TelemetryPublisher
+        from quadsil.bridge.zenoh.telemetry_schema import vehicle_name
+        from quadsil.bridge.zenoh.telemetry_sources import (
+            chain,
+            vehicle_step_hook,
+        )
+
+        # the vehicle knows truth and the commands it applies; the rest is the autopilot's
+        zp = TelemetryPublisher(zs, vehicle_name(args.instance), rates)
+        hook = chain(recorder, vehicle_step_hook(zp, vehicle))
+    server = HilServer(vehicle, hcfg)
+    watch = FaultWatch(vehicle, server.stop, hook, args.inject_nan_at)
+    server.on_step = watch
+    realtime = hcfg.mode is ClockMode.REALTIME
+    if realtime and args.deadline_report is not None:
+        server.on_deadline_report = lambda stats: _write_json(args.deadline_report, stats)
+    manifest = {
+        "schema": "quadsil.vehicle.manifest/1",
+        "command": ["quadsil", *sys.argv[1:]],
+        "airframe": airframe,
+        "vehicle": vcfg,
+        "seed": args.seed,
+        "instance": args.instance,
+        "mode": args.mode,
+        "speed": args.speed,
+        "port": hcfg.tcp_port,
+        "home": home,
+        "disturbance": args.disturbance,
+        "inject_nan_at_s": args.inject_nan_at,
+        "ended": "running",
+        "utc_start_usec": server.utc_start_usec,
+        "hil_step_us": server.step_us,
+        "versions": _versions(),
+        "started_utc": _dt.datetime.now(_dt.UTC).isoformat(),
+        "logs": {"steps": STEP_COLUMNS, "mag": MAG_COLUMNS, "baro": BARO_COLUMNS,
+                 "gps": GPS_COLUMNS} if recorder else None,
+    }
+    _save_manifest(out, manifest, keep_dir)
+    try:
+        server.bind()
+    except OSError as exc:
+        reason = (f"cannot listen on 127.0.0.1:{hcfg.tcp_port}: {exc.strerror or exc} (another "
+                  "quadsil vehicle, up or fly?); try another --instance or --port")
+        manifest.update(ended="failed to start", reason=reason,
+                        ended_utc=_dt.datetime.now(_dt.UTC).isoformat())
+        with contextlib.suppress(OSError):
+            _save_manifest(out, manifest, keep_dir)
+        if recorder is not None:
+            recorder.flush()
+        raise UsageError(reason) from None
+    if server.port != manifest["port"]:  # --port 0: the port the kernel gave
+        manifest["port"] = server.port
+        _save_manifest(out, manifest, keep_dir)
+
+    stopped_by: list[str] = []
+
+    def _on_signal(signum, _frame):
+        log.info("signal %d: stopping", signum)
+        stopped_by.append(signal.Signals(signum).name)
+        server.stop()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    where = f"run directory {out}" if keep_dir else "no run directory (--no-log)"
+    print(f"quadsil vehicle: {airframe.name} on 127.0.0.1:{server.port} ({args.mode}), {where}",
+          flush=True)
+    result = None
+    try:
+        result = server.run()
     finally:
-        if session is not None:
-            session.close()
-    vr.print_summary()
-    return 1 if vr.watch.diverged else 0
+        for s, h in old.items():
+            signal.signal(s, h)
+        if recorder is not None:
+            recorder.flush()
+        manifest["ended"] = ("diverged" if watch.diverged
+                             else result.value if result is not None else "crashed")
+        manifest["reason"] = _end_reason(manifest["ended"], stopped_by, vehicle)
+        manifest["ended_utc"] = _dt.datetime.now(_dt.UTC).isoformat()
+        manifest["stats"] = server.stats
+        if server.gate is not None:  # holds and misses of the lockstep participants
+            manifest["lockstep_participants"] = server.gate.summary()
+        if realtime:  # missed deadlines (bridge/deadlines.py)
+            deadlines = server.deadlines.to_json()
+            manifest["deadlines"] = summary(deadlines)
+            if args.deadline_report is not None:
+                with contextlib.suppress(OSError):
+                    _write_json(args.deadline_report, deadlines)
+        manifest["final"] = {
+            "time_s": vehicle.time_s,
+            "contact": vehicle.contact.value,
+            "crash_reason": vehicle.crash_reason.value,
+            "log_errors": recorder.errors() if recorder is not None else [],
+        }
+        try:
+            _save_manifest(out, manifest, keep_dir)
+        except OSError as exc:  # a full disk: the manifest of the start stays
+            log.error("cannot write %s: %s", out / "manifest.json", exc.strerror or exc)
+        if zp is not None:
+            zp.close()
+        if zs is not None:
+            zs.close()
+    st = server.stats
+    with contextlib.suppress(OSError):  # stdout may be a file on a full disk
+        print(f"quadsil vehicle: {manifest['ended']} after {st.steps} steps "
+              f"({vehicle.time_s:.3f} s), {st.connections} connection(s), {st.answers} answers, "
+              f"{st.stalls} stalls, {st.bad_frames} bad frames", flush=True)
+        if realtime:
+            print("quadsil " + format_summary("vehicle", manifest["deadlines"]), flush=True)
+    return 1 if watch.diverged else 0
 
 
 def _end_reason(ended: str, stopped_by: list[str], vehicle) -> str:
