@@ -520,3 +520,12 @@ def test_compiled_air_step_equals_the_chain_step_by_step_bit_for_bit():
     assert {(ContactState.AIRBORNE, False), (ContactState.LANDED, False),
             (ContactState.LANDED, True)} <= seen
     assert fast.contact is ContactState.AIRBORNE
+
+
+def test_reset_clears_the_commands_a_non_finite_command_keeps():
+    v = make()
+    v.step(DT, (0.9,) * 4, True)
+    v.reset()
+    v.set_pose((0.0, 0.0, 10.0), (1.0, 0.0, 0.0, 0.0))
+    v.step(DT, (math.nan,) * 4, True)  # keeps the last value of each channel: 0 after reset
+    assert v.rotors.reference_rad_s.tolist() == [v.rotors.reference_speed(0.0, True)] * 4

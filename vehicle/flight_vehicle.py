@@ -253,6 +253,7 @@ class FlightVehicle:
             self.ground.place(self.body)
         self.time_us = 0
         self.commands = [0.0] * self.rotors.n
+        self._cmds[:] = 0.0  # the commands as the compiled air step reads them
         self.armed = False
         for s in (self._imu_sched, self._mag_sched, self._baro_sched, self._gps_sched):
             s.next_us = 0
