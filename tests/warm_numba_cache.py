@@ -3,8 +3,9 @@ starts this at low priority at the session's start and stops it at its end).
 
 A fresh clone compiles every kernel once, on first use: the offline kernels of the three
 models, the batch kernel of campaigns, the offboard node's controller and observer, the
-vehicle's disturbance kernel and rigid-body step. Serially, inside the tests that first need
-them, that is minutes of one core; here it runs on the other core while the unit tests run. It
+vehicle's disturbance kernel, rigid-body and air steps, the HIL packers. Serially, inside the
+tests that first need them, that is minutes of one core; here it runs on the other core while
+the unit tests run. It
 calls what the commands call (so the same signatures are compiled); it binds no port. With a
 warm cache it only loads the cache and exits.
 
@@ -33,7 +34,12 @@ def warm(out: Path) -> None:
 
     spec = parse_disturbance_spec("paper")
     spec.at(1.0)
-    FlightVehicle(FlightVehicleConfig(airframe=flight_airframe("iris")), disturbance=spec)
+    vehicle = FlightVehicle(FlightVehicleConfig(airframe=flight_airframe("iris")),
+                            disturbance=spec)
+    # the HIL server's compiled packers (loaded when its encoder is built)
+    from quadsil.bridge.simulator_link.hil_messages import HilEncoder
+
+    HilEncoder(vehicle, 1)
     main(["montecarlo", "circle", "-n", "2", "--duration", "0.1", "--workers", "1", "--out",
           str(out / "campaign")])
     # the offboard node quadsil fly builds before it starts its processes (no socket yet)
