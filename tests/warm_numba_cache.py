@@ -5,9 +5,8 @@ A fresh clone compiles every kernel once, on first use: the offline kernels of t
 models, the batch kernel of campaigns, the offboard node's controller and observer, the
 vehicle's disturbance kernel, rigid-body and air steps, the HIL packers. Serially, inside the
 tests that first need them, that is minutes of one core; here it runs on the other core while
-the unit tests run. It
-calls what the commands call (so the same signatures are compiled); it binds no port. With a
-warm cache it only loads the cache and exits.
+the unit tests run. It calls what the commands call (so the same signatures are compiled); it
+binds no port. With a warm cache it only loads the cache and exits.
 
     python tests/warm_numba_cache.py OUT_DIR
 """
