@@ -1,4 +1,5 @@
-"""The HIL stream's own MAVLink framing is byte for byte what pymavlink produces."""
+"""The HIL stream's own MAVLink framing (mavlink_v2's and the compiled packers') is byte for
+byte what pymavlink produces."""
 
 from __future__ import annotations
 
@@ -9,12 +10,12 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge.frames import enu_to_ned_xyz, flu_to_frd_xyz, quat_enu_flu_to_ned_frd_wxyz
+from quadsil.bridge.mavlink.mavlink_v2 import frame_payload_v2
 from quadsil.bridge.simulator_link.hil_messages import (
     _i16,
     _i32,
     _u16,
     decode_actuator_frame,
-    frame_v2,
 )
 from quadsil.bridge.simulator_link.hil_pack import (
     MAX_FRAME,
@@ -51,7 +52,7 @@ def test_fast_frames_equal_pymavlink_frames():
             if k % 9 == 0:
                 vals[1:14] = [0.0] * 13  # long runs of zeros in the payload
             ref.send(S(*vals))
-            ours_frame = frame_v2(ours, S, S.unpacker.pack(*vals))
+            ours_frame = frame_payload_v2(ours, S.id, S.crc_extra, S.unpacker.pack(*vals))
         else:
             q = [float(np.float32(v)) for v in rng.standard_normal(4)]
             ints = [int(v) for v in rng.integers(-30000, 30000, 9)]
@@ -59,7 +60,8 @@ def test_fast_frames_equal_pymavlink_frames():
                     488000, ints[0], ints[1], ints[2], abs(ints[3]), abs(ints[4]),
                     ints[5], ints[6], 0 if k % 2 else ints[7]]
             ref.send(Q(*vals))
-            ours_frame = frame_v2(ours, Q, Q.unpacker.pack(vals[0], *q, *vals[2:]))
+            ours_frame = frame_payload_v2(ours, Q.id, Q.crc_extra,
+                                          Q.unpacker.pack(vals[0], *q, *vals[2:]))
         assert ours_frame == sink.frames[-1]
     assert ours.seq == ref.seq
 
@@ -85,7 +87,7 @@ def test_actuator_fast_decode_matches_pymavlink_and_rejects_the_rest():
 def test_zero_trimming_keeps_one_byte(payload):
     sink, ref, ours = _pair()
     m = mavlink2.MAVLink_heartbeat_message
-    f = frame_v2(ours, m, payload.ljust(m.unpacker.size, b"\x00"))
+    f = frame_payload_v2(ours, m.id, m.crc_extra, payload.ljust(m.unpacker.size, b"\x00"))
     assert f[1] == 1  # one payload byte left, as pymavlink does
 
 

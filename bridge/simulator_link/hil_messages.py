@@ -11,8 +11,10 @@ sensors and truth and decodes a lone HIL_ACTUATOR_CONTROLS frame (the autopilot 
   acceleration NED in m/s^2 * 1000. HEARTBEAT at 1 Hz (PX4 ignores it).
 
 Frames are converted only through ``quadsil.bridge.frames``; integer fields are clamped to
-their wire range. The 250 Hz messages are framed by ``quadsil.bridge.mavlink.mavlink_v2`` with
-pymavlink's payload layouts, byte for byte what ``MAVLink.send`` produces (pinned by a test).
+their wire range. The two 250 Hz messages are packed by compiled code into a preallocated
+buffer (:mod:`~quadsil.bridge.simulator_link.hil_pack`), HIL_GPS and the heartbeat by
+pymavlink's ``send`` into the same buffer: byte for byte what ``MAVLink.send`` produces
+(pinned by tests/test_hil_messages.py).
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ from pymavlink.dialects.v20 import common as mavlink2
 from quadsil.bridge.frames import FlatLocalTangentPlane, enu_to_ned_xyz
 from quadsil.bridge.mavlink.mavlink_v2 import (
     CRC16,
-    frame_payload_v2,
     mavlink_crc,
 )
 from quadsil.bridge.simulator_link.hil_pack import (
@@ -66,17 +67,9 @@ def _i32(v: float) -> int:
     return -2147483647 if v < -2147483647 else (2147483647 if v > 2147483647 else int(round(v)))
 
 
-_SENSOR = mavlink2.MAVLink_hil_sensor_message
 _GPS = mavlink2.MAVLink_hil_gps_message
-_STATE_Q = mavlink2.MAVLink_hil_state_quaternion_message
-_HEARTBEAT = mavlink2.MAVLink_heartbeat_message
 _ACTUATORS = mavlink2.MAVLink_hil_actuator_controls_message
 _ACTUATORS_LEN = _ACTUATORS.unpacker.size  # 81
-
-
-def frame_v2(mav: mavlink2.MAVLink, msg_cls, payload: bytes) -> bytes:
-    """A MAVLink 2 frame of ``msg_cls`` around a packed payload (:func:`frame_payload_v2`)."""
-    return frame_payload_v2(mav, msg_cls.id, msg_cls.crc_extra, payload)
 
 
 def decode_actuator_frame(data: bytes) -> tuple[int, tuple, int] | None:
