@@ -37,7 +37,7 @@ from quadsil.runtime.errors import UsageError
 from quadsil.runtime.instance_ports import instance_number
 from quadsil.runtime.rundir import versions
 from quadsil.runtime.zenoh_options import add_zenoh_argument, open_zenoh, telemetry_rates
-from quadsil.vehicle.ground import CrashReason
+from quadsil.vehicle.ground import ContactState, CrashReason
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +51,7 @@ STEP_COLUMNS = (
 MAG_COLUMNS = ("time_usec", "mag_x_flu", "mag_y_flu", "mag_z_flu")
 BARO_COLUMNS = ("time_usec", "pressure_pa", "temperature_c", "pressure_alt_m")
 GPS_COLUMNS = ("time_usec", "e", "n", "u", "ve", "vn", "vu", "eph", "epv", "fix", "sats")
-_CONTACT_CODE = {"airborne": 0, "landed": 1, "crashed": 2}
+_AIRBORNE, _LANDED = ContactState.AIRBORNE, ContactState.LANDED  # step codes 0, 1 (crashed 2)
 #: Zenoh topics the vehicle does not publish (the autopilot and offboard node do).
 VEHICLE_ONLY_RATES = {"state": 0.0, "status": 0.0, "reference": 0.0, "setpoint": 0.0,
                       "tracking": 0.0}
@@ -131,9 +131,11 @@ class RunRecorder:
         imu = frame.imu
         a = imu.accel_flu_m_s2 if imu is not None else (np.nan,) * 3
         g = imu.gyro_flu_rad_s if imu is not None else (np.nan,) * 3
-        w = v.rotors.speed_rad_s
+        w = v.rotors.speed_rad_s.tolist()
+        state = v.ground.state  # its code by identity (an Enum's hash and value are slow)
+        contact = 0 if state is _AIRBORNE else (1 if state is _LANDED else 2)
         self.steps.add(
-            (time_usec, *v.body.x, w[0], w[1], w[2], w[3], _CONTACT_CODE[v.ground.state.value],
+            (time_usec, *v.body.x, w[0], w[1], w[2], w[3], contact,
              *a, *g, commands[0], commands[1], commands[2], commands[3], float(armed))
         )
         if frame.mag is not None:
