@@ -10,9 +10,11 @@ accepts the next autopilot; the vehicle keeps its state and time.
 :class:`ClockMode` LOCKSTEP: sensors at real-time pace until the first answer (boot), then one
 physics step per answer with time_usec >= the sensors' t_k; it never advances time on its own
 (``lockstep_pace`` N caps it at N x real time; ``rejoin_wait_s`` for an autopilot joining an
-armed vehicle). REALTIME: steps on the wall clock (``speed`` x) with the latest command,
-holding the last one after ``actuator_timeout_s``. Malformed input is counted and ignored; in
-lockstep nothing of the wall clock reaches the stream (same seed and answers, same bytes).
+armed vehicle; ``quiet_boot_usec``: a boot with the clock but no sensor data, so that PX4's
+modules see their first sample at a fixed time). REALTIME: steps on the wall clock (``speed``
+x) with the latest command, holding the last one after ``actuator_timeout_s``. Malformed input
+is counted and ignored; in lockstep nothing of the wall clock reaches the stream (same seed and
+answers, same bytes).
 """
 
 from __future__ import annotations
@@ -49,6 +51,8 @@ SEND_TIMEOUT_S = 5.0
 ANSWER_WAIT_S = 0.1
 #: Realtime: a loop this far behind its clock re-anchors it (the skipped periods count missed).
 REANCHOR_S = 0.5
+#: What the vehicle sends in the quiet boot (``HilConfig.quiet_boot_usec``): no sensor at all.
+_NO_SENSORS = SensorFrame(0, None, None, None, None)
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; Python does not export it
 _TIMESPEC = struct.Struct("qq")
 _CMSG_SPACE_TIMESPEC = socket.CMSG_SPACE(_TIMESPEC.size)
@@ -113,6 +117,11 @@ class HilConfig:
     #: lockstep: serve lockstep participants on UDP at the HIL port's number and hold each
     #: step until they answered (bridge/simulator_link/lockstep_gate.py)
     participants: bool = False
+    #: lockstep: until this simulated time (us) every HIL_SENSOR carries no sensor group
+    #: (fields_updated 0) and no HIL_GPS goes out, at real-time pace: PX4's clock moves while
+    #: its startup script starts the modules on the wall clock, and every module then sees its
+    #: first sample at this fixed time, whatever the wall time the boot took
+    quiet_boot_usec: int = 0
 
     @property
     def tcp_port(self) -> int:
@@ -479,12 +488,13 @@ class HilServer:
             self._send_step(conn, t_us, frame, hb_period_us)
             if self.on_step is not None:
                 self.on_step(t_us, frame, self.commands, self.armed)
-            if not self.engaged and c.boot_pacing:
-                if self.armed and first_step:
+            quiet = t_us <= c.quiet_boot_usec
+            if quiet or (not self.engaged and c.boot_pacing):
+                if self.armed and first_step and not self.engaged:
                     self._rejoin_wait(conn, c.rejoin_wait_s)
                     wall_next = time.monotonic()
                 wall_next += period
-                self._boot_wait(conn, wall_next)
+                self._boot_wait(conn, wall_next, quiet)
                 if not self.engaged and self.armed:
                     self.stats.held_boot_steps += 1
             first_step = False
@@ -512,6 +522,8 @@ class HilServer:
         and the heartbeat; ``send``: default :meth:`_send`."""
         enc = self.encoder
         vehicle = self.vehicle
+        if t_us <= self.config.quiet_boot_usec:
+            frame = _NO_SENSORS
         enc.sensor(t_us, frame)
         if frame.gps is not None:
             enc.gps(self.utc_start_usec + vehicle.time_us, frame)
@@ -530,9 +542,10 @@ class HilServer:
             log.warning("vehicle crashed (%s) at t=%.3f s",
                         vehicle.ground.crash_reason.value, vehicle.time_s)
 
-    def _boot_wait(self, conn: socket.socket, wall_deadline: float) -> None:
-        """Before the first answer: wait until the wall deadline or the first answer."""
-        while not self.engaged and not self._stop.is_set():
+    def _boot_wait(self, conn: socket.socket, wall_deadline: float, quiet: bool = False) -> None:
+        """Before the first answer: wait until the wall deadline or the first answer (in the
+        quiet boot until the deadline, answered or not)."""
+        while (quiet or not self.engaged) and not self._stop.is_set():
             timeout = wall_deadline - time.monotonic()
             got = self._receive(conn, max(0.0, min(timeout, 0.1)))
             if not got and timeout <= 0:

@@ -288,6 +288,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: let programs join the lockstep on UDP 127.0.0.1 at the HIL "
                         "port's number and hold each step until they answered "
                         "(docs/lockstep-participants.md; quadsil fly --autopilot px4 sets it)")
+    p.add_argument("--quiet-boot", type=float, default=0.0, metavar="S",
+                   help="lockstep: for the first S simulated seconds send the clock (HIL_SENSOR "
+                        "with no sensor group) at real-time pace but no sensor data, so a "
+                        "booting PX4 sees its first sample at S whatever its boot took "
+                        "(quadsil fly --autopilot px4 sets it)")
     p.add_argument("--no-log", action="store_true",
                    help="record no time series; without --out, write no run directory at all")
     p.add_argument("--inject-nan-at", type=float, default=None, metavar="S",
@@ -363,6 +368,7 @@ def run(args: argparse.Namespace) -> int:
         hold_on_crash=args.hold_on_crash,
         lockstep_pace=args.pace or 0.0,
         participants=args.participants,
+        quiet_boot_usec=int(round(args.quiet_boot * 1e6)),
     )
     rates = telemetry_rates(args, VEHICLE_ONLY_RATES) if args.zenoh is not None else None
     out = args.out
