@@ -69,6 +69,23 @@ def setpoint_latency_us(ulog_path: Path, timeseries: Path) -> np.ndarray:
     return np.asarray(out, dtype=np.int64)
 
 
+def ulog_start_s(ulog_path: Path) -> float:
+    """The simulated time PX4's logger started (the ULog header's timestamp, near the end of
+    PX4's startup script), in seconds."""
+    with open(ulog_path, "rb") as f:
+        header = f.read(16)
+    return int.from_bytes(header[8:16], "little") * 1e-6
+
+
+def mission_start_s(timeseries: Path) -> float | None:
+    """The autopilot time of the mission's t = 0 (the node moves it on when arming is late)."""
+    data = np.genfromtxt(timeseries, delimiter=",", names=True)
+    mission = data[data["phase"] == 2]
+    if not len(mission):
+        return None
+    return round(float(mission["time_usec"][0]) * 1e-6 - float(mission["t_s"][0]), 3)
+
+
 def _one(args: argparse.Namespace, speed: str, k: int, work: Path) -> dict:
     out = work / f"{args.mission}-{speed}-{k}"
     summary = work / f"{args.mission}-{speed}-{k}.json"
@@ -101,6 +118,9 @@ def _one(args: argparse.Namespace, speed: str, k: int, work: Path) -> dict:
     row.update(holds=gate.get("holds"), misses=gate.get("misses"),
                max_hold_s=gate.get("max_hold_s"))
     ulogs = sorted(out.glob("px4-*/log/*/*.ulg"))
+    if ulogs:  # PX4's boot must end inside the vehicle's quiet boot
+        row["px4_boot_s"] = round(ulog_start_s(ulogs[-1]), 3)
+    row["mission_start_s"] = mission_start_s(out / "timeseries.csv")
     try:
         lat = setpoint_latency_us(ulogs[-1], out / "timeseries.csv") if ulogs else None
     except ImportError:

@@ -417,10 +417,12 @@ class _Flight:
                 Px4SitlError,
                 start_px4_sitl,
             )
+            from quadsil.runtime.px4_up import inner_loop_params
 
-            try:
+            try:  # the embedded autopilot's inner loop, under the user's --param
                 self.px4 = start_px4_sitl(instance=args.instance, airframe=args.airframe,
-                                          run_dir=out, params=args.params)
+                                          run_dir=out,
+                                          params={**inner_loop_params(), **(args.params or {})})
                 # started; readiness (pre-arm checks) is the node's to wait for, as with the
                 # embedded autopilot, so a denied arming reads the same
                 self.px4.wait_started(timeout_s=args.connect_timeout)

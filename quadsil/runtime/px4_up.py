@@ -1,10 +1,11 @@
 """``quadsil up --autopilot px4``: N PX4 SITL instances, each flying its quadsil vehicle.
 
-Instance i: ``quadsil vehicle --instance i --lockstep --participants`` on TCP 4560+i (paced to
-``--speed`` x real time, 1x by default: PX4 paces nothing in lockstep), PX4 SITL ``-i i`` with
-its own links (GCS 18570+i -> 14550, API 14580+i -> 14540+i, as PX4's multi-vehicle SITL) and
-the airframe's MPC_THR_HOVER, its console and working directory in ``--out``/px4-i (a temporary
-directory without ``--out``). With Zenoh the vehicles publish their truth and one
+Instance i: ``quadsil vehicle --instance i --lockstep --participants --quiet-boot S`` on TCP
+4560+i (paced to ``--speed`` x real time, 1x by default: PX4 paces nothing in lockstep), PX4
+SITL ``-i i`` with its own links (GCS 18570+i -> 14550, API 14580+i -> 14540+i, as PX4's
+multi-vehicle SITL), the airframe's MPC_THR_HOVER and the embedded autopilot's inner-loop
+gains, its console and working directory in ``--out``/px4-i (a temporary directory without
+``--out``). With Zenoh the vehicles publish their truth and one
 :class:`~quadsil.bridge.px4.report_link.Px4Reporter` per instance what PX4 reports.
 """
 
@@ -22,6 +23,11 @@ PX4_REPORT_RATES = {"setpoint": 0.0, "truth": 0.0, "actuators": 0.0, "reference"
                     "tracking": 0.0}
 #: Wall seconds a PX4 instance gets to start (its console says it is ready).
 PX4_START_TIMEOUT_S = 120.0
+#: Simulated seconds of quiet boot under PX4 (``quadsil vehicle --quiet-boot``): PX4's clock
+#: runs at real-time pace but no sensor data goes out, so every module has started (PX4's
+#: startup script took 1.7-3.7 s on the 2-core test machine) before the first sample and
+#: EKF2 starts on the same sample every run (docs/px4-behaviour.md).
+PX4_QUIET_BOOT_S = 6.0
 
 
 def check_px4_options(args: argparse.Namespace):
@@ -45,10 +51,25 @@ def check_px4_options(args: argparse.Namespace):
         raise UsageError(str(exc).splitlines()[0]) from None
 
 
+def inner_loop_params() -> dict[str, float]:
+    """The PX4 parameters of the inner loop the embedded autopilot and the offline flight
+    model fly, which quadsil gives PX4 as an airframe file would: ``MC_ROLL_P``/``MC_PITCH_P``
+    6.5 (PX4 main's default is 4.0, and its attitude loop then lagged the setpoint 70 ms more
+    on the circle) and the rate loop's D-term filter ``IMU_DGYRO_CUTOFF`` 30 Hz (PX4 main:
+    20 Hz); docs/px4-behaviour.md, "Inner loop"."""
+    from quadsil.autopilot.flight.attitude_control import AttitudeGains
+    from quadsil.autopilot.flight.rate_control import RateGains
+
+    att, rate = AttitudeGains(), RateGains()
+    return {"MC_ROLL_P": att.p[0], "MC_PITCH_P": att.p[1],
+            "IMU_DGYRO_CUTOFF": rate.dgyro_cutoff_hz}
+
+
 def vehicle_clock_args(speed: float | None) -> list[str]:
     """A vehicle's clock under PX4: lockstep, paced to ``speed`` x (None: 1x, inf: unpaced),
-    open to lockstep participants (a script that joins is waited for, as fly's node is)."""
-    clock = ["--lockstep", "--participants"]
+    open to lockstep participants (a script that joins is waited for, as fly's node is),
+    with a quiet boot of ``PX4_QUIET_BOOT_S``."""
+    clock = ["--lockstep", "--participants", "--quiet-boot", f"{PX4_QUIET_BOOT_S:g}"]
     if speed is not None and math.isinf(speed):
         return clock
     return [*clock, "--pace", f"{1.0 if speed is None else speed:g}"]
@@ -71,7 +92,7 @@ class Px4Fleet:
         for i in range(first, first + self.args.vehicles):
             run_dir = Path(self.args.out) if self.args.out else None
             px4 = start_px4_sitl(instance=i, airframe=self.args.airframe, run_dir=run_dir,
-                                 build=self.build)
+                                 build=self.build, params=inner_loop_params())
             self.sitl[i] = px4
             procs.append((f"autopilot {i}", px4.process))
         for i, px4 in self.sitl.items():
