@@ -302,22 +302,22 @@ def test_boot_streams_at_real_time_pace_before_the_first_answer():
     assert 60 <= n <= 140  # 250 Hz wall pace for 0.5 s, not as fast as possible
 
 
-def test_quiet_boot_sends_the_clock_without_sensors_at_real_time_pace():
-    """PX4 starts its modules on the wall clock: in the quiet boot every HIL_SENSOR has no
-    sensor group and no HIL_GPS goes out, at real-time pace even when answered at once; the
-    first sample comes at the fixed time after it."""
-    with serving(quiet_boot_usec=100_000) as srv:
+def test_quiet_boot_sends_the_clock_in_leaps_without_sensors_at_real_time_pace():
+    """PX4 starts its modules on the wall clock: in the quiet boot the clock moves in 100 ms
+    leaps of HIL_SENSORs with no sensor group and no HIL_GPS goes out, at real-time pace even
+    when answered at once; the first sample comes at the fixed time after it."""
+    with serving(quiet_boot_usec=200_000) as srv:
         wall0 = time.monotonic()
-        msgs, peer = collect(srv.port, 60)  # answered at once, as PX4 answers while disarmed
+        msgs, peer = collect(srv.port, 20)  # answered at once, as PX4 answers while disarmed
         wall = time.monotonic() - wall0
         peer.close()
     sensors = of_type(msgs, "HIL_SENSOR")
-    quiet = [m for m in sensors if m.time_usec <= 100_000]
-    assert len(quiet) == 25 and all(m.fields_updated == 0 for m in quiet)
-    assert sensors[25].time_usec == 104_000 and sensors[25].fields_updated & 0x3F == 0x3F
+    assert [m.time_usec for m in sensors[:3]] == [100_000, 200_000, 204_000]
+    assert sensors[0].fields_updated == sensors[1].fields_updated == 0
+    assert sensors[2].fields_updated & 0x3F == 0x3F
     gps = of_type(msgs, "HIL_GPS")
-    assert gps and all(m.time_usec >= DEFAULT_LOCKSTEP_UTC_START_USEC + 100_000 for m in gps)
-    assert wall >= 0.08  # the quiet boot's 0.1 s at real-time pace, not as fast as answered
+    assert gps and all(m.time_usec >= DEFAULT_LOCKSTEP_UTC_START_USEC + 200_000 for m in gps)
+    assert wall >= 0.16  # the quiet boot's 0.2 s at real-time pace, not as fast as answered
 
 
 def test_reconnect_resets_the_link_and_time_goes_on():

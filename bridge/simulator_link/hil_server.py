@@ -51,8 +51,11 @@ SEND_TIMEOUT_S = 5.0
 ANSWER_WAIT_S = 0.1
 #: Realtime: a loop this far behind its clock re-anchors it (the skipped periods count missed).
 REANCHOR_S = 0.5
-#: What the vehicle sends in the quiet boot (``HilConfig.quiet_boot_usec``): no sensor at all.
+#: What the vehicle sends in the quiet boot (``HilConfig.quiet_boot_usec``): no sensor at all,
+#: one HIL_SENSOR per 100 ms, so that PX4's clock only takes multiples of 100 ms, which every
+#: period of PX4's module loops (4, 10, 20, 50, 100 ms ...) divides.
 _NO_SENSORS = SensorFrame(0, None, None, None, None)
+QUIET_BOOT_STEP_US = 100_000
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; Python does not export it
 _TIMESPEC = struct.Struct("qq")
 _CMSG_SPACE_TIMESPEC = socket.CMSG_SPACE(_TIMESPEC.size)
@@ -117,9 +120,10 @@ class HilConfig:
     #: lockstep: serve lockstep participants on UDP at the HIL port's number and hold each
     #: step until they answered (bridge/simulator_link/lockstep_gate.py)
     participants: bool = False
-    #: lockstep: until this simulated time (us) every HIL_SENSOR carries no sensor group
-    #: (fields_updated 0) and no HIL_GPS goes out, at real-time pace: PX4's clock moves while
-    #: its startup script starts the modules on the wall clock, and every module then sees its
+    #: lockstep: until this simulated time (us) the clock moves in QUIET_BOOT_STEP_US leaps
+    #: of HIL_SENSORs with no sensor group (fields_updated 0) and no HIL_GPS goes out, at
+    #: real-time pace: PX4's startup script starts its modules on the wall clock, but each one
+    #: starts at a multiple of the leap (its timers in the same phase every run) and sees its
     #: first sample at this fixed time, whatever the wall time the boot took
     quiet_boot_usec: int = 0
 
@@ -485,10 +489,12 @@ class HilServer:
             frame = vehicle.frame
             if gate is not None and self.engaged:
                 gate.hold(t_us, stop.is_set)  # the participants' answers are in
-            self._send_step(conn, t_us, frame, hb_period_us)
+            quiet = t_us <= c.quiet_boot_usec
+            sent = not quiet or t_us % QUIET_BOOT_STEP_US == 0
+            if sent:
+                self._send_step(conn, t_us, frame, hb_period_us)
             if self.on_step is not None:
                 self.on_step(t_us, frame, self.commands, self.armed)
-            quiet = t_us <= c.quiet_boot_usec
             if quiet or (not self.engaged and c.boot_pacing):
                 if self.armed and first_step and not self.engaged:
                     self._rejoin_wait(conn, c.rejoin_wait_s)
@@ -498,7 +504,7 @@ class HilServer:
                 if not self.engaged and self.armed:
                     self.stats.held_boot_steps += 1
             first_step = False
-            if self.engaged and not self._wait_answer(conn, t_us):
+            if self.engaged and sent and not self._wait_answer(conn, t_us):
                 return None
             if pace is not None and self.engaged:
                 pace.hold(t_us)

@@ -289,10 +289,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "port's number and hold each step until they answered "
                         "(docs/lockstep-participants.md; quadsil fly --autopilot px4 sets it)")
     p.add_argument("--quiet-boot", type=float, default=0.0, metavar="S",
-                   help="lockstep: for the first S simulated seconds send the clock (HIL_SENSOR "
-                        "with no sensor group) at real-time pace but no sensor data, so a "
-                        "booting PX4 sees its first sample at S whatever its boot took "
-                        "(quadsil fly --autopilot px4 sets it)")
+                   help="lockstep: for the first S simulated seconds move the clock in 0.1 s "
+                        "leaps (HIL_SENSOR with no sensor group) at real-time pace and send "
+                        "no sensor data, so a booting PX4 sees its first sample at S whatever "
+                        "its boot took (quadsil fly --autopilot px4 sets it)")
     p.add_argument("--no-log", action="store_true",
                    help="record no time series; without --out, write no run directory at all")
     p.add_argument("--inject-nan-at", type=float, default=None, metavar="S",
