@@ -134,12 +134,11 @@ def test_fly_circle_with_px4_attitude_control(px4_build: Px4Build, tmp_path: Pat
     assert offboard_armed
 
 
-#: Run-to-run scatter of PX4 in full lockstep (bench/README.md, PX4 SITL): the same seed comes
-#: out as one of a few discrete outcomes fixed at PX4's boot, whatever the speed (within one,
-#: runs agree within 0.5 %); between them the IAE of the first 8 s of the circle differed by
-#: up to 8 % (x), 85 % (y) and 12 % (z). y is therefore not compared (None): its scatter is
-#: PX4's boot, which this test cannot pin.
-SCATTER = (0.08, None, 0.15)
+#: Run-to-run scatter of PX4 in full lockstep with the vehicle's quiet boot (bench/README.md,
+#: PX4 SITL): every event reaches PX4 at a fixed simulated time and the runs are identical
+#: until liftoff, where PX4's own work queues part them; three 20 s circles then agreed within
+#: 1.4 % on every axis. Each axis is compared, with a margin for the shorter flight.
+SCATTER = (0.05, 0.05, 0.05)
 ESTIMATOR_PERIOD_US = 8000  # EKF2 at 125 Hz on the 4 ms IMU
 
 
@@ -171,4 +170,4 @@ def test_fly_px4_same_indices_and_latency_at_any_speed(px4_build: Px4Build,
         assert np.percentile(latency, 99) <= ESTIMATOR_PERIOD_US, (speed, np.unique(latency))
     for speed in ("4", "1"):
         for a, b, scatter in zip(iae[speed], iae["max"], SCATTER, strict=True):
-            assert scatter is None or abs(a - b) <= scatter * min(a, b), (speed, iae)
+            assert abs(a - b) <= scatter * min(a, b), (speed, iae)

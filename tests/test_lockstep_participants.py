@@ -117,8 +117,8 @@ def test_release_mode_tells_the_participant_when_the_vehicle_holds_for_it() -> N
 
 
 def test_fly_puts_the_vehicle_in_full_lockstep_with_px4_only(tmp_path) -> None:
-    """quadsil fly: with PX4 the vehicle serves participants (paced only with --speed N);
-    with the embedded autopilot it does not (its own offboard lockstep)."""
+    """quadsil fly: with PX4 the vehicle serves participants (paced only with --speed N) and
+    boots quietly; with the embedded autopilot it does neither (its own offboard lockstep)."""
     import argparse
 
     from quadsil.runtime.fly_processes import process_commands
@@ -132,6 +132,9 @@ def test_fly_puts_the_vehicle_in_full_lockstep_with_px4_only(tmp_path) -> None:
     paced = vehicle("px4", 4.0)
     assert "--participants" in paced and paced[paced.index("--pace") + 1] == "4"
     assert "--participants" not in vehicle("embedded", None)
+    # PX4 boots quietly (docs/px4-behaviour.md, simulator link); the embedded autopilot not
+    assert float(paced[paced.index("--quiet-boot") + 1]) > 0
+    assert "--quiet-boot" not in vehicle("embedded", None)
 
 
 def test_a_sample_the_participant_never_saw_is_skipped_quickly_and_counted() -> None:
