@@ -46,6 +46,8 @@ CASES = [
     (["vehicle", "--instance", "{i}", "--home", "100,0,0", "--out", "{out}"],
      ("--home", "out of range")),
     (["vehicle", "--instance", "{i}", "--utc-start", "x", "--out", "{out}"], ("--utc-start",)),
+    (["vehicle", "--instance", "{i}", "--quiet-boot", "nan", "--out", "{out}"],
+     ("--quiet-boot", ">= 0")),
     (["vehicle", "--zenoh", "tcp/127.0.0.1:7447"], ("--zenoh-connect tcp/127.0.0.1:7447",)),
     (["autopilot", "--instance", "{i}", "--pace", "0"], ("--pace", "positive")),
     (["autopilot", "--instance", "{i}", "--hil-port", "70000"], ("--hil-port", "65535")),

@@ -340,6 +340,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--pace must be a positive real-time factor")
     if args.max_steps is not None and args.max_steps < 1:
         raise UsageError("--max-steps must be at least 1")
+    if not (args.quiet_boot >= 0 and math.isfinite(args.quiet_boot)):
+        raise UsageError("--quiet-boot wants a time >= 0 in seconds (0: none)")
     if args.inject_nan_at is None:
         args.inject_nan_at = _env_float(INJECT_NAN_ENV)
     if args.inject_nan_at is not None and not (args.inject_nan_at >= 0
