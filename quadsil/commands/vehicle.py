@@ -290,6 +290,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: let programs join the lockstep on UDP 127.0.0.1 at the HIL "
                         "port's number and hold each step until they answered "
                         "(docs/lockstep-participants.md; quadsil fly --autopilot px4 sets it)")
+    p.add_argument("--quiet-boot", type=float, default=0.0, metavar="S",
+                   help="lockstep: for the first S simulated seconds move the clock in 0.1 s "
+                        "leaps (HIL_SENSOR with no sensor group) at real-time pace and send "
+                        "no sensor data, so a booting PX4 sees its first sample at S whatever "
+                        "its boot took (quadsil fly --autopilot px4 sets it)")
     p.add_argument("--no-log", action="store_true",
                    help="record no time series; without --out, write no run directory at all")
     p.add_argument("--inject-nan-at", type=float, default=None, metavar="S",
@@ -357,6 +362,7 @@ class VehicleRun:
             hold_on_crash=args.hold_on_crash,
             lockstep_pace=args.pace or 0.0,
             participants=args.participants,
+            quiet_boot_usec=int(round(args.quiet_boot * 1e6)),
         )
         rates = telemetry_rates(args, VEHICLE_ONLY_RATES) if session is not None else None
         out = args.out
@@ -492,6 +498,8 @@ def _check_vehicle_args(args: argparse.Namespace) -> None:
         raise UsageError("--pace must be a positive real-time factor")
     if args.max_steps is not None and args.max_steps < 1:
         raise UsageError("--max-steps must be at least 1")
+    if not (args.quiet_boot >= 0 and math.isfinite(args.quiet_boot)):
+        raise UsageError("--quiet-boot wants a time >= 0 in seconds (0: none)")
     if args.inject_nan_at is None:
         args.inject_nan_at = _env_float(INJECT_NAN_ENV)
     if args.inject_nan_at is not None and not (args.inject_nan_at >= 0
