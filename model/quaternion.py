@@ -86,6 +86,13 @@ def qfrom_axis_angle_vec(r: Vec3) -> Quat:
     return (math.cos(0.5 * a), r[0] * s, r[1] * s, r[2] * s)
 
 
+def py_pow(x: float, y: float) -> float:
+    """``x ** y`` as the interpreter computes it: libm's ``pow``. The autopilot's compiled code
+    (autopilot/flight/jit.py) calls the same ``pow`` for it, where numba's own ``x ** 2`` is
+    ``x * x``, which differs from ``pow`` in the last bit now and then."""
+    return x**y
+
+
 def qfrom_two_vectors(src: Vec3, dst: Vec3) -> Quat:
     """Shortest rotation taking direction src onto direction dst (both non-zero)."""
     cx = src[1] * dst[2] - src[2] * dst[1]
@@ -93,7 +100,8 @@ def qfrom_two_vectors(src: Vec3, dst: Vec3) -> Quat:
     cz = src[0] * dst[1] - src[1] * dst[0]
     d = src[0] * dst[0] + src[1] * dst[1] + src[2] * dst[2]
     ns = math.sqrt(
-        (src[0] ** 2 + src[1] ** 2 + src[2] ** 2) * (dst[0] ** 2 + dst[1] ** 2 + dst[2] ** 2)
+        (py_pow(src[0], 2) + py_pow(src[1], 2) + py_pow(src[2], 2))
+        * (py_pow(dst[0], 2) + py_pow(dst[1], 2) + py_pow(dst[2], 2))
     )
     if d < -0.99999 * ns:
         # Opposite vectors: a half turn about any axis orthogonal to src.

@@ -16,8 +16,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+from quadsil.autopilot.flight.jit import JIT
 from quadsil.model.quaternion import Vec3
 
 
@@ -57,55 +59,69 @@ def mix_matrix(geom: RotorGeometry) -> np.ndarray:
     return out
 
 
+def _allocate(m: np.ndarray, r: float, p: float, y: float, thrust: float) -> tuple:
+    """Motor commands for normalised torques (FRD) r, p, y and collective thrust with the
+    4 x 4 mix ``m`` (module doc); compiled as :func:`allocate` (fastmath off, :mod:`.jit`).
+    Returns (motor 1..4, saturated positive roll, pitch, yaw, saturated negative roll, pitch,
+    yaw)."""
+    thrust = 0.0 if thrust < 0.0 else 1.0 if thrust > 1.0 else thrust
+    rp = [m[i, 0] * r + m[i, 1] * p for i in range(4)]
+    yw = [m[i, 2] * y for i in range(4)]
+    th = [m[i, 3] * thrust for i in range(4)]
+    sat_rp = False
+    # 1) roll/pitch range above the full motor range: scale them down.
+    lo, hi = min(rp), max(rp)
+    if hi - lo > 1.0:
+        k = 1.0 / (hi - lo)
+        rp = [v * k for v in rp]
+        sat_rp = True
+    u = [th[i] + rp[i] for i in range(4)]
+    # 2) too high: lower the thrust.
+    hi = max(u)
+    if hi > 1.0:
+        d = hi - 1.0
+        u = [v - d for v in u]
+        th = [t - d for t in th]
+    # 3) below zero: reduce roll/pitch (airmode off: thrust is not raised).
+    lo = min(u)
+    if lo < 0.0:
+        k = 1.0
+        for i in range(4):
+            t, v = th[i], rp[i]
+            if v < 0.0 and t + v < 0.0:
+                k = min(k, max(0.0, t) / -v)
+        rp = [v * k for v in rp]
+        u = [max(0.0, th[i]) + rp[i] for i in range(4)]
+        sat_rp = True
+    # 4) yaw with the margin left.
+    k = 1.0
+    for i in range(4):
+        ui, yi = u[i], yw[i]
+        if yi > 0.0 and ui + yi > 1.0:
+            k = min(k, max(0.0, 1.0 - ui) / yi)
+        elif yi < 0.0 and ui + yi < 0.0:
+            k = min(k, max(0.0, ui) / -yi)
+    sat_y = k < 1.0
+    out = [min(1.0, max(0.0, u[i] + k * yw[i])) for i in range(4)]
+    return (out[0], out[1], out[2], out[3],
+            sat_rp and r > 0, sat_rp and p > 0, sat_y and y > 0,
+            sat_rp and r < 0, sat_rp and p < 0, sat_y and y < 0)  # fmt: skip
+
+
+allocate = numba.njit(**JIT)(_allocate)
+
+
 class Allocation:
     def __init__(self, geom: RotorGeometry | None = None) -> None:
         self.geom = geom or RotorGeometry()
-        m = mix_matrix(self.geom)
-        self._m = [tuple(float(v) for v in row) for row in m]
+        self._m = np.ascontiguousarray(mix_matrix(self.geom), dtype=np.float64)
         self.sat_pos = (False, False, False)
         self.sat_neg = (False, False, False)
 
     def allocate(self, torque: Vec3, thrust: float) -> tuple[float, float, float, float]:
         """Motor commands for normalised torques (FRD) and collective thrust 0..1."""
-        m = self._m
-        thrust = 0.0 if thrust < 0.0 else 1.0 if thrust > 1.0 else thrust
-        r, p, y = torque
-        rp = [row[0] * r + row[1] * p for row in m]
-        yw = [row[2] * y for row in m]
-        th = [row[3] * thrust for row in m]
-        sat_rp = False
-        # 1) roll/pitch range above the full motor range: scale them down.
-        lo, hi = min(rp), max(rp)
-        if hi - lo > 1.0:
-            k = 1.0 / (hi - lo)
-            rp = [v * k for v in rp]
-            sat_rp = True
-        u = [t + v for t, v in zip(th, rp, strict=True)]
-        # 2) too high: lower the thrust.
-        hi = max(u)
-        if hi > 1.0:
-            d = hi - 1.0
-            u = [v - d for v in u]
-            th = [t - d for t in th]
-        # 3) below zero: reduce roll/pitch (airmode off: thrust is not raised).
-        lo = min(u)
-        if lo < 0.0:
-            k = 1.0
-            for t, v in zip(th, rp, strict=True):
-                if v < 0.0 and t + v < 0.0:
-                    k = min(k, max(0.0, t) / -v)
-            rp = [v * k for v in rp]
-            u = [max(0.0, t) + v for t, v in zip(th, rp, strict=True)]
-            sat_rp = True
-        # 4) yaw with the margin left.
-        k = 1.0
-        for ui, yi in zip(u, yw, strict=True):
-            if yi > 0.0 and ui + yi > 1.0:
-                k = min(k, max(0.0, 1.0 - ui) / yi)
-            elif yi < 0.0 and ui + yi < 0.0:
-                k = min(k, max(0.0, ui) / -yi)
-        sat_y = k < 1.0
-        out = [min(1.0, max(0.0, ui + k * yi)) for ui, yi in zip(u, yw, strict=True)]
-        self.sat_pos = (sat_rp and r > 0, sat_rp and p > 0, sat_y and y > 0)
-        self.sat_neg = (sat_rp and r < 0, sat_rp and p < 0, sat_y and y < 0)
-        return (out[0], out[1], out[2], out[3])
+        m0, m1, m2, m3, sp0, sp1, sp2, sn0, sn1, sn2 = allocate(
+            self._m, torque[0], torque[1], torque[2], float(thrust))
+        self.sat_pos = (sp0, sp1, sp2)
+        self.sat_neg = (sn0, sn1, sn2)
+        return (m0, m1, m2, m3)

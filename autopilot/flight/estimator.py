@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from quadsil.autopilot.flight.estimator_step import attitude_and_predict, output_predictor
 from quadsil.bridge.frames import FlatLocalTangentPlane, ned_to_enu_xyz
 from quadsil.model.quaternion import (
     Q_IDENTITY,
@@ -32,12 +33,10 @@ from quadsil.model.quaternion import (
     Vec3,
     qcanonical,
     qeuler,
-    qfrom_axis_angle_vec,
     qfrom_euler,
     qmul,
     qnormalize,
     qrotate,
-    qrotate_inv,
     wrap_pi,
 )
 
@@ -158,15 +157,15 @@ class _AxisKf:
     """Linear Kalman filter over one or more axes sharing one covariance.
 
     State per axis: [position, velocity, accelerometer bias(, baro offset)]; the acceleration
-    input is the NED specific force plus gravity. ``x[state][axis]`` is a plain nested list
-    (the per-step prediction is scalar Python, faster than small-array NumPy); updates use
-    NumPy.
+    input is the NED specific force plus gravity. ``x[state, axis]`` is a preallocated array
+    whose state the compiled step predicts (:mod:`.estimator_step`); the covariance and the
+    updates use NumPy.
     """
 
     def __init__(self, n_states: int, n_axes: int, cfg: EstimatorConfig) -> None:
         self.n = n_states
         self.n_axes = n_axes
-        self.x = [[0.0] * n_axes for _ in range(n_states)]
+        self.x = np.zeros((n_states, n_axes))
         self.P = np.diag([100.0, 10.0, 0.1, 100.0][:n_states])
         self.cfg = cfg
         self._dt = -1.0
@@ -189,17 +188,10 @@ class _AxisKf:
             Q[3, 3] += (self.cfg.baro_drift_m_s**2) * dt
         self._F, self._Q, self._dt = F, Q, dt
 
-    def predict(self, dt: float, acc: tuple[float, ...]) -> None:
-        """State every step; the covariance is propagated over ``COV_PERIOD_S`` blocks
-        (and before every update), which at 250 Hz changes nothing measurable but saves
-        most of the cost."""
-        p, v, b = self.x[0], self.x[1], self.x[2]
-        h2 = 0.5 * dt * dt
-        # x = F x + B a (B = [dt^2/2, dt, 0...]).
-        for i in range(self.n_axes):
-            a = acc[i] - b[i]
-            p[i] += v[i] * dt + h2 * a
-            v[i] += a * dt
+    def advance(self, dt: float) -> None:
+        """Time passes by ``dt`` (the state was predicted by the compiled step): the
+        covariance is propagated over ``COV_PERIOD_S`` blocks (and before every update),
+        which at 250 Hz changes nothing measurable but saves most of the cost."""
         self._pending_dt += dt
         if self._pending_dt >= COV_PERIOD_S:
             self.propagate_covariance()
@@ -221,10 +213,10 @@ class _AxisKf:
         ph = P @ h
         s = float(h @ ph) + r
         k = ph / s
-        x = np.array(self.x)
+        x = self.x
         innov = z - h @ x
         kc = k[:, None]  # outer products by broadcasting: np.outer's products, without its calls
-        self.x = (x + kc * innov[None, :]).tolist()
+        x[...] = x + kc * innov[None, :]
         self.P = P - kc * ph[None, :]
 
 
@@ -247,7 +239,9 @@ class SensorEstimator:
         self._last_usec: int | None = None
         self._att_init = False
         self._att_init_usec = 0
-        self._bias = [0.0, 0.0, 0.0]
+        # gyro bias, velocity-aiding attitude error (NED rotation vector), NED specific force
+        # integrated since the last GPS velocity: the compiled step's state (estimator_step)
+        self._att = np.zeros(9)
         self._last_mag: Vec3 | None = None
         self._h = _AxisKf(3, 2, self.cfg)
         self._v = _AxisKf(4, 1, self.cfg)
@@ -255,14 +249,12 @@ class SensorEstimator:
         self._gps_ok_since: int | None = None
         self._last_gps_usec = 0
         self._baro_h: float | None = None
-        # velocity aiding: NED specific force integrated since the last GPS velocity, the
-        # previous GPS velocity, the attitude error (NED rotation vector) it gave and when
-        self._sf_int = [0.0, 0.0, 0.0]
+        # velocity aiding: the previous GPS velocity and when its attitude error was set
         self._gps_prev: tuple[int, Vec3] | None = None
-        self._att_err_ned: Vec3 = (0.0, 0.0, 0.0)
         self._aid_usec: int | None = None
-        # output predictor: position, velocity and their tracking-error sums (NED)
-        self._out: tuple[list, list, list, list] | None = None
+        # output predictor: position, velocity and their tracking-error sums (NED, 4 x 3)
+        self._out = np.zeros((4, 3))
+        self._out_first = True
 
     # ------------------------------------------------------------------ attitude
     def _set_declination(self, decl: float) -> None:
@@ -316,81 +308,47 @@ class SensorEstimator:
         if dt <= 0.0:
             return
         q = est.q
-        b = self._bias
-        wx, wy, wz = gyro[0] - b[0], gyro[1] - b[1], gyro[2] - b[2]
-        # --- tilt correction (body-frame rotation vector ex, ey, ez)
-        ex = ey = ez = 0.0
-        kp, ki = cfg.kp_acc, cfg.ki_gyro_bias
+        mag_xyz = mag if mag is not None else (0.0, 0.0, 0.0)
         aided = (
             self._aid_usec is not None
             and time_usec - self._aid_usec < cfg.vel_aid_timeout_s * 1e6
         )
-        if aided:
-            # GPS velocity aiding: the last interval's attitude error (see _velocity_aiding)
-            ex, ey, ez = qrotate_inv(q, self._att_err_ned)
-            kp, ki = cfg.kp_vel_aid, cfg.ki_vel_aid
-        else:
-            # accelerometer alone: the specific force should point along -g (body R^T (-g))
-            an = math.sqrt(acc[0] ** 2 + acc[1] ** 2 + acc[2] ** 2)
-            if abs(an - GRAVITY_M_S2) < cfg.acc_gate_m_s2:
-                fp = qrotate_inv(q, (0.0, 0.0, -1.0))
-                mx, my, mz = acc[0] / an, acc[1] / an, acc[2] / an
-                ex = my * fp[2] - mz * fp[1]
-                ey = mz * fp[0] - mx * fp[2]
-                ez = mx * fp[1] - my * fp[0]
-        # --- magnetometer: heading only
-        if mag is not None:
-            m = qrotate(q, mag)
-            if m[0] * m[0] + m[1] * m[1] > 1e-6:
-                dpsi = wrap_pi(self.declination_rad - math.atan2(m[1], m[0]))
-                k_mag = cfg.kp_mag if est.attitude_valid else 10.0 * cfg.kp_mag
-                cb = qrotate_inv(q, (0.0, 0.0, k_mag * dpsi))
-                wx += cb[0]
-                wy += cb[1]
-                wz += cb[2]
-        if not est.attitude_valid:
-            # fast alignment while settling (the first samples are noisy single readings)
-            kp *= 10.0
-        if ex or ey or ez:
-            b[0] -= ki * ex * dt
-            b[1] -= ki * ey * dt
-            b[2] -= ki * ez * dt
-        lim = 0.1
-        for i in range(3):
-            b[i] = max(-lim, min(lim, b[i]))
-        wx += kp * ex
-        wy += kp * ey
-        wz += kp * ez
-        q = qnormalize(qmul(q, qfrom_axis_angle_vec((wx * dt, wy * dt, wz * dt))))
-        est.q = qcanonical(q)
-        est.rate_frd = (gyro[0] - b[0], gyro[1] - b[1], gyro[2] - b[2])
-        est.gyro_bias = (b[0], b[1], b[2])
+        h, v = self._h, self._v
+        (q0, q1, q2, q3, r0, r1, r2, b0, b1, b2, roll, pitch, yaw,
+         a_n, a_e, a_d) = attitude_and_predict(
+            self._att, h.x, v.x, self._pos_init, dt, q[0], q[1], q[2], q[3],
+            acc[0], acc[1], acc[2], gyro[0], gyro[1], gyro[2],
+            mag is not None, mag_xyz[0], mag_xyz[1], mag_xyz[2],
+            aided, est.attitude_valid, self.declination_rad,
+            cfg.kp_acc, cfg.ki_gyro_bias, cfg.kp_mag, cfg.acc_gate_m_s2,
+            cfg.kp_vel_aid, cfg.ki_vel_aid,
+        )  # fmt: skip
+        est.q = (q0, q1, q2, q3)
+        est.rate_frd = (r0, r1, r2)
+        est.gyro_bias = (b0, b1, b2)
         est.time_usec = time_usec
-        est.update_euler()
+        est.roll, est.pitch, est.yaw = roll, pitch, yaw
         if not est.attitude_valid and time_usec - self._att_init_usec > cfg.attitude_settle_s * 1e6:
             est.attitude_valid = True
             log.info("attitude estimate valid")
 
-        # --- position: predict with the accelerometer in NED
-        f_ned = qrotate(est.q, acc)
-        sf = self._sf_int
-        sf[0] += f_ned[0] * dt
-        sf[1] += f_ned[1] * dt
-        sf[2] += f_ned[2] * dt
-        a_ned = (f_ned[0], f_ned[1], f_ned[2] + GRAVITY_M_S2)
+        # --- position: the state was predicted with the accelerometer in NED
         if baro_hpa is not None and baro_hpa > 0.0 and math.isfinite(baro_hpa):
             self._baro_h = pressure_altitude_m(baro_hpa)
         if self._pos_init:
-            self._h.predict(dt, a_ned)
-            self._v.predict(dt, (a_ned[2],))
+            h.advance(dt)
+            v.advance(dt)
             if baro_hpa is not None and self._baro_h is not None:
-                self._v.update(_H_BARO, np.array((self._baro_h,)), cfg.baro_noise_m**2)
-            xh, xv = self._h.x, self._v.x
-            acc_lin = (a_ned[0] - xh[2][0], a_ned[1] - xh[2][1], a_ned[2] - xv[2][0])
-            est.acc_ned = acc_lin
-            est.pos_ned, est.vel_ned = self._output_predictor(
-                dt, acc_lin, (xh[0][0], xh[0][1], xv[0][0]), (xh[1][0], xh[1][1], xv[1][0])
-            )
+                v.update(_H_BARO, np.array((self._baro_h,)), cfg.baro_noise_m**2)
+            kinematic = cfg.kinematic_output
+            (l0, l1, l2, p0, p1, p2, v0, v1, v2) = output_predictor(
+                self._out, self._out_first, h.x, v.x, dt, a_n, a_e, a_d, kinematic,
+                cfg.kin_tau_vel_s if kinematic else cfg.tau_vel_s,
+                cfg.kin_tau_pos_s if kinematic else cfg.tau_pos_s,
+            )  # fmt: skip
+            self._out_first = False
+            est.acc_ned = (l0, l1, l2)
+            est.pos_ned, est.vel_ned = (p0, p1, p2), (v0, v1, v2)
             est.update_global()
             # GPS lost for too long: position no longer valid (EKF2 dead-reckoning limit).
             if est.local_valid and time_usec - self._last_gps_usec > 5e6:
@@ -407,41 +365,6 @@ class SensorEstimator:
             and g.eph_m <= c.req_eph_m
             and g.epv_m <= c.req_epv_m
         )
-
-    def _output_predictor(
-        self, dt: float, acc_lin: Vec3, kf_pos: Vec3, kf_vel: Vec3
-    ) -> tuple[Vec3, Vec3]:
-        """EKF2's output predictor (``output_predictor.cpp`` ``calculateOutputStates`` /
-        ``correctOutputStates``): integrate the linear acceleration (trapezoidal position),
-        then pull towards the filter's position and velocity with the gains dt/tau plus a
-        0.1 gain^2 term on the summed tracking error. The filter runs at the current time
-        here (no fusion delay), so the correction needs no state history."""
-        cfg = self.cfg
-        if self._out is None:
-            self._out = (list(kf_pos), list(kf_vel), [0.0] * 3, [0.0] * 3)
-            return kf_pos, kf_vel
-        po, vo, pe_sum, ve_sum = self._out
-        kinematic = cfg.kinematic_output
-        gv = min(1.0, dt / (cfg.kin_tau_vel_s if kinematic else cfg.tau_vel_s))
-        gp = min(1.0, dt / (cfg.kin_tau_pos_s if kinematic else cfg.tau_pos_s))
-        for i in range(3):
-            v0 = vo[i]
-            vo[i] += acc_lin[i] * dt
-            po[i] += 0.5 * (vo[i] + v0) * dt
-            ev = kf_vel[i] - vo[i]
-            ep = kf_pos[i] - po[i]
-            if kinematic:
-                # QS_EKF_KIN_OUT (module doc): EKF2's alternative vertical output
-                # (correctOutputStates) on every axis, its PD tuned to 5 % overshoot, on the
-                # velocity only; the position is the integral of that velocity and nothing
-                # else (no fusion delay here, so no history to re-integrate)
-                vo[i] += ep * gp + ev * gv * 1.1
-                continue
-            ve_sum[i] += ev
-            pe_sum[i] += ep
-            vo[i] += ev * gv + ve_sum[i] * gv * gv * 0.1
-            po[i] += ep * gp + pe_sum[i] * gp * gp * 0.1
-        return (po[0], po[1], po[2]), (vo[0], vo[1], vo[2])
 
     def _velocity_aiding(self, now_usec: int, vel: Vec3) -> None:
         """Attitude error from one GPS interval: ``S_est``, the NED specific force
@@ -465,8 +388,9 @@ class SensorEstimator:
         remove between flights: the heading error doubled from one flight to the next."""
         prev = self._gps_prev
         self._gps_prev = (now_usec, vel)
-        ax, ay, az = self._sf_int
-        self._sf_int = [0.0, 0.0, 0.0]
+        sf = self._att
+        ax, ay, az = float(sf[6]), float(sf[7]), float(sf[8])
+        sf[6:9] = 0.0
         if prev is None or not self.est.attitude_valid:
             return
         dt = (now_usec - prev[0]) * 1e-6
@@ -479,11 +403,9 @@ class SensorEstimator:
         if n < 1e-9:
             return
         # the whole rotation vector, heading included (see above)
-        self._att_err_ned = (
-            (ay * bz - az * by) / n,
-            (az * bx - ax * bz) / n,
-            (ax * by - ay * bx) / n,
-        )
+        sf[3] = (ay * bz - az * by) / n
+        sf[4] = (az * bx - ax * bz) / n
+        sf[5] = (ax * by - ay * bx) / n
         self._aid_usec = now_usec
 
     def on_gps(self, now_usec: int, g: GpsSample) -> None:
@@ -506,8 +428,8 @@ class SensorEstimator:
                 self._set_declination(float(self._declination_fn(g.lat_deg, g.lon_deg)))
             # The barometer reads -pD + offset; at the origin pD = 0.
             baro0 = self._baro_h if self._baro_h is not None else 0.0
-            self._h.x = [[0.0, 0.0], [g.vel_ned[0], g.vel_ned[1]], [0.0, 0.0]]
-            self._v.x = [[0.0], [g.vel_ned[2]], [0.0], [baro0]]
+            self._h.x[...] = ((0.0, 0.0), (g.vel_ned[0], g.vel_ned[1]), (0.0, 0.0))
+            self._v.x[...] = ((0.0,), (g.vel_ned[2],), (0.0,), (baro0,))
             self._h.P = np.diag([max(g.eph_m, 0.5) ** 2, 0.5, 0.05])
             self._v.P = np.diag([max(g.epv_m, 0.5) ** 2, 0.5, 0.05, 1.0])
             self._pos_init = True
