@@ -3,11 +3,13 @@
 What one 4 ms step of ``quadsil fly`` runs in each of its processes, without sockets: the
 vehicle's physics step (iris, the paper's disturbance, in the air at hover) and its HIL
 encoding (HIL_SENSOR + HIL_STATE_QUATERNION), the autopilot's parse of those frames, the node's
-ODOMETRY decode and state conversion, and a MAVLink CRC. Each is the median over ``--repeat``
-blocks of ``--calls`` calls, in microseconds and in units of the host's speed (``host_loop_s``,
-quadsil/benchmarks/common.py: microseconds per millisecond of the host loop). Two have their
-baseline in the same process: the compiled RK4 step against its own interpreted source
-(``rk4_free_step.py_func``), and ``mavlink_crc`` against pymavlink's ``x25crc``.
+ODOMETRY decode and state conversion, the autopilot's compiled per-step arithmetic (the
+estimator's attitude filter and prediction, attitude control, control allocation), and a
+MAVLink CRC. Each is the median over ``--repeat`` blocks of ``--calls`` calls, in microseconds
+and in units of the host's speed (``host_loop_s``, quadsil/benchmarks/common.py: microseconds
+per millisecond of the host loop). Five have their baseline in the same process: the compiled
+RK4 step and the three autopilot kernels against their own interpreted source (``.py_func``),
+and ``mavlink_crc`` against pymavlink's ``x25crc``.
 
 In a lockstep flight each of these costs about twice its figure here: every step wakes the
 process up with its caches cold (bench/README.md).
@@ -94,7 +96,7 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
         c.accumulate(bytes((107,)))
         return c.crc
 
-    return {
+    cases = {
         "vehicle: FlightVehicle.step": (lambda: vehicle.step(0.004, commands, True), hover),
         "vehicle: RigidBody.step": (lambda: body.step(0.004, (0.1, -0.1, 15.0), (0.05, -0.05, 0.1),
                                                       (0.01, -0.01, 0.002), 0.001), None),
@@ -107,27 +109,65 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
         "mavlink_crc (one HIL_SENSOR)": (lambda: mavlink_crc(header_and_payload, 107), None),
         "pymavlink x25crc (the same)": (x25, None),
     }
+    return {**cases, **_autopilot_cases()}
+
+
+#: (compiled, interpreted) case of each function timed against its own source.
+PAIRS = {
+    "rk4": ("vehicle: RK4 step, compiled", "vehicle: RK4 step, interpreted"),
+    "estimator": ("autopilot: estimator step, compiled", "autopilot: estimator step, interpreted"),
+    "attitude": ("autopilot: attitude control, compiled",
+                 "autopilot: attitude control, interpreted"),
+    "allocation": ("autopilot: allocation, compiled", "autopilot: allocation, interpreted"),
+}
+
+
+def _autopilot_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
+    """The autopilot's compiled kernels near hover, each beside its interpreted source."""
+    import numpy as np
+
+    from quadsil.autopilot.flight.attitude_control import rate_setpoint
+    from quadsil.autopilot.flight.control_allocator import RotorGeometry, allocate, mix_matrix
+    from quadsil.autopilot.flight.estimator_step import attitude_and_predict
+
+    att, xh, xv = np.zeros(9), np.zeros((3, 2)), np.zeros((4, 1))
+    est_args = (att, xh, xv, True, 0.004, 0.999, 0.01, -0.02, 0.03, 0.1, -0.2, -9.8, 0.01,
+                -0.02, 0.003, True, 0.21, 0.01, 0.42, True, True, 0.07, 0.4, 0.02, 0.3, 2.0,
+                0.4, 0.02)  # fmt: skip
+    att_args = (0.999, 0.01, -0.02, 0.03, 0.998, 0.03, -0.01, 0.05, 0.1, 6.5, 6.5, 2.8, 0.4,
+                3.84, 3.84, 3.49)  # fmt: skip
+    alloc_args = (np.ascontiguousarray(mix_matrix(RotorGeometry())), 0.05, -0.08, 0.02, 0.62)
+    cases: dict[str, tuple[Callable[[], object], Callable[[], None] | None]] = {}
+    for key, fn, args in (("estimator", attitude_and_predict, est_args),
+                          ("attitude", rate_setpoint, att_args),
+                          ("allocation", allocate, alloc_args)):  # fmt: skip
+        compiled, interpreted = PAIRS[key]
+        cases[compiled] = (lambda f=fn, a=args: f(*a), None)
+        cases[interpreted] = (lambda f=fn.py_func, a=args: f(*a), None)
+    return cases
 
 
 def run(args: argparse.Namespace) -> int:
     cases = _cases()
     loop_ms = host_loop_s() * 1e3
     results: dict[str, dict[str, float]] = {}
-    print(f"{'function':<40}{'us/call':>9}{'us per host-loop ms':>21}")
+    print(f"{'function':<42}{'us/call':>9}{'us per host-loop ms':>21}")
     for name, (fn, before) in cases.items():
         us = _time(fn, args.calls, args.repeat, before)
         results[name] = {"us": us, "us_per_loop_ms": us / loop_ms}
-        print(f"{name:<40}{us:>9.2f}{us / loop_ms:>21.3f}")
-    ratio_rk4 = (results["vehicle: RK4 step, interpreted"]["us"]
-                 / results["vehicle: RK4 step, compiled"]["us"])  # fmt: skip
+        print(f"{name:<42}{us:>9.2f}{us / loop_ms:>21.3f}")
+    speedups = {key: results[py]["us"] / results[jit]["us"] for key, (jit, py) in PAIRS.items()}
+    ratio_rk4 = speedups["rk4"]
     ratio_crc = (results["pymavlink x25crc (the same)"]["us"]
                  / results["mavlink_crc (one HIL_SENSOR)"]["us"])  # fmt: skip
-    print(f"compiled RK4 step: {ratio_rk4:.1f}x its interpreted source; mavlink_crc: "
-          f"{ratio_crc:.1f}x pymavlink's x25crc (same process)")
+    print("compiled against its interpreted source (same process): "
+          + ", ".join(f"{key} {r:.1f}x" for key, r in speedups.items())
+          + f"; mavlink_crc: {ratio_crc:.1f}x pymavlink's x25crc")
     print(f"host: a 3 M-iteration Python loop took {loop_ms / 1e3:.3f} s (about 0.075 s at "
           "this project's host's usual speed)")
     if args.json is not None:
         write_json_atomic(args.json, {"functions": results, "host_loop_s": loop_ms / 1e3,
                                       "rk4_compiled_speedup": ratio_rk4,
+                                      "compiled_speedups": speedups,
                                       "crc_speedup": ratio_crc})  # fmt: skip
     return 0
