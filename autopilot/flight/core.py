@@ -17,6 +17,7 @@ import logging
 import math
 from typing import NamedTuple
 
+from quadsil.autopilot.flight import estimator_step
 from quadsil.autopilot.flight.attitude_control import (
     AttitudeControl,
     AttitudeGains,
@@ -183,6 +184,14 @@ def _read_into(target: object, table: _ParamTable, p: _Params) -> None:
         setattr(target, attr, p(name, fallback))
 
 
+def _load_kernels() -> None:
+    """Compile the core's numba kernels, or load them from the cache, before the first step
+    (estimator, attitude control, allocation; about 0.3 s from the cache, seconds to compile)."""
+    estimator_step.load()
+    AttitudeControl().update(Q_IDENTITY, Q_IDENTITY, 0.0)
+    Allocation().allocate((0.0, 0.0, 0.0), 0.5)
+
+
 class FlightCore:
     """The flight core (see module doc). ``params`` is a ParamStore (``get(name)``)."""
 
@@ -194,6 +203,7 @@ class FlightCore:
         attitude_controller: AttitudeControllerKind | str = AttitudeControllerKind.PX4,
         airframe: str | None = "iris",
     ) -> None:
+        _load_kernels()
         self.instance = instance
         self.system_id = instance + 1
         self.params = params

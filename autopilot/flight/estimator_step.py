@@ -171,3 +171,13 @@ def _output_predictor(
 
 attitude_and_predict = numba.njit(**JIT)(_attitude_and_predict)
 output_predictor = numba.njit(**JIT)(_output_predictor)
+
+
+def load() -> None:
+    """Compile the kernels, or load them from numba's cache, now (with the argument types the
+    estimator passes) rather than on the first IMU sample of a flight."""
+    att, xh, xv, out = np.zeros(9), np.zeros((3, 2)), np.zeros((4, 1)), np.zeros((4, 3))
+    attitude_and_predict(att, xh, xv, False, 0.004, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, -GRAVITY_M_S2,
+                         0.0, 0.0, 0.0, True, 0.2, 0.0, 0.4, False, False, 0.0, 0.4, 0.02, 0.3,
+                         2.0, 0.4, 0.02)  # fmt: skip
+    output_predictor(out, True, xh, xv, 0.004, 0.0, 0.0, 0.0, False, 0.25, 0.25)
