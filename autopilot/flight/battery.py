@@ -13,6 +13,7 @@ SIM_BAT_MIN_PCT — handy for exercising low-battery failsafes.
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from dataclasses import dataclass
 
 # (state of charge, fraction of the V_EMPTY..V_CHARGED span): a LiPo discharge shape.
@@ -40,14 +41,20 @@ class BatteryParams:
     min_pct: float = 0.0  # SIM_BAT_MIN_PCT
 
 
+_OCV_SOC = tuple(s for s, _f in _OCV_CURVE)
+
+
 def _ocv_fraction(soc: float) -> float:
+    """The curve's value at ``soc``, linear between its points (the segment found by
+    bisection: the first point at or above ``soc`` ends it)."""
     pts = _OCV_CURVE
     if soc <= pts[0][0]:
         return pts[0][1]
-    for (s0, f0), (s1, f1) in zip(pts, pts[1:], strict=False):
-        if soc <= s1:
-            return f0 + (f1 - f0) * (soc - s0) / (s1 - s0)
-    return pts[-1][1]
+    k = bisect_left(_OCV_SOC, soc)
+    if k == 0 or k >= len(pts):  # above the curve (or NaN)
+        return pts[-1][1]
+    (s0, f0), (s1, f1) = pts[k - 1], pts[k]
+    return f0 + (f1 - f0) * (soc - s0) / (s1 - s0)
 
 
 class Battery:

@@ -25,7 +25,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quadsil.autopilot.flight.estimator_step import attitude_and_predict, output_predictor
+from quadsil.autopilot.flight.estimator_step import (
+    attitude_and_predict,
+    kf_update,
+    output_predictor,
+)
 from quadsil.bridge.frames import FlatLocalTangentPlane, ned_to_enu_xyz
 from quadsil.model.quaternion import (
     Q_IDENTITY,
@@ -206,18 +210,10 @@ class _AxisKf:
         F = self._F
         self.P = F @ self.P @ F.T + self._Q
 
-    def update(self, h: np.ndarray, z: np.ndarray, r: float) -> None:
+    def update(self, h: np.ndarray, z: tuple[float, ...], r: float) -> None:
         """Scalar measurement ``h . x_axis = z_axis`` (same h and noise for every axis)."""
         self.propagate_covariance()
-        P = self.P
-        ph = P @ h
-        s = float(h @ ph) + r
-        k = ph / s
-        x = self.x
-        innov = z - h @ x
-        kc = k[:, None]  # outer products by broadcasting: np.outer's products, without its calls
-        x[...] = x + kc * innov[None, :]
-        self.P = P - kc * ph[None, :]
+        kf_update(self.P, self.x, h, z[0], z[-1], r)
 
 
 class SensorEstimator:
@@ -339,7 +335,7 @@ class SensorEstimator:
             h.advance(dt)
             v.advance(dt)
             if baro_hpa is not None and self._baro_h is not None:
-                v.update(_H_BARO, np.array((self._baro_h,)), cfg.baro_noise_m**2)
+                v.update(_H_BARO, (self._baro_h,), cfg.baro_noise_m**2)
             kinematic = cfg.kinematic_output
             (l0, l1, l2, p0, p1, p2, v0, v1, v2) = output_predictor(
                 self._out, self._out_first, h.x, v.x, dt, a_n, a_e, a_d, kinematic,
@@ -439,10 +435,10 @@ class SensorEstimator:
         rp_h = max(g.eph_m, cfg.gps_pos_noise_min_m) ** 2
         rp_v = max(g.epv_m, cfg.gps_pos_noise_min_m) ** 2
         rv = cfg.gps_vel_noise_m_s**2
-        self._h.update(_H_POS3, np.array((ned[0], ned[1])), rp_h)
-        self._h.update(_H_VEL3, np.array((g.vel_ned[0], g.vel_ned[1])), rv)
-        self._v.update(_H_POS4, np.array((ned[2],)), rp_v)
-        self._v.update(_H_VEL4, np.array((g.vel_ned[2],)), rv)
+        self._h.update(_H_POS3, (ned[0], ned[1]), rp_h)
+        self._h.update(_H_VEL3, (g.vel_ned[0], g.vel_ned[1]), rv)
+        self._v.update(_H_POS4, (ned[2],), rp_v)
+        self._v.update(_H_VEL4, (g.vel_ned[2],), rv)
         if (
             not est.local_valid
             and self._gps_ok_since is not None

@@ -2,8 +2,9 @@
 compiled with numba: the attitude filter with the state prediction of the position filters
 (:func:`attitude_and_predict`) and the output predictor (:func:`output_predictor`).
 
-They are the only copy of these equations; the estimator keeps the control flow, the
-covariance (NumPy, every ``COV_PERIOD_S`` and before each update) and the measurement updates.
+They are the only copy of these equations; the estimator keeps the control flow and the
+covariance's propagation (NumPy, every ``COV_PERIOD_S`` and before each update); the
+measurement update is compiled too (:func:`kf_update`).
 State lives in preallocated float64 arrays the estimator owns: ``att`` = gyro bias (0:3),
 velocity-aiding attitude error in NED (3:6), NED specific force integrated since the last GPS
 velocity (6:9); ``xh`` (3 x 2: position, velocity, accelerometer bias x north/east), ``xv``
@@ -169,7 +170,38 @@ def _output_predictor(
     return (acc_lin[0], acc_lin[1], acc_lin[2], po[0], po[1], po[2], vo[0], vo[1], vo[2])
 
 
+def _kf_update(P: np.ndarray, x: np.ndarray, h: np.ndarray, z0: float, z1: float,
+               r: float) -> None:
+    """Scalar measurement ``h . x_axis = z_axis`` on every axis (z0, z1: axes 0 and 1) with
+    noise ``r``, in place: Kalman gain from P, state and covariance updated. Every ``h`` of
+    the estimator has at most two non-zero entries, each +-1, so each of its dot products is
+    a sum of at most two exact terms and rounds the same in any order (as NumPy's BLAS)."""
+    n = x.shape[0]
+    ph = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += P[i, j] * h[j]
+        ph[i] = acc
+    s = 0.0
+    for j in range(n):
+        s += h[j] * ph[j]
+    s += r
+    k = ph / s
+    for a in range(x.shape[1]):
+        hx = 0.0
+        for j in range(n):
+            hx += h[j] * x[j, a]
+        innov = (z0 if a == 0 else z1) - hx
+        for i in range(n):
+            x[i, a] = x[i, a] + k[i] * innov
+    for i in range(n):
+        for j in range(n):
+            P[i, j] = P[i, j] - k[i] * ph[j]
+
+
 attitude_and_predict = numba.njit(**JIT)(_attitude_and_predict)
+kf_update = numba.njit(**JIT)(_kf_update)
 output_predictor = numba.njit(**JIT)(_output_predictor)
 
 
@@ -181,3 +213,4 @@ def load() -> None:
                          0.0, 0.0, 0.0, True, 0.2, 0.0, 0.4, False, False, 0.0, 0.4, 0.02, 0.3,
                          2.0, 0.4, 0.02)  # fmt: skip
     output_predictor(out, True, xh, xv, 0.004, 0.0, 0.0, 0.0, False, 0.25, 0.25)
+    kf_update(np.eye(4), xv, np.zeros(4), 0.0, 0.0, 1.0)
