@@ -3,10 +3,11 @@ starts this at low priority at the session's start and stops it at its end).
 
 A fresh clone compiles every kernel once, on first use: the offline kernels of the three
 models, the batch kernel of campaigns, the offboard node's controller and observer, the
-vehicle's disturbance kernel and rigid-body step. Serially, inside the tests that first need
-them, that is minutes of one core; here it runs on the other core while the unit tests run. It
-calls what the commands call (so the same signatures are compiled); it binds no port. With a
-warm cache it only loads the cache and exits.
+vehicle's disturbance kernel and rigid-body step, the autopilot's flight-core kernels.
+Serially, inside the tests that first need them, that is minutes of one core; here it runs on
+the other core while the unit tests run. It calls what the commands call (so the same
+signatures are compiled); it binds no port. With a warm cache it only loads the cache and
+exits.
 
     python tests/warm_numba_cache.py OUT_DIR
 """
@@ -21,6 +22,7 @@ def warm(out: Path) -> None:
     """In the order the test files (alphabetical) first need them: the vehicle's kernels
     (test_autopilot_*), the batch kernel (test_batch_*), the node's (test_controller_*,
     test_fly*), the offline models (test_cli_*, test_compare, ...)."""
+    from quadsil.autopilot.flight.core import FlightCore
     from quadsil.cli import build_parser, main
 
     # the vehicle's disturbance kernel and compiled rigid-body step (loaded when it is built)
@@ -32,6 +34,7 @@ def warm(out: Path) -> None:
     )
 
     spec = parse_disturbance_spec("paper")
+    FlightCore(None)  # the autopilot's estimator, attitude control and allocation kernels
     spec.at(1.0)
     FlightVehicle(FlightVehicleConfig(airframe=flight_airframe("iris")), disturbance=spec)
     main(["montecarlo", "circle", "-n", "2", "--duration", "0.1", "--workers", "1", "--out",
