@@ -165,12 +165,12 @@ def test_fly_summary_keys() -> None:
 
 
 def test_vehicle_manifest_keys() -> None:
-    same(table("vehicle-manifest"), _dict_keys("quadsil/commands/vehicle.py", "manifest"),
+    same(table("vehicle-manifest"), _dict_keys("quadsil/runtime/vehicle_run.py", "manifest"),
          "vehicle manifest.json")
 
 
 def test_vehicle_log_columns(tmp_path) -> None:
-    from quadsil.commands import vehicle
+    from quadsil.runtime import vehicle_run as vehicle
 
     tables = {"steps": vehicle.STEP_COLUMNS, "mag": vehicle.MAG_COLUMNS,
               "baro": vehicle.BARO_COLUMNS, "gps": vehicle.GPS_COLUMNS}

@@ -105,7 +105,7 @@ def test_vehicle_command_stops_cleanly_on_sigterm(tmp_path):
 
 def test_vehicle_killed_keeps_its_log_up_to_the_last_checkpoint(tmp_path):
     """SIGKILL leaves no chance to flush: what was stepped up to the last once-a-second
-    checkpoint of the chunk being filled must be on disk (commands/vehicle.py RunRecorder).
+    checkpoint of the chunk being filled must be on disk (runtime/vehicle_run.py RunRecorder).
     The pause is the input: it puts more than CHECKPOINT_S of wall time before step 500,
     the next step the recorder looks at the clock."""
     proc, port = _start(["--airframe", "iris"], tmp_path)

@@ -39,18 +39,18 @@ def _parser() -> argparse.ArgumentParser:
 
 def command_args(command: str, args_json: str) -> list[argparse.Namespace]:
     """Each argument list of ``args_json`` parsed as ``quadsil <command>`` would."""
-    from quadsil.commands import autopilot, vehicle
+    from quadsil.runtime.autopilot_run import add_autopilot_arguments
+    from quadsil.runtime.vehicle_run import add_vehicle_arguments
 
     lists = json.loads(args_json)
     if not (isinstance(lists, list) and lists
             and all(isinstance(a, list) and all(isinstance(x, str) for x in a) for a in lists)):
         raise UsageError("ARGS_JSON must be a non-empty JSON list of argument lists")
-    top = argparse.ArgumentParser(prog="quadsil")
-    sub = top.add_subparsers(dest="command")
-    (vehicle if command == "vehicle" else autopilot).add_parser(sub)
+    parser = argparse.ArgumentParser(prog=f"quadsil {command}")
+    (add_vehicle_arguments if command == "vehicle" else add_autopilot_arguments)(parser)
     parsed = []
     for a in lists:
-        ns = top.parse_args([command, *a])
+        ns = parser.parse_args(a)
         ns.argv = [command, *a]  # what its manifest records as its command
         parsed.append(ns)
     return parsed
@@ -59,7 +59,7 @@ def command_args(command: str, args_json: str) -> list[argparse.Namespace]:
 def _vehicles(all_args: list[argparse.Namespace]) -> int:
     from quadsil.bridge.simulator_link.hil_server import ServerStop
     from quadsil.bridge.simulator_link.realtime_host import RealtimeHost
-    from quadsil.commands.vehicle import VehicleRun
+    from quadsil.runtime.vehicle_run import VehicleRun
     from quadsil.runtime.zenoh_options import open_zenoh
 
     if any(a.mode != "realtime" for a in all_args):
@@ -99,7 +99,7 @@ def _vehicles(all_args: list[argparse.Namespace]) -> int:
 
 def _autopilots(all_args: list[argparse.Namespace]) -> int:
     from quadsil.bridge.simulator_link.realtime_host import run_autopilots
-    from quadsil.commands.autopilot import build_autopilot, publish_telemetry
+    from quadsil.runtime.autopilot_run import build_autopilot, publish_telemetry
     from quadsil.runtime.zenoh_options import open_zenoh
 
     aps, publishers = [], []
