@@ -45,14 +45,28 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The whole command line; given the ``argv`` to parse, only the command it names (its
+    module alone is imported: the same parse, help and errors, without every other
+    command's imports)."""
     parser = _Parser(prog="quadsil", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"quadsil {quadsil_version()}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    add_parsers(sub, "quadsil.commands", COMMANDS)
+    named = _command_named(argv)
+    add_parsers(sub, "quadsil.commands", COMMANDS if named is None else (named,))
     _verbose_everywhere(parser)
     return parser
+
+
+def _command_named(argv: list[str] | None) -> str | None:
+    """The command ``argv`` runs when only ``-v``/``--verbose`` come before it, else None
+    (no command, ``--help``, ``--version``, a misspelt one: the whole parser answers)."""
+    for arg in argv or ():
+        if arg == "--verbose" or (len(arg) > 1 and arg.strip("v") == "-"):
+            continue
+        return arg if arg in COMMANDS else None
+    return None
 
 
 def _verbose_everywhere(parser: argparse.ArgumentParser) -> None:
@@ -68,7 +82,8 @@ def _verbose_everywhere(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),

@@ -36,15 +36,15 @@ def warm(out: Path) -> None:
     FlightVehicle(FlightVehicleConfig(airframe=flight_airframe("iris")), disturbance=spec)
     main(["montecarlo", "circle", "-n", "2", "--duration", "0.1", "--workers", "1", "--out",
           str(out / "campaign")])
-    # the offboard node quadsil fly builds before it starts its processes (no socket yet)
+    # the offboard node quadsil fly builds while its processes start (no socket here)
     from autopilot_harness import free_instance
 
     from quadsil.commands import fly
 
     args = build_parser().parse_args(["fly", "circle", "--no-zenoh", "--no-plot", "--instance",
                                       str(free_instance()), "--out", str(out / "fly")])
-    flight = fly._Flight(args, fly._prepare(args))
-    flight.node.close()
+    plan = fly._prepare(args)
+    fly._Flight(args, plan).tel.node(plan.node_cfg).close()
     runs = [
         ["sim", "circle", "--duration", "0.05"],
         ["sim", "circle", "--duration", "0.05", "--model", "physical", "--feedforward"],

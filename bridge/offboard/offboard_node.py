@@ -97,6 +97,23 @@ AUTOPILOT_COMPONENT = M.MAV_COMP_ID_AUTOPILOT1
 PREARM_BIT = M.MAV_SYS_STATUS_PREARM_CHECK
 
 
+def api_port(instance: int) -> int:
+    """The node's API port for vehicle instance ``instance`` (where the autopilot sends)."""
+    return API_REMOTE_PORT + (instance if instance <= 9 else 9)
+
+
+def bind_api_port(host: str, port: int) -> socket.socket:
+    """A UDP socket bound to ``host``:``port`` for the node (OSError if the port is taken)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    try:
+        s.bind((host, port))
+    except OSError:
+        s.close()
+        raise
+    return s
+
+
 class Phase(enum.IntEnum):
     CONNECT = 0
     PREFLIGHT = 1  # streaming proof-of-life setpoints, switching to OFFBOARD, arming
@@ -301,7 +318,7 @@ class OffboardNode:
         scratch = np.zeros(N_ACC)
         indices_start(scratch, 0.0)
         indices_add(scratch, 0.0, 0.0)
-        self.port = API_REMOTE_PORT + (config.instance if config.instance <= 9 else 9)
+        self.port = api_port(config.instance)
         self.sock: socket.socket | None = None
         self.mav = M.MAVLink(_SocketSink(self), SYSTEM_ID, COMPONENT_ID)
         self.parser = M.MAVLink(None, SYSTEM_ID, COMPONENT_ID)
@@ -353,14 +370,10 @@ class OffboardNode:
         self.last_sample_in_mission: int | None = None
 
     # ------------------------------------------------------------------ sockets
-    def open(self) -> None:
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        try:
-            s.bind((self.cfg.host, self.port))
-        except OSError:
-            s.close()
-            raise
+    def open(self, sock: socket.socket | None = None) -> None:
+        """Bind the API port (or take ``sock``, bound to it by :func:`bind_api_port`) and
+        open the logs."""
+        s = sock if sock is not None else bind_api_port(self.cfg.host, self.port)
         s.settimeout(0.05)
         self.sock = s
         if self.cfg.tlog_path is not None:
@@ -879,4 +892,4 @@ class OffboardNode:
         }
 
 
-__all__ = ["FlightResult", "NodeConfig", "OffboardNode", "Phase"]
+__all__ = ["FlightResult", "NodeConfig", "OffboardNode", "Phase", "api_port", "bind_api_port"]

@@ -41,8 +41,16 @@ def load_truth(vehicle_dir: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
 
 def load_timeseries(path: Path) -> np.ndarray:
-    """The node's ``timeseries.csv`` as a structured array (one field per column)."""
-    return np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8")
+    """The node's ``timeseries.csv`` as a structured array (one float64 field per column;
+    one row: 0-d). numpy's C reader (``loadtxt``): a tenth of ``genfromtxt``'s cost, which
+    guesses each column's type from its text."""
+    with open(path, encoding="utf-8") as fh:
+        names = fh.readline().strip().split(",")
+        values = np.loadtxt(fh, delimiter=",", ndmin=2)
+    if values.shape[0] == 0:
+        values = values.reshape(0, len(names))
+    data = np.rec.fromarrays(values.T, names=names).view(np.ndarray)
+    return data[0] if data.shape[0] == 1 else data
 
 
 def analyse(run_dir: Path) -> dict[str, dict[str, float]]:

@@ -189,9 +189,7 @@ class _Outcome:
 
 def run(args: argparse.Namespace) -> int:
     plan = _prepare(args)
-    with ProgressPoller(elapsed_text(f"preparing the offboard node ({FIRST_RUN})"),
-                        progress_wanted(args.quiet)):
-        flight = _Flight(args, plan)
+    flight = _Flight(args, plan)
     flight.bind()
     flight.fly()
     outcome = _land(plan, flight)
@@ -309,7 +307,8 @@ class _Flight:
     def __init__(self, args: argparse.Namespace, plan: _Plan) -> None:
         self.args, self.plan = args, plan
         self.tel = fly_telemetry.FlyTelemetry(args)  # Zenoh telemetry (runtime/fly_telemetry.py)
-        self.node = self.tel.node(plan.node_cfg, signing_key=plan.signing_key)
+        self.node = None  # built by build_node, while the processes start
+        self.sock = None  # the API port, bound by bind before anything starts
         self.procs: list[tuple[str, subprocess.Popen]] = []
         self._progress_origin: tuple[float, float] | None = None
         self.px4 = None
@@ -323,13 +322,26 @@ class _Flight:
         self.wall0 = 0.0
 
     def bind(self) -> None:
-        """Bind the API port first: a busy port fails before anything starts."""
-        node = self.node
+        """Bind the API port first: a busy port fails before anything starts (the node,
+        built later, takes the socket over)."""
+        from quadsil.bridge.offboard.offboard_node import api_port, bind_api_port
+
+        cfg = self.plan.node_cfg
+        port = api_port(cfg.instance)
         try:
-            node.open()
+            self.sock = bind_api_port(cfg.host, port)
         except OSError as exc:
-            self.plan.run_dir.finish("failed", reason=f"cannot bind 127.0.0.1:{node.port}: {exc}")
-            raise UsageError(f"cannot bind the API port 127.0.0.1:{node.port}: {exc}") from None
+            self.plan.run_dir.finish("failed", reason=f"cannot bind 127.0.0.1:{port}: {exc}")
+            raise UsageError(f"cannot bind the API port 127.0.0.1:{port}: {exc}") from None
+
+    def build_node(self):
+        """The offboard node on the bound API port: its controller built and its kernels
+        loaded (seconds on a first run), its logs opened."""
+        self.node = self.tel.node(self.plan.node_cfg, signing_key=self.plan.signing_key)
+        self.node.abort_check = self._abort_check
+        sock, self.sock = self.sock, None
+        self.node.open(sock)
+        return self.node
 
     def _abort_check(self) -> str | None:
         crash = self.crash_watch.poll()
@@ -372,11 +384,14 @@ class _Flight:
         # directory (SIGINT explicitly: a shell may start background jobs with SIGINT ignored).
         old_handlers = {s: signal.signal(s, self._on_term) for s in (signal.SIGTERM,
                                                                      signal.SIGINT)}
-        self.node.abort_check = self._abort_check
         self.wall0 = time.perf_counter()
         try:
             self.tel.open()
             self._start_processes()
+            # the node is built while the processes start (interpreters, imports, kernels)
+            with ProgressPoller(elapsed_text(f"preparing the offboard node ({FIRST_RUN})"),
+                                progress_wanted(self.args.quiet)):
+                self.build_node()
             if not self.failure:
                 a = self.args
                 print(f"quadsil fly: {a.mission} with {self.plan.controller.label} on "
@@ -391,7 +406,10 @@ class _Flight:
             self.stopping = True
             # the processes that exited before we stopped them
             self.lost = {name for name, p in self.procs if p.poll() is not None}
-            self.node.close()
+            if self.node is not None:
+                self.node.close()
+            if self.sock is not None:  # the node was never built
+                self.sock.close()
             self.tel.close()
             if self.px4 is not None:
                 with contextlib.suppress(Exception):

@@ -141,8 +141,9 @@ class FlyTelemetry:
         self._node = None
 
     def node(self, config, **kwargs):
-        """The offboard node of the run (an OffboardNode that can publish)."""
-        self._node = _flynode_class()(config, None, with_state=self.px4, **kwargs)
+        """The offboard node of the run (an OffboardNode that can publish; built before or
+        after :meth:`open`)."""
+        self._node = _flynode_class()(config, self.publisher, with_state=self.px4, **kwargs)
         return self._node
 
     def open(self) -> None:
