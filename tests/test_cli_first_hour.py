@@ -171,6 +171,31 @@ def test_every_option_has_help():
     assert missing == [], missing
 
 
+def test_a_command_alone_parses_and_helps_as_the_whole_line():
+    """``quadsil <command>`` builds only that command's parser (its imports alone): the help
+    of every command and subcommand is the whole parser's, to the character."""
+    import argparse
+
+    from quadsil.cli import COMMANDS, _command_named
+
+    whole = build_parser()
+    assert _command_named(["-vv", "--verbose", "fly", "circle"]) == "fly"
+    assert _command_named(["--help"]) is None and _command_named(["flyy"]) is None
+    compared = 0
+    for name, child in whole._subparsers._group_actions[0].choices.items():
+        alone = build_parser([name])
+        sub = alone._subparsers._group_actions[0].choices
+        assert list(sub) == [name] and sub[name].format_help() == child.format_help(), name
+        nested = [a for a in child._actions if isinstance(a, argparse._SubParsersAction)]
+        for action in nested:
+            mine = next(a for a in sub[name]._actions
+                        if isinstance(a, argparse._SubParsersAction))
+            for leaf, parser in action.choices.items():
+                assert mine.choices[leaf].format_help() == parser.format_help(), (name, leaf)
+        compared += 1
+    assert compared == len(COMMANDS)
+
+
 def test_counted_progress_says_runs_done_and_time_left(monkeypatch):
     """Campaigns and reports: ``[k/n] label, <time> left`` rewritten in place, a newline at
     the end; the pace counts only this run's units (a resumed campaign)."""

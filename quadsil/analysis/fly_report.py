@@ -55,17 +55,29 @@ def run_title(run_dir: Path) -> str:
 def write_plots(csv_path: Path, offline, out: Path, title: str | None = None) -> list[Path]:
     """SIL vs offline tracking per axis, and true d vs d_hat (PNG); their paths. ``title``
     (default :func:`run_title` of ``out``) heads both figures."""
-    from quadsil.analysis.truth_analysis import load_timeseries
-    from quadsil.model.paper_model import S_PSI, S_X, S_Y, S_Z
-    from quadsil.runtime.plots import disturbance_figure, save, tracking_figure
+    data = mission_rows(csv_path)
+    if data is None:
+        return []
+    title = title or run_title(out)
+    return [tracking_plot(data, offline, out, title), disturbance_plot(data, out, title)]
+
+
+def mission_rows(csv_path: Path):
+    """The mission part of the node's time series (None: fewer than two rows)."""
+    from quadsil.analysis.truth_analysis import MISSION_PHASE, load_timeseries
 
     data = load_timeseries(csv_path)
     if data.size < 2:
-        return []
-    data = data[data["phase"] == 2]  # the mission part
-    if data.size < 2:
-        return []
-    title = title or run_title(out)
+        return None
+    data = data[data["phase"] == MISSION_PHASE]
+    return data if data.size >= 2 else None
+
+
+def tracking_plot(data, offline, out: Path, title: str) -> Path:
+    """SIL (``data``: :func:`mission_rows`) vs offline tracking per axis (PNG); its path."""
+    from quadsil.model.paper_model import S_PSI, S_X, S_Y, S_Z
+    from quadsil.runtime.plots import save, tracking_figure
+
     t = data["t_s"]
     names = ("x", "y", "z", "yaw")
     ref = {n: data[f"ref_{n}"] for n in names}
@@ -74,13 +86,19 @@ def write_plots(csv_path: Path, offline, out: Path, title: str | None = None) ->
         flown.append(("offline", offline.t,
                       {n: offline.state[:, s] for n, s in zip(names, (S_X, S_Y, S_Z, S_PSI))}))
     fig = tracking_figure(f"tracking, SIL vs offline — {title}", t, ref, flown)
-    paths = [save(fig, out / "tracking_sil_vs_offline.png")]
+    return save(fig, out / "tracking_sil_vs_offline.png")
+
+
+def disturbance_plot(data, out: Path, title: str) -> Path:
+    """True d against the node's d_hat (``data``: :func:`mission_rows`) (PNG); its path."""
+    from quadsil.runtime.plots import disturbance_figure, save
+
     # The node flies the outer loop only: its x, y, z observers act on the flight; the attitude
     # axes' observers see torques the autopilot's inner loop never applies (not plotted).
+    t = data["t_s"]
     channels = ("x", "y", "z")
     fig = disturbance_figure(f"disturbance and the node's estimate — {title}", channels, t,
                              {n: data[f"d_{n}"] for n in channels},
                              [("d_hat", t, {n: data[f"dhat_{n}"] for n in channels})],
                              ncols=1)
-    paths.append(save(fig, out / "disturbance_vs_estimate.png"))
-    return paths
+    return save(fig, out / "disturbance_vs_estimate.png")

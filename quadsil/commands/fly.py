@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from quadsil.analysis.fly_report import comparison_table, sensor_floor, write_plots
+from quadsil.analysis.fly_report import comparison_table, sensor_floor
 from quadsil.model.reference_layout import MISSION_NAMES
 from quadsil.runtime import fly_telemetry
 from quadsil.runtime.controller_options import add_controller_arguments, flight_controller
@@ -43,6 +43,7 @@ from quadsil.runtime.fly_processes import (
     run_ended,
     vehicle_final,
 )
+from quadsil.runtime.forked import Forked
 from quadsil.runtime.instance_ports import check_instance_ports, instance_number
 from quadsil.runtime.progress_line import (
     FIRST_RUN,
@@ -193,8 +194,9 @@ def run(args: argparse.Namespace) -> int:
     flight.bind()
     flight.fly()
     outcome = _land(plan, flight)
-    summary, offline = _compare(args, plan, flight, outcome)
-    _write_results(args, plan, outcome, summary, offline)
+    plots = _Plots(args, plan, outcome)
+    summary, offline = _compare(args, plan, flight, outcome, plots)
+    _write_results(args, plan, outcome, summary, offline, plots)
     return _report(args, plan, flight, outcome, summary, offline)
 
 
@@ -482,8 +484,48 @@ def _land(plan: _Plan, flight: _Flight) -> _Outcome:
     return _Outcome(status, ended, failure, final, write_errors, total_wall)
 
 
+class _Plots:
+    """The run's PNG figures (analysis/fly_report.py): the disturbance's, which needs no
+    offline run, drawn while the offline runs fly; the tracking figure once they are in."""
+
+    def __init__(self, args: argparse.Namespace, plan: _Plan, outcome: _Outcome) -> None:
+        self.out, self.outcome = plan.out, outcome
+        self.wanted = bool(args.plot) and (plan.out / "timeseries.csv").exists()
+        self.rows = None
+        self.title = ""
+
+    def _failed(self, exc: Exception) -> None:
+        self.wanted = False
+        print(f"quadsil fly: plots not written: {exc}", file=sys.stderr)
+
+    def first(self) -> None:
+        """The mission's rows read and the disturbance figure written."""
+        from quadsil.analysis.fly_report import disturbance_plot, mission_rows, run_title
+
+        if not self.wanted or self.outcome.write_errors:
+            return
+        try:
+            self.rows = mission_rows(self.out / "timeseries.csv")
+            self.title = run_title(self.out)
+            if self.rows is not None:
+                disturbance_plot(self.rows, self.out, self.title)
+        except (OSError, ValueError) as exc:
+            self._failed(exc)
+
+    def rest(self, offline: Any) -> None:
+        """The tracking figure, SIL against ``offline``."""
+        from quadsil.analysis.fly_report import tracking_plot
+
+        if not self.wanted or self.rows is None or self.outcome.write_errors:
+            return
+        try:
+            tracking_plot(self.rows, offline, self.out, self.title)
+        except (OSError, ValueError) as exc:
+            self._failed(exc)
+
+
 def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
-             outcome: _Outcome) -> tuple[dict, Any]:
+             outcome: _Outcome, plots: _Plots) -> tuple[dict, Any]:
     """The offline runs (skipped after a signal: out promptly) and the run's summary."""
     result, node, ctl = flight.result, flight.node, plan.controller
     skip = ("stopped by a signal" if flight.signals
@@ -491,8 +533,12 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
             else None)  # fmt: skip
     shown = ProgressPoller(elapsed_text(f"flying the offline comparison ({FIRST_RUN})"),
                            progress_wanted(args.quiet) and skip is None)
+    # in a forked copy of this process (forked before the progress line's thread starts),
+    # while this one draws the figure that needs no offline run
+    runs = Forked(_fly_offline, plan, skip) if skip is None else None
     with shown:
-        offline, paper, skip = _fly_offline(plan, skip)
+        plots.first()
+        offline, paper, skip = runs.result() if runs is not None else (None, None, skip)
     summary = {
         "mission": args.mission,
         "controller": ctl.spec,
@@ -540,11 +586,11 @@ def _fly_offline(plan: _Plan, skip: str | None) -> tuple[Any, Any, str | None]:
 
 
 def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, summary: dict,
-                   offline: Any) -> None:
+                   offline: Any, plots: _Plots) -> None:
     """indices.json, ``--json``, the plots and the final manifest."""
     from quadsil.runtime.rundir import write_json_atomic
 
-    run_dir, out, write_errors = plan.run_dir, plan.out, outcome.write_errors
+    run_dir, write_errors = plan.run_dir, outcome.write_errors
     try:
         run_dir.write_json("indices.json", summary)
     except OSError as exc:
@@ -553,11 +599,7 @@ def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, sum
         print(f"quadsil fly: indices.json not written: {exc.strerror or exc}", file=sys.stderr)
     if args.json:
         write_json_atomic(args.json, summary)
-    if args.plot and not write_errors and (out / "timeseries.csv").exists():
-        try:
-            write_plots(out / "timeseries.csv", offline, out)
-        except (OSError, ValueError) as exc:
-            print(f"quadsil fly: plots not written: {exc}", file=sys.stderr)
+    plots.rest(offline)
     try:
         run_dir.finish(outcome.ended, reason=outcome.failure, flight=outcome.status,
                        sim_s=summary["sim_s"], wall_s=summary["wall_s"],
