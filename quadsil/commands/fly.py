@@ -23,10 +23,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import importlib
 import math
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -319,6 +321,7 @@ class _Flight:
         self.signals: list[int] = []  # the signals that ended the run (the first one counts)
         self.stopping = False
         self.result = None
+        self.plotting_import: threading.Thread | None = None  # started when the flight ends
         self.failure = ""
         self.lost: set[str] = set()
         self.wall0 = 0.0
@@ -406,6 +409,12 @@ class _Flight:
             self.failure = "interrupted"
         finally:
             self.stopping = True
+            if self.args.plot and not self.signals:
+                # matplotlib, imported while this thread waits for the processes to stop
+                self.plotting_import = threading.Thread(
+                    target=importlib.import_module, args=("quadsil.runtime.plots",),
+                    name="import plots", daemon=True)
+                self.plotting_import.start()
             # the processes that exited before we stopped them
             self.lost = {name for name, p in self.procs if p.poll() is not None}
             if self.node is not None:
@@ -533,8 +542,11 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
             else None)  # fmt: skip
     shown = ProgressPoller(elapsed_text(f"flying the offline comparison ({FIRST_RUN})"),
                            progress_wanted(args.quiet) and skip is None)
-    # in a forked copy of this process (forked before the progress line's thread starts),
-    # while this one draws the figure that needs no offline run
+    # in a forked copy of this process (forked once no other thread runs: the import of the
+    # plotting library, the progress line), while this one draws the figure that needs no
+    # offline run
+    if flight.plotting_import is not None:
+        flight.plotting_import.join()
     runs = Forked(_fly_offline, plan, skip) if skip is None else None
     with shown:
         plots.first()
