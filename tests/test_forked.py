@@ -34,7 +34,7 @@ def test_the_result_comes_from_a_child_and_its_exception_is_raised_here():
     with pytest.raises(ValueError, match="named"):
         Forked(_fails, "named").result()
     with pytest.raises(ChildProcessError):
-        os.waitpid(-1, os.WNOHANG)  # every child reaped
+        os.waitpid(pid, os.WNOHANG)  # the child reaped
 
 
 def test_a_result_that_cannot_be_sent_is_computed_here():
