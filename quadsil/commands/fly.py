@@ -195,11 +195,23 @@ def run(args: argparse.Namespace) -> int:
     flight = _Flight(args, plan)
     flight.bind()
     flight.fly()
+    if flight.node is None:  # a signal while the node was being built
+        return _stopped_before_the_node(plan, flight)
     outcome = _land(plan, flight)
     plots = _Plots(args, plan, outcome)
     summary, offline = _compare(args, plan, flight, outcome, plots)
     _write_results(args, plan, outcome, summary, offline, plots)
     return _report(args, plan, flight, outcome, summary, offline)
+
+
+def _stopped_before_the_node(plan: _Plan, flight: _Flight) -> int:
+    """The manifest and the one line of a run stopped before its node was built."""
+    ended = run_ended(flight.signals, None, flight.lost, {})
+    signum = flight.signals[0] if flight.signals else signal.SIGINT
+    reason = f"stopped by {signal.Signals(signum).name}"
+    plan.run_dir.finish(ended, reason=reason, flight="failed")
+    sys.stderr.write(f"quadsil: fly {reason}; run directory {plan.out} ({ended})\n")
+    return 128 + signum
 
 
 def _prepare(args: argparse.Namespace) -> _Plan:
