@@ -2,9 +2,11 @@
 
 Each subcommand lives in its own module under ``quadsil/commands/`` and exposes
 ``add_parser(subparsers)`` (which registers the subcommand and sets ``func``) and the
-function it runs. A bad value given by the user ends in one line on stderr and exit code 2,
-never a traceback; a failing path or resource (OSError) in one line and exit code 1; anything
-else in one line naming it a defect (the traceback with ``-v``).
+function it runs; ``quadsil <command>`` imports only that command's module (the whole parser
+for ``quadsil --help`` and a misspelt command). A bad value given by the user ends in one
+line on stderr and exit code 2, never a traceback; a failing path or resource (OSError) in
+one line and exit code 1; anything else in one line naming it a defect (the traceback with
+``-v``).
 """
 
 from __future__ import annotations
