@@ -23,15 +23,17 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import importlib
 import math
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
-from quadsil.analysis.fly_report import comparison_table, sensor_floor, write_plots
+from quadsil.analysis.fly_report import comparison_table, sensor_floor
 from quadsil.model.reference_layout import MISSION_NAMES
 from quadsil.runtime import fly_telemetry
 from quadsil.runtime.controller_options import add_controller_arguments, flight_controller
@@ -43,6 +45,7 @@ from quadsil.runtime.fly_processes import (
     run_ended,
     vehicle_final,
 )
+from quadsil.runtime.forked import Forked
 from quadsil.runtime.instance_ports import check_instance_ports, instance_number
 from quadsil.runtime.progress_line import (
     FIRST_RUN,
@@ -189,15 +192,26 @@ class _Outcome:
 
 def run(args: argparse.Namespace) -> int:
     plan = _prepare(args)
-    with ProgressPoller(elapsed_text(f"preparing the offboard node ({FIRST_RUN})"),
-                        progress_wanted(args.quiet)):
-        flight = _Flight(args, plan)
+    flight = _Flight(args, plan)
     flight.bind()
     flight.fly()
+    if flight.node is None:  # a signal while the node was being built
+        return _stopped_before_the_node(plan, flight)
     outcome = _land(plan, flight)
-    summary, offline = _compare(args, plan, flight, outcome)
-    _write_results(args, plan, outcome, summary, offline)
+    plots = _Plots(args, plan, outcome)
+    summary, offline = _compare(args, plan, flight, outcome, plots)
+    _write_results(args, plan, outcome, summary, offline, plots)
     return _report(args, plan, flight, outcome, summary, offline)
+
+
+def _stopped_before_the_node(plan: _Plan, flight: _Flight) -> int:
+    """The manifest and the one line of a run stopped before its node was built."""
+    ended = run_ended(flight.signals, None, flight.lost, {})
+    signum = flight.signals[0] if flight.signals else signal.SIGINT
+    reason = f"stopped by {signal.Signals(signum).name}"
+    plan.run_dir.finish(ended, reason=reason, flight="failed")
+    sys.stderr.write(f"quadsil: fly {reason}; run directory {plan.out} ({ended})\n")
+    return 128 + signum
 
 
 def _prepare(args: argparse.Namespace) -> _Plan:
@@ -309,7 +323,8 @@ class _Flight:
     def __init__(self, args: argparse.Namespace, plan: _Plan) -> None:
         self.args, self.plan = args, plan
         self.tel = fly_telemetry.FlyTelemetry(args)  # Zenoh telemetry (runtime/fly_telemetry.py)
-        self.node = self.tel.node(plan.node_cfg, signing_key=plan.signing_key)
+        self.node = None  # built by build_node, while the processes start
+        self.sock = None  # the API port, bound by bind before anything starts
         self.procs: list[tuple[str, subprocess.Popen]] = []
         self._progress_origin: tuple[float, float] | None = None
         self.px4 = None
@@ -318,18 +333,32 @@ class _Flight:
         self.signals: list[int] = []  # the signals that ended the run (the first one counts)
         self.stopping = False
         self.result = None
+        self.plotting_import: threading.Thread | None = None  # started when the flight ends
         self.failure = ""
         self.lost: set[str] = set()
         self.wall0 = 0.0
 
     def bind(self) -> None:
-        """Bind the API port first: a busy port fails before anything starts."""
-        node = self.node
+        """Bind the API port first: a busy port fails before anything starts (the node,
+        built later, takes the socket over)."""
+        from quadsil.bridge.offboard.offboard_node import api_port, bind_api_port
+
+        cfg = self.plan.node_cfg
+        port = api_port(cfg.instance)
         try:
-            node.open()
+            self.sock = bind_api_port(cfg.host, port)
         except OSError as exc:
-            self.plan.run_dir.finish("failed", reason=f"cannot bind 127.0.0.1:{node.port}: {exc}")
-            raise UsageError(f"cannot bind the API port 127.0.0.1:{node.port}: {exc}") from None
+            self.plan.run_dir.finish("failed", reason=f"cannot bind 127.0.0.1:{port}: {exc}")
+            raise UsageError(f"cannot bind the API port 127.0.0.1:{port}: {exc}") from None
+
+    def build_node(self):
+        """The offboard node on the bound API port: its controller built and its kernels
+        loaded (seconds on a first run), its logs opened."""
+        self.node = self.tel.node(self.plan.node_cfg, signing_key=self.plan.signing_key)
+        self.node.abort_check = self._abort_check
+        sock, self.sock = self.sock, None
+        self.node.open(sock)
+        return self.node
 
     def _abort_check(self) -> str | None:
         crash = self.crash_watch.poll()
@@ -372,11 +401,14 @@ class _Flight:
         # directory (SIGINT explicitly: a shell may start background jobs with SIGINT ignored).
         old_handlers = {s: signal.signal(s, self._on_term) for s in (signal.SIGTERM,
                                                                      signal.SIGINT)}
-        self.node.abort_check = self._abort_check
         self.wall0 = time.perf_counter()
         try:
             self.tel.open()
             self._start_processes()
+            # the node is built while the processes start (interpreters, imports, kernels)
+            with ProgressPoller(elapsed_text(f"preparing the offboard node ({FIRST_RUN})"),
+                                progress_wanted(self.args.quiet)):
+                self.build_node()
             if not self.failure:
                 a = self.args
                 print(f"quadsil fly: {a.mission} with {self.plan.controller.label} on "
@@ -389,9 +421,18 @@ class _Flight:
             self.failure = "interrupted"
         finally:
             self.stopping = True
+            if self.args.plot and not self.signals:
+                # matplotlib, imported while this thread waits for the processes to stop
+                self.plotting_import = threading.Thread(
+                    target=importlib.import_module, args=("quadsil.runtime.plots",),
+                    name="import plots", daemon=True)
+                self.plotting_import.start()
             # the processes that exited before we stopped them
             self.lost = {name for name, p in self.procs if p.poll() is not None}
-            self.node.close()
+            if self.node is not None:
+                self.node.close()
+            if self.sock is not None:  # the node was never built
+                self.sock.close()
             self.tel.close()
             if self.px4 is not None:
                 with contextlib.suppress(Exception):
@@ -466,8 +507,48 @@ def _land(plan: _Plan, flight: _Flight) -> _Outcome:
     return _Outcome(status, ended, failure, final, write_errors, total_wall)
 
 
+class _Plots:
+    """The run's PNG figures (analysis/fly_report.py): the disturbance's, which needs no
+    offline run, drawn while the offline runs fly; the tracking figure once they are in."""
+
+    def __init__(self, args: argparse.Namespace, plan: _Plan, outcome: _Outcome) -> None:
+        self.out, self.outcome = plan.out, outcome
+        self.wanted = bool(args.plot) and (plan.out / "timeseries.csv").exists()
+        self.rows = None
+        self.title = ""
+
+    def _failed(self, exc: Exception) -> None:
+        self.wanted = False
+        print(f"quadsil fly: plots not written: {exc}", file=sys.stderr)
+
+    def first(self) -> None:
+        """The mission's rows read and the disturbance figure written."""
+        from quadsil.analysis.fly_report import disturbance_plot, mission_rows, run_title
+
+        if not self.wanted or self.outcome.write_errors:
+            return
+        try:
+            self.rows = mission_rows(self.out / "timeseries.csv")
+            self.title = run_title(self.out)
+            if self.rows is not None:
+                disturbance_plot(self.rows, self.out, self.title)
+        except (OSError, ValueError) as exc:
+            self._failed(exc)
+
+    def rest(self, offline: Any) -> None:
+        """The tracking figure, SIL against ``offline``."""
+        from quadsil.analysis.fly_report import tracking_plot
+
+        if not self.wanted or self.rows is None or self.outcome.write_errors:
+            return
+        try:
+            tracking_plot(self.rows, offline, self.out, self.title)
+        except (OSError, ValueError) as exc:
+            self._failed(exc)
+
+
 def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
-             outcome: _Outcome) -> tuple[dict, Any]:
+             outcome: _Outcome, plots: _Plots) -> tuple[dict, Any]:
     """The offline runs (skipped after a signal: out promptly) and the run's summary."""
     result, node, ctl = flight.result, flight.node, plan.controller
     skip = ("stopped by a signal" if flight.signals
@@ -475,8 +556,15 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
             else None)  # fmt: skip
     shown = ProgressPoller(elapsed_text(f"flying the offline comparison ({FIRST_RUN})"),
                            progress_wanted(args.quiet) and skip is None)
+    # in a forked copy of this process (forked once no other thread runs: the import of the
+    # plotting library, the progress line), while this one draws the figure that needs no
+    # offline run
+    if flight.plotting_import is not None:
+        flight.plotting_import.join()
+    runs = Forked(_fly_offline, plan, skip) if skip is None else None
     with shown:
-        offline, paper, skip = _fly_offline(plan, skip)
+        plots.first()
+        offline, paper, skip = runs.result() if runs is not None else (None, None, skip)
     summary = {
         "mission": args.mission,
         "controller": ctl.spec,
@@ -524,11 +612,11 @@ def _fly_offline(plan: _Plan, skip: str | None) -> tuple[Any, Any, str | None]:
 
 
 def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, summary: dict,
-                   offline: Any) -> None:
+                   offline: Any, plots: _Plots) -> None:
     """indices.json, ``--json``, the plots and the final manifest."""
     from quadsil.runtime.rundir import write_json_atomic
 
-    run_dir, out, write_errors = plan.run_dir, plan.out, outcome.write_errors
+    run_dir, write_errors = plan.run_dir, outcome.write_errors
     try:
         run_dir.write_json("indices.json", summary)
     except OSError as exc:
@@ -537,11 +625,7 @@ def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, sum
         print(f"quadsil fly: indices.json not written: {exc.strerror or exc}", file=sys.stderr)
     if args.json:
         write_json_atomic(args.json, summary)
-    if args.plot and not write_errors and (out / "timeseries.csv").exists():
-        try:
-            write_plots(out / "timeseries.csv", offline, out)
-        except (OSError, ValueError) as exc:
-            print(f"quadsil fly: plots not written: {exc}", file=sys.stderr)
+    plots.rest(offline)
     try:
         run_dir.finish(outcome.ended, reason=outcome.failure, flight=outcome.status,
                        sim_s=summary["sim_s"], wall_s=summary["wall_s"],
