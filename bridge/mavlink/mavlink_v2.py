@@ -2,8 +2,10 @@
 ``MAVLink.send`` and parser: the vehicle's HIL link (``hil_messages``), the autopilot's HIL
 codec and UDP links, and the offboard node.
 
-One implementation of the frame layout and the checksum, byte for byte what pymavlink makes
-(pinned by tests/test_hil_messages.py and tests/test_link_fastpath.py). It is kept apart from
+The frame layout and the checksum for Python callers, byte for byte what pymavlink makes
+(pinned by tests/test_hil_messages.py and tests/test_link_fastpath.py); the vehicle's compiled
+HIL packers frame into their buffer with the same layout in compiled code
+(bridge/simulator_link/hil_pack.py ``_frame``, pinned by the same tests). It is kept apart from
 ``hil_messages``, which imports the vehicle model, so that the autopilot and the node can
 frame messages without importing the vehicle.
 """

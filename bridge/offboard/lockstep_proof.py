@@ -76,7 +76,7 @@ class PingProof:
         t = int(msg.time_usec)
         if t not in self._pinged:
             return  # not ours
-        self._pinged = {p for p in self._pinged if p > t} if len(self._pinged) > 1 else set()
+        self._pinged = {p for p in self._pinged if p > t}  # this one and any older are done
         self.echoes += 1
         self.participant.answered(t)
 

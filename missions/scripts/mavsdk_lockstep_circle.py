@@ -279,8 +279,8 @@ class _Flight:
             planned, self.start_usec = self.start_usec, (now + lead) // 1_000_000 * 1_000_000 \
                 + 1_000_000
             log.warning("the autopilot is at %.3f s, past the planned start %.3f s - %.1f s: "
-                        "the mission "
-                        "starts at %.3f s (a later --start-at keeps it fixed)", now * 1e-6,
+                        "the mission starts at %.3f s (a later --start-at keeps it fixed)",
+                        now * 1e-6,
                         planned * 1e-6, lead * 1e-6, self.start_usec * 1e-6)
 
     def _send_setpoint(self, time_usec: int, q_ned_frd, thrust: float) -> None:

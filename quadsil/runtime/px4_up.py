@@ -24,9 +24,8 @@ PX4_REPORT_RATES = {"setpoint": 0.0, "truth": 0.0, "actuators": 0.0, "reference"
 #: Wall seconds a PX4 instance gets to start (its console says it is ready).
 PX4_START_TIMEOUT_S = 120.0
 #: Simulated seconds of quiet boot under PX4 (``quadsil vehicle --quiet-boot``): PX4's clock
-#: runs at real-time pace but no sensor data goes out, so every module has started (PX4's
-#: startup script took 1.7-3.7 s on the 2-core test machine) before the first sample and
-#: EKF2 starts on the same sample every run (docs/px4-behaviour.md).
+#: runs at real-time pace but no sensor data goes out, so every module has started before the
+#: first sample and EKF2 starts on the same sample every run (why 6 s: docs/px4-behaviour.md).
 PX4_QUIET_BOOT_S = 6.0
 
 
@@ -54,9 +53,8 @@ def check_px4_options(args: argparse.Namespace):
 def inner_loop_params() -> dict[str, float]:
     """The PX4 parameters of the inner loop the embedded autopilot and the offline flight
     model fly, which quadsil gives PX4 as an airframe file would: ``MC_ROLL_P``/``MC_PITCH_P``
-    6.5 (PX4 main's default is 4.0, and its attitude loop then lagged the setpoint 70 ms more
-    on the circle) and the rate loop's D-term filter ``IMU_DGYRO_CUTOFF`` 30 Hz (PX4 main:
-    20 Hz); docs/px4-behaviour.md, "Inner loop"."""
+    and the rate loop's D-term filter ``IMU_DGYRO_CUTOFF`` (PX4 main's defaults differ; what
+    that costs: docs/px4-behaviour.md, "Inner loop")."""
     from quadsil.autopilot.flight.attitude_control import AttitudeGains
     from quadsil.autopilot.flight.rate_control import RateGains
 
