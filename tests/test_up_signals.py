@@ -11,7 +11,7 @@ import signal
 
 import pytest
 from autopilot_harness import stop_process
-from up_harness import _reap, instances_free, start_up
+from up_harness import _reap, instances_free, start_up, wait_sim_time
 
 pytestmark = pytest.mark.e2e
 
@@ -42,11 +42,13 @@ def test_up_sigint_then_up_again_at_once(tmp_path):
     extra = ("--no-zenoh", "--out")
     proc, children = start_up(tmp_path, i, extra=(*extra, str(tmp_path / "first")))
     assert proc is not None, "quadsil up did not come up"
+    wait_sim_time(i)  # the vehicle has stepped: its final state is not the initial one
     _stop(proc, children, signal.SIGINT)
     _check_ended(tmp_path / "first", i, "SIGINT")
     # at once, on the same instance (no wait for the ports)
     proc, children = start_up(tmp_path, i, extra=(*extra, str(tmp_path / "second")))
     assert proc is not None, "the second quadsil up did not start"
+    wait_sim_time(i)
     _stop(proc, children, signal.SIGTERM)
     _check_ended(tmp_path / "second", i, "SIGTERM")
 

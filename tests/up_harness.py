@@ -104,6 +104,23 @@ def running_up(
         assert not alive, f"quadsil up left processes behind: {alive}"
 
 
+def wait_sim_time(i: int, min_s: float = 0.2, timeout_s: float = 60.0) -> float:
+    """Simulated seconds once instance ``i``'s autopilot reports at least ``min_s`` (its
+    ``time_boot_ms`` on the API-client link, UDP 14540+i, which nothing else binds here)."""
+    from pymavlink import mavutil
+
+    link = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + i}", source_system=250)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = link.recv_match(type=["ATTITUDE", "SYSTEM_TIME"], blocking=True, timeout=1.0)
+            if msg is not None and msg.time_boot_ms >= 1000 * min_s:
+                return msg.time_boot_ms / 1000.0
+        raise AssertionError(f"instance {i}: no simulated time >= {min_s} s in {timeout_s} s")
+    finally:
+        link.close()
+
+
 def _reap(children: list[psutil.Process]) -> list[psutil.Process]:
     """Wait for ``children`` to exit; kill (by pid) and return those that stayed."""
     _, alive = psutil.wait_procs(children, timeout=10.0)
