@@ -22,6 +22,8 @@ import tempfile
 import time
 from collections.abc import Callable, Generator
 
+from worker_instances import allowed
+
 from quadsil.autopilot.process import Autopilot
 from quadsil.autopilot.process import free_instance as _free_instance
 from quadsil.model.quaternion import qangle_between
@@ -31,12 +33,13 @@ Scenario = Callable[[Autopilot], Generator[None, None, None]]
 
 def free_instance(first: int = 3) -> int:
     """A free autopilot instance, preferring ``first`` and above (0 is the interactive one)."""
-    i = _free_instance(first)
-    if i is None:
-        i = _free_instance(0)
-    if i is None:
-        raise RuntimeError("no free autopilot instance")
-    return i
+    for start in (first, 0):
+        i = _free_instance(start)
+        while i is not None and not allowed(i):  # another worker's (worker_instances)
+            i = _free_instance(i + 1) if i < 9 else None
+        if i is not None:
+            return i
+    raise RuntimeError("no free autopilot instance")
 
 
 def start_vehicle(

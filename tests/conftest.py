@@ -41,8 +41,11 @@ _warm: dict[str, object] = {}
 
 
 def pytest_collection_finish(session: pytest.Session) -> None:
-    """Start the cache warm-up (niced, output discarded) for a long session."""
+    """Start the cache warm-up (niced, output discarded) for a long session; under
+    pytest-xdist only in the first worker (every worker collects the whole session)."""
     if os.environ.get("QUADSIL_WARM_CACHE") == "0" or len(session.items) < WARM_CACHE_MIN_TESTS:
+        return
+    if os.environ.get("PYTEST_XDIST_WORKER", "gw0") != "gw0":
         return
     out = Path(tempfile.mkdtemp(prefix="quadsil-warm-"))
     _warm["dir"] = out

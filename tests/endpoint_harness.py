@@ -15,6 +15,7 @@ import time
 from dataclasses import replace
 
 from pymavlink.dialects.v20 import common as mavlink2
+from worker_instances import allowed
 
 from quadsil.autopilot.flight.core_api import (
     MissionItem,
@@ -278,10 +279,12 @@ class Client:
         self.sock.close()
 
 
-def pick_instance(preferred: tuple[int, ...] = (5, 8, 9, 7, 6, 4)) -> int:
+def pick_instance(preferred: tuple[int, ...] = (5, 8, 9, 7, 6, 4, 3, 2, 1)) -> int:
     """An autopilot instance whose GCS-local, API-local and API-remote UDP ports are free
     (other tests on a shared machine may be using some)."""
     for i in preferred:
+        if not allowed(i):
+            continue
         free = True
         for port in (18570 + i, 14580 + i, 14540 + i):
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

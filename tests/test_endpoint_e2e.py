@@ -277,6 +277,7 @@ def test_mavsdk_grpc_flight(sil, tmp_path):
         stop_process(proc)
 
 
+@pytest.mark.xdist_group("udp-14550")  # binds the GCS port: one such test at a time
 def test_mavproxy_on_the_real_autopilot(sil, tmp_path):
     mp = _Proc(
         [_mavproxy(), "--master=udpin:127.0.0.1:14550", "--no-state",

@@ -89,6 +89,7 @@ class _Proc:
 
 
 @pytest.mark.e2e
+@pytest.mark.xdist_group("udp-14550")  # binds the GCS port: one such test at a time
 def test_mavproxy_ground_station_on_14550(tmp_path):
     ep, core, params = make_endpoint(INSTANCE, tmp_path)
     loop = Loop(ep, core, speed=1.0).start()

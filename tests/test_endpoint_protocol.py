@@ -90,6 +90,7 @@ def test_heartbeat_as_px4_fills_it(env):
     assert hb is not None and hb.base_mode == 128 | 29
 
 
+@pytest.mark.xdist_group("udp-14550")  # binds the GCS port: one such test at a time
 def test_gcs_link_sends_to_14550_and_answers_a_client_that_talks_first(env):
     ep, core, params, loop, client = env
     gcs = client(bind_port=GCS_REMOTE)
@@ -686,6 +687,7 @@ def test_timesync_and_system_time(env):
     assert st.time_unix_usec > 1.6e15 and st.time_boot_ms > 0
 
 
+@pytest.mark.xdist_group("udp-14550")  # binds the GCS port: one such test at a time
 def test_core_statustext_on_both_links_and_chunked(env):
     ep, core, params, loop, client = env
     api = api_client(client)

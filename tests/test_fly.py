@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
+from worker_instances import allowed
 
 from quadsil.bridge import frames
 from quadsil.bridge.offboard.logs import log_columns
@@ -118,12 +119,12 @@ def _tcp_free(port: int) -> bool:
 
 
 def _instance_free(i: int) -> bool:
-    return (_tcp_free(4560 + i) and _udp_free(18570 + i) and _udp_free(14580 + i)
+    return allowed(i) and (_tcp_free(4560 + i) and _udp_free(18570 + i) and _udp_free(14580 + i)
             and _udp_free(14540 + i))
 
 
 def _free_instance() -> int:
-    for i in (7, 8, 9, 6):
+    for i in (7, 8, 9, 6, 3, 4, 2, 1):
         if _instance_free(i):
             return i
     pytest.skip("no free vehicle instance (ports 4566-4569 / 1457x / 1458x / 1454x busy)")

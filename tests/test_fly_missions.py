@@ -46,7 +46,7 @@ FLIGHTS[SPIRAL_CONSISTENT] = ("spiral", "--param", "QS_EKF_KIN_OUT=1", "--durati
                              str(CONSISTENT_S))
 #: Flights at once, and the instances they may use.
 CONCURRENT = 2
-INSTANCES = (7, 8, 9, 6)
+INSTANCES = (7, 8, 9, 6, 3, 4, 2, 1)
 FLY_TIMEOUT_S = 420.0
 
 

@@ -15,6 +15,7 @@ import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
+from worker_instances import allowed
 
 from quadsil.bridge import frames
 from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
@@ -27,7 +28,9 @@ STEP_USEC = 8000
 
 
 def _free_instance() -> int:
-    for i in (9, 8, 7, 6):
+    for i in (9, 8, 7, 6, 4, 3, 2):
+        if not allowed(i):
+            continue
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             try:
                 s.bind(("127.0.0.1", 14540 + i))

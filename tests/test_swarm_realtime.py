@@ -21,6 +21,7 @@ import time
 import psutil
 import pytest
 from autopilot_harness import stop_process
+from worker_instances import allowed
 
 from quadsil.autopilot.process import port_free
 from quadsil.bridge.deadlines import DeadlineMonitor, format_summary, summary, window
@@ -109,7 +110,8 @@ def test_realtime_host_paces_two_vehicles_on_the_wall_clock():
 
 def _free_first(n: int, start: int = 40) -> int:
     for first in range(start, 100 - n):
-        if all(port_free(4560 + i, socket.SOCK_STREAM) and port_free(18570 + i, socket.SOCK_DGRAM)
+        if all(allowed(i) and port_free(4560 + i, socket.SOCK_STREAM)
+               and port_free(18570 + i, socket.SOCK_DGRAM)
                and port_free(14580 + i, socket.SOCK_DGRAM) for i in range(first, first + n)):
             return first
     raise RuntimeError("no free instances")

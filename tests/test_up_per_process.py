@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 from endpoint_harness import Client
 from up_harness import running_up
+from zenoh_harness import private_mesh
 
 from quadsil.autopilot.mavlink.endpoint import instance_ports
 from quadsil.bridge.mavlink.signing import enable_signing
-from quadsil.bridge.zenoh.session import loopback_endpoint, open_session
+from quadsil.bridge.zenoh.session import open_session
 from quadsil.bridge.zenoh.telemetry_schema import Topic, topic_key, vehicle_name
 
 pytestmark = pytest.mark.e2e
@@ -31,12 +32,13 @@ def test_per_process_hosts_keep_logs_zenoh_and_signing(tmp_path):
     keyfile.write_bytes(KEY)
     out = tmp_path / "out"
     extra = ("--per-process", "2", "--out", str(out), "--signing-key", str(keyfile))
-    with running_up(tmp_path, N, None, extra, candidates=(6, 7, 3, 4, 5, 2, 1, 0),
-                    processes=4) as (first, _proc, children):
+    with private_mesh() as (endpoint, _mesh), running_up(
+            tmp_path, N, None, (*extra, "--zenoh-connect", endpoint),
+            candidates=(6, 7, 3, 4, 5, 2, 1, 0), processes=4) as (first, _proc, children):
         names = {vehicle_name(i): i for i in range(first, first + N)}
         truth_t: dict[int, list[float]] = {i: [] for i in names.values()}
         lock = threading.Lock()
-        session = open_session(mode="client", connect=[loopback_endpoint(7447)])
+        session = open_session(mode="client", connect=[endpoint])
         clients = []
         try:
             def on_truth(sample) -> None:

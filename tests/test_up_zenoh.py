@@ -13,10 +13,10 @@ import time
 import psutil
 import pytest
 from up_harness import running_up
+from zenoh_harness import private_mesh
 
 from quadsil.autopilot.process import port_free
 from quadsil.bridge.zenoh.session import (
-    loopback_endpoint,
     open_session,
 )
 from quadsil.bridge.zenoh.telemetry_schema import (
@@ -29,19 +29,19 @@ from quadsil.bridge.zenoh.telemetry_schema import (
 pytestmark = [pytest.mark.e2e]
 
 SPEED = 2.0
-ZENOH_PORT = 7447
 
 
-def up(tmp_path, n: int):
-    return running_up(tmp_path, n, SPEED)
+def up(tmp_path, n: int, extra: tuple[str, ...] = ()):
+    return running_up(tmp_path, n, SPEED, extra=extra)
 
 
 def test_up_publishes_truth_state_status_at_their_rates(tmp_path):
     topics = (Topic.TRUTH, Topic.STATE, Topic.STATUS)
-    with up(tmp_path, 1) as (i, _p, _children):
+    with private_mesh() as (endpoint, _mesh), up(tmp_path, 1, ("--zenoh-connect", endpoint)) as (
+            i, _p, _children):
         got: dict = {t: [] for t in topics}
         lock = threading.Lock()
-        session = open_session(mode="client", connect=[loopback_endpoint(ZENOH_PORT)])
+        session = open_session(mode="client", connect=[endpoint])
         subs = []
         try:
             for topic in topics:
@@ -118,8 +118,9 @@ def test_up_missions_zenoh_serves_status_and_leaves_the_api_port_free(tmp_path):
         Vehicle,
     )
 
-    with up_with(tmp_path, ("--missions", "zenoh")) as (i, _p, _children):
-        v = Vehicle(vehicle_name(i), loopback_endpoint(ZENOH_PORT))
+    with private_mesh() as (endpoint, _mesh), up(
+            tmp_path, 1, ("--missions", "zenoh", "--zenoh-connect", endpoint)) as (i, _p, _c):
+        v = Vehicle(vehicle_name(i), endpoint)
         try:
             deadline = time.monotonic() + 90.0
             while True:
@@ -134,6 +135,3 @@ def test_up_missions_zenoh_serves_status_and_leaves_the_api_port_free(tmp_path):
             v.close()
         assert port_free(14540 + i, socket.SOCK_DGRAM)
 
-
-def up_with(tmp_path, extra: tuple[str, ...]):
-    return running_up(tmp_path, 1, SPEED, extra=extra)

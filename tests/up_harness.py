@@ -15,6 +15,7 @@ from collections.abc import Iterator
 
 import psutil
 from autopilot_harness import stop_process
+from worker_instances import allowed
 from zenoh_harness import wait_until
 
 from quadsil.autopilot.process import port_free
@@ -25,9 +26,10 @@ ATTEMPTS = 4
 
 
 def instances_free(first: int, n: int) -> bool:
-    """HIL (TCP 4560+i), GCS, API and API-client (UDP 18570+i, 14580+i, 14540+i) free."""
+    """HIL (TCP 4560+i), GCS, API and API-client (UDP 18570+i, 14580+i, 14540+i) free, and
+    every instance this test process's (worker_instances)."""
     return all(
-        port_free(4560 + i, socket.SOCK_STREAM)
+        allowed(i) and port_free(4560 + i, socket.SOCK_STREAM)
         and all(port_free(base + i, socket.SOCK_DGRAM) for base in (18570, 14580, 14540))
         for i in range(first, first + n)
     )

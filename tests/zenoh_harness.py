@@ -47,6 +47,21 @@ def stop_process(p: subprocess.Popen, timeout_s: float = 10.0) -> None:
 
 
 @contextlib.contextmanager
+def private_mesh() -> Iterator[tuple[str, object]]:
+    """A Zenoh session listening on a free loopback port, held by the test: (its endpoint,
+    the session). Processes given ``--zenoh-connect`` that endpoint publish into it and not
+    into the machine's shared 7447 mesh, whose holder (another run) may exit mid-test."""
+    from quadsil.bridge.zenoh.session import free_tcp_port, loopback_endpoint, open_session
+
+    endpoint = loopback_endpoint(free_tcp_port())
+    session = open_session(listen=[endpoint])
+    try:
+        yield endpoint, session
+    finally:
+        session.close()
+
+
+@contextlib.contextmanager
 def started(cmd: list[str], **kwargs) -> Iterator[subprocess.Popen]:
     """A subprocess stopped by pid on exit, whatever happens."""
     env = dict(os.environ)
