@@ -81,7 +81,9 @@ def test_mavsdk_flies_the_embedded_autopilot(up):
     wait_for(tel.armed, 5.0, "armed")
     action.takeoff()
     wait_for(tel.in_air, 20.0, "in air")
-    wait_for(lambda: tel.flight_mode() == FlightMode.HOLD, 30.0, "hold after takeoff")
+    # (the mode before the takeoff is Hold too: MAVSDK may not have seen Takeoff yet)
+    wait_for(lambda: tel.flight_mode() == FlightMode.HOLD
+             and tel.position().relative_altitude_m > 2.3, 30.0, "hold after takeoff")
     alts: list = []
     sim_hold(tel, 10.0, lambda: alts.append(tel.position().relative_altitude_m))
     assert min(alts) > 2.2 and max(alts) < 2.8, (min(alts), max(alts))

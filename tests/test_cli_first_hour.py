@@ -72,6 +72,7 @@ def test_a_vehicle_that_cannot_listen_ends_its_manifest(tmp_path, capsys):
 
     i = free_instance()
     holder = socket.socket()
+    holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # past TIME_WAITs: free
     try:
         holder.bind(("127.0.0.1", 4560 + i))
         holder.listen()
@@ -104,6 +105,7 @@ def test_up_without_out_writes_nothing(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     i = free_instance()
     holder = socket.socket()
+    holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # past TIME_WAITs: free
     try:
         holder.bind(("127.0.0.1", 4560 + i))
         holder.listen()

@@ -96,7 +96,9 @@ def _hover_checks(tel) -> None:
     from mavsdk.plugins.telemetry import FlightMode
 
     wait_for(lambda: tel.in_air(), 20.0, "in air")
-    wait_for(lambda: tel.flight_mode() == FlightMode.HOLD, 30.0, "Hold after takeoff")
+    # (the mode before the takeoff is Hold too: MAVSDK may not have seen Takeoff yet)
+    wait_for(lambda: tel.flight_mode() == FlightMode.HOLD
+             and -tel.odometry().position_body.z_m > 2.3, 30.0, "Hold after takeoff")
     # judge the hover over 3 s of the vehicle's own (simulated) time, whatever the speed
     t_start = tel.odometry().time_usec
     t_last = t_start

@@ -98,6 +98,7 @@ def test_nobody_listening_costs_no_payload():
 
 
 @pytest.mark.e2e
+@pytest.mark.solo  # no sample lost: the high-rate topics drop under congestion (by design)
 def test_subscriber_in_another_process_sees_every_topic_at_its_rate(tmp_path):
     port = free_tcp_port()
     endpoint = loopback_endpoint(port)
