@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import select
@@ -158,3 +159,39 @@ def test_vehicle_command_rejects_bad_values(tmp_path):
                             str(tmp_path / "x"), *args], capture_output=True, text=True,
                            timeout=60)
         assert r.returncode == 2 and r.stderr.startswith("quadsil: error:"), (args, r.stderr)
+
+
+def test_stops_while_a_diverged_run_writes_its_logs_wait_for_them(tmp_path):
+    """A vehicle whose state diverged ends its run and writes its logs and manifest; a SIGTERM
+    that comes meanwhile (``quadsil fly`` stops everything as soon as it sees the crash) waits
+    for that write. Here SIGTERMs come every millisecond from the divergence on."""
+    import threading
+
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "quadsil", "vehicle", "--port", "0", "--out", str(run),
+           "--airframe", "iris", "--lockstep", "--inject-nan-at", "1.0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        port = int(wait_line(proc, r" on 127\.0\.0\.1:(\d+) ", 60.0, "listening").group(1))
+        peer = HilPeer(port, constant_policy([0.5] * 4, True))
+        peer.connect(timeout_s=20)
+        flying = threading.Thread(target=peer.run, kwargs={"max_answers": 10**9,
+                                                           "timeout_s": 30}, daemon=True)
+        flying.start()
+        wait_line(proc, r"diverged", 60.0, "diverged")
+        deadline = time.monotonic() + 30.0
+        while proc.poll() is None and time.monotonic() < deadline:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGTERM)
+            time.sleep(0.001)
+        proc.wait(timeout=20)
+        flying.join(20)
+        peer.close()
+    finally:
+        _stop(proc)
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["ended"] == "diverged" and manifest["ended_utc"], manifest["ended"]
+    assert manifest["final"]["time_s"] == pytest.approx(1.0, abs=0.01)
+    assert not [f.name for f in run.iterdir() if f.name.endswith(".tmp")]
+    steps = np.load(run / "steps_00000.npz")
+    assert len(steps["data"]) >= 240  # every step up to the divergence at 1 s

@@ -43,8 +43,12 @@ def run(args: argparse.Namespace) -> int:
         vr = VehicleRun(args, session)
         vr.bind()
         stopped_by, server = vr.stopped_by, vr.server
+        finishing = False
 
         def _on_signal(signum, _frame):
+            if finishing:  # the run has ended (e.g. diverged): its logs are being written
+                log.info("signal %d while writing the run's logs: finishing them first", signum)
+                return
             log.info("signal %d: stopping", signum)
             stopped_by.append(signal.Signals(signum).name)
             server.stop()
@@ -56,9 +60,14 @@ def run(args: argparse.Namespace) -> int:
         try:
             result = server.run()
         finally:
-            for s, h in old.items():
-                signal.signal(s, h)
-            vr.finish(result)
+            # the handler stays through the final write: a stop that comes now (quadsil fly
+            # stops everything once it sees the vehicle crash) must not cut the logs short
+            finishing = True
+            try:
+                vr.finish(result)
+            finally:
+                for s, h in old.items():
+                    signal.signal(s, h)
     finally:
         if session is not None:
             session.close()
