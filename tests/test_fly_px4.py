@@ -24,11 +24,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pymavlink import mavutil
+from worker_instances import px4_instance
 
 from quadsil.bridge.px4.sitl import (
     PX4_BUILD_ENV,
     Px4Build,
-    free_instance,
     instance_is_free,
 )
 
@@ -80,7 +80,7 @@ def _wait_instance_free(instance: int, timeout_s: float = 20.0) -> None:
 
 
 def test_fly_circle_with_px4_attitude_control(px4_build: Px4Build, tmp_path: Path) -> None:
-    i = free_instance(0)
+    i = px4_instance()
     rc, out, err = _run_fly(tmp_path, i, "circle", "--gains", "sil",
                             "--duration", f"{DURATION_S:g}", "--speed", SPEED)
     run = tmp_path / "run"
@@ -150,7 +150,7 @@ def test_fly_px4_same_indices_and_latency_at_any_speed(px4_build: Px4Build,
     pytest.importorskip("pyulog", reason="pip install pyulog to read PX4's ulog")
     from quadsil.benchmarks.px4_lockstep import setpoint_latency_us
 
-    i = free_instance(0)
+    i = px4_instance()
     iae = {}
     for speed in ("max", "4", "1"):
         out = f"run-{speed}"

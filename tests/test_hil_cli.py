@@ -164,7 +164,7 @@ def test_vehicle_command_rejects_bad_values(tmp_path):
 def test_stops_while_a_diverged_run_writes_its_logs_wait_for_them(tmp_path):
     """A vehicle whose state diverged ends its run and writes its logs and manifest; a SIGTERM
     that comes meanwhile (``quadsil fly`` stops everything as soon as it sees the crash) waits
-    for that write. Here SIGTERMs come every millisecond from the divergence on."""
+    for that write. Here SIGTERMs come every 0.2 ms from the divergence on."""
     import threading
 
     run = tmp_path / "run"
@@ -178,12 +178,13 @@ def test_stops_while_a_diverged_run_writes_its_logs_wait_for_them(tmp_path):
         flying = threading.Thread(target=peer.run, kwargs={"max_answers": 10**9,
                                                            "timeout_s": 30}, daemon=True)
         flying.start()
-        wait_line(proc, r"diverged", 60.0, "diverged")
+        # FaultWatch's line: the run has ended as diverged (a stop before it ends it as stopped)
+        wait_line(proc, r"diverged .*the run stops", 60.0, "diverged")
         deadline = time.monotonic() + 30.0
         while proc.poll() is None and time.monotonic() < deadline:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(proc.pid, signal.SIGTERM)
-            time.sleep(0.001)
+            time.sleep(0.0002)
         proc.wait(timeout=20)
         flying.join(20)
         peer.close()

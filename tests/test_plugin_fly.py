@@ -19,9 +19,9 @@ import pytest
 from test_controller_interface import needs_example
 from test_fly import _finish, _free_instance, _start_fly, _wait_ports_released
 from test_fly_px4 import _run_fly, _wait_instance_free, px4_build  # noqa: F401 - a fixture
+from worker_instances import px4_instance
 
 from quadsil.bridge.offboard.controller_budget import UpdateBudget
-from quadsil.bridge.px4.sitl import free_instance
 from quadsil.cli import main
 from quadsil.control.plugin import ControllerError
 
@@ -187,7 +187,7 @@ def test_fly_misbehaving_plugin_ends_the_flight(tmp_path, plugins_importable, mo
 def test_fly_plugin_through_px4(tmp_path):
     """The example package's LQR flies the circle's first seconds through PX4's own loops
     (paced at 2x, as test_fly_px4.py)."""
-    i = free_instance(0)
+    i = px4_instance()
     rc, out, err = _run_fly(tmp_path, i, "circle", "--controller", "lqr", "--duration", "6",
                             "--speed", "2")
     run = tmp_path / "run"

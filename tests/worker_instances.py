@@ -15,3 +15,16 @@ def allowed(i: int) -> bool:
     if count <= 1 or not name.startswith("gw"):
         return True
     return (i % 10) * count // 10 == int(name[2:]) % count
+
+
+def px4_instance() -> int:
+    """The first PX4 SITL instance of this test process that nothing on the machine uses (its
+    lock, PX4's ports, the vehicle's and the API client's); skips the test if there is none."""
+    import pytest
+
+    from quadsil.bridge.px4.sitl import instance_is_free
+
+    for i in range(10):
+        if allowed(i) and instance_is_free(i):
+            return i
+    pytest.skip("no free PX4 SITL instance for this test process")
