@@ -82,7 +82,8 @@ def fly_into_mission(tmp_path: Path, args: tuple[str, ...], rows: int, start=_st
     said = ""
     avoid_set = set(avoid)
     for _ in range(attempts):
-        i = next((k for k in (7, 8, 9, 6, 5, 4) if k not in avoid_set and _instance_free(k)),
+        i = next((k for k in (7, 8, 9, 6, 5, 4, 3, 2, 1) if k not in avoid_set
+                  and _instance_free(k)),
                  None)
         if i is None:
             pytest.skip("no free vehicle instance")

@@ -188,10 +188,9 @@ def test_node_that_dies_still_trips_the_offboard_loss_failsafe(tmp_path):
     import subprocess
     import sys
 
-    from quadsil.autopilot.process import (
-        free_instance,
-        port_free,
-    )
+    from autopilot_harness import free_instance  # this worker's instances
+
+    from quadsil.autopilot.process import port_free
     from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
     from quadsil.bridge.offboard.status import FlightStatus
     from quadsil.model.reference_layout import Mission

@@ -36,7 +36,7 @@ def _check_ended(out, i: int, signame: str) -> None:
 
 
 def test_up_sigint_then_up_again_at_once(tmp_path):
-    i = next((k for k in (6, 7, 8, 9, 3, 4, 5) if instances_free(k, 1)), None)
+    i = next((k for k in (6, 7, 8, 9, 3, 4, 5, 2, 1) if instances_free(k, 1)), None)
     if i is None:
         pytest.skip("no free vehicle instance")
     extra = ("--no-zenoh", "--out")
