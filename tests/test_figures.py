@@ -112,7 +112,12 @@ def test_offline_run_figures(tmp_path, figures):
 def test_fly_figures(tmp_path, figures):
     """quadsil fly's figures from its timeseries.csv: titled with the run, SIL and offline
     distinguishable, the z channel not squashed by d_hat's start-up spike."""
-    from quadsil.analysis.fly_report import write_plots
+    from quadsil.analysis.fly_report import (
+        disturbance_plot,
+        mission_rows,
+        run_title,
+        tracking_plot,
+    )
     from quadsil.model.paper_model import S_PSI, S_X, S_Y, S_Z
     from quadsil.model.reference_layout import R_X, R_Y, R_YAW, R_Z
 
@@ -128,7 +133,9 @@ def test_fly_figures(tmp_path, figures):
                header=",".join(cols), comments="")
     (tmp_path / "manifest.json").write_text(
         '{"config": {"controller": "rfbl", "airframe": "iris", "mission": "circle"}}')
-    paths = write_plots(csv, fake_run(1.0), tmp_path)
+    rows, title = mission_rows(csv), run_title(tmp_path)  # what quadsil fly draws, in order
+    paths = [tracking_plot(rows, fake_run(1.0), tmp_path, title),
+             disturbance_plot(rows, tmp_path, title)]
     assert [p.name for p in paths] == ["tracking_sil_vs_offline.png",
                                        "disturbance_vs_estimate.png"]
     for fig in figures:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from quadsil.autopilot.flight.estimator_step import (
+    GRAVITY_M_S2,
     attitude_and_predict,
     kf_update,
     output_predictor,
@@ -45,8 +46,6 @@ from quadsil.model.quaternion import (
 )
 
 log = logging.getLogger(__name__)
-
-GRAVITY_M_S2 = 9.80665
 
 
 class EstimatorKind(enum.Enum):

@@ -41,7 +41,6 @@ GRAVITY_M_S2 = 9.80665
 BIAS_LIMIT_RAD_S = 0.1
 
 
-
 def _attitude_and_predict(
     att: np.ndarray, xh: np.ndarray, xv: np.ndarray, predict: bool, dt: float,
     q0: float, q1: float, q2: float, q3: float,

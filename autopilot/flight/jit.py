@@ -3,9 +3,9 @@ helpers: importing this module makes them callable from numba-compiled code
 (``register_jitable``) while they stay plain Python functions for everyone else, so each
 equation has one source; :func:`~quadsil.model.quaternion.py_pow` is libm's ``pow`` in both
 (numba would turn ``x ** 2`` into ``x * x``, not always the same double). ``JIT`` is the
-options of every compiled autopilot function: cached on disk, numba's fastmath off and
-Python's error model, so that every operation rounds and fails as in the interpreter and a
-flight is the same to the bit.
+options of every compiled autopilot function: cached on disk, fastmath off and Python's error
+model (numba's defaults, spelt out because they are what keeps a flight the same to the bit:
+every operation rounds and fails as in the interpreter).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from quadsil.model.quaternion import (
     wrap_pi,
 )
 
-JIT = {"cache": True}
+JIT = {"cache": True, "fastmath": False, "error_model": "python"}
 
 for _fn in (qcanonical, qconj, qdcm_z, qeuler, qfrom_axis_angle_vec, qfrom_two_vectors, qmul,
             qnormalize, qrotate, qrotate_inv, wrap_pi):  # fmt: skip

@@ -52,16 +52,6 @@ def run_title(run_dir: Path) -> str:
         return run_dir.name
 
 
-def write_plots(csv_path: Path, offline, out: Path, title: str | None = None) -> list[Path]:
-    """SIL vs offline tracking per axis, and true d vs d_hat (PNG); their paths. ``title``
-    (default :func:`run_title` of ``out``) heads both figures."""
-    data = mission_rows(csv_path)
-    if data is None:
-        return []
-    title = title or run_title(out)
-    return [tracking_plot(data, offline, out, title), disturbance_plot(data, out, title)]
-
-
 def mission_rows(csv_path: Path):
     """The mission part of the node's time series (None: fewer than two rows)."""
     from quadsil.analysis.truth_analysis import MISSION_PHASE, load_timeseries

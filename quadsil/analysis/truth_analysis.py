@@ -42,8 +42,8 @@ def load_truth(vehicle_dir: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
 def load_timeseries(path: Path) -> np.ndarray:
     """The node's ``timeseries.csv`` as a structured array (one float64 field per column;
-    one row: 0-d). numpy's C reader (``loadtxt``): a tenth of ``genfromtxt``'s cost, which
-    guesses each column's type from its text."""
+    one row: 0-d). Every column is a number, so numpy's C reader (``loadtxt``) reads it;
+    ``genfromtxt`` would guess each column's type from its text."""
     with open(path, encoding="utf-8") as fh:
         names = fh.readline().strip().split(",")
         values = np.loadtxt(fh, delimiter=",", ndmin=2)

@@ -129,8 +129,7 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
     return {**cases, **_autopilot_cases()}
 
 
-#: (compiled, interpreted) case of each function timed against its own source.
-#: (the function, its baseline in the same process): the speed-ups printed.
+#: name: (the case, its baseline in the same process), whose ratio is the speed-up printed.
 PAIRS = {
     "vehicle air step": ("vehicle: FlightVehicle.step",
                          "vehicle: FlightVehicle.step, step by step"),
