@@ -97,6 +97,7 @@ class Autopilot:
         hil_port: int | None = None,
         signing_key: bytes | None = None,
         offboard_lockstep: bool = False,
+        participants: bool = False,
     ) -> None:
         """``keep_truth``: also decode HIL_STATE_QUATERNION with the EKF estimator and keep
         it in :attr:`truth` (for tests and benchmarks that compare the estimate with it).
@@ -106,7 +107,9 @@ class Autopilot:
         (``quadsil vehicle --port 0``) so that no other autopilot can fly it.
         ``offboard_lockstep``: the endpoint waits (bounded) for the offboard client's answer
         to each ODOMETRY (see :mod:`quadsil.autopilot.mavlink.endpoint`), and is polled on
-        every step so that the API link can stream ODOMETRY at the 250 Hz of the IMU."""
+        every step so that the API link can stream ODOMETRY at the 250 Hz of the IMU.
+        ``participants``: the endpoint takes lockstep participants on UDP 4560+instance
+        (docs/lockstep-participants.md) and is polled on every step too."""
         from quadsil.autopilot.flight.params import ParamStore
 
         self.instance = instance
@@ -123,15 +126,20 @@ class Autopilot:
             from quadsil.autopilot.mavlink.endpoint import MavlinkEndpoint
 
             self.endpoint = MavlinkEndpoint(self.core, self.params, instance, bind_host=bind_host,
-                                            offboard_lockstep=offboard_lockstep)
+                                            offboard_lockstep=offboard_lockstep,
+                                            participants=participants)
         self.offboard_lockstep = offboard_lockstep
-        self.endpoint_period_us = 0 if offboard_lockstep else ENDPOINT_PERIOD_US
+        self.participants = participants
+        every_step = offboard_lockstep or participants
+        self.endpoint_period_us = 0 if every_step else ENDPOINT_PERIOD_US
         if self.endpoint is not None and signing_key is not None:
             # MAVLink 2 signing (quadsil.bridge.mavlink.signing)
             self.endpoint.setup_signing(signing_key)
         self._last_endpoint_usec: int | None = None
         self.pace = WallPace(pace) if pace is not None and pace > 0 else None
         self._stop = threading.Event()
+        if self.endpoint is not None:
+            self.endpoint.stopped = self._stop.is_set
         self._last_sensor_usec: int | None = None
         self.steps = 0
         self.bad_sensor = 0

@@ -63,6 +63,32 @@ def test_a_taken_port_is_named_with_the_option_to_change(tmp_path, capsys, argv,
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("argv, option", [
+    (["up", "--speed", "max", "--first-instance", "{i}"], "--first-instance"),
+    (["autopilot", "--participants", "--instance", "{i}"], "--instance"),
+])
+def test_a_taken_participant_port_is_named(tmp_path, capsys, argv, option):
+    """In lockstep the embedded autopilot takes participants on UDP 4560+i: another program
+    holding it is named as the GCS port is, before anything starts."""
+    import socket
+
+    from autopilot_harness import free_instance
+
+    i = free_instance()
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        holder.bind(("127.0.0.1", 4560 + i))
+        code = main([a.replace("{i}", str(i)) for a in argv] + (
+            ["--out", str(tmp_path / "run")] if argv[0] == "up" else []))
+    finally:
+        holder.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert f"instance {i}: lockstep participant udp port {4560 + i} is in use" in err[0], err
+    assert err[0].endswith(f"try another {option}")
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_vehicle_that_cannot_listen_ends_its_manifest(tmp_path, capsys):
     """The run directory of a vehicle that failed to start says so (not ``running``)."""
     import json

@@ -470,7 +470,7 @@ def test_gcs_and_api_floods_do_not_disturb_the_flight(tmp_path):
     mission = _mission(tmp_path / "flooded" / "run" / "timeseries.csv")
     assert np.all(np.diff(mission["time_usec"]) == 4000)
     log = (tmp_path / "flooded" / "run" / "autopilot.log").read_text()
-    assert "offboard lockstep: no answer" not in log, log
+    assert "missed its answer" not in log, log
 
 
 # ----------------------------------------------------------------------------- offboard node

@@ -264,7 +264,7 @@ def test_fly_max_speed_is_repeatable(tmp_path):
         _wait_ports_released(i)
         runs.append(json.loads((d / "fly.json").read_text()))
         log = (d / "run" / "autopilot.log").read_text()
-        assert "offboard lockstep: no answer" not in log, log
+        assert "missed its answer" not in log, log
     a = runs[0]
     assert runs[1]["sil"] == a["sil"] and runs[1]["offline"] == a["offline"] is not None
     for k, b in enumerate(runs[1:], 1):

@@ -2,7 +2,8 @@
 (offboard position setpoints: the autopilot's own position control as the baseline), each for
 its first 5 s: the same script, connection, offboard loop and indices as a whole mission. Then
 the lockstep participant script (mavsdk_lockstep_circle.py) flies 3 s of the circle with
-attitude setpoints: the embedded autopilot echoes no PING, so it flies outside the lockstep."""
+attitude setpoints, in the lockstep of the embedded autopilot (``quadsil up`` in lockstep takes
+participants; the autopilot echoes the PING that proves each answer, as PX4 does)."""
 
 from __future__ import annotations
 
@@ -40,8 +41,10 @@ def test_every_mavsdk_example_flies_its_mission(tmp_path):
         from quadsil.missions.scripts.mavsdk_lockstep_circle import fly_lockstep
 
         result = fly_lockstep("circle", first, start_at_s=1.5, duration_s=3.0, land=False)
-        assert not result["lockstep"]["joined"] and result["lockstep"]["echoes"] == 0
-        assert result["t_s"] >= 3.0 - 0.01 and result["samples"] > 100 * 3.0  # ODOMETRY 125 Hz
+        ls = result["lockstep"]
+        assert ls["joined"] and ls["late_releases_in_mission"] == 0, ls
+        assert ls["echoes"] >= result["samples"], ls  # every mission answer proven
+        assert result["t_s"] >= 3.0 - 0.01 and result["samples"] > 240 * 3.0  # ODOMETRY 250 Hz
         axes = result["axes"]  # from where the spiral left the vehicle, not the circle's start
         assert all(math.isfinite(axes[a]["iae"]) for a in axes), axes
         assert max(axes[a]["rms"] for a in ("x", "y", "z")) < 3.0, axes

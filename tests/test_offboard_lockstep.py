@@ -238,4 +238,4 @@ def test_node_that_dies_still_trips_the_offboard_loss_failsafe(tmp_path):
         for fh in logs.values():
             fh.close()
     log = (tmp_path / "autopilot.log").read_text()
-    assert log.count("offboard lockstep: no answer") == 1, log
+    assert log.count("missed its answer") == 1, log

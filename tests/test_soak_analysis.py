@@ -31,10 +31,12 @@ def test_flat_process_has_no_growth_and_no_samples_give_nothing():
 
 
 def test_missed_steps_from_vehicle_stats_and_autopilot_log():
-    log = ("... offboard lockstep: no answer to the sample at 12 ms within 1.0 s; stepping on "
-           "without the client until it streams again (1 time(s))\n"
-           "... offboard lockstep: no answer to the sample at 99 ms within 1.0 s; stepping on "
-           "without the client until it streams again (2 time(s))\n")
+    log = ("... lockstep participant 'offboard client' missed its answer to the sample after "
+           "t=12000 us (1.00 s of wall time): stepping on without it until it answers again "
+           "(1 time(s))\n"
+           "... lockstep participant 'offboard client' missed its answer to the sample after "
+           "t=99000 us (1.00 s of wall time): stepping on without it until it answers again "
+           "(2 time(s))\n")
     m = missed_steps({"steps": 1000, "answers": 997, "stalls": 1, "held_boot_steps": 2}, log)
     assert m["unanswered_steps"] == 3 and m["offboard_lockstep_misses"] == 2
     assert m["missed"] == 1 + 2 + 3 + 2

@@ -21,6 +21,7 @@ import heapq
 import logging
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -56,8 +57,18 @@ from quadsil.bridge.mavlink.signing import (
     RejectionAnnouncer,
     px4_allow_unsigned,
 )
+from quadsil.bridge.simulator_link.lockstep_gate import LockstepGate
+from quadsil.bridge.simulator_link.lockstep_participant import participant_port
+from quadsil.bridge.simulator_link.lockstep_rules import participant_key
 
 log = logging.getLogger(__name__)
+#: The step of the lockstep the participant port tells joining participants (the HIL_SENSOR
+#: period of the vehicle, 250 Hz)
+PARTICIPANT_STEP_US = 4000
+
+
+def _never() -> bool:
+    return False
 M = mavlink2
 
 GCS_LOCAL_PORT = 18570
@@ -101,15 +112,20 @@ class MavlinkEndpoint:
         signing_key: bytes | None = None,
         offboard_lockstep: bool = False,
         lockstep_wait_s: float = LOCKSTEP_WAIT_S,
+        participants: bool = False,
     ) -> None:
         """``offboard_lockstep``: wait (at most ``lockstep_wait_s`` wall seconds per sample)
-        for the offboard client's answer to each ODOMETRY on the API link (:mod:`.offboard`)."""
+        for the offboard client's answer to each ODOMETRY on the API link (:mod:`.offboard`).
+        ``participants``: take lockstep participants on UDP 4560+``instance`` and hold each
+        step, before the API link is read, for those that owe an answer
+        (docs/lockstep-participants.md)."""
         self.core = core
         self.params = params
         self.instance = instance
         self.system_id = int(core.system_id)
         ports = instance_ports(instance)
         self.links: list[LinkState] = []
+        self.gate: LockstepGate | None = None  # the participant port (``participants``)
         try:
             for name, mode in (("gcs", LinkMode.NORMAL), ("api", LinkMode.ONBOARD)):
                 local, remote = ports[name]
@@ -119,6 +135,15 @@ class MavlinkEndpoint:
             self.close()
             raise
         self.gcs, self.api = self.links
+        if participants:
+            try:
+                self.gate = LockstepGate(participant_port(instance), PARTICIPANT_STEP_US,
+                                         host=bind_host)
+            except OSError:
+                self.close()
+                raise
+        #: True once the process stops: a participant's hold ends at once
+        self.stopped: Callable[[], bool] = _never
         # MAVLink 2 signing: both links sign and require signed input (PX4's MAV_SIGN_CFG=2,
         # see quadsil.bridge.mavlink.signing); link ids 0 (GCS) and 1 (API)
         self.signing = False
@@ -150,7 +175,8 @@ class MavlinkEndpoint:
         self._statustext_id = 0
         self._next_statustext_usec = 0
         self.offboard_lockstep = bool(offboard_lockstep)
-        self.lockstep = OffboardLockstep(self.offboard.target_ok, lockstep_wait_s)
+        self.lockstep = OffboardLockstep(self.offboard.target_ok, lockstep_wait_s,
+                                         self.gate.stats if self.gate is not None else None)
         self._gcs_polled_usec: int | None = None  # offboard lockstep: last GCS link poll
 
     @property
@@ -196,11 +222,12 @@ class MavlinkEndpoint:
             self._next_statustext_usec = now_usec
             self.mission_progress.clock_reset(now_usec)
             self.offboard.clock_reset()
+            self.lockstep.clock_reset()
             self.missions.clock_reset(now_usec)
         self.now_usec = now_usec
         self.forget_poll_state()
         links = self.links
-        if self.offboard_lockstep:
+        if self.offboard_lockstep or self.gate is not None:
             # Polled on every 250 Hz step for the API link's ODOMETRY; the GCS link keeps the
             # 125 Hz of an endpoint without the lockstep (its fastest stream is 50 Hz).
             last = self._gcs_polled_usec
@@ -210,6 +237,9 @@ class MavlinkEndpoint:
                 self._gcs_polled_usec = now_usec
         dispatch = self.receiver.dispatch
         for ls in links:
+            if ls is self.api and self.gate is not None:
+                self.gate.hold(now_usec, self.stopped,
+                               (ls.link.sock, lambda: self._serve_api(now_usec)))
             if ls is self.api and self.offboard_lockstep:
                 self.lockstep.receive(ls, now_usec, dispatch)
                 continue
@@ -250,10 +280,34 @@ class MavlinkEndpoint:
                 log.warning("%s", text)
                 self.statustext(M.MAV_SEVERITY_WARNING, text)
 
+    def _serve_api(self, now_usec: int) -> None:
+        """While a participant is held for: what the API link has now (its answer, the PING
+        that proves it), and what that asks for out at once (the PING's echo)."""
+        ls = self.api
+        if self.offboard_lockstep:
+            self.lockstep.take(ls, now_usec, self.receiver.dispatch)
+        else:
+            for msg, addr in ls.link.poll(now_usec):
+                self.receiver.dispatch(ls, addr, msg)
+        ls.link.flush()
+        ls.link.begin_batch()
+
+    def lockstep_summary(self) -> dict:
+        """The lockstep's account: the participants of the participant port and the
+        offboard client (as the vehicle's manifest ``lockstep_participants`` under PX4)."""
+        if self.gate is None:
+            return self.lockstep.summary()
+        return self.gate.stats.summary({
+            **{participant_key(a): p for a, p in self.gate.participants.items()},
+            **({participant_key(self.lockstep.client.address): self.lockstep.client}
+               if self.offboard_lockstep else {})})
+
     def close(self) -> None:
-        """Close both sockets (idempotent)."""
+        """Close the sockets (idempotent)."""
         for ls in self.links:
             ls.link.close()
+        if self.gate is not None:
+            self.gate.close()
 
     def snapshot(self) -> Snapshot:
         """The core's snapshot, fetched at most once per poll."""

@@ -6,7 +6,9 @@
 core; a rejection is a STATUSTEXT at most once per reason per 10 s.
 
 :class:`OffboardLockstep` (``quadsil autopilot --offboard-lockstep``; PX4 has nothing like it)
-makes an offboard client on the API link part of the vehicle <-> autopilot lockstep: after the
+makes an offboard client on the API link a lockstep participant held for by the autopilot, by
+the rules and in the account of every lockstep holder
+(:mod:`quadsil.bridge.simulator_link.lockstep_rules`), its setpoints the answers: after the
 API link sent ODOMETRY stamped T, the next poll waits (wall clock, at most ``lockstep_wait_s``)
 for a setpoint with time_boot_ms >= T/1000, only while the vehicle is disarmed or in OFFBOARD
 and setpoints came within :data:`LOCKSTEP_ACTIVE_USEC`. A missed answer drops the wait until
@@ -30,6 +32,11 @@ from quadsil.autopilot.mavlink.link_state import COMPONENT_ID, LinkState
 from quadsil.autopilot.mavlink.udp_link import Address
 from quadsil.bridge.frames import body_ned_to_local_ned
 from quadsil.bridge.mavlink.px4_enums import Px4Mode
+from quadsil.bridge.simulator_link.lockstep_rules import (
+    LockstepAccount,
+    Participant,
+    participant_key,
+)
 
 if TYPE_CHECKING:
     from quadsil.autopilot.mavlink.endpoint import MavlinkEndpoint
@@ -216,19 +223,51 @@ def _rotate_group(g: tuple[float | None, ...], yaw: float) -> tuple[float | None
 
 
 class OffboardLockstep:
-    """The bounded wait of the API link for the offboard client's answer to each ODOMETRY."""
+    """The embedded autopilot's lockstep for its API client: a lockstep participant
+    (:mod:`quadsil.bridge.simulator_link.lockstep_rules`) held for by the autopilot itself.
 
-    def __init__(self, setpoint_target_ok: Callable[[Any], bool], wait_s: float) -> None:
+    The client joins by streaming setpoints and is waited for while it does (setpoints within
+    :data:`LOCKSTEP_ACTIVE_USEC` of autopilot time); the autopilot shows it every sample (the
+    ODOMETRY it sends), and a setpoint stamped (``time_boot_ms``) at or after the sample is
+    the answer, inside the autopilot as soon as it is read.
+    """
+
+    def __init__(self, setpoint_target_ok: Callable[[Any], bool], wait_s: float,
+                 account: LockstepAccount | None = None) -> None:
+        """``account``: the holder's account this participant is counted in (the endpoint's
+        participant port's, when it has one)."""
         self._target_ok = setpoint_target_ok
         self.wait_s = float(wait_s)
+        #: the client; its address is the one its last setpoint came from, its period the
+        #: spacing of the ODOMETRY samples shown to it
+        self.client = Participant("offboard client", ("127.0.0.1", 0), period_us=0,
+                                  deadline_us=0, timeout_s=self.wait_s, shown_by_holder=True)
+        self.account = account if account is not None else LockstepAccount()
         #: time_boot_ms of the last ODOMETRY sent on the API link, awaiting its answer
         self._await_ms: int | None = None
         self._await_sent_usec = 0  # autopilot time when that ODOMETRY was sent
         self._stall_deadline: float | None = None  # wall deadline of a stalled-clock hold
         self._last_setpoint_usec: int | None = None  # last offboard setpoint on the API link
-        self.waits = 0  # polls that had to wait for the answer
-        self.timeouts = 0  # waits given up after wait_s
-        self.late = 0  # setpoints older than the awaited sample, not applied
+        self._shown_usec: int | None = None  # the time of the last ODOMETRY shown
+
+    @property
+    def waits(self) -> int:
+        """Polls that had to wait for the answer."""
+        return self.client.holds
+
+    @property
+    def timeouts(self) -> int:
+        """Waits given up after ``wait_s``."""
+        return self.client.misses
+
+    @property
+    def late(self) -> int:
+        """Setpoints older than the awaited sample, not applied."""
+        return self.client.late
+
+    def summary(self) -> dict:
+        """The account, as the vehicle's gate gives it (``lockstep_participants``)."""
+        return self.account.summary({participant_key(self.client.address): self.client})
 
     def receive(
         self,
@@ -251,55 +290,84 @@ class OffboardLockstep:
           answer never steers a later step than the one it was computed for; it still counts
           as a streaming client.
         """
+        p = self.client
         await_ms = self._await_ms
-        last = self._last_setpoint_usec
-        active = last is not None and now_usec - last <= LOCKSTEP_ACTIVE_USEC
-        if await_ms is not None and active and now_usec <= self._await_sent_usec:
+        if await_ms is not None and self._streaming(now_usec) and now_usec <= self._await_sent_usec:
             now = time.monotonic()
             if self._stall_deadline is None:
                 self._stall_deadline = now + self.wait_s
             if now < self._stall_deadline:
                 return  # the clock stands still: the answer belongs to the next step
-            self._lapse(await_ms)
+            self._lapse()
         self._stall_deadline = None
-        answered = await_ms is None
-        deadline: float | None = None
+        start: float | None = None
         while True:
-            for msg, addr in ls.link.poll(now_usec):
-                # only a setpoint for this autopilot answers (one for another system on
-                # the link, a flood's, must not step the lockstep on without the client)
-                if msg.get_type() in _OFFBOARD_SETPOINTS and self._target_ok(msg):
-                    self._last_setpoint_usec = now_usec
-                    if await_ms is not None:
-                        late = (int(msg.time_boot_ms) - await_ms) % 2**32 >= 2**31
-                        if late:  # time_boot_ms < await_ms (modulo the uint32 wrap)
-                            self.late += 1
-                            continue
-                        answered = True
-                dispatch(ls, addr, msg)
-            last = self._last_setpoint_usec
-            if answered or last is None or now_usec - last > LOCKSTEP_ACTIVE_USEC:
+            self.take(ls, now_usec, dispatch)
+            if not (self._streaming(now_usec) and p.due(now_usec)):
                 break
             now = time.monotonic()
-            if deadline is None:
-                deadline = now + self.wait_s
-                self.waits += 1
-            elif now >= deadline:
-                self._lapse(await_ms)
+            if start is None:
+                start = now
+            elif now - start >= self.wait_s:
+                self._lapse()
                 break
-            if not ls.link.wait_readable(min(deadline - now, 0.05)):
+            if not ls.link.wait_readable(min(start + self.wait_s - now, 0.05)):
                 break  # the socket is closed
+        if start is not None:
+            waited = time.monotonic() - start
+            p.held(waited)
+            self.account.held(waited)
         self._await_ms = None
+        p.seen_usec = -1
 
-    def _lapse(self, await_ms: int) -> None:
-        """The answer to the sample at ``await_ms`` did not come within ``wait_s``; step on
-        without the client until it streams again."""
-        self.timeouts += 1
-        n = self.timeouts
-        if n <= 5 or n % 100 == 0:
-            log.warning("offboard lockstep: no answer to the sample at %d ms within %.1f s;"
-                        " stepping on without the client until it streams again (%d"
-                        " time(s))", await_ms, self.wait_s, n)  # fmt: skip
+    def take(self, ls: LinkState, now_usec: int,
+             dispatch: Callable[[LinkState, Address, Any], None]) -> None:
+        """Read and dispatch what the API link has now; a setpoint stamped at or after the
+        sample owed answers it, one stamped before it is not applied (counted)."""
+        p = self.client
+        await_ms = self._await_ms
+        for msg, addr in ls.link.poll(now_usec):
+            # only a setpoint for this autopilot answers (one for another system on the
+            # link, a flood's, must not step the lockstep on without the client)
+            if msg.get_type() in _OFFBOARD_SETPOINTS and self._target_ok(msg):
+                self._streamed(now_usec, addr)
+                if await_ms is not None:
+                    # time_boot_ms against the awaited sample, modulo the uint32 wrap
+                    behind = (int(msg.time_boot_ms) - await_ms) % 2**32 >= 2**31
+                    if behind:
+                        p.late += 1
+                        continue
+                p.answer(max(p.seen_usec, 0))
+            dispatch(ls, addr, msg)
+
+    def _streamed(self, now_usec: int, addr: Address) -> None:
+        """A setpoint for this autopilot came: the client streams (joined, or again after a
+        lapse or a silence), whether or not the setpoint answers the sample owed."""
+        p = self.client
+        if self._last_setpoint_usec is None:
+            self.account.joins += 1
+            if p.lapsed:
+                log.info("lockstep participant %r streams again", p.name)
+        self._last_setpoint_usec = now_usec
+        p.address = addr
+        p.lapsed = False
+        if p.answered_usec is None:
+            p.answered_usec = -1  # joined, nothing answered yet
+
+    def clock_reset(self) -> None:
+        """The autopilot clock restarted: the answers on the old clock answer nothing."""
+        if self.client.answered_usec is not None:
+            self.client.answered_usec = -1
+        self.client.seen_usec = -1
+
+    def _streaming(self, now_usec: int) -> bool:
+        last = self._last_setpoint_usec
+        return last is not None and now_usec - last <= LOCKSTEP_ACTIVE_USEC
+
+    def _lapse(self) -> None:
+        """The answer did not come within ``wait_s``: step on without the client until it
+        streams again."""
+        self.account.missed(self.client)
         self._last_setpoint_usec = None  # not waited for until setpoints come again
         self._stall_deadline = None
 
@@ -310,6 +378,12 @@ class OffboardLockstep:
         answer."""
         if snap.armed and snap.custom_mode != Px4Mode.OFFBOARD:
             self._await_ms = None
+            self.client.seen_usec = -1
         else:
-            self._await_ms = (int(snap.time_usec) // 1000) & 0xFFFFFFFF
+            t = int(snap.time_usec)
+            self._await_ms = (t // 1000) & 0xFFFFFFFF
             self._await_sent_usec = now_usec
+            shown = self._shown_usec
+            if shown is not None and t > shown:
+                self.client.period_us = t - shown
+            self._shown_usec = self.client.seen_usec = t

@@ -2,7 +2,8 @@
 
 :class:`Receiver` drops the autopilot's own messages echoed back, hands each message to its
 handler (commands, parameters, offboard setpoints, FTP; the mission protocol takes the rest)
-and answers TIMESYNC requests with the autopilot time in ns (PX4 ``mavlink_timesync.cpp``). A
+and answers TIMESYNC requests with the autopilot time in ns (PX4 ``mavlink_timesync.cpp``) and
+PINGs to every system with their echo (PX4 ``handle_message_ping``). A
 handler that raises on malformed field values is counted and logged (rate-limited) and never
 stops the autopilot; a command still gets a COMMAND_ACK FAILED.
 """
@@ -49,6 +50,7 @@ class Receiver:
             "SET_ATTITUDE_TARGET": ep.offboard.on_set_attitude_target,
             "SET_POSITION_TARGET_LOCAL_NED": ep.offboard.on_set_position_target_local_ned,
             "TIMESYNC": self._on_timesync,
+            "PING": self._on_ping,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
 
@@ -77,6 +79,14 @@ class Receiver:
 
     def _on_ftp(self, ls: LinkState, addr: Address, msg: Any) -> None:
         answer_ftp(ls, msg, self.ep.system_id)
+
+    def _on_ping(self, ls: LinkState, addr: Address, msg: Any) -> None:
+        """A PING to every system (target 0/0) is echoed to its sender with its time and
+        sequence, as PX4's ``handle_message_ping`` does; a lockstep participant's proof
+        (docs/lockstep-participants.md)."""
+        if msg.target_system == 0 and msg.target_component == 0:
+            ls.send(M.MAVLink_ping_message(int(msg.time_usec), int(msg.seq),
+                                           msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _on_timesync(self, ls: LinkState, addr: Address, msg: Any) -> None:
         if msg.tc1 == 0:  # a request: answer with our time in ns (mavlink_timesync.cpp)

@@ -6,7 +6,8 @@ docs/lockstep-participants.md). A participant that has answered the sample stamp
 samples every P and answers due D after their sample, holds the sensors stamped s while
 s >= A + P + D. The wait is bounded by the participant's ``timeout_s``; a participant that
 misses it is counted and logged and not waited for until its next answer, so a participant
-that died costs one bounded wait, never a silent skip or a stalled vehicle.
+that died costs one bounded wait, never a silent skip or a stalled vehicle. The rules and the
+account are :mod:`.lockstep_rules`, which the embedded autopilot's lockstep shares.
 """
 
 from __future__ import annotations
@@ -16,74 +17,19 @@ import select
 import socket
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 from quadsil.bridge.simulator_link.lockstep_participant import decode, encode
+from quadsil.bridge.simulator_link.lockstep_rules import (
+    MAX_TIMEOUT_S,
+    LockstepAccount,
+    Participant,
+    participant_key,
+)
 
 log = logging.getLogger(__name__)
 
-#: The longest timeout a participant may ask for (seconds of wall time).
-MAX_TIMEOUT_S = 5.0
 #: The longest single wait before the gate looks at the stop flag again.
 POLL_S = 0.1
-
-
-@dataclass
-class Participant:
-    """One joined participant and its account."""
-
-    name: str
-    address: tuple
-    period_us: int
-    deadline_us: int
-    timeout_s: float
-    release: bool = False  # told when the vehicle holds for it, and answers only then
-    released_after: int | None = -1  # answered_usec when it was last released
-    #: Wall seconds the vehicle waits for a sample the participant has not even seen (it
-    #: says "seen" on receipt) before it takes that sample as never sent (None: no such wait)
-    seen_timeout_s: float | None = None
-    seen_usec: int = -1  # the latest sample it has seen
-    unseen: int = 0  # steps on which a due sample had not reached it (not waited for)
-    expect_from_usec: int = 0  # after such a step: the next step to look for it again
-    answered_usec: int | None = None  # the latest answered sample
-    lapsed: bool = False  # missed its deadline; not waited for until it answers again
-    holds: int = 0  # steps the vehicle held for it
-    hold_s: float = 0.0  # wall time of those holds
-    max_hold_s: float = 0.0
-    misses: int = 0  # holds that ran out of time
-
-    def due(self, t_usec: int) -> bool:
-        """The sensors stamped ``t_usec`` must wait for this participant's next answer: the
-        next sample (one period after the answered one) is due. A participant that says what
-        it has seen is waited for, fully, only for a sample it has seen, from that sample's
-        own deadline on (the autopilot's samples need not come at a fixed period); for one it
-        has not seen, only briefly (:meth:`LockstepGate.hold`)."""
-        a = self.answered_usec
-        if a is None or self.lapsed:
-            return False
-        if self.seen_timeout_s is None:
-            return t_usec >= a + self.period_us + self.deadline_us
-        if self.seen_usec > a:
-            return t_usec >= self.seen_usec + self.deadline_us
-        return t_usec >= max(a + self.period_us + self.deadline_us, self.expect_from_usec)
-
-    @property
-    def owes_seen(self) -> bool:
-        """It has seen a sample it has not answered yet."""
-        return self.answered_usec is not None and self.seen_usec > self.answered_usec
-
-
-@dataclass
-class GateStats:
-    """The gate's account over all participants (for the vehicle's manifest)."""
-
-    joins: int = 0
-    holds: int = 0
-    hold_s: float = 0.0
-    max_hold_s: float = 0.0
-    misses: int = 0
-    unseen: int = 0
-    participants: dict = field(default_factory=dict)  # address -> that participant's account
 
 
 class LockstepGate:
@@ -96,15 +42,19 @@ class LockstepGate:
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
         self.participants: dict[tuple, Participant] = {}
-        self.stats = GateStats()
+        self.stats = LockstepAccount()
         self._now_usec = 0
 
     def close(self) -> None:
         self.sock.close()
 
-    def hold(self, t_usec: int, stopped: Callable[[], bool]) -> None:
-        """Before the sensors stamped ``t_usec`` go out: read what participants sent, and wait
-        (bounded, counted) for every participant that owes an answer."""
+    def hold(self, t_usec: int, stopped: Callable[[], bool],
+             serve: tuple[socket.socket, Callable[[], None]] | None = None) -> None:
+        """Before the step at ``t_usec`` (the vehicle: before the sensors stamped ``t_usec``
+        go out): read what participants sent, and wait (bounded, counted) for every
+        participant that owes an answer. ``serve``: a socket whose input the holder handles
+        meanwhile (the embedded autopilot: its API link, where the answer and its proof
+        arrive) and the call that handles it."""
         self._now_usec = t_usec
         self._drain()
         due = [p for p in self.participants.values() if p.due(t_usec)]
@@ -125,30 +75,24 @@ class LockstepGate:
                     p.unseen += 1
                     self.stats.unseen += 1
                 elif now - start >= p.timeout_s:
-                    p.lapsed = True
-                    p.misses += 1
-                    self.stats.misses += 1
+                    self.stats.missed(p)
                     if p.release:  # it is waiting for a release that will not come
                         self._tell(p.address, encode("lapsed", t=t_usec))
-                    log.warning(
-                        "lockstep participant %r missed its answer to the sample after "
-                        "t=%d us (%.2f s of wall time): stepping on without it until it "
-                        "answers again", p.name, p.answered_usec, p.timeout_s)
             due = [p for p in due if p.due(t_usec)]
             if not due:
                 break
-            if select.select([self.sock], [], [], max(0.0, min(POLL_S, end - now)))[0]:
+            socks = [self.sock] if serve is None else [self.sock, serve[0]]
+            readable = select.select(socks, [], [], max(0.0, min(POLL_S, end - now)))[0]
+            if serve is not None and serve[0] in readable:
+                serve[1]()
+            if self.sock in readable:
                 self._drain()
                 due = [p for p in due if p.due(t_usec)]
                 self._release(due, t_usec)  # one behind (catching up): the next, at once
         waited = time.monotonic() - start
         for p in waiting:
-            p.holds += 1
-            p.hold_s += waited
-            p.max_hold_s = max(p.max_hold_s, waited)
-        self.stats.holds += 1
-        self.stats.hold_s += waited
-        self.stats.max_hold_s = max(self.stats.max_hold_s, waited)
+            p.held(waited)
+        self.stats.held(waited)
 
     def _release(self, due: list[Participant], t_usec: int) -> None:
         """Tell each release-mode participant in ``due`` that the vehicle holds for it, once
@@ -188,15 +132,13 @@ class LockstepGate:
                 p.seen_usec = t
         elif op == "answered" and p is not None:
             t = msg.get("t")
-            if isinstance(t, int) and (p.answered_usec is None or t > p.answered_usec):
-                if p.lapsed:
-                    log.info("lockstep participant %r answers again (t=%d us)", p.name, t)
-                p.answered_usec, p.lapsed = t, False
+            if isinstance(t, int):
+                p.answer(t)
         elif op == "join":
             self._join(msg, addr)
         elif op == "leave" and p is not None:
-            log.info("lockstep participant %r left (%s)", p.name, self._account(p))
-            self.stats.participants[f"{addr[0]}:{addr[1]}"] = self._account(p)
+            log.info("lockstep participant %r left (%s)", p.name, p.account())
+            self.stats.left(participant_key(addr), p)
             del self.participants[addr]
 
     def _join(self, msg: dict, addr: tuple) -> None:
@@ -236,18 +178,6 @@ class LockstepGate:
         except OSError as exc:
             log.debug("lockstep participant %s:%d not told: %s", *addr, exc)
 
-    @staticmethod
-    def _account(p: Participant) -> dict:
-        return {"name": p.name, "period_us": p.period_us, "holds": p.holds,
-                "hold_s": round(p.hold_s, 3), "max_hold_s": round(p.max_hold_s, 4),
-                "misses": p.misses, "unseen": p.unseen, "answered_usec": p.answered_usec}
-
     def summary(self) -> dict:
         """The account of every participant (joined now or left) and the totals."""
-        parts = dict(self.stats.participants)
-        for addr, p in self.participants.items():
-            parts[f"{addr[0]}:{addr[1]}"] = self._account(p)
-        s = self.stats
-        return {"joins": s.joins, "holds": s.holds, "hold_s": round(s.hold_s, 3),
-                "max_hold_s": round(s.max_hold_s, 4), "misses": s.misses, "unseen": s.unseen,
-                "participants": parts}
+        return self.stats.summary({participant_key(a): p for a, p in self.participants.items()})

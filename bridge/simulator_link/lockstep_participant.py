@@ -1,10 +1,11 @@
-"""A lockstep participant: a program the vehicle waits for before it moves the clock on.
+"""A lockstep participant: a program the lockstep waits for before it moves the clock on.
 
-A participant (the offboard node, a MAVSDK script, a Zenoh client) joins on the vehicle's
-participant port, UDP 127.0.0.1:4560+i, and says, for each state sample, when its answer is
-inside the autopilot. The vehicle then never sends sensors stamped ``T + period + deadline``
-or later before the sample after T is answered, waiting at most ``timeout_s`` of wall time,
-counted. JSON datagrams (docs/lockstep-participants.md):
+A participant (the offboard node, a MAVSDK script, a Zenoh client) joins on the participant
+port, UDP 127.0.0.1:4560+i, served by the lockstep's holder (the vehicle under PX4, the
+embedded autopilot otherwise), and says, for each state sample, when its answer is inside the
+autopilot. The holder then never steps to ``T + period + deadline`` or later (the vehicle: the
+sensors stamped so) before the sample after T is answered, waiting at most ``timeout_s`` of
+wall time, counted. JSON datagrams (docs/lockstep-participants.md):
 
     -> {"op": "join", "name": "offboard", "period_us": 8000, "deadline_us": 8000, "timeout_s": 1}
     <- {"op": "joined", "step_us": 4000, "time_usec": 15004000}

@@ -1,6 +1,7 @@
 """Fly the circle through PX4 with MAVSDK as a lockstep participant, as exact at any speed.
 
     quadsil up --autopilot px4 --speed max        # the vehicle takes lockstep participants
+    quadsil up --speed max                        # or: the embedded autopilot takes them
     python -m quadsil.missions.scripts.mavsdk_lockstep_circle [--instance 0] [--json out.json]
 
 All MAVLink goes through MAVSDK's ``mavlink_direct``: PX4's ODOMETRY in; out, per sample, one
@@ -8,12 +9,14 @@ SET_ATTITUDE_TARGET from the SIL RFBL + NHDO (control/sil_gains.py, control/flig
 as the offboard node flies it), then a PING that PX4's receiver echoes once it has handled the
 setpoint; the echo makes the sample answered for the vehicle (bridge/offboard/lockstep_proof.py
 through bridge/simulator_link/lockstep_participant.py, release mode: the answer leaves only
-when the vehicle holds PX4 for it). The flight: join with the first ODOMETRY, stream level
+when the vehicle holds PX4 for it; with the embedded autopilot, the autopilot holds its own
+step for it, takes the participant the same way on the same port and echoes the PING as PX4
+does). The flight: join with the first ODOMETRY, stream level
 zero-thrust setpoints, OFFBOARD and arming (COMMAND_LONGs that do not block), the mission from
 t = 0 at ``--start-at`` seconds of PX4 time (the same instant at any speed), leave, land. Time
-is PX4's ``time_usec``; the wall clock only bounds waits. An autopilot that echoes no PING (the
-embedded one) is flown outside the lockstep (logged). docs/lockstep-participants.md, "A MAVSDK
-script as participant".
+is PX4's ``time_usec``; the wall clock only bounds waits. An autopilot that echoes no PING is
+flown outside the lockstep (logged). docs/lockstep-participants.md, "A MAVSDK script as
+participant".
 """
 
 from __future__ import annotations
@@ -333,8 +336,8 @@ class _Flight:
                      "late_releases": p.late_releases,
                      "late_releases_in_mission": p.late_releases - self.late_before}
             if proof.echoes == 0:
-                log.warning("the autopilot echoed none of the PINGs (the embedded one answers "
-                            "no PING): flown outside the lockstep")
+                log.warning("the autopilot echoed none of the PINGs: flown outside the "
+                            "lockstep")
         return {"mission": mission, "start_s": self.start_usec * 1e-6, "t_s": float(t[-1]),
                 "samples": int(t.size), "wall_s": wall,
                 "rtf": float(t[-1]) / wall if wall > 0 else math.inf, "lockstep": stats,
@@ -343,8 +346,8 @@ class _Flight:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="Fly the circle through PX4 with MAVSDK, as a "
-                                 "lockstep participant of the vehicle.")
+    ap = argparse.ArgumentParser(description="Fly the circle through PX4 (or the embedded "
+                                 "autopilot) with MAVSDK, as a lockstep participant.")
     ap.add_argument("--instance", type=int, default=0, help="vehicle instance 0..9 (API port "
                     "14540+i, participant port 4560+i; default 0)")
     ap.add_argument("--connection", default=None, help="MAVSDK connection URL (default "

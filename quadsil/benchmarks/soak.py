@@ -10,9 +10,9 @@ have passed, subscribed to every topic of the vehicle.
 Every ``--sample-s`` wall seconds it records each process's RSS, open descriptors and threads
 (psutil). Pass: RSS growth below :data:`MAX_RSS_GROWTH` for every product process, no
 FD growth, no missed lockstep step (the vehicle's HIL statistics and the autopilot's
-"offboard lockstep: no answer" reports), every flight completed, the whole simulated time
-flown. A crash ends the soak. The telemetry of every failed flight is kept in ``--out`` as
-``flight-NNN.jsonl``.
+"lockstep participant ... missed its answer" reports), every flight completed, the whole
+simulated time flown. A crash ends the soak. The telemetry of every failed flight is kept in
+``--out`` as ``flight-NNN.jsonl``.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 MAX_RSS_GROWTH = 0.10
 #: Processes the pass criteria apply to (this process, the client, is measured too).
 PRODUCT = ("vehicle", "autopilot", "node")
-_OFFBOARD_MISS = re.compile(r"offboard lockstep: no answer .*\((\d+) time\(s\)\)")
+_OFFBOARD_MISS = re.compile(r"lockstep participant .* missed its answer .*\((\d+) time\(s\)\)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

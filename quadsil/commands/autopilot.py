@@ -7,12 +7,14 @@ Connects to the vehicle's HIL port (TCP 127.0.0.1:4560+I) like PX4 SITL and serv
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 
 from quadsil.bridge.px4.sitl import api_port  # the port the API link sends to
 from quadsil.runtime.autopilot_run import (
     AUTOPILOT_RATES,
+    LOCKSTEP_LINE,
     add_autopilot_arguments,
     build_autopilot,
     publish_telemetry,
@@ -53,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
         f"{api_port(args.instance)}",
         flush=True,
     )
+    endpoint = ap.endpoint if ap.offboard_lockstep or ap.participants else None
     try:
         ap.run()
     finally:
@@ -60,6 +63,9 @@ def run(args: argparse.Namespace) -> int:
             zp.close()
         if zs is not None:
             zs.close()
+    if endpoint is not None:  # the account, as the vehicle's manifest has it under PX4
+        print(f"{LOCKSTEP_LINE.format(instance=args.instance)}"
+              f"{json.dumps(endpoint.lockstep_summary())}", flush=True)
     achieved = ap.pace.achieved() if ap.pace is not None else None
     if achieved is not None:
         held = "held" if ap.pace.behind == 0 else "could not hold"

@@ -40,6 +40,7 @@ from quadsil.runtime.controller_options import add_controller_arguments, flight_
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.fly_processes import (
     CrashWatch,
+    lockstep_account,
     parse_params,
     process_commands,
     run_ended,
@@ -188,6 +189,7 @@ class _Outcome:
     final: dict
     write_errors: list[str]
     total_wall: float
+    lockstep: dict | None  # the lockstep holder's account (fly_processes.lockstep_account)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -502,9 +504,11 @@ def _land(plan: _Plan, flight: _Flight) -> _Outcome:
         failure = f"{failure}; {status_of_data}" if failure else status_of_data
         if ended == "completed":
             ended = "write error"
+    lockstep = lockstep_account(plan.out, plan.node_cfg.instance)
     plan.run_dir.finish(ended, provisional=True, reason=failure, flight=status,
-                        total_wall_s=total_wall, vehicle_final=final)
-    return _Outcome(status, ended, failure, final, write_errors, total_wall)
+                        total_wall_s=total_wall, vehicle_final=final,
+                        lockstep_participants=lockstep)
+    return _Outcome(status, ended, failure, final, write_errors, total_wall, lockstep)
 
 
 class _Plots:
@@ -629,7 +633,8 @@ def _write_results(args: argparse.Namespace, plan: _Plan, outcome: _Outcome, sum
     try:
         run_dir.finish(outcome.ended, reason=outcome.failure, flight=outcome.status,
                        sim_s=summary["sim_s"], wall_s=summary["wall_s"],
-                       total_wall_s=outcome.total_wall, vehicle_final=outcome.final)
+                       total_wall_s=outcome.total_wall, vehicle_final=outcome.final,
+                       lockstep_participants=outcome.lockstep)
     except OSError as exc:  # the provisional manifest stays (how the run ended)
         print(f"quadsil fly: manifest not completed: {exc.strerror or exc}", file=sys.stderr)
 

@@ -224,6 +224,10 @@ def _autopilot_args(args: argparse.Namespace, i: int, params_dir: Path) -> list[
         # The vehicle steps in lockstep as fast as answers come; the autopilot holds its
         # answers to keep simulated time at N x real time.
         ap += ["--pace", f"{args.speed:g}"]
+    if args.speed is not None:
+        # In lockstep a program may join it (docs/lockstep-participants.md): the autopilot,
+        # where the answers are used, holds its steps for them
+        ap += ["--participants"]
     if args.speed is not None and args.missions == "zenoh":
         # The mission service's offboard nodes answer each ODOMETRY before the vehicle
         # steps on, so a mission flies the same at any speed and load.
@@ -317,7 +321,9 @@ def run(args: argparse.Namespace) -> int:
         telemetry_rates(args, {})  # a bad --telemetry-rate: one line before anything starts
         security = check_zenoh_endpoints(args, "--zenoh-connect")
         check_zenoh_reachable(args, "--zenoh-connect", security)
-    check_instance_ports(args.first_instance, args.vehicles, "--first-instance")
+    # in lockstep (and always under PX4) the holder takes participants on UDP 4560+i
+    check_instance_ports(args.first_instance, args.vehicles, "--first-instance",
+                         participants=args.speed is not None or args.autopilot == "px4")
     stop = {"flag": False}
 
     def _on_signal(signum, _frame) -> None:

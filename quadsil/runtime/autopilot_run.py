@@ -7,6 +7,7 @@ hosts K in one process (quadsil/runtime/swarm_host.py), built by the same code.
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from quadsil.runtime.errors import UsageError
@@ -17,6 +18,22 @@ from quadsil.runtime.zenoh_options import add_zenoh_argument, telemetry_rates
 #: Zenoh topics of the autopilot: state, status and events (module bridge/telemetry_sources).
 AUTOPILOT_RATES = {"setpoint": 0.0, "truth": 0.0, "actuators": 0.0, "reference": 0.0,
                    "tracking": 0.0}
+#: The start of the autopilot's last line with ``--offboard-lockstep``: the lockstep's account
+#: follows as JSON (the vehicle's manifest ``lockstep_participants`` has the same under PX4)
+LOCKSTEP_LINE = "autopilot {instance}: lockstep participants "
+
+
+def lockstep_account(log_text: str, instance: int) -> dict | None:
+    """The lockstep account an autopilot printed in ``log_text`` (None if it printed none)."""
+    head = LOCKSTEP_LINE.format(instance=instance)
+    for line in reversed(log_text.splitlines()):
+        if line.startswith(head):
+            try:
+                account = json.loads(line[len(head):])
+            except ValueError:
+                return None
+            return account if isinstance(account, dict) else None
+    return None
 
 
 def add_autopilot_arguments(p: argparse.ArgumentParser) -> None:
@@ -55,6 +72,10 @@ def add_autopilot_arguments(p: argparse.ArgumentParser) -> None:
         "to each ODOMETRY on the API link, so that offboard flights repeat bit for bit; off "
         "by default (PX4 has no such wait); see autopilot/mavlink/offboard.py",
     )
+    p.add_argument("--participants", action="store_true",
+                   help="lockstep: let programs join the lockstep on UDP 127.0.0.1:4560+I and "
+                        "hold each step until they answered (docs/lockstep-participants.md; "
+                        "quadsil up sets it in lockstep)")
     add_signing_argument(p)
     add_zenoh_argument(p)
 
@@ -80,9 +101,10 @@ def build_autopilot(args: argparse.Namespace):
             hil_port=args.hil_port,
             signing_key=signing_key,
             offboard_lockstep=args.offboard_lockstep,
+            participants=args.participants,
         )
     except OSError as exc:
-        taken = taken_port(args.instance, vehicle=False)
+        taken = taken_port(args.instance, vehicle=False, participants=args.participants)
         if taken is not None:
             raise UsageError(in_use_message(args.instance, *taken, "--instance")) from exc
         raise UsageError(f"cannot open the autopilot's ports: {exc}") from exc

@@ -129,6 +129,23 @@ def vehicle_final(out: Path) -> dict:
     return {}
 
 
+def lockstep_account(out: Path, instance: int) -> dict | None:
+    """The account of the lockstep's holder in run directory ``out``: the vehicle's gate
+    (its manifest, under PX4) or the embedded autopilot's (its log's last line)."""
+    import json
+
+    from quadsil.runtime.autopilot_run import lockstep_account as autopilot_account
+
+    with contextlib.suppress(OSError, ValueError):
+        gate = json.loads((out / "vehicle" / "manifest.json").read_text()).get(
+            "lockstep_participants")
+        if gate:
+            return gate
+    with contextlib.suppress(OSError):
+        return autopilot_account((out / "autopilot.log").read_text(errors="replace"), instance)
+    return None
+
+
 def run_ended(signals: list[int], result, lost: set[str], final: dict) -> str:
     """The manifest's ``"ended"``: sigint / sigterm, diverged / crashed (the vehicle's
     state), autopilot lost (its process died, PX4 exited or its link went silent), vehicle

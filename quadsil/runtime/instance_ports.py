@@ -30,11 +30,14 @@ def instance_number(text: str) -> int:
 
 
 def instance_ports(i: int, vehicle: bool = True, autopilot: bool = True,
-                   node: bool = False) -> list[tuple[int, int, str]]:
-    """(port, socket type, link) of instance ``i`` for the parts a command binds."""
+                   node: bool = False, participants: bool = False) -> list[tuple[int, int, str]]:
+    """(port, socket type, link) of instance ``i`` for the parts a command binds
+    (``participants``: the lockstep participant port, UDP at the HIL port's number)."""
     out = []
     if vehicle:
         out.append((4560 + i, socket.SOCK_STREAM, "HIL tcp"))
+    if participants:
+        out.append((4560 + i, socket.SOCK_DGRAM, "lockstep participant udp"))
     if autopilot:
         out.append((18570 + i, socket.SOCK_DGRAM, "GCS udp"))
         out.append((14580 + i, socket.SOCK_DGRAM, "API udp"))
