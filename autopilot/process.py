@@ -113,6 +113,12 @@ class Autopilot:
         from quadsil.autopilot.flight.params import ParamStore
 
         self.instance = instance
+        if estimator != "truth":
+            # the estimator's declination comes from the World Magnetic Model when GPS first
+            # fixes the origin: its import, paid then, would hold the lockstep for 0.1-0.3 s
+            from quadsil.vehicle.sensors.magnetometer import load_field_model
+
+            threading.Thread(target=load_field_model, name="import WMM", daemon=True).start()
         self.params = ParamStore(instance, params_dir)
         self.core = FlightCore(self.params, instance, estimator, attitude_controller, airframe)
         self.hil = HilClient(

@@ -41,6 +41,12 @@ class MagParams:
     decimal_year: float = WMM_EPOCH_YEAR  # date of the WMM field (2025.0 <= year < 2030.0)
 
 
+def load_field_model() -> None:
+    """Import the World Magnetic Model's package (0.1-0.3 s, most of it its geoid grid), so
+    that the first :func:`earth_field_ned_gauss` costs only its arithmetic (about 30 ms)."""
+    import wmm  # noqa: F401
+
+
 @functools.lru_cache(maxsize=64)
 def earth_field_ned_gauss(
     lat_deg: float, lon_deg: float, alt_m: float = 0.0, decimal_year: float = WMM_EPOCH_YEAR
