@@ -265,6 +265,11 @@ def test_fly_max_speed_is_repeatable(tmp_path):
         runs.append(json.loads((d / "fly.json").read_text()))
         log = (d / "run" / "autopilot.log").read_text()
         assert "missed its answer" not in log, log
+        # the autopilot held its steps for the node, and says so in the run's manifest
+        held = json.loads((d / "run" / "manifest.json").read_text())["lockstep_participants"]
+        (client,) = held["participants"].values()
+        assert client["name"] == "offboard client" and client["period_us"] == 4000, held
+        assert held["joins"] == 1 and held["misses"] == 0 and client["holds"] > 0, held
     a = runs[0]
     assert runs[1]["sil"] == a["sil"] and runs[1]["offline"] == a["offline"] is not None
     for k, b in enumerate(runs[1:], 1):
