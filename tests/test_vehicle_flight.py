@@ -338,6 +338,33 @@ def test_contact_step_without_contact_equals_the_free_step():
     assert a.x == pytest.approx(b.x, abs=1e-12)
 
 
+def test_compiled_contact_step_is_its_interpreted_reference_bit_for_bit():
+    """The ground contact step (vehicle/ground.py ``rk4_contact_step``) against
+    ``RigidBody.step_with_wrench`` with the ground's wrench and anchors: a tilted, sliding,
+    spinning touchdown, then thrust that lifts a foot, step by step the same floats."""
+    import copy
+
+    v = make()
+    body, ground = v.body, v.ground
+    body.set_state((0.0, 0.0, 0.03), (0.4, -0.3, -0.6), (0.995, 0.06, -0.05, 0.05),
+                   (0.3, -0.2, 0.5))
+    ground.release()
+    ref_body, ref_ground = copy.deepcopy(body), copy.deepcopy(ground)
+    touched = 0
+    for k in range(300):
+        f_b = (0.0, 0.0, 12.0 if k < 150 else 16.0)  # below, then above the weight
+        a_ext, tau, h_rot = (0.05, -0.02, 0.01), (0.002, -0.001, 0.003), 0.01
+        ground.step_in_contact(body, DT, f_b, a_ext, tau, h_rot)
+        ref_body.step_with_wrench(DT, f_b, a_ext, tau, h_rot, ref_ground.wrench,
+                                  ref_ground.substeps(DT), ref_ground.update_anchors)
+        assert body.x == ref_body.x, k
+        assert body.accel_enu_m_s2 == ref_body.accel_enu_m_s2, k
+        assert (ground.anchor_xy == ref_ground.anchor_xy).all(), k
+        assert (ground.anchored == ref_ground.anchored).all(), k
+        touched += int(ground.anchored.any())
+    assert 0 < touched < 300  # it touched down, and thrust lifted it off again
+
+
 # ------------------------------------------------------------------ sensors, determinism
 
 

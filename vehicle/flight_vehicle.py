@@ -317,8 +317,7 @@ class FlightVehicle:
             return
         vz0 = body.x[5]
         if ground.near(body.x, h):
-            body.step_with_wrench(h, f_b, a_ext, tau, rotors.momentum_z_n_m_s, ground.wrench,
-                                  ground.substeps(h), ground.update_anchors)
+            ground.step_in_contact(body, h, f_b, a_ext, tau, rotors.momentum_z_n_m_s)
         else:
             body.step(h, f_b, a_ext, tau, rotors.momentum_z_n_m_s)
         ground.after_step(body, vz0, h, f_b, a_ext, tau)

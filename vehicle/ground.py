@@ -9,8 +9,10 @@ default) lie in the body plane z = 0, so a vehicle at rest stands level at z = h
   ``rebound_damping_ratio`` on extension.
 * Friction per foot: a spring-damper anchored where the foot touched, limited to the Coulomb
   cone |F_t| <= mu N (static friction without creep; the anchor slides at the limit).
-* The wrench is evaluated at every RK4 stage (RigidBody.step_with_wrench) in sub-steps of at
-  most ``max_substep_s``; far from the ground the plain RK4 step runs.
+* The wrench is evaluated at every RK4 stage in sub-steps of at most ``max_substep_s``, the
+  anchors moved after each: compiled (:func:`rk4_contact_step`, bit for bit
+  ``RigidBody.step_with_wrench`` over :meth:`Ground.wrench`, its readable reference); far from
+  the ground the plain RK4 step runs.
 * Rest: a landed body slower than ``rest_speed_m_s`` / ``rest_rate_rad_s`` for
   ``rest_time_s`` is frozen until the applied wrench changes by a fraction of the weight.
 * Crashes (the body then stays put until reset): HARD_IMPACT (touchdown faster than
@@ -59,6 +61,179 @@ def lowest_foot_m(qw: float, qx: float, qy: float, qz: float, feet: np.ndarray) 
         if z < lowest:
             lowest = z
     return lowest
+
+
+@numba.njit(cache=True)
+def contact_wrench(px: float, py: float, pz: float, vx: float, vy: float, vz: float, w: float,
+                   x: float, y: float, z: float, p: float, q: float, r: float,
+                   feet: np.ndarray, anchor_xy: np.ndarray, anchored: np.ndarray,
+                   gp: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    """The feet's contact at one state: (world ENU acceleration (m/s^2), body FLU torque
+    (N m)) of the normal and friction forces (module doc). ``feet``: rows x, y, z in body FLU,
+    a column per foot; ``anchor_xy``/``anchored``: each foot's friction anchor; ``gp``:
+    :meth:`Ground.contact_params`."""
+    k, c, c_up, mu, z_touch, im = gp[0], gp[1], gp[2], gp[3], gp[4], gp[5]
+    r00 = 1 - 2 * (y * y + z * z)
+    r01 = 2 * (x * y - w * z)
+    r02 = 2 * (x * z + w * y)
+    r10 = 2 * (x * y + w * z)
+    r11 = 1 - 2 * (x * x + z * z)
+    r12 = 2 * (y * z - w * x)
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    wx = r00 * p + r01 * q + r02 * r  # body rate in world axes
+    wy = r10 * p + r11 * q + r12 * r
+    wz = r20 * p + r21 * q + r22 * r
+    fx = fy = fz = tx = ty = tz = 0.0
+    for i in range(feet.shape[1]):
+        bx, by, bz = feet[0, i], feet[1, i], feet[2, i]
+        oz = r20 * bx + r21 * by + r22 * bz
+        d = z_touch - pz - oz
+        if d <= 0.0:
+            continue
+        ox = r00 * bx + r01 * by + r02 * bz
+        oy = r10 * bx + r11 * by + r12 * bz
+        uz = vz + wx * oy - wy * ox  # foot velocity v + w x o
+        n = k * d - (c if uz < 0.0 else c_up) * uz
+        if n <= 0.0:
+            continue
+        ux = vx + wy * oz - wz * oy
+        uy = vy + wz * ox - wx * oz
+        if not anchored[i]:
+            gx = -c * ux
+            gy = -c * uy
+        else:
+            gx = -k * (px + ox - anchor_xy[i, 0]) - c * ux
+            gy = -k * (py + oy - anchor_xy[i, 1]) - c * uy
+        g2 = gx * gx + gy * gy
+        lim = mu * n
+        if g2 > lim * lim:
+            sc = lim / math.sqrt(g2)
+            gx *= sc
+            gy *= sc
+        fx += gx
+        fy += gy
+        fz += n
+        tx += oy * n - oz * gy
+        ty += oz * gx - ox * n
+        tz += ox * gy - oy * gx
+    return (
+        fx * im,
+        fy * im,
+        fz * im,
+        r00 * tx + r10 * ty + r20 * tz,
+        r01 * tx + r11 * ty + r21 * tz,
+        r02 * tx + r12 * ty + r22 * tz,
+    )
+
+
+@numba.njit(cache=True)
+def anchor_feet(s: np.ndarray, feet: np.ndarray, anchor_xy: np.ndarray, anchored: np.ndarray,
+                gp: np.ndarray, reset: bool) -> None:
+    """Anchor the feet that touch at state ``s`` where they are (``reset``) or, for a foot
+    already anchored, drag its anchor along while the friction cone is exceeded; a foot off
+    the ground loses its anchor."""
+    px, py, pz, vz = s[0], s[1], s[2], s[5]
+    w, x, y, z, p, q, r = s[6], s[7], s[8], s[9], s[10], s[11], s[12]
+    k, c, c_up, mu, z_touch = gp[0], gp[1], gp[2], gp[3], gp[4]
+    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    wx, wy = r00 * p + r01 * q + r02 * r, r10 * p + r11 * q + r12 * r
+    for i in range(feet.shape[1]):
+        bx, by, bz = feet[0, i], feet[1, i], feet[2, i]
+        d = z_touch - pz - (r20 * bx + r21 * by + r22 * bz)
+        if d <= 0.0:
+            anchored[i] = False
+            continue
+        ox = r00 * bx + r01 * by + r02 * bz
+        oy = r10 * bx + r11 * by + r12 * bz
+        if reset or not anchored[i]:
+            anchor_xy[i, 0] = px + ox
+            anchor_xy[i, 1] = py + oy
+            anchored[i] = True
+            continue
+        ex, ey = px + ox - anchor_xy[i, 0], py + oy - anchor_xy[i, 1]
+        e = math.sqrt(ex * ex + ey * ey)
+        uz = vz + wx * oy - wy * ox
+        n = k * d - (c if uz < 0.0 else c_up) * uz
+        lim = mu * max(0.0, n) / k  # spring deflection the friction cone allows
+        if e > lim:
+            sc = lim / e
+            anchor_xy[i, 0] = px + ox - ex * sc
+            anchor_xy[i, 1] = py + oy - ey * sc
+
+
+@numba.njit(cache=True)
+def _contact_rates(s: np.ndarray, fb: np.ndarray, consts: np.ndarray, g: float,
+                   feet: np.ndarray, anchor_xy: np.ndarray, anchored: np.ndarray,
+                   gp: np.ndarray, out: np.ndarray) -> None:
+    """d/dt of ``s`` as :meth:`RigidBody.derivative` with the contact wrench added to the
+    held inputs ``fb`` (body force, external acceleration, body torque, rotor momentum)."""
+    cx, cy, cz, ux, uy, uz = contact_wrench(s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7],
+                                            s[8], s[9], s[10], s[11], s[12], feet, anchor_xy,
+                                            anchored, gp)
+    vx, vy, vz, w, x, y, z, p, q, r = s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12]
+    fx, fy, fz = fb[0], fb[1], fb[2]
+    im, dx, dy, dz = consts[0], consts[1], consts[2], consts[3]
+    ax = (1 - 2 * (y * y + z * z)) * fx + 2 * (x * y - w * z) * fy + 2 * (x * z + w * y) * fz
+    ay = 2 * (x * y + w * z) * fx + (1 - 2 * (x * x + z * z)) * fy + 2 * (y * z - w * x) * fz
+    az = 2 * (x * z - w * y) * fx + 2 * (y * z + w * x) * fy + (1 - 2 * (x * x + y * y)) * fz
+    out[0], out[1], out[2] = vx, vy, vz
+    out[3] = ax * im + (fb[3] + cx) - dx * vx
+    out[4] = ay * im + (fb[4] + cy) - dy * vy
+    out[5] = az * im + (fb[5] + cz) - dz * vz - g
+    out[6] = -0.5 * (x * p + y * q + z * r)
+    out[7] = 0.5 * (w * p + y * r - z * q)
+    out[8] = 0.5 * (w * q + z * p - x * r)
+    out[9] = 0.5 * (w * r + x * q - y * p)
+    iix, iiy, iiz = consts[4], consts[5], consts[6]
+    d1, d2, d3 = consts[7], consts[8], consts[9]
+    ex, ey, ez = consts[10], consts[11], consts[12]
+    h = fb[9]
+    out[10] = ((fb[6] + ux) - d1 * q * r - h * q - ex * p) * iix
+    out[11] = ((fb[7] + uy) - d2 * r * p + h * p - ey * q) * iiy
+    out[12] = ((fb[8] + uz) - d3 * p * q - ez * r) * iiz
+
+
+@numba.njit(cache=True)
+def rk4_contact_step(x: np.ndarray, fb: np.ndarray, dt_s: float, substeps: int,
+                     consts: np.ndarray, g: float, feet: np.ndarray, anchor_xy: np.ndarray,
+                     anchored: np.ndarray, gp: np.ndarray, out: np.ndarray) -> None:
+    """``dt_s`` in ``substeps`` classical RK4 steps of the body in contact (the wrench at
+    every stage, the anchors moved after each sub-step, the quaternion renormalised): the
+    interpreted ``RigidBody.step_with_wrench`` with :meth:`Ground.wrench` and
+    :meth:`Ground.update_anchors`, bit for bit. ``x``: the 13 states, updated in place;
+    ``out[:3]``: the mean world acceleration over ``dt_s``."""
+    v0x, v0y, v0z = x[3], x[4], x[5]
+    h = dt_s / substeps
+    k1, k2, k3, k4, st = np.empty(13), np.empty(13), np.empty(13), np.empty(13), np.empty(13)
+    for _ in range(substeps):
+        _contact_rates(x, fb, consts, g, feet, anchor_xy, anchored, gp, k1)
+        hd = 0.5 * h
+        for j in range(13):
+            st[j] = x[j] + hd * k1[j]
+        _contact_rates(st, fb, consts, g, feet, anchor_xy, anchored, gp, k2)
+        for j in range(13):
+            st[j] = x[j] + hd * k2[j]
+        _contact_rates(st, fb, consts, g, feet, anchor_xy, anchored, gp, k3)
+        for j in range(13):
+            st[j] = x[j] + h * k3[j]
+        _contact_rates(st, fb, consts, g, feet, anchor_xy, anchored, gp, k4)
+        c = h / 6.0
+        for j in range(13):
+            x[j] = x[j] + c * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j])
+        n = 1.0 / math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
+        x[6] *= n
+        x[7] *= n
+        x[8] *= n
+        x[9] *= n
+        anchor_feet(x, feet, anchor_xy, anchored, gp, False)
+    inv_dt = 1.0 / dt_s
+    out[0] = (x[3] - v0x) * inv_dt
+    out[1] = (x[4] - v0y) * inv_dt
+    out[2] = (x[5] - v0z) * inv_dt
 
 
 class ContactState(enum.Enum):
@@ -134,7 +309,20 @@ class Ground:
         self._cos_max_tilt = math.cos(math.radians(params.max_tilt_deg))
         self._wake_force_n = params.wake_force_fraction * self.weight_n
         self._wake_torque_nm = self._wake_force_n * self._reach_m
+        #: what the compiled contact reads: k, c, c_up, mu, z_touch, 1/m
+        self.contact_params = np.array((self.stiffness_n_m, self.damping_n_s_m,
+                                        self.rebound_damping_n_s_m, self._mu, self._z_touch,
+                                        self._inv_m))
+        #: each foot's friction anchor (world ENU x, y) and whether it has one
+        self.anchor_xy = np.zeros((n, 2))
+        self.anchored = np.zeros(n, dtype=np.bool_)
+        self._fb = np.zeros(10)  # the held inputs of a contact step
+        self._acc = np.zeros(3)
         self.reset()
+        # load the compiled contact step now (from numba's cache), not in a lockstep step
+        rk4_contact_step(np.array((0.0,) * 6 + (1.0,) + (0.0,) * 6), self._fb, 0.004, 2,
+                         np.ones(13), 9.8, self.feet_array, self.anchor_xy.copy(),
+                         self.anchored.copy(), self.contact_params, self._acc)
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -145,7 +333,7 @@ class Ground:
         self.resting = True
         self._rest_inputs: tuple = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         self._quiet_s = 0.0
-        self._anchors: list[tuple[float, float] | None] = [None] * len(self.feet)
+        self.anchored[:] = False
 
     def substeps(self, dt_s: float) -> int:
         """RK4 sub-steps for a step of dt_s while in contact."""
@@ -170,7 +358,7 @@ class Ground:
         self.state = ContactState.AIRBORNE
         self.resting = False
         self._quiet_s = 0.0
-        self._anchors = [None] * len(self.feet)
+        self.anchored[:] = False
 
     def hold(self, body: RigidBody) -> None:
         """A crashed body stays motionless where it is."""
@@ -202,97 +390,35 @@ class Ground:
                               dt_s)
 
     def wrench(self, s) -> tuple[float, float, float, float, float, float]:
-        """Contact at state s: (world ENU acceleration (m/s^2), body FLU torque (N m))."""
-        px, py, pz, vx, vy, vz, w, x, y, z, p, q, r = s
-        r00 = 1 - 2 * (y * y + z * z)
-        r01 = 2 * (x * y - w * z)
-        r02 = 2 * (x * z + w * y)
-        r10 = 2 * (x * y + w * z)
-        r11 = 1 - 2 * (x * x + z * z)
-        r12 = 2 * (y * z - w * x)
-        r20 = 2 * (x * z - w * y)
-        r21 = 2 * (y * z + w * x)
-        r22 = 1 - 2 * (x * x + y * y)
-        wx = r00 * p + r01 * q + r02 * r  # body rate in world axes
-        wy = r10 * p + r11 * q + r12 * r
-        wz = r20 * p + r21 * q + r22 * r
-        k, c, mu, z_touch = self.stiffness_n_m, self.damping_n_s_m, self._mu, self._z_touch
-        c_up = self.rebound_damping_n_s_m
-        fx = fy = fz = tx = ty = tz = 0.0
-        anchors = self._anchors
-        for i, (bx, by, bz) in enumerate(self.feet):
-            oz = r20 * bx + r21 * by + r22 * bz
-            d = z_touch - pz - oz
-            if d <= 0.0:
-                continue
-            ox = r00 * bx + r01 * by + r02 * bz
-            oy = r10 * bx + r11 * by + r12 * bz
-            uz = vz + wx * oy - wy * ox  # foot velocity v + w x o
-            n = k * d - (c if uz < 0.0 else c_up) * uz
-            if n <= 0.0:
-                continue
-            ux = vx + wy * oz - wz * oy
-            uy = vy + wz * ox - wx * oz
-            a = anchors[i]
-            if a is None:
-                gx = -c * ux
-                gy = -c * uy
-            else:
-                gx = -k * (px + ox - a[0]) - c * ux
-                gy = -k * (py + oy - a[1]) - c * uy
-            g2 = gx * gx + gy * gy
-            lim = mu * n
-            if g2 > lim * lim:
-                sc = lim / math.sqrt(g2)
-                gx *= sc
-                gy *= sc
-            fx += gx
-            fy += gy
-            fz += n
-            tx += oy * n - oz * gy
-            ty += oz * gx - ox * n
-            tz += ox * gy - oy * gx
-        im = self._inv_m
-        return (
-            fx * im,
-            fy * im,
-            fz * im,
-            r00 * tx + r10 * ty + r20 * tz,
-            r01 * tx + r11 * ty + r21 * tz,
-            r02 * tx + r12 * ty + r22 * tz,
-        )
+        """Contact at state s: (world ENU acceleration (m/s^2), body FLU torque (N m))
+        (:func:`contact_wrench`)."""
+        return contact_wrench(*s, self.feet_array, self.anchor_xy, self.anchored,
+                              self.contact_params)
 
     def update_anchors(self, x: list[float]) -> None:
         """Between sub-steps: anchor new contacts, let slipping feet drag their anchor."""
         self._anchor_feet(x, reset=False)
 
     def _anchor_feet(self, s, reset: bool) -> None:
-        px, py, pz, vx, vy, vz, w, x, y, z, p, q, r = s
-        r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-        r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-        r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-        wx, wy = r00 * p + r01 * q + r02 * r, r10 * p + r11 * q + r12 * r
-        k, c, mu, z_touch = self.stiffness_n_m, self.damping_n_s_m, self._mu, self._z_touch
-        anchors = self._anchors
-        for i, (bx, by, bz) in enumerate(self.feet):
-            d = z_touch - pz - (r20 * bx + r21 * by + r22 * bz)
-            if d <= 0.0:
-                anchors[i] = None
-                continue
-            ox = r00 * bx + r01 * by + r02 * bz
-            oy = r10 * bx + r11 * by + r12 * bz
-            a = anchors[i]
-            if reset or a is None:
-                anchors[i] = (px + ox, py + oy)
-                continue
-            ex, ey = px + ox - a[0], py + oy - a[1]
-            e = math.sqrt(ex * ex + ey * ey)
-            uz = vz + wx * oy - wy * ox
-            n = k * d - (c if uz < 0.0 else self.rebound_damping_n_s_m) * uz
-            lim = mu * max(0.0, n) / k  # spring deflection the friction cone allows
-            if e > lim:
-                sc = lim / e
-                anchors[i] = (px + ox - ex * sc, py + oy - ey * sc)
+        anchor_feet(np.asarray(s, dtype=np.float64), self.feet_array, self.anchor_xy,
+                    self.anchored, self.contact_params, reset)
+
+    def step_in_contact(self, body: RigidBody, dt_s: float, f_body, a_ext, tau_body,
+                        h_rotor_z: float) -> None:
+        """Advance ``body`` by ``dt_s`` with its feet in contact, in :meth:`substeps` RK4
+        sub-steps (:func:`rk4_contact_step`, compiled)."""
+        fb = self._fb
+        fb[0], fb[1], fb[2] = f_body
+        fb[3], fb[4], fb[5] = a_ext
+        fb[6], fb[7], fb[8] = tau_body
+        fb[9] = h_rotor_z
+        x = np.array(body.x)
+        rk4_contact_step(x, fb, dt_s, self.substeps(dt_s), body._consts, body.gravity_m_s2,
+                         self.feet_array, self.anchor_xy, self.anchored, self.contact_params,
+                         self._acc)
+        body.x = x.tolist()
+        a = self._acc
+        body.accel_enu_m_s2 = (float(a[0]), float(a[1]), float(a[2]))
 
     # ------------------------------------------------------------------ after a step
     def after_step(self, body: RigidBody, vz_before_m_s: float, dt_s: float, f_body, a_ext,

@@ -13,8 +13,9 @@ h = I_r sum(spin_i omega_i) the rotors' angular momentum (the gyroscopic term) a
 the angular damping. F_b, a_ext, tau_b and h are held over a step; drag, damping and the
 gyroscopic and Euler terms are evaluated at every stage; q is renormalised every step.
 :meth:`RigidBody.step_with_wrench` adds a state-dependent wrench (ground contact) at every
-stage. The state is a list of plain floats; the free step runs compiled (:func:`rk4_free_step`,
-numba, bit for bit its interpreted source), the contact step interpreted.
+stage (the readable reference of the compiled ground contact step,
+``quadsil.vehicle.ground.rk4_contact_step``). The state is a list of plain floats; the free
+step runs compiled (:func:`rk4_free_step`, numba, bit for bit its interpreted source).
 """
 
 from __future__ import annotations

@@ -7,12 +7,13 @@ ODOMETRY decode and state conversion, the autopilot's compiled per-step arithmet
 estimator's attitude filter and prediction, attitude control, control allocation), and a
 MAVLink CRC. Each is the median over ``--repeat`` blocks of ``--calls`` calls, in microseconds
 and in units of the host's speed (``host_loop_s``, quadsil/benchmarks/common.py: microseconds
-per millisecond of the host loop). Seven have their baseline in the same process (``PAIRS``):
+per millisecond of the host loop). Eight have their baseline in the same process (``PAIRS``):
 the vehicle's step through its compiled air step (vehicle/air_step.py) against the same step
 through the chain step by step (the path a vehicle with an external wrench takes, here a zero
 one), the compiled HIL packers against pymavlink's ``send`` of the same two frames, the
 compiled RK4 step and the three autopilot kernels against their own interpreted source
-(``.py_func``), and ``mavlink_crc`` against pymavlink's ``x25crc``.
+(``.py_func``), the ground contact step against the interpreted RK4 over the interpreted source
+of its wrench, and ``mavlink_crc`` against pymavlink's ``x25crc``.
 
 In a lockstep flight each of these costs about twice its figure here: every step wakes the
 process up with its caches cold (bench/README.md).
@@ -110,6 +111,7 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
         c.accumulate(bytes((107,)))
         return c.crc
 
+    contact = _contact_cases(iris)
     cases = {
         "vehicle: FlightVehicle.step": (lambda: vehicle.step(0.004, commands, True), hover),
         "vehicle: FlightVehicle.step, step by step": (
@@ -125,8 +127,45 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
             lambda: state_from_odometry(fast_odometry(odometry)), None),
         "mavlink_crc (one HIL_SENSOR)": (lambda: mavlink_crc(header_and_payload, 107), None),
         "pymavlink x25crc (the same)": (x25, None),
+        **contact,
     }
     return {**cases, **_autopilot_cases()}
+
+
+def _contact_cases(iris) -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
+    """The ground contact step of a tilted, sliding touchdown (every block from the same
+    state): compiled, and as ``RigidBody.step_with_wrench`` over the interpreted source of
+    the contact wrench and anchors (``.py_func``)."""
+    import numpy as np
+
+    from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig
+    from quadsil.vehicle.ground import anchor_feet, contact_wrench
+
+    v = FlightVehicle(FlightVehicleConfig(airframe=iris, seed=0))
+    body, ground = v.body, v.ground
+    f_b, a_ext, tau = (0.0, 0.0, 0.9 * iris.mass_kg * iris.gravity_m_s2), (0.0,) * 3, (0.0,) * 3
+
+    def touchdown() -> None:
+        body.set_state((0.0, 0.0, 0.002), (0.3, -0.2, -0.3), (0.998, 0.04, -0.03, 0.02),
+                       (0.2, -0.1, 0.3))
+        ground.release()
+
+    def wrench(s):
+        return contact_wrench.py_func(*s, ground.feet_array, ground.anchor_xy, ground.anchored,
+                                      ground.contact_params)
+
+    def anchors(x) -> None:
+        anchor_feet.py_func(np.asarray(x), ground.feet_array, ground.anchor_xy, ground.anchored,
+                            ground.contact_params, False)
+
+    n = ground.substeps(0.004)
+    return {
+        "vehicle: ground contact step, compiled": (
+            lambda: ground.step_in_contact(body, 0.004, f_b, a_ext, tau, 0.01), touchdown),
+        "vehicle: ground contact step, interpreted": (
+            lambda: body.step_with_wrench(0.004, f_b, a_ext, tau, 0.01, wrench, n, anchors),
+            touchdown),
+    }
 
 
 #: name: (the case, its baseline in the same process), whose ratio is the speed-up printed.
@@ -135,6 +174,8 @@ PAIRS = {
                          "vehicle: FlightVehicle.step, step by step"),
     "HIL encode": ("vehicle: HIL encode (sensor + truth)", "vehicle: pymavlink send (the same)"),
     "rk4": ("vehicle: RK4 step, compiled", "vehicle: RK4 step, interpreted"),
+    "ground contact": ("vehicle: ground contact step, compiled",
+                       "vehicle: ground contact step, interpreted"),
     "estimator": ("autopilot: estimator step, compiled", "autopilot: estimator step, interpreted"),
     "attitude": ("autopilot: attitude control, compiled",
                  "autopilot: attitude control, interpreted"),
