@@ -96,15 +96,23 @@ def _step(ep: MavlinkEndpoint, core: FakeCore, t_usec: int) -> float:
 
 
 def _joined(ep: MavlinkEndpoint, core: FakeCore, script: _Script, t_usec: int) -> int:
-    """Step slowly until the script has joined and the step before the last was held for
-    it (it answered the sample before that one); the next step's time."""
+    """Step, each step once the script has answered the one before while nothing holds for
+    it (until it answers in release mode, when the holds pace it), until it has joined and
+    the step before the last was held for it; the next step's time."""
     deadline = time.monotonic() + 10.0
-    while not (script.part.joined and script.answered and script.answered[-1] == t_usec
-               - 2 * STEP_USEC):
+
+    def answered(t: int) -> bool:
+        return bool(script.answered) and script.answered[-1] >= t
+
+    while not (script.part.joined and answered(t_usec - 2 * STEP_USEC)):
         assert time.monotonic() < deadline, "the script did not join"
         _step(ep, core, t_usec)
+        # the script's thread answers the ODOMETRY stamped t_usec (its join waits for the
+        # endpoint's polls, so not for long)
+        step_end = time.monotonic() + 0.05
+        while not (answered(t_usec) or script.part.releasing) and time.monotonic() < step_end:
+            time.sleep(0.001)
         t_usec += STEP_USEC
-        time.sleep(0.005)
     return t_usec
 
 

@@ -200,15 +200,17 @@ def _contact_rates(s: np.ndarray, fb: np.ndarray, consts: np.ndarray, g: float,
 @numba.njit(cache=True)
 def rk4_contact_step(x: np.ndarray, fb: np.ndarray, dt_s: float, substeps: int,
                      consts: np.ndarray, g: float, feet: np.ndarray, anchor_xy: np.ndarray,
-                     anchored: np.ndarray, gp: np.ndarray, out: np.ndarray) -> None:
+                     anchored: np.ndarray, gp: np.ndarray, work: np.ndarray,
+                     out: np.ndarray) -> None:
     """``dt_s`` in ``substeps`` classical RK4 steps of the body in contact (the wrench at
     every stage, the anchors moved after each sub-step, the quaternion renormalised): the
     interpreted ``RigidBody.step_with_wrench`` with :meth:`Ground.wrench` and
     :meth:`Ground.update_anchors`, bit for bit. ``x``: the 13 states, updated in place;
-    ``out[:3]``: the mean world acceleration over ``dt_s``."""
+    ``work``: a (5, 13) scratch array; ``out[:3]``: the mean world acceleration over
+    ``dt_s``."""
     v0x, v0y, v0z = x[3], x[4], x[5]
     h = dt_s / substeps
-    k1, k2, k3, k4, st = np.empty(13), np.empty(13), np.empty(13), np.empty(13), np.empty(13)
+    k1, k2, k3, k4, st = work[0], work[1], work[2], work[3], work[4]
     for _ in range(substeps):
         _contact_rates(x, fb, consts, g, feet, anchor_xy, anchored, gp, k1)
         hd = 0.5 * h
@@ -316,13 +318,15 @@ class Ground:
         #: each foot's friction anchor (world ENU x, y) and whether it has one
         self.anchor_xy = np.zeros((n, 2))
         self.anchored = np.zeros(n, dtype=np.bool_)
-        self._fb = np.zeros(10)  # the held inputs of a contact step
-        self._acc = np.zeros(3)
+        # a contact step's buffers: the state, the held inputs, RK4 scratch, the acceleration
+        self._x, self._fb, self._work, self._acc = (np.zeros(13), np.zeros(10),
+                                                    np.zeros((5, 13)), np.zeros(3))
         self.reset()
         # load the compiled contact step now (from numba's cache), not in a lockstep step
-        rk4_contact_step(np.array((0.0,) * 6 + (1.0,) + (0.0,) * 6), self._fb, 0.004, 2,
-                         np.ones(13), 9.8, self.feet_array, self.anchor_xy.copy(),
-                         self.anchored.copy(), self.contact_params, self._acc)
+        self._x[6] = 1.0
+        rk4_contact_step(self._x, self._fb, 0.004, 2, np.ones(13), 9.8, self.feet_array,
+                         self.anchor_xy.copy(), self.anchored.copy(), self.contact_params,
+                         self._work, self._acc)
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -412,10 +416,11 @@ class Ground:
         fb[3], fb[4], fb[5] = a_ext
         fb[6], fb[7], fb[8] = tau_body
         fb[9] = h_rotor_z
-        x = np.array(body.x)
+        x = self._x
+        x[:] = body.x
         rk4_contact_step(x, fb, dt_s, self.substeps(dt_s), body._consts, body.gravity_m_s2,
                          self.feet_array, self.anchor_xy, self.anchored, self.contact_params,
-                         self._acc)
+                         self._work, self._acc)
         body.x = x.tolist()
         a = self._acc
         body.accel_enu_m_s2 = (float(a[0]), float(a[1]), float(a[2]))

@@ -144,6 +144,8 @@ class MavlinkEndpoint:
                 raise
         #: True once the process stops: a participant's hold ends at once
         self.stopped: Callable[[], bool] = _never
+        #: what a hold serves meanwhile: the API link's socket and its reader
+        self._serve_api_link = (self.api.link.sock, self._serve_api)
         # MAVLink 2 signing: both links sign and require signed input (PX4's MAV_SIGN_CFG=2,
         # see quadsil.bridge.mavlink.signing); link ids 0 (GCS) and 1 (API)
         self.signing = False
@@ -182,17 +184,17 @@ class MavlinkEndpoint:
     @property
     def lockstep_waits(self) -> int:
         """Offboard lockstep: polls that had to wait for the answer."""
-        return self.lockstep.waits
+        return self.lockstep.client.holds
 
     @property
     def lockstep_timeouts(self) -> int:
         """Offboard lockstep: waits given up after ``lockstep_wait_s``."""
-        return self.lockstep.timeouts
+        return self.lockstep.client.misses
 
     @property
     def lockstep_late(self) -> int:
         """Offboard lockstep: setpoints older than the awaited sample, not applied."""
-        return self.lockstep.late
+        return self.lockstep.client.late
 
     # ================================================================== main loop
     def poll(self, now_usec: int) -> None:
@@ -238,8 +240,7 @@ class MavlinkEndpoint:
         dispatch = self.receiver.dispatch
         for ls in links:
             if ls is self.api and self.gate is not None:
-                self.gate.hold(now_usec, self.stopped,
-                               (ls.link.sock, lambda: self._serve_api(now_usec)))
+                self.gate.hold(now_usec, self.stopped, self._serve_api_link)
             if ls is self.api and self.offboard_lockstep:
                 self.lockstep.receive(ls, now_usec, dispatch)
                 continue
@@ -280,10 +281,10 @@ class MavlinkEndpoint:
                 log.warning("%s", text)
                 self.statustext(M.MAV_SEVERITY_WARNING, text)
 
-    def _serve_api(self, now_usec: int) -> None:
+    def _serve_api(self) -> None:
         """While a participant is held for: what the API link has now (its answer, the PING
         that proves it), and what that asks for out at once (the PING's echo)."""
-        ls = self.api
+        ls, now_usec = self.api, self.now_usec
         if self.offboard_lockstep:
             self.lockstep.take(ls, now_usec, self.receiver.dispatch)
         else:
@@ -295,12 +296,12 @@ class MavlinkEndpoint:
     def lockstep_summary(self) -> dict:
         """The lockstep's account: the participants of the participant port and the
         offboard client (as the vehicle's manifest ``lockstep_participants`` under PX4)."""
-        if self.gate is None:
-            return self.lockstep.summary()
-        return self.gate.stats.summary({
-            **{participant_key(a): p for a, p in self.gate.participants.items()},
-            **({participant_key(self.lockstep.client.address): self.lockstep.client}
-               if self.offboard_lockstep else {})})
+        held = {} if self.gate is None else {participant_key(a): p
+                                               for a, p in self.gate.participants.items()}
+        if self.offboard_lockstep:
+            client = self.lockstep.client
+            held[participant_key(client.address)] = client
+        return self.lockstep.account.summary(held)  # the gate's account when there is one
 
     def close(self) -> None:
         """Close the sockets (idempotent)."""

@@ -32,11 +32,7 @@ from quadsil.autopilot.mavlink.link_state import COMPONENT_ID, LinkState
 from quadsil.autopilot.mavlink.udp_link import Address
 from quadsil.bridge.frames import body_ned_to_local_ned
 from quadsil.bridge.mavlink.px4_enums import Px4Mode
-from quadsil.bridge.simulator_link.lockstep_rules import (
-    LockstepAccount,
-    Participant,
-    participant_key,
-)
+from quadsil.bridge.simulator_link.lockstep_rules import LockstepAccount, Participant
 
 if TYPE_CHECKING:
     from quadsil.autopilot.mavlink.endpoint import MavlinkEndpoint
@@ -243,31 +239,17 @@ class OffboardLockstep:
         self.client = Participant("offboard client", ("127.0.0.1", 0), period_us=0,
                                   deadline_us=0, timeout_s=self.wait_s, shown_by_holder=True)
         self.account = account if account is not None else LockstepAccount()
-        #: time_boot_ms of the last ODOMETRY sent on the API link, awaiting its answer
-        self._await_ms: int | None = None
         self._await_sent_usec = 0  # autopilot time when that ODOMETRY was sent
         self._stall_deadline: float | None = None  # wall deadline of a stalled-clock hold
         self._last_setpoint_usec: int | None = None  # last offboard setpoint on the API link
         self._shown_usec: int | None = None  # the time of the last ODOMETRY shown
 
     @property
-    def waits(self) -> int:
-        """Polls that had to wait for the answer."""
-        return self.client.holds
-
-    @property
-    def timeouts(self) -> int:
-        """Waits given up after ``wait_s``."""
-        return self.client.misses
-
-    @property
-    def late(self) -> int:
-        """Setpoints older than the awaited sample, not applied."""
-        return self.client.late
-
-    def summary(self) -> dict:
-        """The account, as the vehicle's gate gives it (``lockstep_participants``)."""
-        return self.account.summary({participant_key(self.client.address): self.client})
+    def _await_ms(self) -> int | None:
+        """time_boot_ms of the ODOMETRY sent on the API link whose answer is awaited (the
+        client's shown sample), None when none is."""
+        t = self.client.seen_usec
+        return (t // 1000) & 0xFFFFFFFF if t >= 0 else None
 
     def receive(
         self,
@@ -314,11 +296,8 @@ class OffboardLockstep:
             if not ls.link.wait_readable(min(start + self.wait_s - now, 0.05)):
                 break  # the socket is closed
         if start is not None:
-            waited = time.monotonic() - start
-            p.held(waited)
-            self.account.held(waited)
-        self._await_ms = None
-        p.seen_usec = -1
+            self.account.held(time.monotonic() - start, (p,))
+        p.seen_usec = -1  # nothing awaited until the next ODOMETRY
 
     def take(self, ls: LinkState, now_usec: int,
              dispatch: Callable[[LinkState, Address, Any], None]) -> None:
@@ -355,7 +334,8 @@ class OffboardLockstep:
             p.answered_usec = -1  # joined, nothing answered yet
 
     def clock_reset(self) -> None:
-        """The autopilot clock restarted: the answers on the old clock answer nothing."""
+        """The autopilot clock restarted: the answers on the old clock answer nothing, and
+        nothing shown on it is awaited."""
         if self.client.answered_usec is not None:
             self.client.answered_usec = -1
         self.client.seen_usec = -1
@@ -377,11 +357,9 @@ class OffboardLockstep:
         landing after the client's NAV_LAND): then the client flies nothing and need not
         answer."""
         if snap.armed and snap.custom_mode != Px4Mode.OFFBOARD:
-            self._await_ms = None
             self.client.seen_usec = -1
         else:
             t = int(snap.time_usec)
-            self._await_ms = (t // 1000) & 0xFFFFFFFF
             self._await_sent_usec = now_usec
             shown = self._shown_usec
             if shown is not None and t > shown:

@@ -64,6 +64,7 @@ class LockstepGate:
         self._release(due, t_usec)
         start = time.monotonic()
         end = start + max(p.timeout_s for p in due)
+        socks = [self.sock] if serve is None else [self.sock, serve[0]]
         while due and not stopped():
             now = time.monotonic()
             for p in due:
@@ -81,7 +82,6 @@ class LockstepGate:
             due = [p for p in due if p.due(t_usec)]
             if not due:
                 break
-            socks = [self.sock] if serve is None else [self.sock, serve[0]]
             readable = select.select(socks, [], [], max(0.0, min(POLL_S, end - now)))[0]
             if serve is not None and serve[0] in readable:
                 serve[1]()
@@ -89,10 +89,7 @@ class LockstepGate:
                 self._drain()
                 due = [p for p in due if p.due(t_usec)]
                 self._release(due, t_usec)  # one behind (catching up): the next, at once
-        waited = time.monotonic() - start
-        for p in waiting:
-            p.held(waited)
-        self.stats.held(waited)
+        self.stats.held(time.monotonic() - start, waiting)
 
     def _release(self, due: list[Participant], t_usec: int) -> None:
         """Tell each release-mode participant in ``due`` that the vehicle holds for it, once

@@ -126,8 +126,10 @@ class LockstepAccount:
     unseen: int = 0
     participants: dict = field(default_factory=dict)  # key -> a participant that left
 
-    def held(self, waited_s: float) -> None:
-        """One hold of ``waited_s`` wall seconds (for one or more participants)."""
+    def held(self, waited_s: float, participants) -> None:
+        """One hold of ``waited_s`` wall seconds, made for each of ``participants``."""
+        for p in participants:
+            p.held(waited_s)
         self.holds += 1
         self.hold_s += waited_s
         self.max_hold_s = max(self.max_hold_s, waited_s)

@@ -18,8 +18,9 @@ from quadsil.runtime.zenoh_options import add_zenoh_argument, telemetry_rates
 #: Zenoh topics of the autopilot: state, status and events (module bridge/telemetry_sources).
 AUTOPILOT_RATES = {"setpoint": 0.0, "truth": 0.0, "actuators": 0.0, "reference": 0.0,
                    "tracking": 0.0}
-#: The start of the autopilot's last line with ``--offboard-lockstep``: the lockstep's account
-#: follows as JSON (the vehicle's manifest ``lockstep_participants`` has the same under PX4)
+#: The start of the autopilot's last line with ``--offboard-lockstep`` or ``--participants``:
+#: the lockstep's account follows as JSON (the vehicle's manifest ``lockstep_participants``
+#: has the same under PX4)
 LOCKSTEP_LINE = "autopilot {instance}: lockstep participants "
 
 
