@@ -2,9 +2,11 @@
 
 Used where a lockstep loop must not outrun a real-time factor: the embedded autopilot's ``--pace
 N`` (it delays each HIL answer) and the vehicle's ``--pace N`` for PX4 SITL, which paces nothing
-itself (:mod:`quadsil.bridge.simulator_link.hil_server`). Waits only: a loop that is behind is
-never made to burst. More than ``MAX_LAG_S`` behind (a slow stretch, a stall, a restarted clock)
-the schedule restarts from now; the first time, it says once that the machine cannot hold N x.
+itself (:mod:`quadsil.bridge.simulator_link.hil_server`). Waits only, and a loop that fell behind
+makes up at most ``CATCH_UP_S`` (a few steps' sleep overshoot and jitter); beyond that the
+schedule slides to now, so no stretch of the flight runs faster than N x by more than that
+(a slow stretch, a stall or a restarted clock is never followed by a burst). Once the schedule
+has slid ``SLIP_WARN_S`` in all, it says once that the machine cannot hold N x.
 :meth:`WallPace.achieved` is the factor reached since the first step.
 """
 
@@ -16,8 +18,10 @@ from collections.abc import Callable
 
 log = logging.getLogger(__name__)
 
-#: Wall seconds behind schedule after which the schedule restarts instead of catching up.
-MAX_LAG_S = 0.5
+#: Wall seconds behind schedule a loop may make up by running without waits.
+CATCH_UP_S = 0.02
+#: Wall seconds the schedule slides in all before the pace counts as not held (and says so).
+SLIP_WARN_S = 0.5
 
 
 class WallPace:
@@ -31,7 +35,12 @@ class WallPace:
         self._origin: tuple[int, float] | None = None  # (simulated us, wall s) of the schedule
         self._first: tuple[int, float] | None = None  # (simulated us, wall s) of the first hold
         self._last: tuple[int, float] | None = None
-        self.behind = 0  # schedule restarts because the loop fell MAX_LAG_S behind
+        self.slipped_s = 0.0  # wall seconds the schedule slid because the loop fell behind
+
+    @property
+    def held(self) -> bool:
+        """The pace was held: the schedule slid less than ``SLIP_WARN_S`` in all."""
+        return self.slipped_s <= SLIP_WARN_S
 
     def achieved(self) -> float | None:
         """Simulated seconds per wall second since the first step (None before two steps)."""
@@ -46,13 +55,16 @@ class WallPace:
         self._last = (t_usec, now)
         o = self._origin
         due = None if o is None else o[1] + (t_usec - o[0]) * 1e-6 / self.speed
-        if due is None or t_usec < o[0] or now - due > MAX_LAG_S:
-            if due is not None and t_usec >= o[0]:
-                self.behind += 1
-                if self.behind == 1:
-                    log.warning("the machine cannot hold %gx real time: slower, with the same "
-                                "results (%.3g x so far)", self.speed, self.achieved() or 0.0)
-            self._origin = (t_usec, now)  # (re)start, or far behind: do not burst
+        if due is None or t_usec < o[0]:
+            self._origin = (t_usec, now)  # start, or a restarted clock
+            return
+        if now - due > CATCH_UP_S:
+            was_held = self.held
+            self.slipped_s += now - due
+            if was_held and not self.held:
+                log.warning("the machine cannot hold %gx real time: slower, with the same "
+                            "results (%.3g x so far)", self.speed, self.achieved() or 0.0)
+            self._origin = (t_usec, now)  # slide: do not burst
             return
         if due > now:
             self._wait(due - now)

@@ -51,6 +51,28 @@ def test_a_loop_behind_never_bursts_and_far_behind_restarts(clock):
     assert clock.waits == pytest.approx([0.004])
 
 
+def test_after_a_stall_no_stretch_runs_faster_than_the_pace(clock):
+    pace = WallPace(5.0, clock.wait)
+    for k in range(100):
+        pace.hold(k * 4000)
+    clock.now += 0.3  # a stall of 0.3 s (another process had the core)
+    start = clock.now
+    for k in range(100, 600):  # the next 2 s of simulated time, each step instant
+        pace.hold(k * 4000)
+    # at 5x, 2 s take 0.4 s of wall time, less at most the lag a loop may make up
+    assert clock.now - start >= 2.0 / 5.0 - wall_pace.CATCH_UP_S - 1e-9
+    assert pace.slipped_s == pytest.approx(0.3, abs=0.001) and pace.held
+
+
+def test_a_lag_of_a_few_steps_is_made_up_so_the_mean_pace_holds(clock):
+    pace = WallPace(4.0, clock.wait)
+    for k in range(1000):  # every step's wait overshoots by 0.1 ms, as sleep does
+        pace.hold(k * 4000)
+        clock.now += 0.0001
+    assert pace.slipped_s == 0.0
+    assert pace.achieved() == pytest.approx(4.0, rel=0.01)
+
+
 def test_pace_must_be_positive():
     with pytest.raises(ValueError, match="positive"):
         WallPace(0.0)
@@ -66,7 +88,7 @@ def test_a_machine_that_cannot_hold_the_pace_says_so_once_and_reports_the_factor
         clock.now += 0.008
     said = [r for r in caplog.records if "cannot hold 5x" in r.getMessage()]
     assert len(said) == 1, [r.getMessage() for r in caplog.records]
-    assert pace.behind > 1 and clock.waits == []
+    assert not pace.held and clock.waits == []
     assert pace.achieved() == pytest.approx(0.5, rel=1e-3)
 
 
@@ -74,5 +96,5 @@ def test_a_machine_that_holds_the_pace_reports_it(clock, caplog):
     pace = WallPace(2.0, clock.wait)
     for k in range(500):
         pace.hold(k * 4000)
-    assert pace.behind == 0 and not caplog.records
+    assert pace.held and pace.slipped_s == 0.0 and not caplog.records
     assert pace.achieved() == pytest.approx(2.0, rel=0.01)

@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
               f"{json.dumps(endpoint.lockstep_summary())}", flush=True)
     achieved = ap.pace.achieved() if ap.pace is not None else None
     if achieved is not None:
-        held = "held" if ap.pace.behind == 0 else "could not hold"
+        held = "held" if ap.pace.held else "could not hold"
         print(f"autopilot {args.instance}: {achieved:.3g}x real time ({held} at most "
               f"{ap.pace.speed:g}x)", flush=True)
     return 0
