@@ -1,3 +1,3 @@
-from quadsil.cli import main
+from quadsil.cli import entry
 
-raise SystemExit(main())
+raise SystemExit(entry())

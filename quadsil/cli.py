@@ -12,6 +12,7 @@ one line and exit code 1; anything else in one line naming it a defect (the trac
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import sys
 
@@ -113,6 +114,16 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"quadsil: error: {type(exc).__name__}: {exc} (a quadsil defect; "
                          f"rerun with -v for the traceback and report it)\n")
         return 1
+
+
+def entry() -> int:
+    """The ``quadsil`` program: :func:`main`, then the interpreter's exit made quick. With the
+    compiled kernels loaded, its final garbage collections over every imported module took
+    0.3-0.5 s after each vehicle's and autopilot's run; nothing is left to collect here
+    (files are closed, logs flushed), so the objects are frozen out of them."""
+    code = main()
+    gc.freeze()
+    return code
 
 
 def os_error_text(exc: OSError) -> str:

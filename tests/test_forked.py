@@ -39,3 +39,44 @@ def test_the_result_comes_from_a_child_and_its_exception_is_raised_here():
 
 def test_a_result_that_cannot_be_sent_is_computed_here():
     assert isinstance(Forked(_unpicklable).result(), _Unpicklable)
+
+
+def _on_sigint() -> object:
+    import signal
+
+    return signal.getsignal(signal.SIGINT)
+
+
+def test_a_background_child_ignores_sigint_and_can_be_cancelled():
+    import signal
+
+    assert Forked(_on_sigint, background=True).result() is signal.SIG_IGN
+    assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # not in this process
+    slow = Forked(__import__("time").sleep, 60.0, background=True)
+    pid = slow._pid
+    slow.cancel()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # killed and reaped, no minute waited
+
+
+def _now() -> float:
+    import time
+
+    return time.monotonic()
+
+
+def test_a_gated_child_runs_only_once_let_and_not_at_all_if_the_gate_closes():
+    import time
+
+    gated = Forked(_now, gated=True)
+    let_at = time.monotonic()
+    gated.go()
+    assert gated.result() >= let_at  # it ran after go(), not at the fork
+    unopened = Forked(_now, gated=True)
+    pid = unopened._pid
+    os.close(unopened._gate_fd)  # as when this process is gone: the gate closes unopened
+    unopened._gate_fd = -1
+    _, status = os.waitpid(pid, 0)
+    unopened._pid = None
+    os.close(unopened._read_fd)
+    assert os.waitstatus_to_exitcode(status) == 1  # ended without running the function

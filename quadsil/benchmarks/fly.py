@@ -302,4 +302,4 @@ def _line(label: str, f: dict) -> str:
     return (f"{label}: {g('sim_s', '.2f')} s flown in {g('wall_s', '.3f')} s wall "
             f"({g('rtf', '.1f')}x real time); start-up {g('startup_s', '.2f')} s (connect "
             f"{g('connect_s', '.2f')} s + pre-mission {g('premission_s', '.2f')} s), landing "
-            f"and offline runs {g('after_s', '.2f')} s")
+            f"and offline runs {g('after_s', '.2f')} s; whole command {g('total_wall_s', '.2f')} s")

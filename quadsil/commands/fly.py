@@ -30,6 +30,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -194,14 +195,21 @@ class _Outcome:
 
 def run(args: argparse.Namespace) -> int:
     plan = _prepare(args)
-    flight = _Flight(args, plan)
-    flight.bind()
-    flight.fly()
-    if flight.node is None:  # a signal while the node was being built
-        return _stopped_before_the_node(plan, flight)
-    outcome = _land(plan, flight)
-    plots = _Plots(args, plan, outcome)
-    summary, offline = _compare(args, plan, flight, outcome, plots)
+    # The offline runs need only the plan: a copy of this process forked now (before any
+    # thread runs) flies them from the end of the mission on, while the vehicle lands and the
+    # processes stop (earlier, they would slow the lockstep flight by their CPU).
+    offline_runs = Forked(_fly_offline, plan, None, background=True, gated=True)
+    try:
+        flight = _Flight(args, plan, on_mission_done=offline_runs.go)
+        flight.bind()
+        flight.fly()
+        if flight.node is None:  # a signal while the node was being built
+            return _stopped_before_the_node(plan, flight)
+        outcome = _land(plan, flight)
+        plots = _Plots(args, plan, outcome)
+        summary, offline = _compare(args, plan, flight, outcome, plots, offline_runs)
+    finally:
+        offline_runs.cancel()  # not wanted after all, or already in (then a no-op)
     _write_results(args, plan, outcome, summary, offline, plots)
     return _report(args, plan, flight, outcome, summary, offline)
 
@@ -322,8 +330,10 @@ def _prepare(args: argparse.Namespace) -> _Plan:
 class _Flight:
     """The processes and the offboard node of one run: started, flown, stopped by pid."""
 
-    def __init__(self, args: argparse.Namespace, plan: _Plan) -> None:
+    def __init__(self, args: argparse.Namespace, plan: _Plan,
+                 on_mission_done: Callable[[], None] | None = None) -> None:
         self.args, self.plan = args, plan
+        self.on_mission_done = on_mission_done
         self.tel = fly_telemetry.FlyTelemetry(args)  # Zenoh telemetry (runtime/fly_telemetry.py)
         self.node = None  # built by build_node, while the processes start
         self.sock = None  # the API port, bound by bind before anything starts
@@ -358,6 +368,7 @@ class _Flight:
         loaded (seconds on a first run), its logs opened."""
         self.node = self.tel.node(self.plan.node_cfg, signing_key=self.plan.signing_key)
         self.node.abort_check = self._abort_check
+        self.node.on_mission_done = self.on_mission_done
         sock, self.sock = self.sock, None
         self.node.open(sock)
         return self.node
@@ -551,24 +562,23 @@ class _Plots:
             self._failed(exc)
 
 
-def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight,
-             outcome: _Outcome, plots: _Plots) -> tuple[dict, Any]:
-    """The offline runs (skipped after a signal: out promptly) and the run's summary."""
+def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _Outcome,
+             plots: _Plots, runs: Forked) -> tuple[dict, Any]:
+    """The offline runs' results (cancelled after a signal: out promptly) and the run's
+    summary."""
     result, node, ctl = flight.result, flight.node, plan.controller
     skip = ("stopped by a signal" if flight.signals
             else "the controller failed in flight" if outcome.status == "controller_failed"
             else None)  # fmt: skip
     shown = ProgressPoller(elapsed_text(f"flying the offline comparison ({FIRST_RUN})"),
                            progress_wanted(args.quiet) and skip is None)
-    # in a forked copy of this process (forked once no other thread runs: the import of the
-    # plotting library, the progress line), while this one draws the figure that needs no
-    # offline run
+    if skip is not None:
+        runs.cancel()
     if flight.plotting_import is not None:
         flight.plotting_import.join()
-    runs = Forked(_fly_offline, plan, skip) if skip is None else None
-    with shown:
+    with shown:  # this process draws the figure that needs no offline run meanwhile
         plots.first()
-        offline, paper, skip = runs.result() if runs is not None else (None, None, skip)
+        offline, paper, skip = runs.result() if skip is None else (None, None, skip)
     summary = {
         "mission": args.mission,
         "controller": ctl.spec,

@@ -88,12 +88,18 @@ def _flynode_class():
             s = self.last_sample
             return s.time_usec * 1e-6 if s is not None else 0.0
 
+        #: Called once, in the step the mission's last sample is flown (``quadsil fly``
+        #: starts its offline runs there).
+        on_mission_done = None
+
         def _mission_step(self, sample) -> None:
-            first = self.t0_usec is None
+            first, done = self.t0_usec is None, self.mission_done
             super()._mission_step(sample)
             if first and self.t0_usec is not None and self.publisher is not None:
                 self.publisher.event(self._now(), "mission", f"{self.mission_name} running",
                                      data={"state": "running"})  # fmt: skip
+            if self.mission_done and not done and self.on_mission_done is not None:
+                self.on_mission_done()
 
         def fly(self):
             result = super().fly()

@@ -2,9 +2,14 @@
 
 :class:`Forked` forks at construction; the child runs the function, sends its result (or the
 exception it raised) back pickled through a pipe and ends with ``os._exit`` (none of the
-parent's clean-up runs twice). :meth:`Forked.result` waits for it. Without ``os.fork``, or
-when the child gives no result (e.g. a result that cannot be pickled), the function runs in
-this process when the result is asked for, so the answer is the same either way.
+parent's clean-up runs twice). :meth:`Forked.result` waits for it; :meth:`Forked.cancel`
+stops it by pid. ``gated=True``: the child is forked now (before this process starts threads)
+but runs the function only once :meth:`Forked.go` (or ``result``) says so; it ends without
+running it if this process closes the gate first (cancelled, or gone). ``background=True``: the
+child ignores SIGINT (a terminal's Ctrl-C is this process's to handle, and it cancels the
+child). Without ``os.fork``, or when the child gives no result (e.g. a result that
+cannot be pickled), the function runs in this process when the result is asked for, so the
+answer is the same either way.
 """
 
 from __future__ import annotations
@@ -20,18 +25,27 @@ from typing import Any
 class Forked:
     """``fn(*args)`` running in a forked child (module doc)."""
 
-    def __init__(self, fn: Callable[..., Any], *args: Any) -> None:
+    def __init__(self, fn: Callable[..., Any], *args: Any, background: bool = False,
+                 gated: bool = False) -> None:
         self._fn, self._args = fn, args
         self._pid: int | None = None
         self._read_fd = -1
+        self._gate_fd = -1  # the write end of the gate; closed once the child may run
         if not hasattr(os, "fork"):
             return
         read_fd, write_fd = os.pipe()
+        gate_read, gate_write = os.pipe() if gated else (-1, -1)
         pid = os.fork()
         if pid == 0:  # the child
             code = 1
             try:
                 os.close(read_fd)
+                if background:
+                    signal.signal(signal.SIGINT, signal.SIG_IGN)
+                if gated:
+                    os.close(gate_write)
+                    if os.read(gate_read, 1) != b"g":  # the gate closed unopened
+                        os._exit(code)
                 try:
                     outcome = (True, fn(*args))
                 except Exception as exc:  # the parent raises it
@@ -43,12 +57,37 @@ class Forked:
             finally:
                 os._exit(code)
         os.close(write_fd)
-        self._pid, self._read_fd = pid, read_fd
+        if gated:
+            os.close(gate_read)
+        self._pid, self._read_fd, self._gate_fd = pid, read_fd, gate_write
+
+    def go(self) -> None:
+        """Let a gated child run the function (no-op once said, or without a gate)."""
+        fd, self._gate_fd = self._gate_fd, -1
+        if fd >= 0:
+            with contextlib.suppress(OSError):  # a child already gone: result() tells
+                os.write(fd, b"g")
+            os.close(fd)
+
+    def cancel(self) -> None:
+        """Stop the child by pid (its result no longer wanted); reaped, nothing computed
+        here. A no-op once the result is in."""
+        pid, self._pid = self._pid, None
+        if self._gate_fd >= 0:
+            os.close(self._gate_fd)
+            self._gate_fd = -1
+        if pid is None:
+            return
+        os.close(self._read_fd)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
 
     def result(self) -> Any:
         """The function's result (its exception raised here)."""
         if self._pid is None:
             return self._fn(*self._args)
+        self.go()
         pid, self._pid = self._pid, None
         data = b""
         try:
