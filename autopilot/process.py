@@ -29,6 +29,7 @@ from quadsil.autopilot.flight.core import FlightCore
 from quadsil.autopilot.flight.estimator import GpsSample
 from quadsil.bridge.simulator_link.hil_client import HilClient
 from quadsil.bridge.wall_pace import WallPace
+from quadsil.model.port_layout import api_local_port, gcs_local_port, hil_port
 
 log = logging.getLogger(__name__)
 
@@ -67,9 +68,9 @@ def free_instance(first: int = 0) -> int | None:
     (UDP 18570+i, 14580+i) are all free on loopback, or None."""
     for i in range(first, 10):
         if (
-            port_free(4560 + i, socket.SOCK_STREAM)
-            and port_free(18570 + i, socket.SOCK_DGRAM)
-            and port_free(14580 + i, socket.SOCK_DGRAM)
+            port_free(hil_port(i), socket.SOCK_STREAM)
+            and port_free(gcs_local_port(i), socket.SOCK_DGRAM)
+            and port_free(api_local_port(i), socket.SOCK_DGRAM)
         ):
             return i
     return None

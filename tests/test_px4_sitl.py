@@ -39,11 +39,10 @@ from quadsil.bridge.px4.sitl import (
     Px4Sitl,
     Px4SitlConfig,
     Px4SitlError,
-    api_port,
     free_instance,
-    hil_port,
     instance_is_free,
 )
+from quadsil.model.port_layout import api_remote_port, hil_port
 
 logger = logging.getLogger(__name__)
 
@@ -199,7 +198,7 @@ class ApiLink:
 
     def __init__(self, instance: int, px4: Px4Sitl) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", api_port(instance)))
+        self.sock.bind(("127.0.0.1", api_remote_port(instance)))
         self.sock.settimeout(0.1)
         self.mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
         self.mav.robust_parsing = True
@@ -528,7 +527,7 @@ def test_px4_environment_stays_local_and_stock(
     sitl.workdir = tmp_path / "w"
     cmd = sitl.command()
     assert cmd[1:5] == ["-d", "-i", "3", "-w"] and cmd[-1] == str(tmp_path / "etc")
-    assert (hil_port(3), api_port(3)) == (4563, 14543)
+    assert (hil_port(3), api_remote_port(3)) == (4563, 14543)
 
 
 @pytest.mark.px4

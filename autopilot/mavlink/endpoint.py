@@ -60,6 +60,12 @@ from quadsil.bridge.mavlink.signing import (
 from quadsil.bridge.simulator_link.lockstep_gate import LockstepGate
 from quadsil.bridge.simulator_link.lockstep_participant import participant_port
 from quadsil.bridge.simulator_link.lockstep_rules import participant_key
+from quadsil.model.port_layout import (
+    GCS_REMOTE_PORT,
+    api_local_port,
+    api_remote_port,
+    gcs_local_port,
+)
 
 log = logging.getLogger(__name__)
 #: The step of the lockstep the participant port tells joining participants (the HIL_SENSOR
@@ -70,11 +76,6 @@ PARTICIPANT_STEP_US = 4000
 def _never() -> bool:
     return False
 M = mavlink2
-
-GCS_LOCAL_PORT = 18570
-GCS_REMOTE_PORT = 14550
-API_LOCAL_PORT = 14580
-API_REMOTE_PORT = 14540
 
 STATUSTEXT_INTERVAL_USEC = 50_000  # <= 20 Hz (mavlink_main.cpp)
 STATUSTEXT_QUEUE = 64
@@ -88,10 +89,9 @@ _UNBUILT = object()  # a stream payload not packed (yet, or the packer failed)
 
 def instance_ports(instance: int) -> dict[str, tuple[int, int]]:
     """(local, remote) UDP ports of the GCS and API links of vehicle ``instance`` (RCMAV)."""
-    api_remote = API_REMOTE_PORT + instance if instance <= 9 else API_REMOTE_PORT + 9
     return {
-        "gcs": (GCS_LOCAL_PORT + instance, GCS_REMOTE_PORT),
-        "api": (API_LOCAL_PORT + instance, api_remote),
+        "gcs": (gcs_local_port(instance), GCS_REMOTE_PORT),
+        "api": (api_local_port(instance), api_remote_port(instance)),
     }
 
 

@@ -83,6 +83,7 @@ from quadsil.model.paper_model import (
     S_Z,
     ModelReading,
 )
+from quadsil.model.port_layout import api_remote_port
 from quadsil.model.reference_layout import CONSTANT_AXES, TRACKED_AXES, Mission
 from quadsil.vehicle.airframes.flight_airframe import FlightAirframe
 from quadsil.vehicle.thrust_model import ThrustModel, paper_params_for
@@ -90,16 +91,10 @@ from quadsil.vehicle.thrust_model import ThrustModel, paper_params_for
 log = logging.getLogger(__name__)
 M = mavlink2
 
-API_REMOTE_PORT = 14540  # PX4 SITL API link: the autopilot sends to 127.0.0.1:14540+i
 SYSTEM_ID = 255
 COMPONENT_ID = M.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 AUTOPILOT_COMPONENT = M.MAV_COMP_ID_AUTOPILOT1
 PREARM_BIT = M.MAV_SYS_STATUS_PREARM_CHECK
-
-
-def api_port(instance: int) -> int:
-    """The node's API port for vehicle instance ``instance`` (where the autopilot sends)."""
-    return API_REMOTE_PORT + (instance if instance <= 9 else 9)
 
 
 def bind_api_port(host: str, port: int) -> socket.socket:
@@ -318,7 +313,7 @@ class OffboardNode:
         scratch = np.zeros(N_ACC)
         indices_start(scratch, 0.0)
         indices_add(scratch, 0.0, 0.0)
-        self.port = api_port(config.instance)
+        self.port = api_remote_port(config.instance)
         self.sock: socket.socket | None = None
         self.mav = M.MAVLink(_SocketSink(self), SYSTEM_ID, COMPONENT_ID)
         self.parser = M.MAVLink(None, SYSTEM_ID, COMPONENT_ID)
@@ -892,4 +887,4 @@ class OffboardNode:
         }
 
 
-__all__ = ["FlightResult", "NodeConfig", "OffboardNode", "Phase", "api_port", "bind_api_port"]
+__all__ = ["FlightResult", "NodeConfig", "OffboardNode", "Phase", "bind_api_port"]

@@ -36,6 +36,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from quadsil.model.port_layout import api_local_port, api_remote_port, gcs_local_port, hil_port
+
 logger = logging.getLogger(__name__)
 
 #: Environment variable naming the PX4 SITL build directory (holding ``bin/px4`` and ``etc/``).
@@ -105,21 +107,11 @@ class Px4Marker(enum.Enum):
 def px4_udp_ports(instance: int) -> dict[str, int]:
     """The UDP ports PX4 instance ``instance`` binds (``px4-rc.mavlink``), by link name."""
     return {
-        "gcs": 18570 + instance,
-        "api": 14580 + instance,
+        "gcs": gcs_local_port(instance),
+        "api": api_local_port(instance),
         "payload": 14280 + instance,
         "gimbal": 13030 + instance,
     }
-
-
-def api_port(instance: int) -> int:
-    """The loopback UDP port PX4 sends its API/offboard link to (14540+i, 14549 above 9)."""
-    return 14540 + instance if instance <= 9 else 14549
-
-
-def hil_port(instance: int) -> int:
-    """The TCP port of the vehicle's HIL server that PX4 connects to (4560+i)."""
-    return 4560 + instance
 
 
 @dataclass(frozen=True)
@@ -246,7 +238,7 @@ def instance_is_free(instance: int) -> bool:
     """
     if _lock_held(instance):
         return False
-    udp = [*px4_udp_ports(instance).values(), api_port(instance)]
+    udp = [*px4_udp_ports(instance).values(), api_remote_port(instance)]
     return not any(_udp_port_busy(p) for p in udp) and not _tcp_port_busy(hil_port(instance))
 
 

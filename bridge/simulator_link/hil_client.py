@@ -25,10 +25,10 @@ from quadsil.bridge.simulator_link.hil_codec import (
     HilEncoder,
     HilParser,
 )
+from quadsil.model.port_layout import hil_port
 
 log = logging.getLogger(__name__)
 
-HIL_BASE_PORT = 4560
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP = 1
@@ -54,7 +54,7 @@ class HilClient:
     ) -> None:
         self.instance = instance
         self.host = host
-        self.port = HIL_BASE_PORT + instance if port is None else port
+        self.port = hil_port(instance) if port is None else port
         self.system_id = instance + 1
         self.sock: socket.socket | None = None
         self._mav = self._new_mav()

@@ -40,12 +40,12 @@ from quadsil.bridge.simulator_link.hil_messages import (
     decode_actuator_frame,
 )
 from quadsil.bridge.wall_pace import WallPace
+from quadsil.model.port_layout import hil_port
 from quadsil.vehicle.flight_vehicle import FlightVehicle, SensorFrame
 from quadsil.vehicle.ground import CrashReason
 
 log = logging.getLogger(__name__)
 
-HIL_BASE_PORT = 4560
 SEND_TIMEOUT_S = 5.0
 #: Lockstep: the longest single wait for the answer before the loop looks at stop/stall.
 ANSWER_WAIT_S = 0.1
@@ -129,7 +129,7 @@ class HilConfig:
 
     @property
     def tcp_port(self) -> int:
-        return self.port if self.port is not None else HIL_BASE_PORT + self.instance
+        return self.port if self.port is not None else hil_port(self.instance)
 
 
 @dataclass

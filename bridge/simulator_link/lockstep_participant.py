@@ -27,18 +27,18 @@ import logging
 import socket
 import time
 
+from quadsil.model.port_layout import hil_port
+
 log = logging.getLogger(__name__)
 
-#: The participant port of vehicle instance i is UDP 4560+i, the number of its HIL TCP port.
-PARTICIPANT_BASE_PORT = 4560
 DEFAULT_TIMEOUT_S = 1.0
 #: Equal sample spacings in a row that make a participant's period (when not given).
 STEADY = 4
 
 
 def participant_port(instance: int) -> int:
-    """The vehicle's participant port (UDP) for ``instance``."""
-    return PARTICIPANT_BASE_PORT + instance
+    """The participant port (UDP) of ``instance``: the number of its HIL TCP port."""
+    return hil_port(instance)
 
 
 def encode(op: str, **fields: object) -> bytes:

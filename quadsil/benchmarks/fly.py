@@ -157,13 +157,14 @@ def _free_instance() -> int | None:
         free_instance,
         port_free,
     )
+    from quadsil.model.port_layout import api_remote_port
 
     first = 0
     while first <= 9:
         i = free_instance(first)
         if i is None:
             return None
-        if port_free(14540 + i, socket.SOCK_DGRAM):
+        if port_free(api_remote_port(i), socket.SOCK_DGRAM):
             return i
         first = i + 1
     return None

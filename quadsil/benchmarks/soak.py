@@ -25,7 +25,6 @@ import math
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -114,11 +113,9 @@ def _node_main(instance: int, endpoint: str, airframe: str) -> None:
 
 
 def _instance_free(i: int) -> bool:
-    from quadsil.autopilot.process import port_free
+    from quadsil.runtime.instance_ports import taken_port
 
-    return port_free(4560 + i, socket.SOCK_STREAM) and all(
-        port_free(base + i, socket.SOCK_DGRAM) for base in (18570, 14580, 14540)
-    )
+    return taken_port(i, node=True) is None
 
 
 def _commands(instance: int, endpoint: str, airframe: str, out: Path,

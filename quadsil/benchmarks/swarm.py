@@ -30,11 +30,11 @@ import psutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.benchmarks.common import add_json_option, write_json_atomic
+from quadsil.model.port_layout import api_local_port
 from quadsil.runtime.errors import UsageError
 
 DEFAULT_COUNTS = "1,2,4,6,8,10,12,14,16"
 RATE_HZ = 250.0
-API_LOCAL_PORT = 14580
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 
 
@@ -80,15 +80,10 @@ def _counts(text: str) -> list[int]:
 
 def _free_first(start: int, n: int) -> int | None:
     """The first instance from ``start`` with n consecutive instances whose ports are free."""
-    from quadsil.autopilot.process import port_free
-
-    def free(i: int) -> bool:
-        return (port_free(4560 + i, socket.SOCK_STREAM)
-                and port_free(18570 + i, socket.SOCK_DGRAM)
-                and port_free(API_LOCAL_PORT + i, socket.SOCK_DGRAM))  # fmt: skip
+    from quadsil.runtime.instance_ports import taken_port
 
     for first in range(start, 100 - n + 1):
-        if all(free(i) for i in range(first, first + n)):
+        if all(taken_port(i) is None for i in range(first, first + n)):
             return first
     return None
 
@@ -104,7 +99,7 @@ class _Pilot:
         self.sock.setblocking(False)
         self.mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
         self.mav.robust_parsing = True
-        self.dest = ("127.0.0.1", API_LOCAL_PORT + instance)
+        self.dest = ("127.0.0.1", api_local_port(instance))
         self.armed = False
         self.alt_m = 0.0
         self.next_try = 0.0

@@ -11,7 +11,12 @@ import json
 import logging
 import signal
 
-from quadsil.bridge.px4.sitl import api_port  # the port the API link sends to
+from quadsil.model.port_layout import (
+    GCS_REMOTE_PORT,
+    api_local_port,
+    api_remote_port,
+    gcs_local_port,
+)
 from quadsil.runtime.autopilot_run import (
     AUTOPILOT_RATES,
     LOCKSTEP_LINE,
@@ -51,8 +56,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _stop)
     print(
         f"autopilot {args.instance}: HIL tcp 127.0.0.1:{ap.hil.port}, "
-        f"GCS udp {18570 + args.instance}->14550, API udp {14580 + args.instance}->"
-        f"{api_port(args.instance)}",
+        f"GCS udp {gcs_local_port(args.instance)}->{GCS_REMOTE_PORT}, API udp "
+        f"{api_local_port(args.instance)}->{api_remote_port(args.instance)}",
         flush=True,
     )
     endpoint = ap.endpoint if ap.offboard_lockstep or ap.participants else None

@@ -353,10 +353,11 @@ class _Flight:
     def bind(self) -> None:
         """Bind the API port first: a busy port fails before anything starts (the node,
         built later, takes the socket over)."""
-        from quadsil.bridge.offboard.offboard_node import api_port, bind_api_port
+        from quadsil.bridge.offboard.offboard_node import bind_api_port
+        from quadsil.model.port_layout import api_remote_port
 
         cfg = self.plan.node_cfg
-        port = api_port(cfg.instance)
+        port = api_remote_port(cfg.instance)
         try:
             self.sock = bind_api_port(cfg.host, port)
         except OSError as exc:

@@ -32,6 +32,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from quadsil.model.port_layout import (
+    GCS_REMOTE_PORT,
+    api_local_port,
+    api_remote_port,
+    gcs_local_port,
+    hil_port,
+)
 from quadsil.runtime.controller_options import add_controller_arguments, flight_controller
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.instance_ports import MAX_INSTANCE, check_instance_ports, instance_number
@@ -356,9 +363,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"quadsil up: {args.vehicles} x {args.airframe}, {clock}", flush=True)
         for i in range(args.first_instance, args.first_instance + args.vehicles):
             print(
-                f"  vehicle {i} (system id {i + 1}): GCS udp 127.0.0.1:14550 "
-                f"(from {18570 + i}), API udp 127.0.0.1:{14540 + min(i, 9)} (from {14580 + i}), "
-                f"HIL tcp 127.0.0.1:{4560 + i}",
+                f"  vehicle {i} (system id {i + 1}): GCS udp 127.0.0.1:{GCS_REMOTE_PORT} "
+                f"(from {gcs_local_port(i)}), API udp 127.0.0.1:{api_remote_port(i)} "
+                f"(from {api_local_port(i)}), HIL tcp 127.0.0.1:{hil_port(i)}",
                 flush=True,
             )
         if args.zenoh:

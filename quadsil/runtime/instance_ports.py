@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import socket
 
+from quadsil.model.port_layout import api_local_port, api_remote_port, gcs_local_port, hil_port
 from quadsil.runtime.errors import UsageError
 
 #: Instances of every command: 0..MAX_INSTANCE (from 10 on the API link sends to UDP 14549,
@@ -35,14 +36,14 @@ def instance_ports(i: int, vehicle: bool = True, autopilot: bool = True,
     (``participants``: the lockstep participant port, UDP at the HIL port's number)."""
     out = []
     if vehicle:
-        out.append((4560 + i, socket.SOCK_STREAM, "HIL tcp"))
+        out.append((hil_port(i), socket.SOCK_STREAM, "HIL tcp"))
     if participants:
-        out.append((4560 + i, socket.SOCK_DGRAM, "lockstep participant udp"))
+        out.append((hil_port(i), socket.SOCK_DGRAM, "lockstep participant udp"))
     if autopilot:
-        out.append((18570 + i, socket.SOCK_DGRAM, "GCS udp"))
-        out.append((14580 + i, socket.SOCK_DGRAM, "API udp"))
+        out.append((gcs_local_port(i), socket.SOCK_DGRAM, "GCS udp"))
+        out.append((api_local_port(i), socket.SOCK_DGRAM, "API udp"))
     if node:
-        out.append((14540 + i if i <= 9 else 14549, socket.SOCK_DGRAM, "offboard node udp"))
+        out.append((api_remote_port(i), socket.SOCK_DGRAM, "offboard node udp"))
     return out
 
 
