@@ -15,7 +15,6 @@ from the nominal release, so the time spent on the vehicles before it counts in 
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import select
 import threading
@@ -87,40 +86,37 @@ def run_autopilots(autopilots: Sequence, stop: threading.Event) -> None:
     ``stop``: one ``select`` over their simulator sockets wakes the process; each autopilot
     with data handles it as its own ``run`` loop does (answer each HIL_SENSOR at once, poll
     its endpoint on its schedule); an autopilot without sensors polls its endpoint every
-    ``IDLE_ENDPOINT_PERIOD_S`` (its clock frozen); lost simulator links are reconnected."""
+    ``IDLE_ENDPOINT_PERIOD_S`` (its clock frozen); lost simulator links are reconnected.
+    The caller, who built them, closes them."""
     monotonic = time.monotonic
     last_poll = [monotonic()] * len(autopilots)
     next_connect = 0.0
-    try:
-        while not stop.is_set():
-            now = monotonic()
-            if now >= next_connect:
-                next_connect = now + CONNECT_PERIOD_S
-                for ap in autopilots:
-                    if not ap.hil.connected:
-                        ap.hil.try_connect()
-            socks = [ap.hil.sock for ap in autopilots if ap.hil.sock is not None]
-            if socks:
-                try:
-                    ready = set(select.select(socks, [], [], IDLE_ENDPOINT_PERIOD_S)[0])
-                except (OSError, ValueError):
-                    ready = set(socks)  # a socket closed meanwhile: its poll says so
-            else:
-                time.sleep(IDLE_ENDPOINT_PERIOD_S)
-                ready = set()
-            now = monotonic()
-            for k, ap in enumerate(autopilots):
-                if ap.hil.sock is not None and ap.hil.sock in ready:
-                    stepped = False
-                    for m in ap.hil.poll(0.0):
-                        ap.handle(m)
-                        stepped = stepped or m.mtype == "HIL_SENSOR"
-                    if stepped:
-                        last_poll[k] = now
-                if now - last_poll[k] > IDLE_ENDPOINT_PERIOD_S:
-                    ap._poll_endpoint()  # clock frozen: still answer the ground links
+    while not stop.is_set():
+        now = monotonic()
+        if now >= next_connect:
+            next_connect = now + CONNECT_PERIOD_S
+            for ap in autopilots:
+                if not ap.hil.connected:
+                    ap.hil.try_connect()
+        socks = [ap.hil.sock for ap in autopilots if ap.hil.sock is not None]
+        if socks:
+            try:
+                ready = set(select.select(socks, [], [], IDLE_ENDPOINT_PERIOD_S)[0])
+            except (OSError, ValueError):
+                ready = set(socks)  # a socket closed meanwhile: its poll says so
+        else:
+            time.sleep(IDLE_ENDPOINT_PERIOD_S)
+            ready = set()
+        now = monotonic()
+        for k, ap in enumerate(autopilots):
+            if ap.hil.sock is not None and ap.hil.sock in ready:
+                stepped = False
+                for m in ap.hil.poll(0.0):
+                    ap.handle(m)
+                    stepped = stepped or m.mtype == "HIL_SENSOR"
+                if stepped:
                     last_poll[k] = now
-    finally:
-        for ap in autopilots:
-            with contextlib.suppress(Exception):
-                ap.close()
+            if now - last_poll[k] > IDLE_ENDPOINT_PERIOD_S:
+                ap._poll_endpoint()  # clock frozen: still answer the ground links
+                last_poll[k] = now
+
