@@ -514,7 +514,7 @@ def test_compiled_rk4_step_equals_its_interpreted_source_bit_for_bit():
     for _ in range(200):
         inputs = (*rng.uniform(-1, 1, 2), rng.uniform(10, 20), *rng.uniform(-0.3, 0.3, 3),
                   *rng.uniform(-0.1, 0.1, 3), rng.uniform(-0.01, 0.01))
-        args = (*b.x, *(float(v) for v in inputs), DT, b._consts)
+        args = (*b.x, *(float(v) for v in inputs), DT, b.consts)
         assert rk4_free_step(*args) == rk4_free_step.py_func(*args)
         b.x = list(rk4_free_step(*args)[:13])
 

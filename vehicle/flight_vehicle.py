@@ -224,7 +224,7 @@ class FlightVehicle:
         r = self.rotors
         _air.air_step(*(0.0,) * 6, 1.0, *(0.0,) * 6, 0.0, 0.004, False, self._cmds.copy(),
                       False, r.consts.copy(), r.geometry, r.state.copy(), r.wrench.copy(),
-                      self.body._consts, self._air_params, self.ground.feet_array,
+                      self.body.consts, self._air_params, self.ground.feet_array,
                       self._air_table, self._dist.out.copy(), self._air_out.copy())
 
     # ------------------------------------------------------------------ lifecycle
@@ -291,7 +291,7 @@ class FlightVehicle:
             status = _air.air_step(
                 *x, t_s, h, ground.state is ContactState.AIRBORNE, self._cmds, self.armed,
                 rotors.consts_for(h), rotors.geometry, rotors.state, rotors.wrench,
-                body._consts, self._air_params, ground.feet_array, self._air_table,
+                body.consts, self._air_params, ground.feet_array, self._air_table,
                 self._dist.out, self._air_out)  # fmt: skip
             o = self._air_out.tolist()
             if status == _air.AIR_DONE:

@@ -418,7 +418,7 @@ class Ground:
         fb[9] = h_rotor_z
         x = self._x
         x[:] = body.x
-        rk4_contact_step(x, fb, dt_s, self.substeps(dt_s), body._consts, body.gravity_m_s2,
+        rk4_contact_step(x, fb, dt_s, self.substeps(dt_s), body.consts, body.gravity_m_s2,
                          self.feet_array, self.anchor_xy, self.anchored, self.contact_params,
                          self._work, self._acc)
         body.x = x.tolist()

@@ -85,11 +85,12 @@ class RigidBody:
         self._inv_i = (1.0 / ix, 1.0 / iy, 1.0 / iz)
         self._i_diff = (iz - iy, ix - iz, iy - ix)
         self._dang = tuple(float(d) for d in angular_damping_n_m_s_rad)
-        #: what :func:`rk4_free_step` reads: 1/m, drag/m, 1/I, the Euler terms, damping
-        self._consts = np.array((self._inv_m, *self._dlin, *self._inv_i, *self._i_diff,
+        #: what :func:`rk4_free_step` (and the compiled air and contact steps) read: 1/m,
+        #: drag/m, 1/I, the Euler terms, damping
+        self.consts = np.array((self._inv_m, *self._dlin, *self._inv_i, *self._i_diff,
                                  *self._dang))
         # load the compiled step now (from numba's cache), not in the first lockstep step
-        rk4_free_step(*(1.0,) * 13, *(0.0,) * 10, 1.0, self._consts)
+        rk4_free_step(*(1.0,) * 13, *(0.0,) * 10, 1.0, self.consts)
         self.x: list[float] = [0.0] * 13
         self.x[QW] = 1.0
         #: Mean world acceleration over the last step (m/s^2, ENU); what an IMU integrates.
@@ -172,7 +173,7 @@ class RigidBody:
         tx, ty, tz = tau_body
         r = rk4_free_step(*self.x, fx, fy, fz, a_ext[0], a_ext[1],
                           a_ext[2] - self.gravity_m_s2, tx, ty, tz, h_rotor_z, dt_s,
-                          self._consts)  # fmt: skip
+                          self.consts)  # fmt: skip
         self.x = list(r[:13])
         self.accel_enu_m_s2 = r[13:]
 
@@ -253,7 +254,7 @@ def rk4_free_step(px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, fx, fy, fz
                   tx, ty, tz, h, dt_s, consts):  # fmt: skip
     """One RK4 step of :meth:`RigidBody.derivative`'s equations on scalars: the 13 states,
     the body force, the external plus gravity acceleration (g*), the body torque, the rotor
-    momentum h, the step and ``RigidBody._consts``; returns the 13 new states (quaternion
+    momentum h, the step and ``RigidBody.consts``; returns the 13 new states (quaternion
     renormalised) and the mean world acceleration over the step."""
     im, cx, cy, cz, iix, iiy, iiz, d1, d2, d3, ex, ey, ez = (
         consts[0], consts[1], consts[2], consts[3], consts[4], consts[5], consts[6],

@@ -98,7 +98,7 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
     parser = HilParser()
     body = vehicle.body
     rk4_args = (*body.x, 0.1, -0.1, 15.0, 0.05, -0.05, 0.1 - iris.gravity_m_s2, 0.01, -0.01,
-                0.002, 0.001, 0.004, body._consts)  # fmt: skip
+                0.002, 0.001, 0.004, body.consts)  # fmt: skip
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     odometry = mavlink2.MAVLink_odometry_message(
         123_456_789, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.0, 2.0, -3.0,
