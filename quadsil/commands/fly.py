@@ -198,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
     # The offline runs need only the plan: a copy of this process forked now (before any
     # thread runs) flies them from the end of the mission on, while the vehicle lands and the
     # processes stop (earlier, they would slow the lockstep flight by their CPU).
-    offline_runs = Forked(_fly_offline, plan, None, background=True, gated=True)
+    offline_runs = Forked(_fly_offline, plan, background=True, gated=True)
     try:
         flight = _Flight(args, plan, on_mission_done=offline_runs.go)
         flight.bind()
@@ -603,14 +603,12 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _O
     return summary, offline
 
 
-def _fly_offline(plan: _Plan, skip: str | None) -> tuple[Any, Any, str | None]:
-    """The offline runs of the comparison: (flight model's, paper model's, why skipped)."""
+def _fly_offline(plan: _Plan) -> tuple[Any, Any, str | None]:
+    """The offline runs of the comparison: (flight model's, paper model's, why not run)."""
     from quadsil.sim.flight_runner import run_flight
     from quadsil.sim.runner import run_offline
 
     ctl = plan.controller
-    if skip is not None:
-        return None, None, skip
     if ctl.kind is not None:
         return run_flight(plan.flight_cfg), run_offline(plan.offline_cfg), None
     # a plug-in of its own: the same controller offline, built anew
