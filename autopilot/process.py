@@ -29,7 +29,7 @@ from quadsil.autopilot.flight.core import FlightCore
 from quadsil.autopilot.flight.estimator import GpsSample
 from quadsil.bridge.simulator_link.hil_client import HilClient
 from quadsil.bridge.wall_pace import WallPace
-from quadsil.model.port_layout import api_local_port, gcs_local_port, hil_port
+from quadsil.model import port_layout
 
 log = logging.getLogger(__name__)
 
@@ -68,9 +68,9 @@ def free_instance(first: int = 0) -> int | None:
     (UDP 18570+i, 14580+i) are all free on loopback, or None."""
     for i in range(first, 10):
         if (
-            port_free(hil_port(i), socket.SOCK_STREAM)
-            and port_free(gcs_local_port(i), socket.SOCK_DGRAM)
-            and port_free(api_local_port(i), socket.SOCK_DGRAM)
+            port_free(port_layout.hil_port(i), socket.SOCK_STREAM)
+            and port_free(port_layout.gcs_local_port(i), socket.SOCK_DGRAM)
+            and port_free(port_layout.api_local_port(i), socket.SOCK_DGRAM)
         ):
             return i
     return None
@@ -116,7 +116,7 @@ class Autopilot:
         self.instance = instance
         if estimator != "truth":
             # the estimator's declination comes from the World Magnetic Model when GPS first
-            # fixes the origin: its import, paid then, would hold the lockstep for 0.1-0.3 s
+            # fixes the origin: its import, paid then, would hold the lockstep
             from quadsil.vehicle.sensors.magnetometer import load_field_model
 
             threading.Thread(target=load_field_model, name="import WMM", daemon=True).start()

@@ -117,10 +117,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def entry() -> int:
-    """The ``quadsil`` program: :func:`main`, then the interpreter's exit made quick. With the
-    compiled kernels loaded, its final garbage collections over every imported module took
-    0.3-0.5 s after each vehicle's and autopilot's run; nothing is left to collect here
-    (files are closed, logs flushed), so the objects are frozen out of them."""
+    """The ``quadsil`` program: :func:`main`, then every object frozen out of the
+    interpreter's final garbage collections (nothing is left to collect: files are closed,
+    logs flushed), so that the process exits at once (docs/architecture.md)."""
     code = main()
     gc.freeze()
     return code

@@ -10,6 +10,7 @@ the echo.
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 
@@ -76,7 +77,7 @@ class _Script:
 @pytest.fixture
 def rig(tmp_path):
     instance = pick_instance()
-    if not port_free(participant_port(instance), __import__("socket").SOCK_DGRAM):
+    if not port_free(participant_port(instance), socket.SOCK_DGRAM):
         pytest.skip(f"udp {participant_port(instance)} is taken")
     core = FakeCore(system_id=instance + 1)
     ep = MavlinkEndpoint(core, ParamStore(instance, tmp_path), instance, participants=True)

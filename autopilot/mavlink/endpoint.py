@@ -68,14 +68,11 @@ from quadsil.model.port_layout import (
 )
 
 log = logging.getLogger(__name__)
+M = mavlink2
+
 #: The step of the lockstep the participant port tells joining participants (the HIL_SENSOR
 #: period of the vehicle, 250 Hz)
 PARTICIPANT_STEP_US = 4000
-
-
-def _never() -> bool:
-    return False
-M = mavlink2
 
 STATUSTEXT_INTERVAL_USEC = 50_000  # <= 20 Hz (mavlink_main.cpp)
 STATUSTEXT_QUEUE = 64
@@ -85,6 +82,10 @@ CLOCK_JUMP_BACK_USEC = 1_000_000  # a larger step back in autopilot time restart
 GCS_LOCKSTEP_PERIOD_USEC = 7500
 _ODOMETRY_ID = M.MAVLINK_MSG_ID_ODOMETRY
 _UNBUILT = object()  # a stream payload not packed (yet, or the packer failed)
+
+
+def _never() -> bool:
+    return False
 
 
 def instance_ports(instance: int) -> dict[str, tuple[int, int]]:

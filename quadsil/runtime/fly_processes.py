@@ -120,27 +120,29 @@ class CrashWatch:
         return self.seen
 
 
-def vehicle_final(out: Path) -> dict:
-    """The ``"final"`` of the vehicle's manifest in run directory ``out`` ({} if unreadable)."""
+def _vehicle_manifest(out: Path) -> dict:
+    """The vehicle's manifest in run directory ``out`` ({} if unreadable)."""
     import json
 
     with contextlib.suppress(OSError, ValueError):
-        return json.loads((out / "vehicle" / "manifest.json").read_text()).get("final") or {}
+        manifest = json.loads((out / "vehicle" / "manifest.json").read_text())
+        return manifest if isinstance(manifest, dict) else {}
     return {}
+
+
+def vehicle_final(out: Path) -> dict:
+    """The ``"final"`` of the vehicle's manifest in run directory ``out`` ({} if unreadable)."""
+    return _vehicle_manifest(out).get("final") or {}
 
 
 def lockstep_account(out: Path, instance: int) -> dict | None:
     """The account of the lockstep's holder in run directory ``out``: the vehicle's gate
     (its manifest, under PX4) or the embedded autopilot's (its log's last line)."""
-    import json
-
     from quadsil.runtime.autopilot_run import lockstep_account as autopilot_account
 
-    with contextlib.suppress(OSError, ValueError):
-        gate = json.loads((out / "vehicle" / "manifest.json").read_text()).get(
-            "lockstep_participants")
-        if gate:
-            return gate
+    gate = _vehicle_manifest(out).get("lockstep_participants")
+    if gate:
+        return gate
     with contextlib.suppress(OSError):
         return autopilot_account((out / "autopilot.log").read_text(errors="replace"), instance)
     return None

@@ -42,8 +42,8 @@ class MagParams:
 
 
 def load_field_model() -> None:
-    """Import the World Magnetic Model's package (0.1-0.3 s, most of it its geoid grid), so
-    that the first :func:`earth_field_ned_gauss` costs only its arithmetic (about 30 ms)."""
+    """Import the World Magnetic Model's package (most of its cost is its geoid grid), so
+    that the first :func:`earth_field_ned_gauss` costs only its arithmetic."""
     import wmm  # noqa: F401
 
 
