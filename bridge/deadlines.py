@@ -46,25 +46,31 @@ MAX_PENDING = 250
 
 
 class Histogram:
-    """Counts of non-negative durations in ``BIN_S`` bins, with the exact maximum."""
+    """Counts of non-negative durations in ``BIN_S`` bins, with the exact maximum. Only the
+    bins that were hit are kept (``counts``: bin index -> count), so that a snapshot costs
+    what the hits spread over, not the ``BINS`` slots: a real-time vehicle takes one every
+    second, between two of its steps."""
 
     __slots__ = ("counts", "n", "max_s")
 
     def __init__(self) -> None:
-        self.counts = [0] * BINS
+        self.counts: dict[int, int] = {}
         self.n = 0
         self.max_s = 0.0
 
     def add(self, x_s: float) -> None:
-        self.counts[_bin(x_s)] += 1
+        i = _bin(x_s)
+        counts = self.counts
+        counts[i] = counts.get(i, 0) + 1
         self.n += 1
         if x_s > self.max_s:
             self.max_s = x_s
 
     def to_json(self) -> dict:
-        """Sparse form: {"n", "max_s", "bins": {index: count}}."""
+        """Sparse form: {"n", "max_s", "bins": {index: count}}, bins in ascending order."""
+        counts = self.counts
         return {"n": self.n, "max_s": self.max_s,
-                "bins": {str(i): c for i, c in enumerate(self.counts) if c}}  # fmt: skip
+                "bins": {str(i): counts[i] for i in sorted(counts)}}  # fmt: skip
 
 
 def _hist_sub(a: dict, b: dict | None) -> dict:

@@ -24,7 +24,16 @@ from autopilot_harness import stop_process
 from worker_instances import allowed
 
 from quadsil.autopilot.process import port_free
-from quadsil.bridge.deadlines import DeadlineMonitor, format_summary, summary, window
+from quadsil.bridge.deadlines import (
+    DeadlineMonitor,
+    Histogram,
+    _bin,
+    _upper_edge_s,
+    format_summary,
+    quantile_s,
+    summary,
+    window,
+)
 from quadsil.bridge.simulator_link.hil_peer import (
     HilPeer,
     constant_policy,
@@ -63,6 +72,22 @@ def test_monitor_counts_late_and_unanswered_steps():
     assert w["steps"] == 0 and "no steps" in format_summary("v", w)
 
 
+def test_histogram_keeps_the_bins_hit_in_ascending_order():
+    h = Histogram()
+    samples = [0.0031, 0.0002, 0.5, 0.0031, -1.0, 12.0, 0.0002, 0.0002]
+    for x in samples:
+        h.add(x)
+    want: dict[int, int] = {}
+    for x in samples:
+        want[_bin(x)] = want.get(_bin(x), 0) + 1
+    js = h.to_json()
+    assert js["bins"] == {str(i): want[i] for i in sorted(want)}
+    assert list(js["bins"]) == [str(i) for i in sorted(want)]
+    assert js["n"] == len(samples) and js["max_s"] == 12.0
+    assert quantile_s(js, 0.5) == pytest.approx(_upper_edge_s(_bin(0.0002)))
+    assert quantile_s(js, 0.75) == pytest.approx(_upper_edge_s(_bin(0.0031)))
+
+
 def _answering_peer(port: int) -> None:
     peer = HilPeer(port, constant_policy([0.0] * 4, False))
     try:
@@ -77,9 +102,12 @@ def _answering_peer(port: int) -> None:
 def test_realtime_host_paces_two_vehicles_on_the_wall_clock():
     af = flight_airframe("iris")
     servers = [HilServer(FlightVehicle(FlightVehicleConfig(airframe=af, seed=i)),
-                         HilConfig(port=0, mode=ClockMode.REALTIME)) for i in range(2)]  # fmt: skip
-    for s in servers:
+                         HilConfig(port=0, mode=ClockMode.REALTIME, report_interval_s=0.2))
+               for i in range(2)]  # fmt: skip
+    reports: list[tuple[float, int, int]] = []  # (wall, server, steps reported)
+    for k, s in enumerate(servers):
         s.bind()
+        s.on_deadline_report = lambda st, k=k: reports.append((time.monotonic(), k, st["steps"]))
     host = RealtimeHost(servers)
     th = threading.Thread(target=host.run, daemon=True)
     peers = [threading.Thread(target=_answering_peer, args=(s.port,), daemon=True)
@@ -106,6 +134,13 @@ def test_realtime_host_paces_two_vehicles_on_the_wall_clock():
         st = s.deadlines.to_json()
         assert st["steps"] > 0 and 0 <= st["missed"] <= st["steps"]
         assert s.stats.answers > 0
+    # every 0.2 s each, half an interval apart: never two reports in one step of the host
+    for k in (0, 1):
+        times = [w for w, j, _ in reports if j == k]
+        assert len(times) >= 2
+        assert all(0.15 < b - a < 0.3 for a, b in zip(times, times[1:]))
+    gaps = [abs(a - b) for a, j, _ in reports for b, i, _ in reports if j == 0 and i == 1]
+    assert min(gaps) > 0.04
 
 
 def _free_first(n: int, start: int = 40) -> int:

@@ -624,6 +624,7 @@ class HilServer:
         stop = self._stop
         while not stop.is_set():
             self.rt_release(conn, clock.release)
+            self.rt_report(clock.release)
             now, behind = clock.wait()
             if behind is not None:
                 self.rt_skip(*behind)
@@ -632,13 +633,16 @@ class HilServer:
             clock.advance()
         return None
 
-    def rt_connect(self, release: float) -> socket.socket | None:
+    def rt_connect(self, release: float, report_offset_s: float = 0.0) -> socket.socket | None:
         """Realtime, for a host of several servers: accept a waiting autopilot (no wait),
-        attach it and send its first sensors at ``release``; None when there is none."""
+        attach it and send its first sensors at ``release``; None when there is none. Its
+        deadline reports come ``report_offset_s`` later than a lone server's (a host spreads
+        its servers' reports over the interval, so that no step waits for several)."""
         conn = self._accept(0.0)
         if conn is None:
             return None
         self.rt_attach(conn)
+        self._next_report += report_offset_s
         try:
             self.rt_release(conn, release)
         except _LinkClosedError:
@@ -685,10 +689,17 @@ class HilServer:
         self.vehicle.step(self.step_s, self.commands, self.armed)
         self.stats.steps += 1
         self._after_step()
-        if self.on_deadline_report is not None and now >= self._next_report:
-            self._next_report = now + self.config.report_interval_s
-            self.on_deadline_report(self.deadlines.to_json())
         return self.config.max_steps is not None and self.stats.steps >= self.config.max_steps
+
+    def rt_report(self, now: float) -> None:
+        """Realtime, after a step's sensors went out: the deadline report hook, every
+        ``report_interval_s`` on a fixed schedule (it then costs the autopilot's answer
+        nothing; a host's servers keep the phases :meth:`rt_connect` gave them)."""
+        if self.on_deadline_report is not None and now >= self._next_report:
+            self._next_report += self.config.report_interval_s
+            if self._next_report <= now:
+                self._next_report = now + self.config.report_interval_s
+            self.on_deadline_report(self.deadlines.to_json())
 
     def rt_skip(self, late_s: float, skipped: int) -> None:
         """Realtime, ``late_s`` behind: ``skipped`` periods are counted missed."""

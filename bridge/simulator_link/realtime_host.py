@@ -54,6 +54,7 @@ class RealtimeHost:
         for s in servers:
             s.bind()
         clock = RealtimeClock(self.period_s)
+        report_spread_s = servers[0].config.report_interval_s / len(servers)
         next_accept = 0.0
         try:
             while not self._stop.is_set():
@@ -61,7 +62,7 @@ class RealtimeHost:
                     next_accept = clock.release + CONNECT_PERIOD_S
                     for k, s in enumerate(servers):
                         if conns[k] is None and not s.stopping:
-                            conns[k] = s.rt_connect(clock.release)
+                            conns[k] = s.rt_connect(clock.release, k * report_spread_s)
                 now, behind = clock.wait()
                 if behind is not None:
                     for k, s in enumerate(servers):
@@ -75,6 +76,9 @@ class RealtimeHost:
                         conns[k] = None
                     elif not s.rt_step(conns[k], now, clock.deadline):
                         conns[k] = None
+                for k, s in enumerate(servers):  # after every vehicle's sensors went out
+                    if conns[k] is not None:
+                        s.rt_report(clock.deadline)
                 clock.advance()
         finally:
             for s in servers:

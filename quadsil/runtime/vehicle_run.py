@@ -203,10 +203,22 @@ def _jsonable(obj):
     return obj
 
 
-def _write_json(path: Path, obj) -> None:
+def _write_text(path: Path, text: str) -> None:
+    """``text`` to ``path`` atomically (written beside it, then renamed over it)."""
     tmp = path.with_name("." + path.name + ".tmp")
-    tmp.write_text(json.dumps(_jsonable(obj), indent=2) + "\n")
+    tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def _write_json(path: Path, obj) -> None:
+    _write_text(path, json.dumps(_jsonable(obj), indent=2) + "\n")
+
+
+def _write_deadline_report(path: Path, stats: dict) -> None:
+    """The deadline report (quadsil/bridge/deadlines.py ``to_json``, plain JSON values),
+    rewritten every second between two real-time steps: on one line, which json writes in
+    C (with an indent it runs its Python encoder)."""
+    _write_text(path, json.dumps(stats) + "\n")
 
 
 def _parse_home(text: str):
@@ -377,7 +389,8 @@ class VehicleRun:
         self.realtime = hcfg.mode is ClockMode.REALTIME
         self.deadline_report = args.deadline_report if self.realtime else None
         if self.deadline_report is not None:
-            server.on_deadline_report = lambda stats: _write_json(self.deadline_report, stats)
+            server.on_deadline_report = lambda stats: _write_deadline_report(
+                self.deadline_report, stats)
         self.stopped_by: list[str] = []
         manifest = {
             "schema": "quadsil.vehicle.manifest/1",
@@ -449,7 +462,7 @@ class VehicleRun:
             manifest["deadlines"] = summary(deadlines)
             if self.deadline_report is not None:
                 with contextlib.suppress(OSError):
-                    _write_json(self.deadline_report, deadlines)
+                    _write_deadline_report(self.deadline_report, deadlines)
         manifest["final"] = {
             "time_s": vehicle.time_s,
             "contact": vehicle.contact.value,
