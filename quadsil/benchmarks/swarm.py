@@ -6,7 +6,7 @@ MIS_TAKEOFF_ALT over MAVLink, lets them hover and measures a ``--window`` of wal
 vehicle's missed deadlines (:mod:`quadsil.bridge.deadlines`) and the CPU time per step of the
 vehicle and autopilot processes. A swarm is in real time when fewer than ``--threshold`` of
 its steps missed; the figure is the largest N that was. It stops after the first N that is
-not (``--keep-going`` tries the rest). ``--per-process K`` and ``--priority fifo:N`` are
+not (``--keep-going`` tries the rest). ``--per-process K|auto`` and ``--priority fifo:N`` are
 passed to ``quadsil up``. Prints one line per N; ``--json FILE`` writes
 ``{"max_realtime_vehicles", "runs": [...per N...], ...}`` with the load average and the CPU
 the benchmark's processes did not use (``others_cpu_cores``) during each window.
@@ -32,6 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from quadsil.benchmarks.common import add_json_option, write_json_atomic
 from quadsil.model.port_layout import api_local_port
 from quadsil.runtime.errors import UsageError
+from quadsil.runtime.per_process import parse_per_process, per_process_for
 
 DEFAULT_COUNTS = "1,2,4,6,8,10,12,14,16"
 RATE_HZ = 250.0
@@ -54,9 +55,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="leave the vehicles on the ground (default: take off and hover)")
     p.add_argument("--zenoh", action="store_true",
                    help="with quadsil up's Zenoh telemetry (default: --no-zenoh)")
-    p.add_argument("--per-process", type=int, default=1, metavar="K",
+    p.add_argument("--per-process", type=parse_per_process, default=None, metavar="K|auto",
                    help="quadsil up --per-process K: K vehicles per process, K autopilots per "
-                        "process (default 1: two processes per vehicle)")
+                        "process (default auto, quadsil up's default)")
     p.add_argument("--priority", default=None, metavar="fifo:N|nice:N",
                    help="quadsil up --priority (SCHED_FIFO or nice for the swarm's processes)")
     p.add_argument("--keep-going", action="store_true",
@@ -184,14 +185,16 @@ def measure(n: int, args: argparse.Namespace, work: Path) -> dict:
            "--first-instance", str(first), "--deadline-dir", str(ddir), "--report-interval", "0",
            "--params-dir", str(work / "params")]  # fmt: skip
     cmd += [] if args.zenoh else ["--no-zenoh"]
-    cmd += ["--per-process", str(args.per_process)] if args.per_process > 1 else []
+    k = per_process_for(args.per_process, n, hosted=True)
+    cmd += ["--per-process", str(k)]
     cmd += ["--priority", args.priority] if args.priority else []
     cmd += list(args.up_arg)
     log_path = work / f"up-{n}.log"
     instances = range(first, first + n)
     reports = DeadlineReports(ddir, instances)
     pilots = [] if args.ground else [_Pilot(i) for i in instances]
-    res: dict = {"n": n, "first_instance": first, "command": ["quadsil", *cmd[3:]]}
+    res: dict = {"n": n, "per_process": k, "first_instance": first,
+                 "command": ["quadsil", *cmd[3:]]}
     with open(log_path, "w") as log_fh:
         up = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log_fh, stderr=log_fh,
                               cwd=work)  # fmt: skip
@@ -275,8 +278,6 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--threshold must be between 0 and 1")
     if not 0 <= args.first_instance <= 99:
         raise UsageError("--first-instance must be 0..99")
-    if args.per_process < 1:
-        raise UsageError("--per-process must be at least 1")
     if args.priority is not None:
         from quadsil.runtime.processes import parse_priority
 
@@ -291,7 +292,8 @@ def run(args: argparse.Namespace) -> int:
             r = measure(n, args, Path(tmp))
             runs.append(r)
             flown = "on the ground" if args.ground else f"{r['airborne']}/{n} airborne"
-            print(f"swarm: N={n:2d} ({flown}): {100 * r['missed_fraction']:.2f} % missed of "
+            print(f"swarm: N={n:2d} ({flown}, {r['per_process']} per process): "
+                  f"{100 * r['missed_fraction']:.2f} % missed of "
                   f"{r['steps']} steps ({r['steps_per_vehicle_per_s']:.0f} steps/s per vehicle), "
                   f"worst p99 response {r['response_p99_ms_worst']:.2f} ms, worst late "
                   f"{r['late_max_ms_worst']:.1f} ms; CPU/step vehicle "
@@ -312,7 +314,7 @@ def run(args: argparse.Namespace) -> int:
         "window_s": args.window,
         "flying": not args.ground,
         "zenoh": args.zenoh,
-        "per_process": args.per_process,
+        "per_process": "auto" if args.per_process is None else args.per_process,
         "priority": args.priority,
         "cpus": os.cpu_count(),
         "runs": runs,

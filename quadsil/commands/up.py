@@ -42,6 +42,7 @@ from quadsil.model.port_layout import (
 from quadsil.runtime.controller_options import add_controller_arguments, flight_controller
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.instance_ports import MAX_INSTANCE, check_instance_ports, instance_number
+from quadsil.runtime.per_process import describe, parse_per_process, per_process_for
 from quadsil.runtime.processes import parse_priority, raise_priority, stop_all
 from quadsil.runtime.px4_up import (
     PX4_REPORT_RATES,
@@ -112,10 +113,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
              "(DIR/vehicle-<i>.json; default: a temporary directory removed at exit)",
     )  # fmt: skip
     p.add_argument(
-        "--per-process", type=int, default=1, metavar="K",
+        "--per-process", type=parse_per_process, default=None, metavar="K|auto",
         help="real time: host K vehicles in one process and their K autopilots in another "
              "(one wake-up per step for K; each keeps its logs, Zenoh telemetry and signing; "
-             "python -m quadsil.runtime.swarm_host); default 1: two processes per vehicle",
+             "python -m quadsil.runtime.swarm_host); default auto: one process each up to "
+             "one vehicle per CPU, then ceil(N / CPUs) per process, at most 4",
     )  # fmt: skip
     p.add_argument(
         "--priority", type=parse_priority, default=None, metavar="fifo:N|nice:N",
@@ -307,11 +309,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--realtime and --speed contradict each other (--speed is lockstep)")
     if not args.report_interval >= 0:
         raise UsageError("--report-interval must be >= 0 seconds")
-    if args.per_process < 1:
-        raise UsageError("--per-process must be at least 1")
-    if args.per_process > 1 and (args.speed is not None or args.autopilot == "px4"):
+    hosted = args.speed is None and args.autopilot != "px4"
+    if args.per_process is not None and args.per_process > 1 and not hosted:
         raise UsageError("--per-process K > 1 hosts real-time vehicles and embedded "
                          "autopilots; drop --speed (or --autopilot px4), or --per-process")
+    args.per_process_given = args.per_process
+    args.per_process = per_process_for(args.per_process, args.vehicles, hosted)
     px4_build = check_px4_options(args) if args.autopilot == "px4" else None
     signing_key_from(args)  # a bad key file: a one-line error before anything starts
     controller = flight_controller(args)  # a bad --controller, likewise
@@ -361,6 +364,8 @@ def run(args: argparse.Namespace) -> int:
             else f"lockstep at most {args.speed:g}x"
         )  # fmt: skip
         print(f"quadsil up: {args.vehicles} x {args.airframe}, {clock}", flush=True)
+        if args.vehicles > 1 and hosted:
+            print(f"  {describe(args.per_process_given, args.per_process)}", flush=True)
         for i in range(args.first_instance, args.first_instance + args.vehicles):
             print(
                 f"  vehicle {i} (system id {i + 1}): GCS udp 127.0.0.1:{GCS_REMOTE_PORT} "
