@@ -153,6 +153,9 @@ class Autopilot:
         self.bad_gps = 0
         #: Called after every core step with the autopilot (tests pace on simulated time).
         self.on_step: Callable[[Autopilot], None] | None = None
+        #: Leave :meth:`after_answer` to the caller (``after_answer_due`` says it is owed).
+        self.defer_after_answer = False
+        self.after_answer_due = False
 
     def stop(self) -> None:
         self._stop.set()
@@ -218,6 +221,17 @@ class Autopilot:
             self.pace.hold(t)
         self.hil.send_actuators(t, motors, core.commander.armed)
         self.steps += 1
+        if self.defer_after_answer:
+            self.after_answer_due = True
+        else:
+            self.after_answer()
+
+    def after_answer(self) -> None:
+        """What follows a step's answer: the endpoint's poll on its schedule, the step hook.
+        Run at once, or, with ``defer_after_answer`` (a host of several autopilots), by the
+        host once every waiting autopilot has answered its step (``after_answer_due``)."""
+        self.after_answer_due = False
+        t = self._last_sensor_usec
         le = self._last_endpoint_usec
         if le is None or t < le or t - le >= self.endpoint_period_us:
             self._last_endpoint_usec = t

@@ -652,14 +652,24 @@ class HilServer:
 
     def rt_step(self, conn: socket.socket, now: float, deadline: float) -> bool:
         """Realtime, for a host: the step due at ``deadline`` (:meth:`rt_due`), then the
-        release of the next (:meth:`rt_release`). False when the link closed (it is dropped)."""
+        release of the next (:meth:`rt_release`) without its step hook, which the host runs
+        once every vehicle's sensors are out (:meth:`rt_after_release`). False when the link
+        closed (it is dropped)."""
         try:
             self.rt_due(conn, now, deadline)
-            self.rt_release(conn, deadline)
+            self.rt_release(conn, deadline, hook=False)
         except _LinkClosedError:
             self._drop(conn)
             return False
         return True
+
+    def rt_after_release(self, now: float) -> None:
+        """Realtime, for a host, after every vehicle's release: this one's step hook (logs,
+        telemetry), then its deadline report when due (:meth:`rt_report`)."""
+        if self.on_step is not None:
+            self.on_step(self.vehicle.time_us + self.step_us, self.vehicle.frame, self.commands,
+                         self.armed)
+        self.rt_report(now)
 
     def rt_attach(self, conn: socket.socket) -> None:
         """Realtime: a new connection (non-blocking, receive timestamps, fresh accounting)."""
@@ -669,15 +679,16 @@ class HilServer:
         self._hb_period_us = int(round(self.config.heartbeat_period_s * 1e6))
         self._next_report = time.monotonic() + self.config.report_interval_s
 
-    def rt_release(self, conn: socket.socket, release: float) -> None:
-        """Realtime, at the release of a step: send its sensors (and run the step hook)."""
+    def rt_release(self, conn: socket.socket, release: float, hook: bool = True) -> None:
+        """Realtime, at the release of a step: send its sensors (and run the step hook,
+        unless ``hook`` is False)."""
         vehicle = self.vehicle
         t_us = vehicle.time_us + self.step_us
         frame = vehicle.frame
         self._send_step(conn, t_us, frame, self._hb_period_us, self._send_nowait)
         if self.engaged:
             self.deadlines.sent(t_us, release)
-        if self.on_step is not None:
+        if hook and self.on_step is not None:
             self.on_step(t_us, frame, self.commands, self.armed)
 
     def rt_due(self, conn: socket.socket, now: float, deadline: float) -> bool:

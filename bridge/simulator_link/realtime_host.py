@@ -9,8 +9,10 @@ links (UDP 18570+i, 14580+i), real MAVLink over real sockets; only the wake-ups 
 :class:`RealtimeHost` runs the single-vehicle REALTIME loop's pieces for all its vehicles on
 one :class:`~quadsil.bridge.simulator_link.hil_server.RealtimeClock`: sleep until the common
 deadline, then vehicle by vehicle take the answers, integrate the step and send the next
-sensors (``HilServer.rt_step``). Every vehicle keeps its own deadline accounting, measured
-from the nominal release, so the time spent on the vehicles before it counts in its response.
+sensors (``HilServer.rt_step``), and only then run each one's step hook (logs, telemetry) and
+deadline report (``HilServer.rt_after_release``). Every vehicle keeps its own deadline
+accounting, measured from the nominal release, so the time spent on the vehicles before it
+counts in its response.
 """
 
 from __future__ import annotations
@@ -78,7 +80,7 @@ class RealtimeHost:
                         conns[k] = None
                 for k, s in enumerate(servers):  # after every vehicle's sensors went out
                     if conns[k] is not None:
-                        s.rt_report(clock.deadline)
+                        s.rt_after_release(clock.deadline)
                 clock.advance()
         finally:
             for s in servers:
@@ -88,12 +90,16 @@ class RealtimeHost:
 def run_autopilots(autopilots: Sequence, stop: threading.Event) -> None:
     """Run several :class:`~quadsil.autopilot.process.Autopilot` in one loop until
     ``stop``: one ``select`` over their simulator sockets wakes the process; each autopilot
-    with data handles it as its own ``run`` loop does (answer each HIL_SENSOR at once, poll
-    its endpoint on its schedule); an autopilot without sensors polls its endpoint every
-    ``IDLE_ENDPOINT_PERIOD_S`` (its clock frozen); lost simulator links are reconnected.
+    with data handles it as its own ``run`` loop does (answer each HIL_SENSOR at once), and
+    once all of them have answered, each polls its endpoint on its schedule and runs its step
+    hook (``Autopilot.after_answer``), so that no answer waits for another's telemetry; an
+    autopilot without sensors polls its endpoint every ``IDLE_ENDPOINT_PERIOD_S`` (its clock
+    frozen); lost simulator links are reconnected.
     The caller, who built them, closes them."""
     monotonic = time.monotonic
     last_poll = [monotonic()] * len(autopilots)
+    for ap in autopilots:
+        ap.defer_after_answer = True  # every waiting answer first, then the endpoints
     next_connect = 0.0
     while not stop.is_set():
         now = monotonic()
@@ -120,7 +126,10 @@ def run_autopilots(autopilots: Sequence, stop: threading.Event) -> None:
                     stepped = stepped or m.mtype == "HIL_SENSOR"
                 if stepped:
                     last_poll[k] = now
-            if now - last_poll[k] > IDLE_ENDPOINT_PERIOD_S:
+        for k, ap in enumerate(autopilots):
+            if ap.after_answer_due:
+                ap.after_answer()
+            elif now - last_poll[k] > IDLE_ENDPOINT_PERIOD_S:
                 ap._poll_endpoint()  # clock frozen: still answer the ground links
                 last_poll[k] = now
 
