@@ -173,6 +173,9 @@ def _snapshots(rng: np.random.Generator, n: int):
             rate_setpoint_frd_rad_s=(float("nan"), 0.1, -0.2) if k % 6 == 0 else v3(),
             pos_setpoint_ned_m=(float("nan"),) * 3 if nan_sp else v3(10.0),
             vel_setpoint_ned_m_s=(float("nan"), 1.0, float("nan")) if nan_sp else v3(),
+            accel_frd_m_s2=v3(9.0), gyro_frd_rad_s=v3(), mag_frd_gauss=v3(0.5),
+            abs_pressure_hpa=float(rng.uniform(0.0, 1100.0)),
+            temperature_c=float(rng.normal() * 20),
         )  # fmt: skip
 
 
@@ -189,7 +192,8 @@ def test_stream_packers_give_pymavlinks_payload():
 
     sb = StreamBuilder(uid_base=1, unix_epoch_start_usec=0)
     packed = [name for name, mid in MSG_ID.items() if sb.packer(mid) is not None]
-    assert {"ODOMETRY", "ATTITUDE", "GLOBAL_POSITION_INT", "SERVO_OUTPUT_RAW"} <= set(packed)
+    assert {"ODOMETRY", "ATTITUDE", "GLOBAL_POSITION_INT", "SERVO_OUTPUT_RAW",
+            "HIGHRES_IMU"} <= set(packed)
     rng = np.random.default_rng(12)
     a, b = M.MAVLink(None, 1, 1), M.MAVLink(None, 1, 1)
     for snap in _snapshots(rng, 300):

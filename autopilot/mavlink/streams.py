@@ -222,12 +222,13 @@ _GLOBAL_POSITION_INT = M.MAVLink_global_position_int_message.unpacker
 _ATTITUDE_TARGET = M.MAVLink_attitude_target_message.unpacker
 _POSITION_TARGET_LOCAL_NED = M.MAVLink_position_target_local_ned_message.unpacker
 _SERVO_OUTPUT_RAW = M.MAVLink_servo_output_raw_message.unpacker
+_HIGHRES_IMU = M.MAVLink_highres_imu_message.unpacker
 
 
 class StreamBuilder:
     """Builds telemetry messages; ``build(msg_id, snap)`` returns a message or None.
 
-    The streams sent most often (ODOMETRY at up to 250 Hz, the 50 Hz GCS streams) can also
+    The streams sent most often (ODOMETRY at up to 250 Hz, the 50 Hz streams) can also
     be packed straight into their payload (``packer(msg_id)``), the bytes pymavlink's
     ``pack`` of the built message lays out, without the message object: about three times
     cheaper, which counts in lockstep faster than real time (tests compare both).
@@ -270,6 +271,7 @@ class StreamBuilder:
             _ID["ATTITUDE_TARGET"]: self.attitude_target_payload,
             _ID["POSITION_TARGET_LOCAL_NED"]: self.position_target_local_ned_payload,
             _ID["SERVO_OUTPUT_RAW"]: self.servo_output_raw_payload,
+            _ID["HIGHRES_IMU"]: self.highres_imu_payload,
         }
 
     def known(self, msg_id: int) -> bool:
@@ -432,15 +434,20 @@ class StreamBuilder:
         return _ODOM_HEAD.pack(s.time_usec, x, y, z, qw, qx, qy, qz, vb[0], vb[1], vb[2], p, q,
                                r) + _ODOM_TAIL  # fmt: skip
 
-    def highres_imu(self, s: Snapshot) -> mavlink2.MAVLink_highres_imu_message:
+    @staticmethod
+    def _highres_imu_fields(s: Snapshot) -> tuple:
         ax, ay, az = s.accel_frd_m_s2
         gx, gy, gz = s.gyro_frd_rad_s
         mx, my, mz = s.mag_frd_gauss
         pressure_alt = 44330.0 * (1.0 - (max(s.abs_pressure_hpa, 1e-3) / 1013.25) ** 0.190295)
-        return M.MAVLink_highres_imu_message(
-            s.time_usec, ax, ay, az, gx, gy, gz, mx, my, mz, s.abs_pressure_hpa, 0.0,
-            pressure_alt, s.temperature_c, 0x1BFF, 0,
-        )  # fmt: skip
+        return (s.time_usec, ax, ay, az, gx, gy, gz, mx, my, mz, s.abs_pressure_hpa, 0.0,
+                pressure_alt, s.temperature_c, 0x1BFF, 0)  # fmt: skip
+
+    def highres_imu(self, s: Snapshot) -> mavlink2.MAVLink_highres_imu_message:
+        return M.MAVLink_highres_imu_message(*self._highres_imu_fields(s))
+
+    def highres_imu_payload(self, s: Snapshot) -> bytes:
+        return _HIGHRES_IMU.pack(*self._highres_imu_fields(s))  # fields in wire order
 
     def altitude(self, s: Snapshot) -> mavlink2.MAVLink_altitude_message:
         return M.MAVLink_altitude_message(
