@@ -7,13 +7,14 @@ ODOMETRY decode and state conversion, the autopilot's compiled per-step arithmet
 estimator's attitude filter and prediction, attitude control, control allocation), and a
 MAVLink CRC. Each is the median over ``--repeat`` blocks of ``--calls`` calls, in microseconds
 and in units of the host's speed (``host_loop_s``, quadsil/benchmarks/common.py: microseconds
-per millisecond of the host loop). Eight have their baseline in the same process (``PAIRS``):
+per millisecond of the host loop). Nine have their baseline in the same process (``PAIRS``):
 the vehicle's step through its compiled air step (vehicle/air_step.py) against the same step
 through the chain step by step (the path a vehicle with an external wrench takes, here a zero
 one), the compiled HIL packers against pymavlink's ``send`` of the same two frames, the
 compiled RK4 step and the three autopilot kernels against their own interpreted source
 (``.py_func``), the ground contact step against the interpreted RK4 over the interpreted source
-of its wrench, and ``mavlink_crc`` against pymavlink's ``x25crc``.
+of its wrench, ``mavlink_crc`` against pymavlink's ``x25crc``, and the HIGHRES_IMU stream's
+packer against pymavlink's message of the same payload.
 
 In a lockstep flight each of these costs about twice its figure here: every step wakes the
 process up with its caches cold (bench/README.md).
@@ -129,7 +130,25 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
         "pymavlink x25crc (the same)": (x25, None),
         **contact,
     }
-    return {**cases, **_autopilot_cases()}
+    return {**cases, **_autopilot_cases(), **_stream_cases()}
+
+
+def _stream_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
+    """The autopilot's HIGHRES_IMU stream (50 Hz on the onboard link): packed straight into
+    its payload, and built as pymavlink's message and packed (the path of the rare streams)."""
+    from types import SimpleNamespace
+
+    from quadsil.autopilot.mavlink.streams import MSG_ID, StreamBuilder
+    from quadsil.autopilot.mavlink.udp_link import payload_of
+
+    sb = StreamBuilder(uid_base=1, unix_epoch_start_usec=0)
+    mid = MSG_ID["HIGHRES_IMU"]
+    snap = SimpleNamespace(time_usec=123_456_789, accel_frd_m_s2=(0.1, -0.2, -9.8),
+                           gyro_frd_rad_s=(0.01, -0.02, 0.003), mag_frd_gauss=(0.21, 0.01, 0.42),
+                           abs_pressure_hpa=954.6, temperature_c=20.0)  # fmt: skip
+    packed, built = PAIRS["HIGHRES_IMU"]
+    return {packed: (lambda: sb.packer(mid)(snap), None),
+            built: (lambda: payload_of(sb.build(mid, snap)), None)}
 
 
 def _contact_cases(iris) -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
@@ -181,6 +200,8 @@ PAIRS = {
                  "autopilot: attitude control, interpreted"),
     "allocation": ("autopilot: allocation, compiled", "autopilot: allocation, interpreted"),
     "mavlink_crc": ("mavlink_crc (one HIL_SENSOR)", "pymavlink x25crc (the same)"),
+    "HIGHRES_IMU": ("autopilot: HIGHRES_IMU payload, packed",
+                    "autopilot: HIGHRES_IMU via pymavlink"),
 }
 
 
