@@ -109,9 +109,15 @@ def test_mavproxy_ground_station_on_14550(tmp_path):
         while abs(params.get("MPC_XY_P") - 1.3) > 1e-6:
             assert time.monotonic() < deadline, "param set never reached the autopilot"
             time.sleep(0.05)
-        mp.send("param show MPC_XY_P")
-        m = mp.wait_for(r"MPC_XY_P\s+([0-9.]+)", 5.0, start=mark)
-        assert float(m.group(1)) == pytest.approx(1.3, abs=1e-6)
+        # MAVProxy's cache takes the value from the autopilot's PARAM_VALUE echo, which may
+        # come a poll after the store changed: ask again (bounded) until the echo is in
+        shown = []
+        deadline = time.monotonic() + 5.0
+        while not shown or abs(shown[-1] - 1.3) > 1e-6:
+            assert time.monotonic() < deadline, f"MAVProxy showed MPC_XY_P as {shown}"
+            start = len(mp.lines)
+            mp.send("param show MPC_XY_P")
+            shown.append(float(mp.wait_for(r"MPC_XY_P\s+([0-9.]+)", 5.0, start=start).group(1)))
         mp.send("param show MAV_TYPE")  # an INT32 parameter, decoded bytewise
         assert mp.wait_for(r"MAV_TYPE\s+(\S+)", 5.0, start=mark).group(1) == "2"
         mark = len(mp.lines)

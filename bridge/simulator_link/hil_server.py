@@ -177,6 +177,10 @@ class _Limited:
             log.warning(msg, *args)
 
 
+#: Real time: the most one read at a deadline takes (a full read is followed by another).
+_RT_READ_BYTES = 65536
+
+
 class _LinkClosedError(Exception):
     """The autopilot's connection ended."""
 
@@ -719,10 +723,14 @@ class HilServer:
                         "missed), clock re-anchored", late_s, skipped)
 
     def _take_answers(self, conn: socket.socket, stamped: bool) -> None:
-        """Read (without waiting) and handle everything the autopilot sent; account answers."""
+        """Read (without waiting) and handle everything the autopilot sent; account answers.
+        One read takes all the socket holds (TCP hands over its whole queue, up to the
+        buffer; a full buffer is read on), so a step costs one system call and no
+        exception; what arrives after it is read at the next deadline, with its own kernel
+        receive time."""
         while True:
             try:
-                data, anc, _flags, _addr = conn.recvmsg(65536, _CMSG_SPACE_TIMESPEC)
+                data, anc, _flags, _addr = conn.recvmsg(_RT_READ_BYTES, _CMSG_SPACE_TIMESPEC)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:
@@ -738,6 +746,8 @@ class HilServer:
             self._consume(data)
             if self.last_answer_usec > before and self.engaged:
                 self.deadlines.answered(self.last_answer_usec, arrival)
+            if len(data) < _RT_READ_BYTES:
+                return
 
     def _send_nowait(self, conn: socket.socket, data: bytes) -> None:
         """Realtime send on the non-blocking socket; a full buffer falls back to :meth:`_send`."""

@@ -180,6 +180,11 @@ def _lockstep_speed(text: str) -> float:
     return value
 
 
+def _hosted(args: argparse.Namespace) -> bool:
+    """Real-time vehicles with the embedded autopilot: the runs a swarm host can hold."""
+    return args.speed is None and args.autopilot != "px4"
+
+
 def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     """The processes to start, named: a vehicle and an autopilot per instance, or with
     ``--per-process K`` groups of K of each in a swarm host (quadsil/runtime/swarm_host.py)."""
@@ -190,7 +195,9 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     vehicles = [_vehicle_args(args, i) for i in instances]
     autopilots = [] if args.autopilot == "px4" else [  # PX4 SITL: Px4Fleet (runtime/px4_up.py)
         _autopilot_args(args, i, params_dir) for i in instances]
-    k = getattr(args, "per_process", 1)
+    k = getattr(args, "per_process", None)
+    if k is None:  # auto, not resolved by run(): resolve it the same way
+        k = per_process_for(None, args.vehicles, _hosted(args))
     if k <= 1:
         py = [sys.executable, "-m", "quadsil", *verbosity]
         return ([(f"vehicle {i}", [*py, "vehicle", *a]) for i, a in zip(instances, vehicles)]
@@ -309,7 +316,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--realtime and --speed contradict each other (--speed is lockstep)")
     if not args.report_interval >= 0:
         raise UsageError("--report-interval must be >= 0 seconds")
-    hosted = args.speed is None and args.autopilot != "px4"
+    hosted = _hosted(args)
     if args.per_process is not None and args.per_process > 1 and not hosted:
         raise UsageError("--per-process K > 1 hosts real-time vehicles and embedded "
                          "autopilots; drop --speed (or --autopilot px4), or --per-process")
