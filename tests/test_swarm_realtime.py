@@ -43,7 +43,7 @@ from quadsil.bridge.simulator_link.hil_server import (
     HilConfig,
     HilServer,
 )
-from quadsil.bridge.simulator_link.realtime_host import RealtimeHost
+from quadsil.bridge.simulator_link.realtime_host import RealtimeHost, run_autopilots
 from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
 
 P = 0.004
@@ -86,6 +86,58 @@ def test_histogram_keeps_the_bins_hit_in_ascending_order():
     assert js["n"] == len(samples) and js["max_s"] == 12.0
     assert quantile_s(js, 0.5) == pytest.approx(_upper_edge_s(_bin(0.0002)))
     assert quantile_s(js, 0.75) == pytest.approx(_upper_edge_s(_bin(0.0031)))
+
+
+class _HostedAutopilot:
+    """What :func:`run_autopilots` uses of an autopilot, over a real socket pair: a poll
+    that reads the simulator's bytes as one HIL_SENSOR, an answer (``handle``) and the
+    endpoint's poll (``after_answer``), each written to ``calls``."""
+
+    def __init__(self, k: int, calls: list, stop: threading.Event) -> None:
+        self.k, self.calls, self.stop = k, calls, stop
+        self.sock, self.simulator = socket.socketpair()
+        self.hil = self
+        self.connected = True
+        self.defer_after_answer = False
+        self.after_answer_due = False
+
+    def try_connect(self) -> None:
+        pass
+
+    def poll(self, _timeout_s: float) -> list:
+        self.sock.recv(100)
+        return [type("Sensor", (), {"mtype": "HIL_SENSOR"})()]
+
+    def handle(self, _m) -> None:
+        self.calls.append(("answer", self.k))
+        self.after_answer_due = self.defer_after_answer
+
+    def after_answer(self) -> None:
+        self.after_answer_due = False
+        self.calls.append(("endpoint", self.k))
+        if sum(c[0] == "endpoint" for c in self.calls) == 2:
+            self.stop.set()
+
+    def _poll_endpoint(self) -> None:
+        self.calls.append(("idle", self.k))
+
+
+def test_autopilot_host_answers_every_waiting_step_before_any_endpoint():
+    calls: list = []
+    stop = threading.Event()
+    aps = [_HostedAutopilot(k, calls, stop) for k in range(2)]
+    try:
+        for ap in aps:  # both steps' sensors wait before the host looks
+            ap.simulator.send(b"sensors")
+        th = threading.Thread(target=run_autopilots, args=(aps, stop), daemon=True)
+        th.start()
+        th.join(10.0)
+        assert not th.is_alive()
+    finally:
+        for ap in aps:
+            ap.sock.close()
+            ap.simulator.close()
+    assert calls == [("answer", 0), ("answer", 1), ("endpoint", 0), ("endpoint", 1)]
 
 
 def _answering_peer(port: int) -> None:

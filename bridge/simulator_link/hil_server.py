@@ -671,8 +671,7 @@ class HilServer:
         """Realtime, for a host, after every vehicle's release: this one's step hook (logs,
         telemetry), then its deadline report when due (:meth:`rt_report`)."""
         if self.on_step is not None:
-            self.on_step(self.vehicle.time_us + self.step_us, self.vehicle.frame, self.commands,
-                         self.armed)
+            self.on_step(self.time_usec, self.vehicle.frame, self.commands, self.armed)
         self.rt_report(now)
 
     def rt_attach(self, conn: socket.socket) -> None:

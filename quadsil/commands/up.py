@@ -195,9 +195,7 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     vehicles = [_vehicle_args(args, i) for i in instances]
     autopilots = [] if args.autopilot == "px4" else [  # PX4 SITL: Px4Fleet (runtime/px4_up.py)
         _autopilot_args(args, i, params_dir) for i in instances]
-    k = getattr(args, "per_process", None)
-    if k is None:  # auto, not resolved by run(): resolve it the same way
-        k = per_process_for(None, args.vehicles, _hosted(args))
+    k = per_process_for(getattr(args, "per_process", None), args.vehicles, _hosted(args))
     if k <= 1:
         py = [sys.executable, "-m", "quadsil", *verbosity]
         return ([(f"vehicle {i}", [*py, "vehicle", *a]) for i, a in zip(instances, vehicles)]

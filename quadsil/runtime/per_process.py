@@ -14,7 +14,7 @@ import argparse
 import math
 import os
 
-#: The largest group ``auto`` makes: the measured best on 2 cores (8 vehicles, 2026-12-24).
+#: The largest group ``auto`` makes (why 4: bench/README.md, real-time swarm).
 AUTO_MAX_PER_PROCESS = 4
 
 
