@@ -26,7 +26,9 @@ from pathlib import Path
 import pytest
 from test_fly import _finish, _instance_free, _start_fly, _wait_ports_released
 
-pytestmark = [pytest.mark.e2e]
+#: One xdist worker takes the whole module, so the flights' fixture runs once (spread over
+#: two workers, each flew all six: about 110 s of both cores twice).
+pytestmark = [pytest.mark.e2e, pytest.mark.xdist_group("fly-missions")]
 
 MISSIONS = ("step", "circle", "eight", "square", "spiral")
 AXES = ("x", "y", "z", "yaw")

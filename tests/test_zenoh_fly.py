@@ -23,7 +23,8 @@ from quadsil.bridge.zenoh.session import (
     open_session,
 )
 
-pytestmark = [pytest.mark.e2e, pytest.mark.slow]
+#: One xdist worker takes the whole module: its SIL fixture starts once.
+pytestmark = [pytest.mark.e2e, pytest.mark.slow, pytest.mark.xdist_group("zenoh-fly")]
 
 MISSION_S = 4.0
 
