@@ -3,8 +3,9 @@
 ``fast_odometry`` decodes the 250 Hz ODOMETRY without pymavlink's byte-by-byte parser; the
 setpoint is packed with ``struct`` and framed by ``mavlink_v2.frame_payload_v2`` instead of
 ``MAVLink.send``; CSV rows are one
-%-format. Each is checked against the general path it replaces, and the fast decoder must
-refuse (None: pymavlink then parses it) anything but one good unsigned ODOMETRY frame.
+%-format; the state conversion is compiled (``odometry_state12``). Each is checked against the
+general path it replaces, and the fast decoder must refuse (None: pymavlink then parses it)
+anything but one good unsigned ODOMETRY frame.
 """
 
 from __future__ import annotations
@@ -15,8 +16,10 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from quadsil.bridge import frames
+from quadsil.bridge.offboard import odometry
 from quadsil.bridge.offboard.logs import CsvLog
-from quadsil.bridge.offboard.odometry import fast_odometry
+from quadsil.bridge.offboard.odometry import fast_odometry, odometry_state12
 from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
 
 M = mavlink2
@@ -47,6 +50,38 @@ def test_fast_odometry_decodes_as_pymavlink():
                      "yawspeed", "child_frame_id"):
             assert getattr(fast, name) == getattr(ref, name), name
         assert list(fast.q) == list(ref.q)
+
+
+def test_compiled_odometry_state_is_its_interpreted_source_bit_for_bit(monkeypatch):
+    """``odometry_state12`` against its own source run by the interpreter over
+    bridge/frames.py's interpreted conversions: the same bits for random attitudes, both
+    velocity frames, quaternions off unit norm, and non-finite fields (refused alike)."""
+    rng = np.random.default_rng(9)
+    cases = []
+    for k in range(3000):
+        q = rng.normal(size=4)
+        q *= rng.choice([1.0, 1.0, 0.7, 1.3, 0.4, 2.0]) / np.linalg.norm(q)
+        f = [*q, *rng.uniform(-50.0, 50.0, size=3), *rng.normal(0.0, 3.0, size=3),
+             *rng.normal(0.0, 2.0, size=3)]
+        if k % 97 == 0:
+            f[k % 13] = (math.nan, math.inf, -math.inf)[k % 3]
+        cases.append((*(float(v) for v in f), k % 2 == 0))
+    compiled = [odometry_state12(*c) for c in cases]
+    for name, fn in (("_vector_frd_to_ned", frames.vector_frd_to_ned),
+                     ("_quat_ned_frd_to_enu_flu", frames.quat_ned_frd_to_enu_flu_wxyz),
+                     ("_euler_zyx_from_quat", frames.euler_zyx_from_quat),
+                     ("_flu_to_frd", frames.flu_to_frd_xyz),
+                     ("_euler_rates_zyx", frames.euler_rates_zyx),
+                     ("_ned_to_enu", frames.ned_to_enu_xyz)):  # fmt: skip
+        monkeypatch.setattr(odometry, name, fn)
+    usable = 0
+    for c, (ok, x, q) in zip(cases, compiled, strict=True):
+        ok_ref, x_ref, q_ref = odometry_state12.py_func(*c)
+        assert ok == ok_ref, c
+        if ok:
+            usable += 1
+            assert x.tobytes() == np.asarray(x_ref).tobytes() and q == tuple(q_ref), c
+    assert 2000 < usable < 3000  # both outcomes were exercised
 
 
 def test_fast_odometry_refuses_everything_else():

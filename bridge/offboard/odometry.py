@@ -3,7 +3,7 @@
 :func:`state_from_odometry` turns one ODOMETRY (NED position, FRD->NED attitude, velocity in
 BODY_FRD or LOCAL_NED, FRD body rates) into a :class:`StateSample`: the paper model's 12-state
 (model/paper_model.py S_* slots: world ENU, ZYX Euler angles and their rates) with the sample's
-time_usec. Frame conversions are bridge/frames.py's scalar paths.
+time_usec, in one compiled call of bridge/frames.py's scalar conversions.
 
 :func:`fast_odometry` decodes an unsigned MAVLink 2 ODOMETRY frame without pymavlink's parser
 (the 250 Hz stream; every other message is rare), and :func:`frames_v2` cuts a datagram of
@@ -17,6 +17,7 @@ import math
 import struct
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -40,7 +41,6 @@ from quadsil.model.paper_model import (
 
 M = mavlink2
 _BODY_FRAMES = (M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_NED)
-_ZERO12 = [0.0] * N_STATE
 
 
 @dataclass(frozen=True)
@@ -52,42 +52,58 @@ class StateSample:
     q_enu_flu: tuple[float, float, float, float]
 
 
-def state_from_odometry(msg) -> StateSample | None:
-    """ODOMETRY (NED position, FRD->NED attitude, velocity in BODY_FRD or LOCAL_NED, FRD
-    rates) -> the paper model's 12-state in ENU / ZYX Euler; None if not usable.
+# bridge/frames.py's scalar conversions, compiled for the kernel below (the same source; the
+# FRD->NED to FLU->ENU attitude map is the same closed form both ways, frames.py).
+_vector_frd_to_ned = numba.njit(cache=True)(frames.vector_frd_to_ned)
+_quat_ned_frd_to_enu_flu = numba.njit(cache=True)(frames.quat_enu_flu_to_ned_frd_wxyz)
+_euler_zyx_from_quat = numba.njit(cache=True)(frames.euler_zyx_from_quat)
+_flu_to_frd = numba.njit(cache=True)(frames.flu_to_frd_xyz)
+_euler_rates_zyx = numba.njit(cache=True)(frames.euler_rates_zyx)
+_ned_to_enu = numba.njit(cache=True)(frames.ned_to_enu_xyz)
 
-    Plain floats throughout (bridge/frames.py scalar paths): this runs at 250 Hz of
-    simulated time, several times faster than real time.
-    """
-    qw, qx, qy, qz = msg.q
-    qw, qx, qy, qz = float(qw), float(qx), float(qy), float(qz)
-    px, py, pz = float(msg.x), float(msg.y), float(msg.z)
-    vx, vy, vz = float(msg.vx), float(msg.vy), float(msg.vz)
-    rr, pr, yr = float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)
+
+@numba.njit(cache=True)
+def odometry_state12(qw: float, qx: float, qy: float, qz: float, px: float, py: float,
+                     pz: float, vx: float, vy: float, vz: float, rr: float, pr: float,
+                     yr: float, body_velocity: bool):  # fmt: skip
+    """ODOMETRY's fields (NED position, FRD->NED attitude, velocity in the body FRD frame when
+    ``body_velocity`` else in NED, FRD rates) -> (usable, the 12-state in S_* slots, the
+    FLU->ENU quaternion). Not usable: a non-finite field or a quaternion norm outside
+    (0.5, 1.5); then the state is zeros."""
+    x = np.zeros(N_STATE)
     # all finite: each times 0 is 0 (an inf or a NaN gives NaN), and a sum of zeros is 0
     if not math.isfinite(qw * 0.0 + qx * 0.0 + qy * 0.0 + qz * 0.0 + px * 0.0 + py * 0.0
                          + pz * 0.0 + vx * 0.0 + vy * 0.0 + vz * 0.0 + rr * 0.0 + pr * 0.0
                          + yr * 0.0):  # fmt: skip
-        return None
+        return False, x, (1.0, 0.0, 0.0, 0.0)
     norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     if not 0.5 < norm < 1.5:
-        return None
+        return False, x, (1.0, 0.0, 0.0, 0.0)
     q_ned_frd = (qw / norm, qx / norm, qy / norm, qz / norm)
-    if int(msg.child_frame_id) in _BODY_FRAMES:
-        vel_ned = frames.vector_frd_to_ned(q_ned_frd, (vx, vy, vz))
-    else:  # MAV_FRAME_LOCAL_NED / LOCAL_FRD: already in the world frame
-        vel_ned = (vx, vy, vz)
-    q_enu_flu = frames.quat_ned_frd_to_enu_flu_wxyz(*q_ned_frd)
-    phi, theta, psi = frames.euler_zyx_from_quat(q_enu_flu)
-    rate_flu = frames.flu_to_frd_xyz(rr, pr, yr)  # the same sign flip both ways
-    phid, thetad, psid = frames.euler_rates_zyx(phi, theta, rate_flu)
-    v = _ZERO12.copy()  # the S_* slots filled in a list, then one array
-    v[S_X], v[S_Y], v[S_Z] = frames.enu_to_ned_xyz(px, py, pz)  # NED->ENU is the same swap
-    v[S_XD], v[S_YD], v[S_ZD] = frames.enu_to_ned_xyz(*vel_ned)
-    v[S_PHI], v[S_THETA], v[S_PSI] = phi, theta, psi
-    v[S_PHID], v[S_THETAD], v[S_PSID] = phid, thetad, psid
-    x = np.array(v)
-    return StateSample(int(msg.time_usec), x, q_enu_flu)
+    vel_ned = _vector_frd_to_ned(q_ned_frd, (vx, vy, vz)) if body_velocity else (vx, vy, vz)
+    q = _quat_ned_frd_to_enu_flu(q_ned_frd[0], q_ned_frd[1], q_ned_frd[2], q_ned_frd[3])
+    phi, theta, psi = _euler_zyx_from_quat(q)
+    phid, thetad, psid = _euler_rates_zyx(phi, theta, _flu_to_frd(rr, pr, yr))  # one flip
+    x[S_X], x[S_Y], x[S_Z] = _ned_to_enu(px, py, pz)
+    x[S_XD], x[S_YD], x[S_ZD] = _ned_to_enu(vel_ned[0], vel_ned[1], vel_ned[2])
+    x[S_PHI], x[S_THETA], x[S_PSI] = phi, theta, psi
+    x[S_PHID], x[S_THETAD], x[S_PSID] = phid, thetad, psid
+    return True, x, q
+
+
+def state_from_odometry(msg) -> StateSample | None:
+    """ODOMETRY (NED position, FRD->NED attitude, velocity in BODY_FRD or LOCAL_NED, FRD
+    rates) -> the paper model's 12-state in ENU / ZYX Euler; None if not usable.
+
+    One call of the compiled :func:`odometry_state12` (bridge/frames.py's conversions): this
+    runs at 250 Hz of simulated time, several times faster than real time.
+    """
+    qw, qx, qy, qz = msg.q
+    ok, x, q = odometry_state12(
+        float(qw), float(qx), float(qy), float(qz), float(msg.x), float(msg.y), float(msg.z),
+        float(msg.vx), float(msg.vy), float(msg.vz), float(msg.rollspeed),
+        float(msg.pitchspeed), float(msg.yawspeed), int(msg.child_frame_id) in _BODY_FRAMES)
+    return StateSample(int(msg.time_usec), x, q) if ok else None
 
 
 class FastOdometry:

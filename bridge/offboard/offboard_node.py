@@ -43,6 +43,7 @@ from quadsil.bridge.offboard.odometry import (
     StateSample,
     fast_odometry,
     frames_v2,
+    odometry_state12,
     state_from_odometry,
 )
 from quadsil.bridge.offboard.status import FlightAbortError, FlightStatus
@@ -313,6 +314,7 @@ class OffboardNode:
         scratch = np.zeros(N_ACC)
         indices_start(scratch, 0.0)
         indices_add(scratch, 0.0, 0.0)
+        odometry_state12(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True)
         self.port = api_remote_port(config.instance)
         self.sock: socket.socket | None = None
         self.mav = M.MAVLink(_SocketSink(self), SYSTEM_ID, COMPONENT_ID)
