@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from quadsil.control.cascade import C_PHI_F, C_THETA_F, cascade_eval
@@ -54,6 +55,31 @@ from quadsil.model.reference_layout import (
 #: The D_* axes a flight controller's observer estimates (module doc).
 FLIGHT_ESTIMATED_AXES = (D_Z, D_X, D_Y)
 
+
+
+@numba.njit(cache=True, error_model="numpy")
+def evaluate_law(kind: int, observer: int, reading: int, x12: np.ndarray, ref12: np.ndarray,
+                 cs: np.ndarray, ob: np.ndarray, obs_gains: np.ndarray, gains: np.ndarray,
+                 p: np.ndarray, opts: np.ndarray, frozen_axes: np.ndarray,
+                 frozen_slots: np.ndarray, x: np.ndarray, r: np.ndarray, dhat: np.ndarray,
+                 angles: np.ndarray, u: np.ndarray, csdot: np.ndarray, obdot: np.ndarray,
+                 acc: np.ndarray) -> None:  # fmt: skip
+    """One evaluation of law ``kind`` with its observer at state ``x12``, reference ``ref12``
+    (copied into ``x``, ``r``): d_hat from the observer state (eq. 25; zero on the
+    ``frozen_axes``), the cascade's inputs and desired roll/pitch (eqs. 11, 22, 3) with the
+    controller-state derivatives, the model accelerations (eqs. 6-9, 21) and the observer's
+    derivative (eq. 24; zero in the ``frozen_slots``). The kernels sim/offline_kernel.py
+    integrates, in one call."""
+    x[:] = x12
+    r[:] = ref12
+    observer_estimate(observer, x, ob, obs_gains, dhat)
+    for a in frozen_axes:
+        dhat[a] = 0.0
+    cascade_eval(kind, x, r, cs, dhat, gains, p, opts, angles, u, csdot)
+    translational_accel_model(x, u, p, reading, acc)
+    observer_derivative(observer, x, ob, acc, obs_gains, obdot)
+    for k in frozen_slots:
+        obdot[k] = 0.0
 
 
 @dataclass
@@ -105,9 +131,13 @@ class DiscreteController:
         self.observer = ObserverKind(observer)
         frozen = [a for a in range(N_AXES) if estimated_axes is not None
                   and a not in estimated_axes]  # fmt: skip
-        self._frozen_axes = tuple(frozen)
-        self._frozen_slots = tuple(observer_slots(self.observer, a) for a in frozen)
+        self._frozen_index = np.array(frozen, dtype=np.int64)
+        self._frozen_slot_index = np.array(
+            [k for a in frozen for k in range(N_OBSERVER_STATES)[observer_slots(self.observer, a)]],
+            dtype=np.int64)  # fmt: skip
         self.reading = ModelReading(reading)
+        self._kind, self._observer, self._reading = (int(self.kind), int(self.observer),
+                                                     int(self.reading))  # fmt: skip
         raw = gains.to_array() if hasattr(gains, "to_array") else np.asarray(gains, float)
         self._gains = _packed(raw, N_GAINS_MAX)
         self._opts = ControlOptions(**{**options.__dict__, "reading": int(reading)}).to_array()
@@ -167,21 +197,12 @@ class DiscreteController:
         """The law at one instant for controller state ``cs`` and observer state ``ob``:
         leaves d_hat (eq. 25), the inputs U_* (eqs. 11, 22), the desired roll/pitch and the
         derivatives of ``cs`` and ``ob`` (eq. 24) in this object's buffers (``u``,
-        ``d_hat``, ``desired_roll_pitch``, ``cs_dot``, ``ob_dot``)."""
-        x, r = self._x, self._r
-        x[:] = x12
-        r[:] = ref12
-        observer_estimate(int(self.observer), x, ob, self._obs_gains, self._dhat)
-        for a in self._frozen_axes:
-            self._dhat[a] = 0.0
-        cascade_eval(
-            int(self.kind), x, r, cs, self._dhat, self._gains, self._p, self._opts,
-            self._angles, self._u, self._csdot,
-        )  # fmt: skip
-        translational_accel_model(x, self._u, self._p, int(self.reading), self._acc)
-        observer_derivative(int(self.observer), x, ob, self._acc, self._obs_gains, self._obdot)
-        for sl in self._frozen_slots:
-            self._obdot[sl] = 0.0
+        ``d_hat``, ``desired_roll_pitch``, ``cs_dot``, ``ob_dot``); one compiled call
+        (:func:`evaluate_law`)."""
+        evaluate_law(self._kind, self._observer, self._reading, x12, ref12, cs, ob,
+                     self._obs_gains, self._gains, self._p, self._opts, self._frozen_index,
+                     self._frozen_slot_index, self._x, self._r, self._dhat, self._angles,
+                     self._u, self._csdot, self._obdot, self._acc)  # fmt: skip
 
     @property
     def u(self) -> np.ndarray:
