@@ -2,8 +2,9 @@
 
 ``fast_odometry`` decodes the 250 Hz ODOMETRY without pymavlink's byte-by-byte parser; the
 setpoint is packed with ``struct`` and framed by ``mavlink_v2.frame_payload_v2`` instead of
-``MAVLink.send``; CSV rows are one
-%-format; the state conversion is compiled (``odometry_state12``). Each is checked against the
+``MAVLink.send``; CSV rows are
+compiled (``csv_row_g9``, Python's %-format where it refuses); the state conversion is
+compiled (``odometry_state12``). Each is checked against the
 general path it replaces, and the fast decoder must refuse (None: pymavlink then parses it)
 anything but one good unsigned ODOMETRY frame.
 """
@@ -11,6 +12,7 @@ anything but one good unsigned ODOMETRY frame.
 from __future__ import annotations
 
 import math
+from decimal import ROUND_FLOOR, Decimal
 
 import numpy as np
 import pytest
@@ -18,6 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
 from quadsil.bridge.offboard import odometry
+from quadsil.bridge.offboard.csv_row_text import csv_row_g9, row_buffer
 from quadsil.bridge.offboard.logs import CsvLog
 from quadsil.bridge.offboard.odometry import fast_odometry, odometry_state12
 from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
@@ -131,6 +134,78 @@ def test_csv_row_format_matches_the_general_path(tmp_path):
     log.close()
     lines = (tmp_path / "x.csv").read_text().splitlines()[1:]
     assert lines == [",".join(f"{float(v):.9g}" for v in r) for r in rows]
+
+
+def _g9_cases(rng: np.random.Generator) -> list[np.ndarray]:
+    """Rows of 100: log-uniform magnitudes 1e-32..1e32 (some out of the compiled range),
+    normal values, integers, three decimals, random bit patterns, nine-digit values with a
+    half at the tenth digit (ties: refused), powers of ten and their neighbours, specials."""
+    n = 100
+    rows = [rng.choice([-1.0, 1.0], n) * 10.0 ** rng.uniform(-32.0, 32.0, n) for _ in range(300)]
+    rows += [rng.normal(0.0, 3.0, n) for _ in range(300)]
+    rows += [rng.integers(-(2**40), 2**40, n).astype(float) for _ in range(50)]
+    rows += [np.round(rng.normal(0.0, 100.0, n), 3) for _ in range(50)]
+    rows += [rng.integers(0, 2**64, n, dtype=np.uint64).view(np.float64) for _ in range(50)]
+    rows += [(rng.integers(10**8, 10**9, n) + 0.5) * 10.0 ** rng.integers(-20, 20, n)
+             for _ in range(10)]  # fmt: skip
+    edge = [v for p in range(-31, 31) for x in (10.0**p,)
+            for v in (x, np.nextafter(x, 0.0), np.nextafter(x, 2 * x), -x, 9.9999999995 * x,
+                      1.0000000005 * x)]  # fmt: skip
+    edge += [0.0, -0.0, math.nan, -math.nan, math.inf, -math.inf, 123456789.5, 0.5, 2.5,
+             1e-4, 9.99999999e-5, 1e-5, 1e9, 999999999.4, 999999999.6, 5e-324, 1e308]
+    rows += [np.array(edge[i : i + n]) for i in range(0, len(edge), n)]
+    return rows + [np.array([v]) for v in edge]
+
+
+def _needs_exact(v: float) -> bool:
+    """Outside the compiled formatter's range, or, in exact decimal arithmetic, within 1e-5
+    of a tie at the tenth significant digit (its refusal window is 1e-6 plus its error)."""
+    if v != v or v == 0.0 or abs(v) == math.inf:
+        return False
+    a = abs(v)
+    if not 1e-30 <= a < 1e30:
+        return True
+    d = Decimal(a)
+    s = d.scaleb(8 - d.adjusted())  # the exact value scaled into [1e8, 1e9)
+    return abs(s - s.to_integral_value(rounding=ROUND_FLOOR) - Decimal("0.5")) < Decimal("1e-5")
+
+
+def test_compiled_csv_row_is_pythons_percent_9g_byte_for_byte():
+    """``csv_row_g9`` writes the bytes of ``'%.9g' % v`` for every value it does not refuse;
+    it refuses only values outside [1e-30, 1e30) or within its rounding window of a tie, so
+    that normal flight rows are never refused."""
+    rng = np.random.default_rng(11)
+    out = row_buffer(100)
+    formatted = refused_values = 0
+    for row in _g9_cases(rng):
+        n = csv_row_g9(row, out)
+        values = row.tolist()
+        if n < 0:  # refused: some value must be out of range or at a tie
+            assert any(_needs_exact(v) for v in values), values
+            refused_values += 1
+            continue
+        formatted += 1
+        text = ",".join("%.9g" % v for v in values) + "\n"  # noqa: UP031 - CsvLog's old format
+        assert out[:n].tobytes() == text.encode()
+    assert formatted > 600 and refused_values > 50
+    flight_like = np.concatenate(([12.004, 15_004_000.0, 3.0], rng.normal(0.0, 5.0, 90),
+                                  [math.nan] * 7))  # fmt: skip
+    assert csv_row_g9(flight_like, out) > 0
+
+
+def test_csv_log_writes_the_same_bytes_on_either_path(tmp_path):
+    """Rows the compiled formatter takes, rows it refuses (a tie, a tiny value) and rows of
+    another shape give the file Python's %-format gives."""
+    cols = tuple(f"c{k}" for k in range(4))
+    rows = [[1.0, 15_004_000, 2, math.nan], [123456789.5, 1e-40, -0.0, 3.0],
+            [np.float64(1 / 3), np.int64(7), math.inf, -math.inf], [1.0, 2.0]]  # fmt: skip
+    log = CsvLog(tmp_path / "x.csv", cols)
+    for r in rows:
+        log.add(r)
+    log.close()
+    lines = (tmp_path / "x.csv").read_text().splitlines()
+    assert lines[0] == ",".join(cols)
+    assert lines[1:] == [",".join(f"{float(v):.9g}" for v in r) for r in rows]
 
 
 @pytest.mark.parametrize("signed", [False, True])

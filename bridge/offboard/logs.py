@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quadsil.bridge.offboard.csv_row_text import csv_row_g9, row_buffer
 from quadsil.control.discrete import DiscreteOutput
 from quadsil.control.laws import N_CONTROLLER_STATES, N_OBSERVER_STATES
 from quadsil.model.paper_model import AXIS_NAMES
@@ -128,28 +129,45 @@ def _floats(values) -> list:
 
 class CsvLog(_LogFile):
     """Rows of floats to a CSV file, flushed (whole rows only) every ``flush_every`` rows
-    (0.1 s of a 250 Hz flight) and at close."""
+    (0.1 s of a 250 Hz flight) and at close. A row is formatted by the compiled
+    :func:`~quadsil.bridge.offboard.csv_row_text.csv_row_g9` (the bytes of ``'%.9g' % v``,
+    about a quarter of the interpreter's cost), by Python's %-format where that refuses it."""
 
     def __init__(self, path: Path, columns: tuple[str, ...], flush_every: int = 25) -> None:
-        super().__init__(path, "w")
+        super().__init__(path, "wb")
         self.columns = columns
-        self._put(",".join(columns) + "\n")
+        self._put((",".join(columns) + "\n").encode())
         self._flush()
         self._flush_every = flush_every
         self._row_format = ",".join(["%.9g"] * len(columns)) + "\n"
+        self._text = row_buffer(len(columns))
+        self._text_view = memoryview(self._text)
         self.rows = 0
 
     def add(self, values) -> None:
         if self.error is not None:
             return
-        try:  # one %-format of the whole row: about a third cheaper than a join of f-strings
-            text = self._row_format % tuple(values)
-        except TypeError:  # a row of another length or non-numbers: the general path
-            text = ",".join(f"{float(v):.9g}" for v in values) + "\n"
-        self._put(text)
+        n = -1
+        if len(values) == len(self.columns):
+            try:
+                row = np.array(values, dtype=np.float64)
+            except (TypeError, ValueError):  # not numbers: the general path below
+                row = None
+            if row is not None and row.ndim == 1:
+                n = csv_row_g9(row, self._text)
+        if n > 0:
+            self._put(self._text_view[:n])
+        else:
+            self._put(self._python_text(values).encode())
         self.rows += 1
         if self.rows % self._flush_every == 0:
             self._flush()
+
+    def _python_text(self, values) -> str:
+        try:  # one %-format of the whole row
+            return self._row_format % tuple(values)
+        except TypeError:  # a row of another length or non-numbers
+            return ",".join(f"{float(v):.9g}" for v in values) + "\n"
 
 
 def log_row(t_s: float, time_usec: int, phase: int, r, x12: np.ndarray, err, d,

@@ -37,6 +37,7 @@ from quadsil.bridge.mavlink.signing import enable_signing
 from quadsil.bridge.offboard.arming import offboard_and_arm
 from quadsil.bridge.offboard.attitude_target import attitude_target_frame, attitude_target_message
 from quadsil.bridge.offboard.controller_budget import UpdateBudget
+from quadsil.bridge.offboard.csv_row_text import load_csv_row_g9
 from quadsil.bridge.offboard.lockstep_proof import PingProof
 from quadsil.bridge.offboard.logs import CsvLog, Tlog, log_columns, log_row
 from quadsil.bridge.offboard.odometry import (
@@ -315,6 +316,7 @@ class OffboardNode:
         indices_start(scratch, 0.0)
         indices_add(scratch, 0.0, 0.0)
         odometry_state12(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True)
+        load_csv_row_g9()
         self.port = api_remote_port(config.instance)
         self.sock: socket.socket | None = None
         self.mav = M.MAVLink(_SocketSink(self), SYSTEM_ID, COMPONENT_ID)
