@@ -45,6 +45,10 @@ TEMPERATURE_BIT = 1 << 12
 #: is polled on every step instead (ODOMETRY at 250 Hz; measured: 20 s circle at --speed max
 #: 2.40 s wall against 2.15 s at 125 Hz).
 ENDPOINT_PERIOD_US = 7500
+#: Waiting for the offboard client (``wait_for_client``): the longest sleep between looks at
+#: the API link, and how often the log says it still waits.
+CLIENT_WAIT_POLL_S = 0.05
+CLIENT_WAIT_NOTE_S = 10.0
 
 
 def port_free(port: int, kind: int) -> bool:
@@ -99,6 +103,7 @@ class Autopilot:
         signing_key: bytes | None = None,
         offboard_lockstep: bool = False,
         participants: bool = False,
+        wait_for_client: bool = False,
     ) -> None:
         """``keep_truth``: also decode HIL_STATE_QUATERNION with the EKF estimator and keep
         it in :attr:`truth` (for tests and benchmarks that compare the estimate with it).
@@ -110,7 +115,9 @@ class Autopilot:
         to each ODOMETRY (see :mod:`quadsil.autopilot.mavlink.endpoint`), and is polled on
         every step so that the API link can stream ODOMETRY at the 250 Hz of the IMU.
         ``participants``: the endpoint takes lockstep participants on UDP 4560+instance
-        (docs/lockstep-participants.md) and is polled on every step too."""
+        (docs/lockstep-participants.md) and is polled on every step too.
+        ``wait_for_client``: :meth:`run` connects to the vehicle (whose clock starts with the
+        first answer) only once a client was heard on the API link."""
         from quadsil.autopilot.flight.params import ParamStore
 
         self.instance = instance
@@ -137,6 +144,7 @@ class Autopilot:
                                             participants=participants)
         self.offboard_lockstep = offboard_lockstep
         self.participants = participants
+        self.wait_for_client = wait_for_client and self.endpoint is not None
         every_step = offboard_lockstep or participants
         self.endpoint_period_us = 0 if every_step else ENDPOINT_PERIOD_US
         if self.endpoint is not None and signing_key is not None:
@@ -296,6 +304,8 @@ class Autopilot:
 
         lost = False
         try:
+            if self.wait_for_client and not self._client_heard(going):
+                return
             while going():
                 if not self.hil.connected and not self.hil.connect(going, self._poll_endpoint):
                     break
@@ -321,6 +331,29 @@ class Autopilot:
                     self._say(Severity.CRITICAL, "Simulator link lost, reconnecting")
         finally:
             self.close()
+
+    def _client_heard(self, going: Callable[[], bool]) -> bool:
+        """Serve the ground links (clock not started), with a HEARTBEAT every wall second,
+        until a client is heard on the API link; False if stopped first. Says once, then
+        every ``CLIENT_WAIT_NOTE_S``, that it waits."""
+        api = self.endpoint.api.link
+        start = next_note = next_heartbeat = time.monotonic()
+        while going():
+            if time.monotonic() >= next_heartbeat:
+                self.endpoint.heartbeat_now()
+                next_heartbeat += 1.0
+            self._poll_endpoint()
+            if api.partner is not None:
+                log.info("offboard client %s:%d heard after %.1f s: connecting to the vehicle",
+                         *api.partner, time.monotonic() - start)
+                return True
+            now = time.monotonic()
+            if now >= next_note:
+                log.info("waiting for the offboard client on the API link (udp %d) before "
+                         "connecting to the vehicle (%.0f s so far)", api.local_port, now - start)
+                next_note = now + CLIENT_WAIT_NOTE_S
+            api.wait_readable(CLIENT_WAIT_POLL_S)
+        return False
 
     def close(self) -> None:
         self.hil.close()

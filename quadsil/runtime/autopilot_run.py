@@ -73,6 +73,11 @@ def add_autopilot_arguments(p: argparse.ArgumentParser) -> None:
         "to each ODOMETRY on the API link, so that offboard flights repeat bit for bit; off "
         "by default (PX4 has no such wait); see autopilot/mavlink/offboard.py",
     )
+    p.add_argument("--wait-for-client", action="store_true",
+                   help="connect to the vehicle (whose clock starts with the first answer) only "
+                        "once a client was heard on the API link, so that a client that is slow "
+                        "to start cannot move a flight planned in autopilot time (quadsil fly "
+                        "sets it with the embedded autopilot)")
     p.add_argument("--participants", action="store_true",
                    help="lockstep: let programs join the lockstep on UDP 127.0.0.1:4560+I and "
                         "hold each step until they answered (docs/lockstep-participants.md; "
@@ -103,6 +108,7 @@ def build_autopilot(args: argparse.Namespace):
             signing_key=signing_key,
             offboard_lockstep=args.offboard_lockstep,
             participants=args.participants,
+            wait_for_client=args.wait_for_client,
         )
     except OSError as exc:
         taken = taken_port(args.instance, vehicle=False, participants=args.participants)

@@ -46,6 +46,9 @@ def process_commands(args: argparse.Namespace, out: Path, speed: float | None,
             ap += ["--pace", f"{speed:g}"]
         if speed != 0.0:  # lockstep: the node's answers become part of it
             ap += ["--offboard-lockstep"]
+        # the clock starts once the node is heard: its build (compiles on a first run) must
+        # not let the vehicle and autopilot fly past the mission's planned start
+        ap += ["--wait-for-client"]
         if getattr(args, "signing_key", None) is not None:
             ap += ["--signing-key", str(args.signing_key)]
         params = getattr(args, "params", None)
