@@ -46,8 +46,11 @@ TEMPERATURE_BIT = 1 << 12
 #: 2.40 s wall against 2.15 s at 125 Hz).
 ENDPOINT_PERIOD_US = 7500
 #: Waiting for the offboard client (``wait_for_client``): the longest sleep between looks at
-#: the API link, and how often the log says it still waits.
+#: the API link, the wall seconds between its HEARTBEATs there (a client that waits for one
+#: hears it as soon as with the clock running at 10x: 1 s of autopilot time), and how often
+#: the log says it still waits.
 CLIENT_WAIT_POLL_S = 0.05
+CLIENT_WAIT_HEARTBEAT_S = 0.1
 CLIENT_WAIT_NOTE_S = 10.0
 
 
@@ -333,15 +336,15 @@ class Autopilot:
             self.close()
 
     def _client_heard(self, going: Callable[[], bool]) -> bool:
-        """Serve the ground links (clock not started), with a HEARTBEAT every wall second,
-        until a client is heard on the API link; False if stopped first. Says once, then
-        every ``CLIENT_WAIT_NOTE_S``, that it waits."""
+        """Serve the ground links (clock not started), with a HEARTBEAT on the API link every
+        ``CLIENT_WAIT_HEARTBEAT_S``, until a client is heard there; False if stopped first.
+        Says once, then every ``CLIENT_WAIT_NOTE_S``, that it waits."""
         api = self.endpoint.api.link
         start = next_note = next_heartbeat = time.monotonic()
         while going():
             if time.monotonic() >= next_heartbeat:
-                self.endpoint.heartbeat_now()
-                next_heartbeat += 1.0
+                self.endpoint.heartbeat_now(self.endpoint.api)
+                next_heartbeat += CLIENT_WAIT_HEARTBEAT_S
             self._poll_endpoint()
             if api.partner is not None:
                 log.info("offboard client %s:%d heard after %.1f s: connecting to the vehicle",

@@ -48,8 +48,9 @@ def test_the_clock_starts_only_once_the_api_client_is_heard():
     runner = threading.Thread(target=ap.run, name="autopilot", daemon=True)
     runner.start()
     try:
-        # heartbeats come every wall second while it waits: two of them, and still no step
-        assert len(_heartbeats(client, 2, 10.0)) == 2
+        # heartbeats come every 0.1 s of wall time while it waits: twenty (two seconds), and
+        # still no step
+        assert len(_heartbeats(client, 20, 10.0)) == 20
         assert ap.steps == 0 and not ap.hil.connected and ap.core.time_usec == 0
         hb = M.MAVLink(None, 255, 190).heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID,
                                                         0, 0, M.MAV_STATE_ACTIVE)  # fmt: skip

@@ -434,13 +434,12 @@ class MavlinkEndpoint:
             ls.next_due.pop(msg_id, None)
         return True
 
-    def heartbeat_now(self) -> None:
-        """A HEARTBEAT on every link at once, whatever the clock: while it has not started
-        (before the vehicle's first sample) the streams' 1 Hz heartbeat would not come again,
-        and a client such as the offboard node says nothing until it has heard one."""
+    def heartbeat_now(self, ls: LinkState) -> None:
+        """A HEARTBEAT on ``ls`` at once, whatever the clock: while it has not started (before
+        the vehicle's first sample) the streams' 1 Hz heartbeat would not come again, and a
+        client such as the offboard node says nothing until it has heard one."""
         self.forget_snapshot()
-        for ls in self.links:
-            ls.send(self.streams.heartbeat(self.snapshot(), self.params.get_int("MAV_TYPE")))
+        ls.send(self.streams.heartbeat(self.snapshot(), self.params.get_int("MAV_TYPE")))
 
     # ================================================================== STATUSTEXT
     def statustext(self, severity: int, text: str) -> None:
