@@ -4,17 +4,18 @@ What one 4 ms step of ``quadsil fly`` runs in each of its processes, without soc
 vehicle's physics step (iris, the paper's disturbance, in the air at hover) and its HIL
 encoding (HIL_SENSOR + HIL_STATE_QUATERNION), the autopilot's parse of those frames, the node's
 ODOMETRY decode and state conversion, the autopilot's compiled per-step arithmetic (the
-estimator's attitude filter and prediction, attitude control, control allocation), and a
-MAVLink CRC. Each is the median over ``--repeat`` blocks of ``--calls`` calls, in microseconds
-and in units of the host's speed (``host_loop_s``, quadsil/benchmarks/common.py: microseconds
-per millisecond of the host loop). Nine have their baseline in the same process (``PAIRS``):
+estimator's attitude filter and prediction, attitude control, control allocation), a MAVLink
+CRC, and the node's compiled state conversion, CSV row and controller evaluation. Each is the
+median over ``--repeat`` blocks of ``--calls`` calls, in microseconds and in units of the
+host's speed (``host_loop_s``, quadsil/benchmarks/common.py: microseconds per millisecond of
+the host loop). Twelve have their baseline in the same process (``PAIRS``):
 the vehicle's step through its compiled air step (vehicle/air_step.py) against the same step
 through the chain step by step (the path a vehicle with an external wrench takes, here a zero
 one), the compiled HIL packers against pymavlink's ``send`` of the same two frames, the
 compiled RK4 step and the three autopilot kernels against their own interpreted source
 (``.py_func``), the ground contact step against the interpreted RK4 over the interpreted source
-of its wrench, ``mavlink_crc`` against pymavlink's ``x25crc``, and the HIGHRES_IMU stream's
-packer against pymavlink's message of the same payload.
+of its wrench, ``mavlink_crc`` against pymavlink's ``x25crc``, the HIGHRES_IMU stream's
+packer against pymavlink's message of the same payload, and the node's three (``_node_cases``).
 
 In a lockstep flight each of these costs about twice its figure here: every step wakes the
 process up with its caches cold (bench/README.md).
@@ -130,7 +131,51 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
         "pymavlink x25crc (the same)": (x25, None),
         **contact,
     }
-    return {**cases, **_autopilot_cases(), **_stream_cases()}
+    return {**cases, **_autopilot_cases(), **_stream_cases(), **_node_cases()}
+
+
+def _node_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
+    """The offboard node's compiled steps, each beside its baseline: the ODOMETRY -> 12-state
+    conversion against its source interpreted over bridge/frames.py's interpreted conversions,
+    a CSV row of 100 numbers against Python's %-format of it, and the controller's evaluation
+    (RFBL + NHDO) against its source interpreted (its four kernels called one by one)."""
+    import math
+    import types
+
+    import numpy as np
+
+    from quadsil.bridge import frames
+    from quadsil.bridge.offboard import odometry
+    from quadsil.bridge.offboard.csv_row_text import csv_row_g9, row_buffer
+    from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
+    from quadsil.control.discrete import evaluate_law
+
+    interpreted = {"_vector_frd_to_ned": frames.vector_frd_to_ned,
+                   "_quat_ned_frd_to_enu_flu": frames.quat_ned_frd_to_enu_flu_wxyz,
+                   "_euler_zyx_from_quat": frames.euler_zyx_from_quat,
+                   "_flu_to_frd": frames.flu_to_frd_xyz, "_euler_rates_zyx": frames.euler_rates_zyx,
+                   "_ned_to_enu": frames.ned_to_enu_xyz}  # fmt: skip
+    state_py = types.FunctionType(odometry.odometry_state12.py_func.__code__,
+                                  {**vars(odometry), **interpreted})
+    odo = (0.999, 0.01, -0.02, 0.03, 1.2, -0.4, -1.0, 0.3, -0.1, 0.05, 0.02, -0.01, 0.1, True)
+    rng = np.random.default_rng(0)
+    values = [12.004, 15_004_000, 3, *rng.normal(0.0, 5.0, 90).tolist(), *[math.nan] * 7]
+    fmt, row, text = ",".join(["%.9g"] * len(values)) + "\n", np.array(values), row_buffer(100)
+    law = OffboardNode(NodeConfig()).controller.law  # quadsil fly's controller, reset; no socket
+    x12, r12 = np.full(12, 0.01), np.zeros(law._r.shape[0])
+    law_args = (law._kind, law._observer, law._reading, x12, r12, law.cs, law.ob,
+                law._obs_gains, law._gains, law._p, law._opts, law._frozen_index,
+                law._frozen_slot_index, law._x, law._r, law._dhat, law._angles, law._u,
+                law._csdot, law._obdot, law._acc)  # fmt: skip
+    cases: dict[str, tuple[Callable[[], object], Callable[[], None] | None]] = {}
+    for key, compiled_call, baseline_call in (
+            ("ODOMETRY state", lambda: odometry.odometry_state12(*odo), lambda: state_py(*odo)),
+            ("CSV row", lambda: csv_row_g9(row, text), lambda: fmt % tuple(values)),
+            ("law evaluate", lambda: evaluate_law(*law_args),
+             lambda: evaluate_law.py_func(*law_args))):  # fmt: skip
+        compiled, baseline = PAIRS[key]
+        cases[compiled], cases[baseline] = (compiled_call, None), (baseline_call, None)
+    return cases
 
 
 def _stream_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
@@ -202,6 +247,10 @@ PAIRS = {
     "mavlink_crc": ("mavlink_crc (one HIL_SENSOR)", "pymavlink x25crc (the same)"),
     "HIGHRES_IMU": ("autopilot: HIGHRES_IMU payload, packed",
                     "autopilot: HIGHRES_IMU via pymavlink"),
+    "ODOMETRY state": ("node: ODOMETRY state, compiled", "node: ODOMETRY state, interpreted"),
+    "CSV row": ("node: CSV row of 100, compiled", "node: CSV row of 100, Python %-format"),
+    "law evaluate": ("node: RFBL+NHDO evaluate, one call",
+                     "node: RFBL+NHDO evaluate, kernel by kernel"),
 }
 
 
