@@ -12,6 +12,10 @@ anything but one good unsigned ODOMETRY frame.
 from __future__ import annotations
 
 import math
+import os
+import signal
+import threading
+import time
 from decimal import ROUND_FLOOR, Decimal
 
 import numpy as np
@@ -22,7 +26,7 @@ from quadsil.bridge import frames
 from quadsil.bridge.offboard import odometry
 from quadsil.bridge.offboard.csv_row_text import csv_row_g9, row_buffer
 from quadsil.bridge.offboard.logs import CsvLog
-from quadsil.bridge.offboard.odometry import fast_odometry, odometry_state12
+from quadsil.bridge.offboard.odometry import fast_odometry, odometry_state12, state_from_odometry
 from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
 
 M = mavlink2
@@ -69,7 +73,10 @@ def test_compiled_odometry_state_is_its_interpreted_source_bit_for_bit(monkeypat
         if k % 97 == 0:
             f[k % 13] = (math.nan, math.inf, -math.inf)[k % 3]
         cases.append((*(float(v) for v in f), k % 2 == 0))
-    compiled = [odometry_state12(*c) for c in cases]
+    compiled = []
+    for c in cases:
+        x = np.full(12, -7.0)  # what a refused sample leaves
+        compiled.append((*odometry_state12(*c, x), x))
     for name, fn in (("_vector_frd_to_ned", frames.vector_frd_to_ned),
                      ("_quat_ned_frd_to_enu_flu", frames.quat_ned_frd_to_enu_flu_wxyz),
                      ("_euler_zyx_from_quat", frames.euler_zyx_from_quat),
@@ -78,13 +85,56 @@ def test_compiled_odometry_state_is_its_interpreted_source_bit_for_bit(monkeypat
                      ("_ned_to_enu", frames.ned_to_enu_xyz)):  # fmt: skip
         monkeypatch.setattr(odometry, name, fn)
     usable = 0
-    for c, (ok, x, q) in zip(cases, compiled, strict=True):
-        ok_ref, x_ref, q_ref = odometry_state12.py_func(*c)
+    for c, (ok, *q, x) in zip(cases, compiled, strict=True):
+        x_ref = np.full(12, -7.0)
+        ok_ref, *q_ref = odometry_state12.py_func(*c, x_ref)
         assert ok == ok_ref, c
+        assert x.tobytes() == x_ref.tobytes(), c  # refused: untouched in both
         if ok:
             usable += 1
-            assert x.tobytes() == np.asarray(x_ref).tobytes() and q == tuple(q_ref), c
+            assert q == q_ref, c
     assert 2000 < usable < 3000  # both outcomes were exercised
+
+
+def test_a_signal_during_the_state_conversion_stays_a_keyboard_interrupt():
+    """``quadsil fly``'s signal handler raises KeyboardInterrupt wherever the node is; numba
+    boxing a returned tuple that held an array turned about 7 % of those raised during
+    ``state_from_odometry`` into a SystemError (a "quadsil defect" instead of the clean stop).
+    About a thousand interrupts (SIGINT every 0.3 ms from a thread for 1.5 s), none of them
+    anything but KeyboardInterrupt."""
+    frame = _odometry(np.random.default_rng(7), 1000).pack(M.MAVLink(None, 1, 1))
+    msg = fast_odometry(frame)
+    assert state_from_odometry(msg) is not None
+
+    def interrupt(_signum, _frame):
+        raise KeyboardInterrupt
+
+    stop = threading.Event()
+
+    def pinger() -> None:
+        while not stop.is_set():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.0003)
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    thread = threading.Thread(target=pinger, daemon=True)
+    kinds: dict[str, int] = {}
+    try:
+        thread.start()
+        signal.signal(signal.SIGINT, interrupt)
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            try:
+                for _ in range(1000):
+                    state_from_odometry(msg)
+            except BaseException as exc:  # counting what comes out is the test
+                kinds[type(exc).__name__] = kinds.get(type(exc).__name__, 0) + 1
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        stop.set()
+        thread.join(5)
+        signal.signal(signal.SIGINT, previous)
+    assert set(kinds) == {"KeyboardInterrupt"} and kinds["KeyboardInterrupt"] > 100, kinds
 
 
 def test_fast_odometry_refuses_everything_else():

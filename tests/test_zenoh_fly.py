@@ -23,8 +23,7 @@ from quadsil.bridge.zenoh.session import (
     open_session,
 )
 
-#: One xdist worker takes the whole module: its SIL fixture starts once.
-pytestmark = [pytest.mark.e2e, pytest.mark.slow, pytest.mark.xdist_group("zenoh-fly")]
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 MISSION_S = 4.0
 

@@ -65,20 +65,24 @@ _ned_to_enu = numba.njit(cache=True)(frames.ned_to_enu_xyz)
 @numba.njit(cache=True)
 def odometry_state12(qw: float, qx: float, qy: float, qz: float, px: float, py: float,
                      pz: float, vx: float, vy: float, vz: float, rr: float, pr: float,
-                     yr: float, body_velocity: bool):  # fmt: skip
+                     yr: float, body_velocity: bool,
+                     x: np.ndarray) -> tuple[bool, float, float, float, float]:  # fmt: skip
     """ODOMETRY's fields (NED position, FRD->NED attitude, velocity in the body FRD frame when
-    ``body_velocity`` else in NED, FRD rates) -> (usable, the 12-state in S_* slots, the
-    FLU->ENU quaternion). Not usable: a non-finite field or a quaternion norm outside
-    (0.5, 1.5); then the state is zeros."""
-    x = np.zeros(N_STATE)
+    ``body_velocity`` else in NED, FRD rates) -> the 12-state in S_* slots, written into
+    ``x``, and (usable, the FLU->ENU quaternion). Not usable: a non-finite field or a
+    quaternion norm outside (0.5, 1.5); ``x`` is then left as it was.
+
+    Scalars out, the state through ``x``: numba boxing a returned tuple that holds an array
+    can turn a KeyboardInterrupt raised meanwhile (``quadsil fly``'s signal handler) into a
+    SystemError."""
     # all finite: each times 0 is 0 (an inf or a NaN gives NaN), and a sum of zeros is 0
     if not math.isfinite(qw * 0.0 + qx * 0.0 + qy * 0.0 + qz * 0.0 + px * 0.0 + py * 0.0
                          + pz * 0.0 + vx * 0.0 + vy * 0.0 + vz * 0.0 + rr * 0.0 + pr * 0.0
                          + yr * 0.0):  # fmt: skip
-        return False, x, (1.0, 0.0, 0.0, 0.0)
+        return False, 1.0, 0.0, 0.0, 0.0
     norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     if not 0.5 < norm < 1.5:
-        return False, x, (1.0, 0.0, 0.0, 0.0)
+        return False, 1.0, 0.0, 0.0, 0.0
     q_ned_frd = (qw / norm, qx / norm, qy / norm, qz / norm)
     vel_ned = _vector_frd_to_ned(q_ned_frd, (vx, vy, vz)) if body_velocity else (vx, vy, vz)
     q = _quat_ned_frd_to_enu_flu(q_ned_frd[0], q_ned_frd[1], q_ned_frd[2], q_ned_frd[3])
@@ -88,7 +92,7 @@ def odometry_state12(qw: float, qx: float, qy: float, qz: float, px: float, py: 
     x[S_XD], x[S_YD], x[S_ZD] = _ned_to_enu(vel_ned[0], vel_ned[1], vel_ned[2])
     x[S_PHI], x[S_THETA], x[S_PSI] = phi, theta, psi
     x[S_PHID], x[S_THETAD], x[S_PSID] = phid, thetad, psid
-    return True, x, q
+    return True, q[0], q[1], q[2], q[3]
 
 
 def state_from_odometry(msg) -> StateSample | None:
@@ -99,11 +103,12 @@ def state_from_odometry(msg) -> StateSample | None:
     runs at 250 Hz of simulated time, several times faster than real time.
     """
     qw, qx, qy, qz = msg.q
-    ok, x, q = odometry_state12(
+    x = np.empty(N_STATE)
+    ok, w, a, b, c = odometry_state12(
         float(qw), float(qx), float(qy), float(qz), float(msg.x), float(msg.y), float(msg.z),
         float(msg.vx), float(msg.vy), float(msg.vz), float(msg.rollspeed),
-        float(msg.pitchspeed), float(msg.yawspeed), int(msg.child_frame_id) in _BODY_FRAMES)
-    return StateSample(int(msg.time_usec), x, q) if ok else None
+        float(msg.pitchspeed), float(msg.yawspeed), int(msg.child_frame_id) in _BODY_FRAMES, x)
+    return StateSample(int(msg.time_usec), x, (w, a, b, c)) if ok else None
 
 
 class FastOdometry:

@@ -315,7 +315,8 @@ class OffboardNode:
         scratch = np.zeros(N_ACC)
         indices_start(scratch, 0.0)
         indices_add(scratch, 0.0, 0.0)
-        odometry_state12(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True)
+        odometry_state12(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True,
+                         np.zeros(N_STATE))
         load_csv_row_g9()
         self.port = api_remote_port(config.instance)
         self.sock: socket.socket | None = None

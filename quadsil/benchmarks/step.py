@@ -2,22 +2,19 @@
 
 What one 4 ms step of ``quadsil fly`` runs in each of its processes, without sockets: the
 vehicle's physics step (iris, the paper's disturbance, in the air at hover) and its HIL
-encoding (HIL_SENSOR + HIL_STATE_QUATERNION), the autopilot's parse of those frames, the node's
-ODOMETRY decode and state conversion, the autopilot's compiled per-step arithmetic (the
-estimator's attitude filter and prediction, attitude control, control allocation), a MAVLink
-CRC, and the node's compiled state conversion, CSV row and controller evaluation. Each is the
-median over ``--repeat`` blocks of ``--calls`` calls, in microseconds and in units of the
-host's speed (``host_loop_s``, quadsil/benchmarks/common.py: microseconds per millisecond of
-the host loop). Twelve have their baseline in the same process (``PAIRS``):
-the vehicle's step through its compiled air step (vehicle/air_step.py) against the same step
-through the chain step by step (the path a vehicle with an external wrench takes, here a zero
-one), the compiled HIL packers against pymavlink's ``send`` of the same two frames, the
-compiled RK4 step and the three autopilot kernels against their own interpreted source
-(``.py_func``), the ground contact step against the interpreted RK4 over the interpreted source
-of its wrench, ``mavlink_crc`` against pymavlink's ``x25crc``, the HIGHRES_IMU stream's
-packer against pymavlink's message of the same payload, and the node's three (``_node_cases``).
-
-In a lockstep flight each of these costs about twice its figure here: every step wakes the
+encoding (HIL_SENSOR + HIL_STATE_QUATERNION), the autopilot's parse of those frames and its
+compiled per-step arithmetic (estimator, attitude control, allocation), the node's ODOMETRY
+decode and state conversion, CSV row and controller evaluation, and a MAVLink CRC. Each is
+the median over ``--repeat`` blocks of ``--calls`` calls, in microseconds and per millisecond
+of the host loop (``host_loop_s``, quadsil/benchmarks/common.py). Twelve have their baseline
+in the same process (``PAIRS``): the vehicle's step through its compiled air step
+(vehicle/air_step.py) against the same step through the chain step by step (the path of a
+vehicle with an external wrench, here a zero one), the compiled HIL packers against
+pymavlink's ``send`` of the same frames, the compiled RK4 step and the three autopilot kernels
+against their interpreted source (``.py_func``), the ground contact step against the
+interpreted RK4 over its wrench's interpreted source, ``mavlink_crc`` against pymavlink's
+``x25crc``, the HIGHRES_IMU packer against pymavlink's message, and the node's three
+(``_node_cases``). In a flight each costs about twice its figure here: every step wakes the
 process up with its caches cold (bench/README.md).
 """
 
@@ -157,7 +154,8 @@ def _node_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | 
                    "_ned_to_enu": frames.ned_to_enu_xyz}  # fmt: skip
     state_py = types.FunctionType(odometry.odometry_state12.py_func.__code__,
                                   {**vars(odometry), **interpreted})
-    odo = (0.999, 0.01, -0.02, 0.03, 1.2, -0.4, -1.0, 0.3, -0.1, 0.05, 0.02, -0.01, 0.1, True)
+    odo = (0.999, 0.01, -0.02, 0.03, 1.2, -0.4, -1.0, 0.3, -0.1, 0.05, 0.02, -0.01, 0.1, True,
+           np.zeros(12))
     rng = np.random.default_rng(0)
     values = [12.004, 15_004_000, 3, *rng.normal(0.0, 5.0, 90).tolist(), *[math.nan] * 7]
     fmt, row, text = ",".join(["%.9g"] * len(values)) + "\n", np.array(values), row_buffer(100)

@@ -433,6 +433,12 @@ class _Flight:
                     self.result = self.node.fly()
         except KeyboardInterrupt:
             self.failure = "interrupted"
+        except SystemError as exc:
+            # numba, boxing a compiled function's result, can turn the KeyboardInterrupt that
+            # _on_term raised meanwhile into a SystemError caused by it: the same interrupt
+            if not isinstance(exc.__cause__, KeyboardInterrupt):
+                raise
+            self.failure = "interrupted"
         finally:
             self.stopping = True
             if self.args.plot and not self.signals:
