@@ -11,11 +11,10 @@ anything but one good unsigned ODOMETRY frame.
 
 from __future__ import annotations
 
+import json
 import math
-import os
-import signal
-import threading
-import time
+import subprocess
+import sys
 from decimal import ROUND_FLOOR, Decimal
 
 import numpy as np
@@ -26,7 +25,7 @@ from quadsil.bridge import frames
 from quadsil.bridge.offboard import odometry
 from quadsil.bridge.offboard.csv_row_text import csv_row_g9, row_buffer
 from quadsil.bridge.offboard.logs import CsvLog
-from quadsil.bridge.offboard.odometry import fast_odometry, odometry_state12, state_from_odometry
+from quadsil.bridge.offboard.odometry import fast_odometry, odometry_state12
 from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
 
 M = mavlink2
@@ -96,44 +95,54 @@ def test_compiled_odometry_state_is_its_interpreted_source_bit_for_bit(monkeypat
     assert 2000 < usable < 3000  # both outcomes were exercised
 
 
+#: The storm of the test below, in a process of its own (a stray SIGINT must not reach the
+#: test runner): the kinds of exception that came out of ``state_from_odometry``, as JSON.
+_SIGNAL_STORM = """
+import json, os, signal, sys, threading, time
+from pymavlink.dialects.v20 import common as M
+from quadsil.bridge.offboard.odometry import fast_odometry, state_from_odometry
+msg = fast_odometry(M.MAVLink_odometry_message(
+    1000, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, 1.0, 2.0, -3.0, [0.9, 0.1, 0.3, 0.3],
+    0.1, 0.2, 0.3, 0.01, 0.02, 0.03, [0.0] * 21, [0.0] * 21, 0, 0, 0).pack(M.MAVLink(None, 1, 1)))
+assert state_from_odometry(msg) is not None
+stop = threading.Event()
+def pinger():
+    while not stop.is_set():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.0003)
+def interrupt(signum, frame):
+    raise KeyboardInterrupt
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+threading.Thread(target=pinger, daemon=True).start()
+signal.signal(signal.SIGINT, interrupt)
+kinds, end = {}, time.monotonic() + 1.5
+while time.monotonic() < end:
+    try:
+        for _ in range(1000):
+            state_from_odometry(msg)
+    except BaseException as exc:
+        kinds[type(exc).__name__] = kinds.get(type(exc).__name__, 0) + 1
+while True:  # an interrupt may still land here: ignore SIGINT first, then stop the storm
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        break
+    except KeyboardInterrupt:
+        pass
+stop.set()
+print(json.dumps(kinds))
+"""
+
+
 def test_a_signal_during_the_state_conversion_stays_a_keyboard_interrupt():
     """``quadsil fly``'s signal handler raises KeyboardInterrupt wherever the node is; numba
     boxing a returned tuple that held an array turned about 7 % of those raised during
     ``state_from_odometry`` into a SystemError (a "quadsil defect" instead of the clean stop).
-    About a thousand interrupts (SIGINT every 0.3 ms from a thread for 1.5 s), none of them
+    Hundreds of interrupts (SIGINT every 0.3 ms from a thread for 1.5 s), none of them
     anything but KeyboardInterrupt."""
-    frame = _odometry(np.random.default_rng(7), 1000).pack(M.MAVLink(None, 1, 1))
-    msg = fast_odometry(frame)
-    assert state_from_odometry(msg) is not None
-
-    def interrupt(_signum, _frame):
-        raise KeyboardInterrupt
-
-    stop = threading.Event()
-
-    def pinger() -> None:
-        while not stop.is_set():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.0003)
-
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    thread = threading.Thread(target=pinger, daemon=True)
-    kinds: dict[str, int] = {}
-    try:
-        thread.start()
-        signal.signal(signal.SIGINT, interrupt)
-        end = time.monotonic() + 1.5
-        while time.monotonic() < end:
-            try:
-                for _ in range(1000):
-                    state_from_odometry(msg)
-            except BaseException as exc:  # counting what comes out is the test
-                kinds[type(exc).__name__] = kinds.get(type(exc).__name__, 0) + 1
-    finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        stop.set()
-        thread.join(5)
-        signal.signal(signal.SIGINT, previous)
+    proc = subprocess.run([sys.executable, "-c", _SIGNAL_STORM], capture_output=True,
+                          text=True, timeout=120, check=False)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    kinds = json.loads(proc.stdout.strip().splitlines()[-1])
     assert set(kinds) == {"KeyboardInterrupt"} and kinds["KeyboardInterrupt"] > 100, kinds
 
 
