@@ -105,13 +105,15 @@ msg = fast_odometry(M.MAVLink_odometry_message(
     1000, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, 1.0, 2.0, -3.0, [0.9, 0.1, 0.3, 0.3],
     0.1, 0.2, 0.3, 0.01, 0.02, 0.03, [0.0] * 21, [0.0] * 21, 0, 0, 0).pack(M.MAVLink(None, 1, 1)))
 assert state_from_odometry(msg) is not None
+HERE = sys._getframe().f_code
+def interrupt(signum, frame):  # raises only inside the conversion's calls, as fly's may
+    if frame.f_code is not HERE:
+        raise KeyboardInterrupt
 stop = threading.Event()
 def pinger():
     while not stop.is_set():
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(0.0003)
-def interrupt(signum, frame):
-    raise KeyboardInterrupt
 signal.signal(signal.SIGINT, signal.SIG_IGN)
 threading.Thread(target=pinger, daemon=True).start()
 signal.signal(signal.SIGINT, interrupt)
@@ -122,12 +124,7 @@ while time.monotonic() < end:
             state_from_odometry(msg)
     except BaseException as exc:
         kinds[type(exc).__name__] = kinds.get(type(exc).__name__, 0) + 1
-while True:  # an interrupt may still land here: ignore SIGINT first, then stop the storm
-    try:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        break
-    except KeyboardInterrupt:
-        pass
+signal.signal(signal.SIGINT, signal.SIG_IGN)
 stop.set()
 print(json.dumps(kinds))
 """
