@@ -22,10 +22,13 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
-from quadsil.bridge.offboard import odometry
 from quadsil.bridge.offboard.csv_row_text import csv_row_g9, row_buffer
 from quadsil.bridge.offboard.logs import CsvLog
-from quadsil.bridge.offboard.odometry import fast_odometry, odometry_state12
+from quadsil.bridge.offboard.odometry import (
+    fast_odometry,
+    interpreted_odometry_state12,
+    odometry_state12,
+)
 from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
 
 M = mavlink2
@@ -58,7 +61,7 @@ def test_fast_odometry_decodes_as_pymavlink():
         assert list(fast.q) == list(ref.q)
 
 
-def test_compiled_odometry_state_is_its_interpreted_source_bit_for_bit(monkeypatch):
+def test_compiled_odometry_state_is_its_interpreted_source_bit_for_bit():
     """``odometry_state12`` against its own source run by the interpreter over
     bridge/frames.py's interpreted conversions: the same bits for random attitudes, both
     velocity frames, quaternions off unit norm, and non-finite fields (refused alike)."""
@@ -76,17 +79,15 @@ def test_compiled_odometry_state_is_its_interpreted_source_bit_for_bit(monkeypat
     for c in cases:
         x = np.full(12, -7.0)  # what a refused sample leaves
         compiled.append((*odometry_state12(*c, x), x))
-    for name, fn in (("_vector_frd_to_ned", frames.vector_frd_to_ned),
-                     ("_quat_ned_frd_to_enu_flu", frames.quat_ned_frd_to_enu_flu_wxyz),
-                     ("_euler_zyx_from_quat", frames.euler_zyx_from_quat),
-                     ("_flu_to_frd", frames.flu_to_frd_xyz),
-                     ("_euler_rates_zyx", frames.euler_rates_zyx),
-                     ("_ned_to_enu", frames.ned_to_enu_xyz)):  # fmt: skip
-        monkeypatch.setattr(odometry, name, fn)
+    interpreted = interpreted_odometry_state12()
+    called = [interpreted.__globals__[n] for n in interpreted.__code__.co_names
+              if callable(interpreted.__globals__.get(n))]  # fmt: skip
+    frame_fns = [v for v in vars(frames).values() if callable(v)]
+    assert len(called) == 6 and all(any(f is g for g in frame_fns) for f in called), called
     usable = 0
     for c, (ok, *q, x) in zip(cases, compiled, strict=True):
         x_ref = np.full(12, -7.0)
-        ok_ref, *q_ref = odometry_state12.py_func(*c, x_ref)
+        ok_ref, *q_ref = interpreted(*c, x_ref)
         assert ok == ok_ref, c
         assert x.tobytes() == x_ref.tobytes(), c  # refused: untouched in both
         if ok:

@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import math
 import struct
+import types
 from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numba.core.registry import CPUDispatcher
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
@@ -93,6 +95,14 @@ def odometry_state12(qw: float, qx: float, qy: float, qz: float, px: float, py: 
     x[S_PHI], x[S_THETA], x[S_PSI] = phi, theta, psi
     x[S_PHID], x[S_THETAD], x[S_PSID] = phid, thetad, psid
     return True, q[0], q[1], q[2], q[3]
+
+
+def interpreted_odometry_state12():
+    """:func:`odometry_state12`'s own source run by the interpreter over bridge/frames.py's
+    interpreted conversions (every compiled helper replaced by the function it compiles):
+    the baseline the tests and ``quadsil bench step`` compare the kernel with."""
+    names = {k: v.py_func if isinstance(v, CPUDispatcher) else v for k, v in globals().items()}
+    return types.FunctionType(odometry_state12.py_func.__code__, names)
 
 
 def state_from_odometry(msg) -> StateSample | None:
@@ -196,4 +206,5 @@ def frames_v2(data: bytes) -> list[bytes] | None:
         i = end
     return out
 
-__all__ = ["FastOdometry", "StateSample", "fast_odometry", "frames_v2", "state_from_odometry"]
+__all__ = ["FastOdometry", "StateSample", "fast_odometry", "frames_v2",
+           "interpreted_odometry_state12", "odometry_state12", "state_from_odometry"]

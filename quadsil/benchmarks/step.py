@@ -137,23 +137,15 @@ def _node_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | 
     a CSV row of 100 numbers against Python's %-format of it, and the controller's evaluation
     (RFBL + NHDO) against its source interpreted (its four kernels called one by one)."""
     import math
-    import types
 
     import numpy as np
 
-    from quadsil.bridge import frames
     from quadsil.bridge.offboard import odometry
     from quadsil.bridge.offboard.csv_row_text import csv_row_g9, row_buffer
     from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
     from quadsil.control.discrete import evaluate_law
 
-    interpreted = {"_vector_frd_to_ned": frames.vector_frd_to_ned,
-                   "_quat_ned_frd_to_enu_flu": frames.quat_ned_frd_to_enu_flu_wxyz,
-                   "_euler_zyx_from_quat": frames.euler_zyx_from_quat,
-                   "_flu_to_frd": frames.flu_to_frd_xyz, "_euler_rates_zyx": frames.euler_rates_zyx,
-                   "_ned_to_enu": frames.ned_to_enu_xyz}  # fmt: skip
-    state_py = types.FunctionType(odometry.odometry_state12.py_func.__code__,
-                                  {**vars(odometry), **interpreted})
+    state_py = odometry.interpreted_odometry_state12()
     odo = (0.999, 0.01, -0.02, 0.03, 1.2, -0.4, -1.0, 0.3, -0.1, 0.05, 0.02, -0.01, 0.1, True,
            np.zeros(12))
     rng = np.random.default_rng(0)
