@@ -351,7 +351,7 @@ class MavlinkEndpoint:
     # ================================================================== streams
     def _stream(self, ls: LinkState, now_usec: int) -> None:
         if now_usec >= ls.next_heartbeat_usec:
-            ls.send(self.streams.heartbeat(self.snapshot(), self.params.get_int("MAV_TYPE")))
+            self._send_heartbeat(ls)
             ls.next_heartbeat_usec += HEARTBEAT_INTERVAL_USEC
             if ls.next_heartbeat_usec <= now_usec:
                 ls.next_heartbeat_usec = now_usec + HEARTBEAT_INTERVAL_USEC
@@ -439,6 +439,9 @@ class MavlinkEndpoint:
         the vehicle's first sample) the streams' 1 Hz heartbeat would not come again, and a
         client such as the offboard node says nothing until it has heard one."""
         self.forget_snapshot()
+        self._send_heartbeat(ls)
+
+    def _send_heartbeat(self, ls: LinkState) -> None:
         ls.send(self.streams.heartbeat(self.snapshot(), self.params.get_int("MAV_TYPE")))
 
     # ================================================================== STATUSTEXT
