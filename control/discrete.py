@@ -136,8 +136,6 @@ class DiscreteController:
             [k for a in frozen for k in range(N_OBSERVER_STATES)[observer_slots(self.observer, a)]],
             dtype=np.int64)  # fmt: skip
         self.reading = ModelReading(reading)
-        self._kind, self._observer, self._reading = (int(self.kind), int(self.observer),
-                                                     int(self.reading))  # fmt: skip
         raw = gains.to_array() if hasattr(gains, "to_array") else np.asarray(gains, float)
         self._gains = _packed(raw, N_GAINS_MAX)
         self._opts = ControlOptions(**{**options.__dict__, "reading": int(reading)}).to_array()
@@ -199,7 +197,7 @@ class DiscreteController:
         derivatives of ``cs`` and ``ob`` (eq. 24) in this object's buffers (``u``,
         ``d_hat``, ``desired_roll_pitch``, ``cs_dot``, ``ob_dot``); one compiled call
         (:func:`evaluate_law`)."""
-        evaluate_law(self._kind, self._observer, self._reading, x12, ref12, cs, ob,
+        evaluate_law(int(self.kind), int(self.observer), int(self.reading), x12, ref12, cs, ob,
                      self._obs_gains, self._gains, self._p, self._opts, self._frozen_index,
                      self._frozen_slot_index, self._x, self._r, self._dhat, self._angles,
                      self._u, self._csdot, self._obdot, self._acc)  # fmt: skip

@@ -27,7 +27,7 @@ import pytest
 from test_fly import _finish, _instance_free, _start_fly, _wait_ports_released
 
 #: One xdist worker takes the whole module, so the flights' fixture runs once (spread over
-#: two workers, each flew all six: about 110 s of both cores twice).
+#: two workers, each of them flew all six).
 pytestmark = [pytest.mark.e2e, pytest.mark.xdist_group("fly-missions")]
 
 MISSIONS = ("step", "circle", "eight", "square", "spiral")

@@ -1,8 +1,9 @@
 """A CSV row of floats as the text Python's ``'%.9g' % v`` gives, compiled.
 
-The offboard node logs a row of about 100 numbers at every 250 Hz sample; the interpreter's
-%-format costs about 200 ns per number, most of the node's log. :func:`csv_row_g9` writes the
-same bytes (comma-separated, newline-terminated) into a preallocated buffer.
+The offboard node logs a row of about 100 numbers at every 250 Hz sample, where the
+interpreter's %-format is most of the node's log (figures: bench/README.md, per-step hot
+functions). :func:`csv_row_g9` writes the same bytes (comma-separated, newline-terminated)
+into a preallocated buffer.
 
 Exactness: a finite ``a = |v|`` in ``[1e-30, 1e30)`` is scaled to ``s = a * 10**(8 - e)`` in
 ``[1e8, 1e9)`` by at most two correctly rounded operations with exact powers of ten

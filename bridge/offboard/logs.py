@@ -130,8 +130,8 @@ def _floats(values) -> list:
 class CsvLog(_LogFile):
     """Rows of floats to a CSV file, flushed (whole rows only) every ``flush_every`` rows
     (0.1 s of a 250 Hz flight) and at close. A row is formatted by the compiled
-    :func:`~quadsil.bridge.offboard.csv_row_text.csv_row_g9` (the bytes of ``'%.9g' % v``,
-    about a quarter of the interpreter's cost), by Python's %-format where that refuses it."""
+    :func:`~quadsil.bridge.offboard.csv_row_text.csv_row_g9` (the bytes of ``'%.9g' % v``),
+    by Python's %-format where that refuses it."""
 
     def __init__(self, path: Path, columns: tuple[str, ...], flush_every: int = 25) -> None:
         super().__init__(path, "wb")
@@ -140,6 +140,7 @@ class CsvLog(_LogFile):
         self._flush()
         self._flush_every = flush_every
         self._row_format = ",".join(["%.9g"] * len(columns)) + "\n"
+        self._row = np.empty(len(columns))
         self._text = row_buffer(len(columns))
         self._text_view = memoryview(self._text)
         self.rows = 0
@@ -150,11 +151,10 @@ class CsvLog(_LogFile):
         n = -1
         if len(values) == len(self.columns):
             try:
-                row = np.array(values, dtype=np.float64)
+                self._row[:] = values
+                n = csv_row_g9(self._row, self._text)
             except (TypeError, ValueError):  # not numbers: the general path below
-                row = None
-            if row is not None and row.ndim == 1:
-                n = csv_row_g9(row, self._text)
+                pass
         if n > 0:
             self._put(self._text_view[:n])
         else:

@@ -153,7 +153,7 @@ def _node_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | 
     fmt, row, text = ",".join(["%.9g"] * len(values)) + "\n", np.array(values), row_buffer(100)
     law = OffboardNode(NodeConfig()).controller.law  # quadsil fly's controller, reset; no socket
     x12, r12 = np.full(12, 0.01), np.zeros(law._r.shape[0])
-    law_args = (law._kind, law._observer, law._reading, x12, r12, law.cs, law.ob,
+    law_args = (int(law.kind), int(law.observer), int(law.reading), x12, r12, law.cs, law.ob,
                 law._obs_gains, law._gains, law._p, law._opts, law._frozen_index,
                 law._frozen_slot_index, law._x, law._r, law._dhat, law._angles, law._u,
                 law._csdot, law._obdot, law._acc)  # fmt: skip
