@@ -18,6 +18,7 @@ import sys
 
 from quadsil.commands import add_parsers
 from quadsil.runtime.errors import UsageError
+from quadsil.runtime.numba_blas import load_cython_blas
 from quadsil.runtime.rundir import quadsil_version
 
 #: What ``quadsil --help`` says first (plain text: help is not reStructuredText).
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    load_cython_blas()  # before the command's first compiled kernel (numba_blas.py)
     try:
         return int(args.func(args) or 0)
     except UsageError as exc:
