@@ -217,9 +217,20 @@ def is_multicast_disabled(cfg: zenoh.Config) -> bool:
     return json.loads(cfg.get_json("scouting/multicast/enabled")) is False
 
 
+#: Sessions this process opened: Zenoh's runtime (its threads and descriptors) lives from the
+#: first on, and a forked copy of the process cannot use it (quadsil/runtime/forked_command.py).
+_opened: list[int] = [0]
+
+
 def open_session(**kwargs) -> zenoh.Session:
     """``zenoh.open(session_config(**kwargs))``; the caller closes it."""
+    _opened[0] += 1
     return zenoh.open(session_config(**kwargs))
+
+
+def runtime_started() -> bool:
+    """True once this process opened a Zenoh session (its runtime then runs, for good)."""
+    return _opened[0] > 0
 
 
 def open_process_session(

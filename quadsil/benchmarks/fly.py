@@ -107,7 +107,7 @@ class _CpuSampler(threading.Thread):
     @staticmethod
     def _kind(proc) -> str | None:
         try:
-            cmd = proc.cmdline()
+            cmd = " ".join(proc.cmdline()).split()  # a title set by setproctitle: one string
         except Exception:
             return None
         for name in ("autopilot", "vehicle"):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import gc
 import importlib
 import math
 import signal
@@ -44,10 +45,12 @@ from quadsil.runtime.fly_processes import (
     lockstep_account,
     parse_params,
     process_commands,
+    process_names,
     run_ended,
     vehicle_final,
 )
 from quadsil.runtime.forked import Forked
+from quadsil.runtime.forked_command import ForkedCommand, can_fork, start_command
 from quadsil.runtime.instance_ports import check_instance_ports, instance_number
 from quadsil.runtime.progress_line import (
     FIRST_RUN,
@@ -198,9 +201,15 @@ def run(args: argparse.Namespace) -> int:
     # The offline runs need only the plan: a copy of this process forked now (before any
     # thread runs) flies them from the end of the mission on, while the vehicle lands and the
     # processes stop (earlier, they would slow the lockstep flight by their CPU).
+    gc.freeze()  # what exists now stays out of every collection: no page copied for it
     offline_runs = Forked(_fly_offline, plan, background=True, gated=True)
+    # The vehicle and the autopilot: copies of this process too, forked before any socket or
+    # thread, that skip the interpreter's start-up (forked_command.py)
+    children = ({name: ForkedCommand() for name in process_names(args)} if can_fork()
+                else {})  # fmt: skip
     try:
-        flight = _Flight(args, plan, on_mission_done=offline_runs.go)
+        _check_zenoh_peer(args, plan)  # a session opened: only now, after the forks
+        flight = _Flight(args, plan, on_mission_done=offline_runs.go, children=children)
         flight.bind()
         flight.fly()
         if flight.node is None:  # a signal while the node was being built
@@ -210,8 +219,23 @@ def run(args: argparse.Namespace) -> int:
         summary, offline = _compare(args, plan, flight, outcome, plots, offline_runs)
     finally:
         offline_runs.cancel()  # not wanted after all, or already in (then a no-op)
+        for child in children.values():  # never given its command (a failure before it)
+            child.cancel()
     _write_results(args, plan, outcome, summary, offline, plots)
     return _report(args, plan, flight, outcome, summary, offline)
+
+
+def _check_zenoh_peer(args: argparse.Namespace, plan: _Plan) -> None:
+    """UsageError if nothing answers at ``--zenoh-connect`` (runtime/zenoh_options.py), the
+    run directory then finished as failed."""
+    if not args.zenoh:
+        return
+    try:
+        check_zenoh_reachable(args, "--zenoh-connect",
+                              check_zenoh_endpoints(args, "--zenoh-listen", "--zenoh-connect"))
+    except UsageError as exc:
+        plan.run_dir.finish("failed", reason=str(exc))
+        raise
 
 
 def _stopped_before_the_node(plan: _Plan, flight: _Flight) -> int:
@@ -254,8 +278,7 @@ def _prepare(args: argparse.Namespace) -> _Plan:
                          f"(choose from {', '.join(FLIGHT_AIRFRAMES)})")
     if args.zenoh:
         telemetry_rates(args, {})  # a bad --telemetry-rate, before anything
-        security = check_zenoh_endpoints(args, "--zenoh-listen", "--zenoh-connect")
-        check_zenoh_reachable(args, "--zenoh-connect", security)
+        check_zenoh_endpoints(args, "--zenoh-listen", "--zenoh-connect")
     ctl = flight_controller(args)
     if ctl.kind is None and (args.gains != "auto" or args.observer != "auto"
                              or args.feedforward):
@@ -331,13 +354,15 @@ class _Flight:
     """The processes and the offboard node of one run: started, flown, stopped by pid."""
 
     def __init__(self, args: argparse.Namespace, plan: _Plan,
-                 on_mission_done: Callable[[], None] | None = None) -> None:
+                 on_mission_done: Callable[[], None] | None = None,
+                 children: dict[str, ForkedCommand] | None = None) -> None:
         self.args, self.plan = args, plan
         self.on_mission_done = on_mission_done
+        self.children = children if children is not None else {}  # forked, waiting
         self.tel = fly_telemetry.FlyTelemetry(args)  # Zenoh telemetry (runtime/fly_telemetry.py)
         self.node = None  # built by build_node, while the processes start
         self.sock = None  # the API port, bound by bind before anything starts
-        self.procs: list[tuple[str, subprocess.Popen]] = []
+        self.procs: list[tuple[str, subprocess.Popen | ForkedCommand]] = []
         self._progress_origin: tuple[float, float] | None = None
         self.px4 = None
         self.logs: list = []
@@ -469,10 +494,10 @@ class _Flight:
         out = plan.out
         for name, cmd in self.tel.commands(process_commands(args, out, plan.speed,
                                                              plan.vehicle_disturbance)):
-            fh = open(out / f"{name}.log", "w")  # noqa: SIM115 - closed by fly()
-            self.logs.append(fh)
-            self.procs.append((name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=fh,
-                                                      stderr=subprocess.STDOUT)))
+            proc, fh = start_command(cmd, out / f"{name}.log", self.children.pop(name, None))
+            if fh is not None:
+                self.logs.append(fh)  # closed by fly()
+            self.procs.append((name, proc))
         if args.autopilot == "px4":
             from quadsil.bridge.px4.sitl import (
                 Px4SitlError,

@@ -19,6 +19,11 @@ from quadsil.runtime.errors import UsageError
 from quadsil.runtime.px4_up import vehicle_clock_args
 
 
+def process_names(args: argparse.Namespace) -> list[str]:
+    """The processes :func:`process_commands` starts for ``args``, in its order."""
+    return ["vehicle", "autopilot"] if args.autopilot == "embedded" else ["vehicle"]
+
+
 def process_commands(args: argparse.Namespace, out: Path, speed: float | None,
                      vehicle_disturbance: str) -> list[tuple[str, list[str]]]:
     """(name, command line) of the vehicle and, with the embedded autopilot, the autopilot."""

@@ -1,0 +1,92 @@
+"""runtime/forked_command.py: a ``quadsil <command>`` forked from this process behaves as the
+same command started anew (``python -m quadsil``): its output and exit code, the command line
+ps shows, a stop by its pid; it holds none of this process's descriptors, runs none of its
+exit handlers, and one never given a command ends at once."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+from autopilot_harness import free_instance
+
+from quadsil.runtime.forked_command import NOT_STARTED, ForkedCommand, can_fork, start_command
+
+pytestmark = pytest.mark.skipif(not can_fork(), reason="needs os.fork")
+
+
+def _popen_output(argv: list[str]) -> tuple[int, str]:
+    p = subprocess.run([sys.executable, "-m", "quadsil", *argv], stdin=subprocess.DEVNULL,
+                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120)
+    return p.returncode, p.stdout
+
+
+def _forked_output(argv: list[str], log: Path) -> tuple[int, str]:
+    child = ForkedCommand()
+    child.start(argv, log)
+    code = child.wait(120)
+    with pytest.raises(ChildProcessError):
+        os.waitpid(child.pid, os.WNOHANG)  # reaped
+    return code, log.read_text()
+
+
+@pytest.mark.parametrize("argv", [["controllers"], ["sim", "--no-such-option"]],
+                         ids=["output", "usage-error"])
+def test_output_and_exit_code_are_those_of_a_new_process(argv, tmp_path):
+    assert _forked_output(argv, tmp_path / "command.log") == _popen_output(argv)
+
+
+def test_a_forked_vehicle_shows_its_command_line_and_stops_by_pid(tmp_path):
+    argv = ["vehicle", "--lockstep", "--no-log", "--out", str(tmp_path / "vehicle"),
+            "--instance", str(free_instance()), "--port", "0", "--seed", "1"]
+    log = tmp_path / "vehicle.log"
+    proc, fh = start_command([sys.executable, "-m", "quadsil", *argv], log, ForkedCommand())
+    assert fh is None and isinstance(proc, ForkedCommand)
+    try:
+        deadline = time.monotonic() + 60
+        while not (log.exists() and "quadsil vehicle:" in log.read_text()):
+            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.05)
+        assert "quadsil vehicle:" in log.read_text()
+        shown = " ".join(psutil.Process(proc.pid).cmdline()).split()
+        assert shown == [sys.executable, "-m", "quadsil", *argv]
+    finally:
+        proc.terminate()
+        code = proc.wait(30)
+    assert code == 0, log.read_text()
+    assert "quadsil vehicle: stopped after 0 steps" in log.read_text()  # its own clean stop
+
+
+def test_the_child_holds_no_descriptor_of_ours_and_runs_none_of_our_exit_handlers(tmp_path):
+    marker = tmp_path / "exit-handlers"
+    script = f"""
+import atexit, os, sys
+from pathlib import Path
+from quadsil.runtime.forked_command import ForkedCommand
+atexit.register(lambda: Path({str(marker)!r}).open("a").write(f"{{os.getpid()}}\\n"))
+r, w = os.pipe()
+child = ForkedCommand()
+os.close(w)
+eof_at_once = os.read(r, 1) == b""  # the child closed its copy of the write end
+child.start(["controllers"], Path({str(tmp_path / "c.log")!r}))
+code = child.wait(120)
+print(eof_at_once, code, os.getpid())
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=180, check=True).stdout.split()
+    assert out[:2] == ["True", "0"]
+    assert marker.read_text().split() == [out[2]]  # this process's handler, not the child's
+
+
+def test_a_child_never_given_its_command_ends_at_once():
+    child = ForkedCommand()
+    t = time.monotonic()
+    child.cancel()
+    assert child.returncode == NOT_STARTED and time.monotonic() - t < 10
+    with pytest.raises(ChildProcessError):
+        os.waitpid(child.pid, os.WNOHANG)
