@@ -15,7 +15,13 @@ import psutil
 import pytest
 from autopilot_harness import free_instance
 
-from quadsil.runtime.forked_command import NOT_STARTED, ForkedCommand, can_fork, start_command
+from quadsil.runtime.forked_command import (
+    NOT_STARTED,
+    ForkedCommand,
+    can_fork,
+    fork_commands,
+    start_command,
+)
 
 pytestmark = pytest.mark.skipif(not can_fork(), reason="needs os.fork")
 
@@ -81,6 +87,17 @@ print(eof_at_once, code, os.getpid())
                          timeout=180, check=True).stdout.split()
     assert out[:2] == ["True", "0"]
     assert marker.read_text().split() == [out[2]]  # this process's handler, not the child's
+
+
+def test_fork_commands_forks_the_quadsil_commands_only(tmp_path):
+    py = [sys.executable, "-m", "quadsil"]
+    cmds = [("controllers", [*py, "controllers"]),
+            ("host", [sys.executable, "-m", "quadsil.runtime.swarm_host", "vehicles", "[]"])]
+    children = fork_commands(cmds)
+    assert list(children) == ["controllers"]
+    proc, fh = start_command(cmds[0][1], tmp_path / "c.log", children["controllers"])
+    assert proc.wait(120) == 0 and fh is None
+    assert (tmp_path / "c.log").read_text() == _popen_output(["controllers"])[1]
 
 
 def test_a_child_never_given_its_command_ends_at_once():

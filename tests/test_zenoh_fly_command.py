@@ -155,7 +155,7 @@ UP_SPEED = 5.0
 def _autopilot_of(children, instance: int):
     """The ``quadsil autopilot --instance <instance>`` child of ``quadsil up``."""
     for c in children:
-        cmd = c.cmdline()
+        cmd = " ".join(c.cmdline()).split()  # also a forked child's title (forked_command.py)
         if "autopilot" in cmd and cmd[cmd.index("--instance") + 1] == str(instance):
             return c
     raise AssertionError(f"no autopilot process for instance {instance}")

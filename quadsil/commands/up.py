@@ -41,6 +41,7 @@ from quadsil.model.port_layout import (
 )
 from quadsil.runtime.controller_options import add_controller_arguments, flight_controller
 from quadsil.runtime.errors import UsageError
+from quadsil.runtime.forked_command import fork_commands, start_command
 from quadsil.runtime.instance_ports import MAX_INSTANCE, check_instance_ports, instance_number
 from quadsil.runtime.per_process import describe, parse_per_process, per_process_for
 from quadsil.runtime.processes import parse_priority, raise_priority, stop_all
@@ -351,9 +352,12 @@ def run(args: argparse.Namespace) -> int:
     reports, tmp = _deadline_reports(args) if px4_build is None else (None, None)
     next_report = time.monotonic() + args.report_interval
     prioritised: set[int] = set()
+    cmds = _commands(args)
+    # copies of this process that skip a new interpreter's start-up (forked_command.py)
+    children = fork_commands(cmds)
     try:
-        for name, cmd in _commands(args):
-            procs.append((name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL)))
+        for name, cmd in cmds:
+            procs.append((name, start_command(cmd, None, children.pop(name, None))[0]))
         if px4_build is not None:
             fleet = _start_px4(args, px4_build, procs)
         if args.missions == "zenoh":
@@ -410,6 +414,8 @@ def run(args: argparse.Namespace) -> int:
                               reports.interval())
             time.sleep(0.2)
     finally:
+        for child in children.values():  # never given its command (a failure before it)
+            child.cancel()
         if missions is not None:
             missions.close()
         if fleet is not None:

@@ -1,18 +1,20 @@
 """A ``quadsil <command>`` process forked from this one, with what it has imported.
 
 A new interpreter spends most of its start-up on NumPy, numba, numba's registries and the
-project's modules (about 0.8 s of CPU of the 1 s a ``quadsil vehicle`` or ``quadsil autopilot``
-takes to its first line; bench/README.md); ``quadsil fly``, which has imported all of that
-already, forks its vehicle and autopilot instead of starting them anew. :class:`ForkedCommand`
-forks at construction, before this process opens sockets or starts threads; the child closes
-every inherited file descriptor, then waits for its command line (:meth:`ForkedCommand.start`)
-and runs it as ``python -m quadsil`` would (``cli.main``, its output to the log file, stdin
-from /dev/null, the parent's signal handlers, logging set-up and exit handlers dropped), and
-ends with ``os._exit``. It is a process of its own, stopped by its pid like the others; the
-methods ``quadsil fly`` uses of :class:`subprocess.Popen` (``pid``, ``poll``, ``wait``,
-``returncode``) work the same, and ps shows the command line Popen would have started
-(setproctitle). Where ``os.fork`` is missing, :func:`start_command` starts the
-command with :class:`subprocess.Popen`.
+project's modules (most of the 1-1.5 s of CPU a ``quadsil vehicle`` or ``quadsil autopilot``
+takes to its first line; bench/README.md). ``quadsil fly``, which has imported all of that
+already, forks its vehicle and autopilot instead of starting them anew, and ``quadsil up``
+its vehicles and autopilots (:func:`fork_commands`; a swarm host starts anew).
+:class:`ForkedCommand` forks at construction, before this process opens sockets or starts
+threads; the child closes every inherited file descriptor, then waits for its command line
+(:meth:`ForkedCommand.start`) and runs it as ``python -m quadsil`` would (``cli.main``, its
+output to the log file or this process's, stdin from /dev/null, the parent's signal
+handlers, logging set-up and exit handlers dropped), and ends with ``os._exit``. It is a
+process of its own, stopped by its pid like the others; the methods of
+:class:`subprocess.Popen` the commands use (``pid``, ``poll``, ``wait``, ``returncode``) work
+the same, and ps shows the command line Popen would have started (setproctitle). Where
+``os.fork`` is missing, or a Zenoh session is open, :func:`start_command` starts the command
+with :class:`subprocess.Popen`.
 """
 
 from __future__ import annotations
@@ -52,10 +54,11 @@ class ForkedCommand:
         os.close(read_fd)
         self.pid, self._gate = pid, write_fd
 
-    def start(self, argv: list[str], log_path: Path) -> None:
-        """Run ``quadsil <argv>`` in the child, stdout and stderr to ``log_path``."""
+    def start(self, argv: list[str], log_path: Path | None) -> None:
+        """Run ``quadsil <argv>`` in the child, stdout and stderr to ``log_path`` (None:
+        this process's)."""
         self.args = list(argv)
-        data = pickle.dumps((list(argv), str(log_path)))
+        data = pickle.dumps((list(argv), None if log_path is None else str(log_path)))
         fd, self._gate = self._gate, -1
         try:
             os.write(fd, len(data).to_bytes(4, "little") + data)
@@ -105,16 +108,38 @@ class ForkedCommand:
         self.send_signal(signal.SIGKILL)
 
 
-def start_command(cmd: list[str], log_path: Path, forked: ForkedCommand | None):
-    """``cmd`` (``[python, -m, quadsil, ...]``) started with its output to ``log_path``: in
-    ``forked`` when given, else with :class:`subprocess.Popen` (the log file is then opened
-    here and returned to be closed by the caller). Returns (process, open file or None)."""
+def start_command(cmd: list[str], log_path: Path | None, forked: ForkedCommand | None):
+    """``cmd`` (``[python, -m, quadsil, ...]``) started with its output to ``log_path`` (None:
+    to this process's stdout and stderr), stdin from /dev/null: in ``forked`` when given,
+    else with :class:`subprocess.Popen` (a log file is then opened here and returned to be
+    closed by the caller). Returns (process, open file or None)."""
     if forked is not None:
         forked.start(cmd[3:], log_path)
         return forked, None
+    if log_path is None:
+        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL), None
     fh = open(log_path, "w")  # noqa: SIM115 - the caller closes it
     return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=fh,
                             stderr=subprocess.STDOUT), fh
+
+
+def fork_commands(cmds: list[tuple[str, list[str]]]) -> dict[str, ForkedCommand]:
+    """A waiting child for each named ``python -m quadsil`` command of ``cmds`` (others, e.g.
+    a swarm host's module, start anew), its command's module imported here first so that
+    every child has it; none where :func:`can_fork` says no."""
+    import importlib  # noqa: PLC0415
+
+    wanted = {name: cmd for name, cmd in cmds
+              if cmd[:3] == [sys.executable, "-m", "quadsil"]}  # fmt: skip
+    if not wanted or not can_fork():
+        return {}
+    for cmd in wanted.values():
+        command = next((a for a in cmd[3:] if not a.startswith("-")), None)
+        if command is not None:
+            with contextlib.suppress(ImportError):
+                importlib.import_module(f"quadsil.commands.{command}")
+    gc.freeze()  # what exists now stays out of every collection: no page copied for it
+    return {name: ForkedCommand() for name in wanted}
 
 
 def can_fork() -> bool:
@@ -186,7 +211,7 @@ def _close_inherited(keep: int) -> None:
                 os.close(fd)
 
 
-def _read_message(fd: int) -> tuple[list[str], str] | None:
+def _read_message(fd: int) -> tuple[list[str], str | None] | None:
     head = _read_exactly(fd, 4)
     if head is None:
         return None
@@ -204,17 +229,18 @@ def _read_exactly(fd: int, n: int) -> bytes | None:
     return data
 
 
-def _redirect(log_path: str) -> None:
-    """stdout and stderr to ``log_path`` (created anew), stdin from /dev/null, and Python's
-    streams anew on them as a new interpreter opens them (the inherited ones may write to a
-    descriptor closed here: a test runner's capture file)."""
-    log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+def _redirect(log_path: str | None) -> None:
+    """stdout and stderr to ``log_path`` (created anew; None: kept), stdin from /dev/null, and
+    Python's streams anew on them as a new interpreter opens them (the inherited ones may
+    write to a descriptor closed here: a test runner's capture file)."""
     null = os.open(os.devnull, os.O_RDONLY)
     os.dup2(null, 0)
-    os.dup2(log, 1)
-    os.dup2(log, 2)
     os.close(null)
-    os.close(log)
+    if log_path is not None:
+        log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(log, 1)
+        os.dup2(log, 2)
+        os.close(log)
     encoding = sys.getfilesystemencoding()
     sys.stdin = sys.__stdin__ = open(0, encoding=encoding, closefd=False)  # noqa: SIM115
     sys.stdout = sys.__stdout__ = open(1, "w", encoding=encoding, closefd=False)  # noqa: SIM115
