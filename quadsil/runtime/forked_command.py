@@ -7,9 +7,10 @@ already, forks its vehicle and autopilot instead of starting them anew, and ``qu
 its vehicles and autopilots (:func:`fork_commands`; a swarm host starts anew).
 :class:`ForkedCommand` forks at construction, before this process opens sockets or starts
 threads; the child closes every inherited file descriptor, then waits for its command line
-(:meth:`ForkedCommand.start`) and runs it as ``python -m quadsil`` would (``cli.main``, its
-output to the log file or this process's, stdin from /dev/null, the parent's signal
-handlers, logging set-up and exit handlers dropped), and ends with ``os._exit``. It is a
+(:meth:`ForkedCommand.start`) and runs it as ``python -m quadsil`` would (the package's
+``__main__``, its output to the log file or this process's, stdin from /dev/null, the
+parent's signal handlers, logging set-up and exit handlers dropped), and ends with
+``os._exit``. It is a
 process of its own, stopped by its pid like the others; the methods of
 :class:`subprocess.Popen` the commands use (``pid``, ``poll``, ``wait``, ``returncode``) work
 the same, and ps shows the command line Popen would have started (setproctitle). Where
@@ -25,6 +26,7 @@ import gc
 import logging
 import os
 import pickle
+import runpy
 import signal
 import subprocess
 import sys
@@ -169,13 +171,11 @@ def _child(read_fd: int) -> None:
         for handler in list(root.handlers):  # cli.main configures logging as a new process
             root.removeHandler(handler)
         sys.argv = [sys.argv[0], *argv]
-        from quadsil.cli import main  # noqa: PLC0415 (imported by the parent already)
-
-        try:
-            code = int(main(argv) or 0)
-        except SystemExit as exc:  # argparse's usage errors
+        try:  # what `python -m quadsil` runs (its modules are loaded here already)
+            runpy.run_module("quadsil", run_name="__main__")
+            code = 0
+        except SystemExit as exc:  # its exit code (cli.entry's, or argparse's)
             code = 0 if exc.code is None else (exc.code if isinstance(exc.code, int) else 1)
-        gc.freeze()  # as cli.entry: the objects stay out of the exit's collections
         atexit._run_exitfuncs()
         logging.shutdown()
     except BaseException:  # noqa: BLE001 - the child must end here, saying why
