@@ -15,6 +15,7 @@ import psutil
 import pytest
 from autopilot_harness import free_instance
 
+from quadsil.runtime import forked_command
 from quadsil.runtime.forked_command import (
     NOT_STARTED,
     ForkedCommand,
@@ -89,7 +90,9 @@ print(eof_at_once, code, os.getpid())
     assert marker.read_text().split() == [out[2]]  # this process's handler, not the child's
 
 
-def test_fork_commands_forks_the_quadsil_commands_only(tmp_path):
+def test_fork_commands_forks_the_quadsil_commands_only(tmp_path, monkeypatch):
+    # this test process may run a Zenoh runtime of an earlier test: "controllers" needs none
+    monkeypatch.setattr(forked_command, "can_fork", lambda: True)
     py = [sys.executable, "-m", "quadsil"]
     cmds = [("controllers", [*py, "controllers"]),
             ("host", [sys.executable, "-m", "quadsil.runtime.swarm_host", "vehicles", "[]"])]
@@ -98,6 +101,22 @@ def test_fork_commands_forks_the_quadsil_commands_only(tmp_path):
     proc, fh = start_command(cmds[0][1], tmp_path / "c.log", children["controllers"])
     assert proc.wait(120) == 0 and fh is None
     assert (tmp_path / "c.log").read_text() == _popen_output(["controllers"])[1]
+
+
+def test_nothing_is_forked_once_a_zenoh_session_was_opened():
+    script = """
+import sys
+from quadsil.bridge.zenoh.session import open_session
+from quadsil.runtime.forked_command import can_fork, fork_commands
+before = can_fork()
+session = open_session(listen=["tcp/127.0.0.1:0"])
+cmds = [("c", [sys.executable, "-m", "quadsil", "controllers"])]
+print(before, can_fork(), fork_commands(cmds) == {})
+session.close()
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.split()
+    assert out == ["True", "False", "True"]
 
 
 def test_a_child_never_given_its_command_ends_at_once():
