@@ -93,6 +93,12 @@ def wait_line(p: subprocess.Popen, pattern: str, timeout_s: float, what: str) ->
     raise RuntimeError(f"{p.args[3:5]} not {what} (rc={p.poll()}, said {line!r})")
 
 
+def process_argv(proc) -> list[str]:
+    """A psutil process's command line as a list, also where it is one title string (the
+    processes ``quadsil fly`` and ``quadsil up`` fork: quadsil/runtime/forked_command.py)."""
+    return " ".join(proc.cmdline()).split()
+
+
 def stop_process(p: subprocess.Popen) -> None:
     if p.poll() is None:
         with contextlib.suppress(ProcessLookupError):

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from autopilot_harness import process_argv
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from worker_instances import allowed
@@ -36,12 +37,6 @@ from quadsil.vehicle.airframes.iris import IRIS
 from quadsil.vehicle.thrust_model import ThrustModel
 
 # ----------------------------------------------------------------------------- pieces
-
-def _argv(proc) -> list[str]:
-    """A process's command line as a list, also where it is one title string (the vehicle and
-    autopilot `quadsil fly` forks: runtime/forked_command.py)."""
-    return " ".join(proc.cmdline()).split()
-
 
 
 def test_thrust_model_iris():
@@ -302,7 +297,7 @@ def test_fly_autopilot_dies_stops_everything(tmp_path):
             assert time.monotonic() < deadline, "the mission did not start"
             time.sleep(0.2)
         children = psutil.Process(proc.pid).children(recursive=True)
-        autopilots = [c for c in children if _argv(c)[3:4] == ["autopilot"]]
+        autopilots = [c for c in children if process_argv(c)[3:4] == ["autopilot"]]
         assert len(autopilots) == 1
         os.kill(autopilots[0].pid, signal.SIGKILL)
         out, err = _finish(proc, 60)

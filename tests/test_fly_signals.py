@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from autopilot_harness import process_argv
 from pymavlink import mavutil
 from test_fly import (
     _finish,
@@ -39,12 +40,6 @@ pytestmark = pytest.mark.e2e
 
 #: Wall seconds the run may take to notice the fault, log it and stop receiving.
 FAULT_WALL_S = 0.5
-
-def _argv(proc) -> list[str]:
-    """A process's command line as a list, also where it is one title string (the vehicle and
-    autopilot `quadsil fly` forks: runtime/forked_command.py)."""
-    return " ".join(proc.cmdline()).split()
-
 
 
 def _csv_rows(csv_path: Path) -> np.ndarray:
@@ -181,7 +176,7 @@ def test_fly_autopilot_sigkill_mid_flight_keeps_every_sample(tmp_path):
     children: list = []
     try:
         children = psutil.Process(proc.pid).children(recursive=True)
-        autopilots = [c for c in children if _argv(c)[3:4] == ["autopilot"]]
+        autopilots = [c for c in children if process_argv(c)[3:4] == ["autopilot"]]
         assert len(autopilots) == 1
         fault_wall = time.time()
         os.kill(autopilots[0].pid, signal.SIGKILL)

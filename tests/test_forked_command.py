@@ -13,7 +13,7 @@ from pathlib import Path
 
 import psutil
 import pytest
-from autopilot_harness import free_instance
+from autopilot_harness import free_instance, process_argv
 
 from quadsil.runtime import forked_command
 from quadsil.runtime.forked_command import (
@@ -60,7 +60,7 @@ def test_a_forked_vehicle_shows_its_command_line_and_stops_by_pid(tmp_path):
             assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
             time.sleep(0.05)
         assert "quadsil vehicle:" in log.read_text()
-        shown = " ".join(psutil.Process(proc.pid).cmdline()).split()
+        shown = process_argv(psutil.Process(proc.pid))
         assert shown == [sys.executable, "-m", "quadsil", *argv]
     finally:
         proc.terminate()

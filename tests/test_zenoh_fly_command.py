@@ -27,7 +27,7 @@ import threading
 
 import numpy as np
 import pytest
-from autopilot_harness import free_instance
+from autopilot_harness import free_instance, process_argv
 from load_harness import busy_cores
 from tls_harness import HAVE_OPENSSL, answers, tls_router
 from up_harness import instances_free, running_up, wait_mission_server_idle
@@ -155,7 +155,7 @@ UP_SPEED = 5.0
 def _autopilot_of(children, instance: int):
     """The ``quadsil autopilot --instance <instance>`` child of ``quadsil up``."""
     for c in children:
-        cmd = " ".join(c.cmdline()).split()  # also a forked child's title (forked_command.py)
+        cmd = process_argv(c)
         if "autopilot" in cmd and cmd[cmd.index("--instance") + 1] == str(instance):
             return c
     raise AssertionError(f"no autopilot process for instance {instance}")

@@ -50,7 +50,7 @@ from quadsil.runtime.fly_processes import (
     vehicle_final,
 )
 from quadsil.runtime.forked import Forked
-from quadsil.runtime.forked_command import ForkedCommand, can_fork, start_command
+from quadsil.runtime.forked_command import ForkedCommand, fork_waiting, start_command
 from quadsil.runtime.instance_ports import check_instance_ports, instance_number
 from quadsil.runtime.progress_line import (
     FIRST_RUN,
@@ -204,9 +204,9 @@ def run(args: argparse.Namespace) -> int:
     gc.freeze()  # what exists now stays out of every collection: no page copied for it
     offline_runs = Forked(_fly_offline, plan, background=True, gated=True)
     # The vehicle and the autopilot: copies of this process too, forked before any socket or
-    # thread, that skip the interpreter's start-up (forked_command.py)
-    children = ({name: ForkedCommand() for name in process_names(args)} if can_fork()
-                else {})  # fmt: skip
+    # thread, that skip the interpreter's start-up; forked after the comparison's copy, they
+    # close the pipe ends they inherit from it (forked_command.py)
+    children = fork_waiting(process_names(args))
     try:
         _check_zenoh_peer(args, plan)  # a session opened: only now, after the forks
         flight = _Flight(args, plan, on_mission_done=offline_runs.go, children=children)

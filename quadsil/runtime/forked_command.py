@@ -1,10 +1,10 @@
 """A ``quadsil <command>`` process forked from this one, with what it has imported.
 
 A new interpreter spends most of its start-up on NumPy, numba, numba's registries and the
-project's modules (most of the 1-1.5 s of CPU a ``quadsil vehicle`` or ``quadsil autopilot``
-takes to its first line; bench/README.md). ``quadsil fly``, which has imported all of that
-already, forks its vehicle and autopilot instead of starting them anew, and ``quadsil up``
-its vehicles and autopilots (:func:`fork_commands`; a swarm host starts anew).
+project's modules (figures: bench/README.md). ``quadsil fly``, which has imported all of that
+already, forks its vehicle and autopilot instead of starting them anew (:func:`fork_waiting`),
+and ``quadsil up`` its vehicles and autopilots (:func:`fork_commands`; a swarm host starts
+anew).
 :class:`ForkedCommand` forks at construction, before this process opens sockets or starts
 threads; the child closes every inherited file descriptor, then waits for its command line
 (:meth:`ForkedCommand.start`) and runs it as ``python -m quadsil`` would (the package's
@@ -70,11 +70,16 @@ class ForkedCommand:
             os.close(fd)
 
     def cancel(self) -> None:
-        """End a child whose command line was not sent (it exits with ``NOT_STARTED``)."""
+        """End a child whose command line was not sent (it exits with ``NOT_STARTED``; one
+        that does not within 10 s is killed)."""
         if self._gate >= 0:
             os.close(self._gate)
             self._gate = -1
-            self.wait(10.0)
+            try:
+                self.wait(10.0)
+            except subprocess.TimeoutExpired:
+                self.kill()
+                self.wait()
 
     def poll(self) -> int | None:
         if self.returncode is None:
@@ -140,8 +145,17 @@ def fork_commands(cmds: list[tuple[str, list[str]]]) -> dict[str, ForkedCommand]
         if command is not None:
             with contextlib.suppress(ImportError):
                 importlib.import_module(f"quadsil.commands.{command}")
-    gc.freeze()  # what exists now stays out of every collection: no page copied for it
-    return {name: ForkedCommand() for name in wanted}
+    return fork_waiting(list(wanted))
+
+
+def fork_waiting(names: list[str]) -> dict[str, ForkedCommand]:
+    """A waiting child per name, this process's objects frozen out of its collections first
+    (they would otherwise copy every page the children share); none where :func:`can_fork`
+    says no."""
+    if not can_fork():
+        return {}
+    gc.freeze()
+    return {name: ForkedCommand() for name in names}
 
 
 def can_fork() -> bool:

@@ -3,9 +3,9 @@
 The first compiled kernel a process loads (from numba's cache or by compiling) makes numba
 load its typing registries, and one of them (``numba.np.arraymath``) checks that a BLAS is
 there by importing ``scipy.linalg.cython_blas``: Python imports the package ``scipy.linalg``
-first, whose ``__init__`` imports the whole of SciPy's linear algebra (about 0.25 s of CPU per
-process here, measured in bench/README.md), though no quadsil kernel calls BLAS and numba
-needs only that one extension module. :func:`load_cython_blas` loads that module from its
+first, whose ``__init__`` imports the whole of SciPy's linear algebra (its cost in
+bench/README.md), though no quadsil kernel calls BLAS and numba needs only that one
+extension module. :func:`load_cython_blas` loads that module from its
 file under its own name, so the check finds it; a later ``import scipy.linalg`` imports the
 package as usual and keeps this same module. Anything unexpected (no SciPy, another layout)
 leaves the import to numba.
