@@ -80,7 +80,9 @@ def test_mavsdk_native_sees_px4_and_telemetry(native_system):
                    5.0, "position")  # fmt: skip
     assert (pos.latitude_deg, pos.longitude_deg) == pytest.approx((LAT, LON), abs=1e-6)
     assert pos.relative_altitude_m == pytest.approx(3.0, abs=1e-3)
-    euler = tel.attitude_euler()
+    # ATTITUDE is a stream of its own: it may come after the position (NaN until then)
+    euler = wait_for(lambda: (e := tel.attitude_euler()) and not math.isnan(e.yaw_deg) and e,
+                     5.0, "attitude")  # fmt: skip
     assert euler.yaw_deg == pytest.approx(math.degrees(0.5), abs=0.01)
     assert tel.flight_mode() == FlightMode.HOLD
     assert tel.armed() is False and tel.in_air() is False
