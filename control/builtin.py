@@ -28,7 +28,14 @@ from quadsil.control.laws import (
 )
 from quadsil.control.nhdo import NhdoGains
 from quadsil.control.options import ControlOptions
-from quadsil.control.plugin import Command, ContinuousController, Reference, State, VehicleModel
+from quadsil.control.plugin import (
+    MAX_STEP_S,
+    Command,
+    ContinuousController,
+    Reference,
+    State,
+    VehicleModel,
+)
 from quadsil.model.paper_model import U_FX, U_FY, U_FZ, U_TPHI, U_TPSI, U_TTHETA
 from quadsil.model.reference_layout import R_YAW
 
@@ -110,6 +117,30 @@ class PaperController(ContinuousController):
                           (float(u[U_TPHI]), float(u[U_TTHETA]), float(u[U_TPSI])),
                           (float(u[U_FX]), float(u[U_FY])))
         return command, np.concatenate((law.cs_dot, law.ob_dot))
+
+    def update(self, t_s: float, state: State, ref: Reference) -> Command:
+        return self.sample(t_s, state.x12, ref.r12)
+
+    def sample(self, t_s: float, x12: np.ndarray, r12: np.ndarray) -> Command:
+        """:meth:`update` on the arrays a State and a Reference are made of: the Euler step
+        of ``z`` and the derivative's evaluation in one compiled call
+        (control/discrete.py ``euler_and_evaluate``), the numbers ContinuousController's
+        ``update`` with :meth:`derivative` gives; a subclass's own ``derivative`` is flown
+        through that ``update``."""
+        if type(self).derivative is not PaperController.derivative:
+            return super().update(t_s, State.from_x12(x12), Reference.from_r12(r12))
+        h, t_prev = 0.0, self._t_prev
+        if t_prev is not None and t_s - t_prev > 0.0:
+            h = min(t_s - t_prev, MAX_STEP_S)
+        if t_prev is None or t_s > t_prev:
+            self._t_prev = t_s
+        r = np.ascontiguousarray(r12, dtype=float)
+        law = self.law
+        law.euler_and_evaluate(h, np.ascontiguousarray(x12, dtype=float), r, self.z,
+                               self._zdot)
+        u, ang = law.u.tolist(), law.desired_roll_pitch.tolist()
+        return Command(u[U_FZ], (ang[0], ang[1], float(r[R_YAW])),
+                       (u[U_TPHI], u[U_TTHETA], u[U_TPSI]), (u[U_FX], u[U_FY]))
 
     def disturbance_estimate(self) -> np.ndarray | None:
         if self.law is None or self.observer == ObserverKind.NONE:

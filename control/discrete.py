@@ -82,6 +82,27 @@ def evaluate_law(kind: int, observer: int, reading: int, x12: np.ndarray, ref12:
         obdot[k] = 0.0
 
 
+@numba.njit(cache=True, error_model="numpy")
+def euler_and_evaluate(h: float, kind: int, observer: int, reading: int, x12: np.ndarray,
+                       ref12: np.ndarray, z: np.ndarray, zdot: np.ndarray, n_cs: int,
+                       obs_gains: np.ndarray, gains: np.ndarray, p: np.ndarray,
+                       opts: np.ndarray, frozen_axes: np.ndarray, frozen_slots: np.ndarray,
+                       x: np.ndarray, r: np.ndarray, dhat: np.ndarray, angles: np.ndarray,
+                       u: np.ndarray, csdot: np.ndarray, obdot: np.ndarray,
+                       acc: np.ndarray) -> None:  # fmt: skip
+    """One sample of the law in one call: ``z = [controller state, observer state]`` (the
+    first ``n_cs`` its controller's) advanced by forward Euler ``z += h zdot`` when h > 0,
+    :func:`evaluate_law` at the new ``z``, and ``zdot = [cs_dot, ob_dot]`` for the next
+    interval (the derivatives of eqs. 13/22 and 24)."""
+    if h > 0.0:
+        for i in range(z.shape[0]):
+            z[i] += h * zdot[i]
+    evaluate_law(kind, observer, reading, x12, ref12, z[:n_cs], z[n_cs:], obs_gains, gains,
+                 p, opts, frozen_axes, frozen_slots, x, r, dhat, angles, u, csdot, obdot, acc)
+    zdot[:n_cs] = csdot
+    zdot[n_cs:] = obdot
+
+
 @dataclass
 class DiscreteOutput:
     """What one update gives: the flight setpoint and everything worth logging."""
@@ -201,6 +222,17 @@ class DiscreteController:
                      self._obs_gains, self._gains, self._p, self._opts, self._frozen_index,
                      self._frozen_slot_index, self._x, self._r, self._dhat, self._angles,
                      self._u, self._csdot, self._obdot, self._acc)  # fmt: skip
+
+    def euler_and_evaluate(self, h: float, x12: np.ndarray, ref12: np.ndarray, z: np.ndarray,
+                           zdot: np.ndarray) -> None:
+        """:func:`euler_and_evaluate` on the state ``z`` (controller state, then observer
+        state) with its derivative ``zdot``, both updated in place; the outputs in this
+        object's buffers as :meth:`evaluate` leaves them."""
+        euler_and_evaluate(h, int(self.kind), int(self.observer), int(self.reading), x12, ref12,
+                           z, zdot, N_CONTROLLER_STATES, self._obs_gains, self._gains, self._p,
+                           self._opts, self._frozen_index, self._frozen_slot_index, self._x,
+                           self._r, self._dhat, self._angles, self._u, self._csdot,
+                           self._obdot, self._acc)  # fmt: skip
 
     @property
     def u(self) -> np.ndarray:

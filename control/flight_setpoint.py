@@ -36,7 +36,10 @@ from quadsil.control.plugin import (
     Reference,
     State,
     VehicleModel,
+    check_command,
+    checked_call,
     checked_update,
+    controller_name,
     disturbance_or_zero,
 )
 from quadsil.model.airframe import PaperParams
@@ -113,6 +116,8 @@ class FlightSetpointLaw:
         liftoff_height_m: float = LIFTOFF_HEIGHT_M,
     ) -> None:
         self.controller = controller
+        #: the controller's update is PaperController's own (its ``sample`` takes the arrays)
+        self._paper_update = type(controller).update is PaperController.update
         self.vehicle = vehicle
         self.thrust_normalised = thrust_normalised
         self.liftoff_height_m = liftoff_height_m
@@ -128,7 +133,12 @@ class FlightSetpointLaw:
     def update(self, t: float, x12: np.ndarray, ref12: np.ndarray) -> FlightSetpoint:
         """The setpoint for sample (t, x12, ref12); ControllerError if the controller
         misbehaves (control/plugin.py ``checked_update``)."""
-        command = checked_update(self.controller, t, State.from_x12(x12), Reference.from_r12(ref12))
+        ctl = self.controller
+        if self._paper_update:  # the paper's laws: straight from the arrays, no State/Reference
+            command = check_command(controller_name(ctl),
+                                    checked_call(ctl, "update", t, ctl.sample, t, x12, ref12), t)
+        else:
+            command = checked_update(ctl, t, State.from_x12(x12), Reference.from_r12(ref12))
         out = output_of(self.controller, t, command)
         thrust = self.thrust_normalised(out.thrust_n)
         if not self.lifted_off:

@@ -2,7 +2,8 @@
 naming and parameters (control/registry.py), and ``quadsil controllers``.
 
 * The built-in RFBL+NHDO sampled through the interface gives, sample for sample, the numbers
-  of control/discrete.py (bit for bit), with all six axes observed or only z, x, y.
+  of control/discrete.py (bit for bit), with all six axes observed or only z, x, y, by its
+  one compiled call and through ContinuousController's update alike.
 * Lookup: built-in names, ``module:Class``, the example package's entry point; one message
   naming the choices for an unknown name; parameters from TOML then ``name=value``, typed.
 * A command that is not a finite Command of the right shape is refused with the cause.
@@ -61,18 +62,28 @@ def _states(n: int) -> np.ndarray:
     return rng.normal(0.0, 0.3, size=(n, N_STATE))
 
 
+class _ThroughDerivative(Rfbl):
+    """RFBL with a derivative of its own (the parent's): sampled by ContinuousController's
+    update, not PaperController's one compiled call."""
+
+    def derivative(self, t_s, state, ref, z):
+        return super().derivative(t_s, state, ref, z)
+
+
+@pytest.mark.parametrize("cls", [Rfbl, _ThroughDerivative])
 @pytest.mark.parametrize("axes", [None, FLIGHT_ESTIMATED_AXES])
-def test_builtin_through_the_interface_is_the_discrete_controller(axes):
+def test_builtin_through_the_interface_is_the_discrete_controller(axes, cls):
     reading = ModelReading.PHYSICAL
     direct = DiscreteController(ControllerKind.RFBL, RfblGains(), ControlOptions(),
                                 ObserverKind.NHDO, NhdoGains().to_array(), MAMBO.to_array(),
                                 reading, axes)  # fmt: skip
-    plug = Rfbl(PaperLawParams(observer="nhdo"))
+    plug = cls(PaperLawParams(observer="nhdo"))
     plug.reset(VehicleModel(MAMBO, reading=reading, flies_torques=axes is None))
     mission = MissionReference(Mission.CIRCLE)
     t = 0.0
     for k, x in enumerate(_states(300)):
-        t += 0.008 if k % 7 else 0.004  # uneven sampling
+        # uneven sampling, a repeated sample time and a gap longer than MAX_STEP_S
+        t += 0.0 if k == 40 else 0.25 if k == 90 else 0.008 if k % 7 else 0.004
         r = mission.vector(t)
         out = direct.update(t, x, r)
         cmd = plug.update(t, State.from_x12(x), Reference.from_r12(r))
