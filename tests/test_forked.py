@@ -1,5 +1,6 @@
 """runtime/forked.py: a function's result (or its exception) from a forked child, the same
-as in this process; no child left behind."""
+as in this process; an idle child on SCHED_IDLE; the first of several children's results;
+no child left behind."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from quadsil.runtime.forked import Forked
+from quadsil.runtime.forked import Forked, first_result
 
 
 def _pid_and_square(values: np.ndarray) -> tuple[int, np.ndarray]:
@@ -80,3 +81,48 @@ def test_a_gated_child_runs_only_once_let_and_not_at_all_if_the_gate_closes():
     unopened._pid = None
     os.close(unopened._read_fd)
     assert os.waitstatus_to_exitcode(status) == 1  # ended without running the function
+
+
+def _policy_and_pid() -> tuple[int, int]:
+    return os.sched_getscheduler(0), os.getpid()
+
+
+def _sleep_then(seconds: float, value: str) -> str:
+    import time
+
+    time.sleep(seconds)
+    return value
+
+
+def test_an_idle_child_runs_on_sched_idle_and_this_process_does_not():
+    policy, pid = Forked(_policy_and_pid, idle=True).result()
+    assert pid != os.getpid() and policy == os.SCHED_IDLE
+    assert os.sched_getscheduler(0) != os.SCHED_IDLE
+
+
+def test_the_first_result_in_wins_and_the_other_child_is_stopped():
+    import time
+
+    slow = Forked(_sleep_then, 60.0, "slow", background=True)
+    quick = Forked(_sleep_then, 0.0, "quick", background=True, gated=True)  # let go by it
+    pids = (slow._pid, quick._pid)
+    start = time.monotonic()
+    assert first_result([slow, quick]) == "quick"
+    assert time.monotonic() - start < 30.0
+    for pid in pids:
+        with pytest.raises(ChildProcessError):
+            os.waitpid(pid, os.WNOHANG)  # both reaped, the slow one killed
+
+
+def test_done_says_whether_a_child_has_its_result_in():
+    import time
+
+    waiting = Forked(_now, gated=True)
+    assert not waiting.done()
+    waiting.cancel()
+    finished = Forked(_now)
+    deadline = time.monotonic() + 30.0
+    while not finished.done():  # the child needs a moment to run and send
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    assert isinstance(finished.result(), float)

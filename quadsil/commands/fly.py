@@ -49,7 +49,7 @@ from quadsil.runtime.fly_processes import (
     run_ended,
     vehicle_final,
 )
-from quadsil.runtime.forked import Forked
+from quadsil.runtime.forked import Forked, first_result
 from quadsil.runtime.forked_command import ForkedCommand, fork_waiting, start_command
 from quadsil.runtime.instance_ports import check_instance_ports, instance_number
 from quadsil.runtime.progress_line import (
@@ -198,18 +198,16 @@ class _Outcome:
 
 def run(args: argparse.Namespace) -> int:
     plan = _prepare(args)
-    # The offline runs need only the plan: a copy of this process forked now (before any
-    # thread runs) flies them from the end of the mission on, while the vehicle lands and the
-    # processes stop (earlier, they would slow the lockstep flight by their CPU).
     gc.freeze()  # what exists now stays out of every collection: no page copied for it
-    offline_runs = Forked(_fly_offline, plan, background=True, gated=True)
+    offline_runs = _OfflineRuns(plan)  # forked now, before any thread runs
     # The vehicle and the autopilot: copies of this process too, forked before any socket or
     # thread, that skip the interpreter's start-up; forked after the comparison's copy, they
     # close the pipe ends they inherit from it (forked_command.py)
     children = fork_waiting(process_names(args))
     try:
         _check_zenoh_peer(args, plan)  # a session opened: only now, after the forks
-        flight = _Flight(args, plan, on_mission_done=offline_runs.go, children=children)
+        flight = _Flight(args, plan, on_mission_done=offline_runs.mission_done,
+                         children=children)
         flight.bind()
         flight.fly()
         if flight.node is None:  # a signal while the node was being built
@@ -223,6 +221,34 @@ def run(args: argparse.Namespace) -> int:
             child.cancel()
     _write_results(args, plan, outcome, summary, offline, plots)
     return _report(args, plan, flight, outcome, summary, offline)
+
+
+class _OfflineRuns:
+    """The offline runs of the comparison (:func:`_fly_offline`; they need only the plan), in
+    two copies of this process: one on CPU time the flight leaves idle (SCHED_IDLE, from now
+    on: it slows the lockstep processes by none of theirs), one at normal priority from the
+    end of the mission on, let go only if the first has not finished by then (an idle copy
+    starves on a machine kept busy otherwise); the first result in is the comparison's."""
+
+    def __init__(self, plan: _Plan) -> None:
+        self.early = Forked(_fly_offline, plan, background=True, idle=True)
+        self.late = Forked(_fly_offline, plan, background=True, gated=True)
+
+    def mission_done(self) -> None:
+        """The mission's last sample is flown: the normal-priority copy starts, unless the
+        idle one has its result in."""
+        if self.early.done():
+            self.late.cancel()
+        else:
+            self.late.go()
+
+    def result(self) -> tuple[Any, Any, str | None]:
+        return first_result([self.early, self.late])
+
+    def cancel(self) -> None:
+        """Both copies stopped by pid (no-ops once the result is in)."""
+        self.early.cancel()
+        self.late.cancel()
 
 
 def _check_zenoh_peer(args: argparse.Namespace, plan: _Plan) -> None:
@@ -595,7 +621,7 @@ class _Plots:
 
 
 def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _Outcome,
-             plots: _Plots, runs: Forked) -> tuple[dict, Any]:
+             plots: _Plots, runs: _OfflineRuns) -> tuple[dict, Any]:
     """The offline runs' results (cancelled after a signal: out promptly) and the run's
     summary."""
     result, node, ctl = flight.result, flight.node, plan.controller

@@ -7,9 +7,11 @@ stops it by pid. ``gated=True``: the child is forked now (before this process st
 but runs the function only once :meth:`Forked.go` (or ``result``) says so; it ends without
 running it if this process closes the gate first (cancelled, or gone). ``background=True``: the
 child ignores SIGINT (a terminal's Ctrl-C is this process's to handle, and it cancels the
-child). Without ``os.fork``, or when the child gives no result (e.g. a result that
-cannot be pickled), the function runs in this process when the result is asked for, so the
-answer is the same either way.
+child). ``idle=True``: the child runs only on CPU time nothing else wants (Linux SCHED_IDLE;
+an unprivileged process cannot raise it back, so where it must not starve
+:func:`first_result` races it against a copy at normal priority). Without ``os.fork``, or
+when the child gives no result (e.g. a result that cannot be pickled), the function runs in
+this process when the result is asked for, so the answer is the same either way.
 """
 
 from __future__ import annotations
@@ -17,16 +19,27 @@ from __future__ import annotations
 import contextlib
 import os
 import pickle
+import select
 import signal
 from collections.abc import Callable
 from typing import Any
+
+
+def _run_when_idle() -> None:
+    """This process on the CPU only when nothing else wants it: Linux's SCHED_IDLE (any other
+    task that wakes takes the CPU at once), else the lowest nice level."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        with contextlib.suppress(OSError):
+            os.nice(19)
 
 
 class Forked:
     """``fn(*args)`` running in a forked child (module doc)."""
 
     def __init__(self, fn: Callable[..., Any], *args: Any, background: bool = False,
-                 gated: bool = False) -> None:
+                 gated: bool = False, idle: bool = False) -> None:
         self._fn, self._args = fn, args
         self._pid: int | None = None
         self._read_fd = -1
@@ -42,6 +55,8 @@ class Forked:
                 os.close(read_fd)
                 if background:
                     signal.signal(signal.SIGINT, signal.SIG_IGN)
+                if idle:
+                    _run_when_idle()
                 if gated:
                     os.close(gate_write)
                     if os.read(gate_read, 1) != b"g":  # the gate closed unopened
@@ -83,11 +98,24 @@ class Forked:
             os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
 
+    def done(self) -> bool:
+        """True once the child has ended or begun to send its result (it never blocks)."""
+        if self._pid is None:
+            return False
+        return bool(select.select([self._read_fd], [], [], 0.0)[0])
+
     def result(self) -> Any:
         """The function's result (its exception raised here)."""
         if self._pid is None:
             return self._fn(*self._args)
         self.go()
+        data = self._collect()
+        if not data:
+            return self._fn(*self._args)
+        return _unpickled(data)
+
+    def _collect(self) -> bytes:
+        """The child's pickled outcome (b"" if it ended without one), the child reaped."""
         pid, self._pid = self._pid, None
         data = b""
         try:
@@ -98,12 +126,35 @@ class Forked:
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
             os.waitpid(pid, 0)
-        if not data:
-            return self._fn(*self._args)
-        ok, value = pickle.loads(data)
-        if not ok:
-            raise value
-        return value
+        return data
 
 
-__all__ = ["Forked"]
+def _unpickled(data: bytes) -> Any:
+    ok, value = pickle.loads(data)
+    if not ok:
+        raise value
+    return value
+
+
+def first_result(runs: list[Forked]) -> Any:
+    """The result of whichever of ``runs`` (children of the same function and arguments)
+    sends one first; the others cancelled. Gated ones are let go; if none gives a result, the
+    function runs here (as :meth:`Forked.result`)."""
+    live = [r for r in runs if r._pid is not None]
+    for r in live:
+        r.go()
+    try:
+        while live:
+            ready = select.select([r._read_fd for r in live], [], [])[0]
+            for r in [r for r in live if r._read_fd in ready]:
+                live.remove(r)
+                data = r._collect()
+                if data:
+                    return _unpickled(data)
+    finally:
+        for r in live:
+            r.cancel()
+    return runs[0]._fn(*runs[0]._args)
+
+
+__all__ = ["Forked", "first_result"]
