@@ -59,3 +59,14 @@ def test_floor_by_axis_is_the_horizontal_and_vertical_floor():
     v = iae_floor(position_error_floor(imu, gps, baro, 488.0, vertical=True), 20.0)
     assert f == {"x": pytest.approx(h), "y": pytest.approx(h), "z": pytest.approx(v)}
     assert v < h  # the barometer at 50 Hz helps the height
+
+
+def test_fly_scales_the_floor_it_was_handed_to_the_same_numbers():
+    """``quadsil fly`` takes the axes' standard deviations from its offline comparison's
+    process (analysis/fly_report.py ``sensor_floor_sigmas``) and scales them to the flight's
+    duration: the floor it would have computed itself, bit for bit."""
+    from quadsil.analysis.fly_report import sensor_floor, sensor_floor_sigmas
+
+    sigmas = sensor_floor_sigmas("iris")
+    assert sensor_floor("iris", 12.5, sigmas) == sensor_floor("iris", 12.5)
+    assert sensor_floor("iris", 40.0, sigmas)["z"] == iae_floor(sigmas["z"], 40.0)

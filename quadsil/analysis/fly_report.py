@@ -28,17 +28,29 @@ def comparison_table(sil: dict, offline: dict, paper: dict | None = None,
     return format_table(header, rows)
 
 
-def sensor_floor(airframe: str, duration_s: float) -> dict[str, float]:
-    """The ``floor`` column: per position axis, ``T E|n|`` of the best position estimate the
-    vehicle's sensors allow (vehicle/sensors/estimation_floor.py; the sensors `quadsil
-    vehicle` flies with). Any estimator's error ``n`` makes IAE(estimate - ref) +
-    IAE(truth - ref) at least this, so an axis whose offline IAE is near or below it has a
-    SIL/offline ratio set by the sensors' noise and the seed (figures: bench/README.md)."""
+def sensor_floor_sigmas(airframe: str) -> dict[str, float]:
+    """Per position axis, the standard deviation (m) of the best position estimate the
+    vehicle's sensors allow (vehicle/sensors/estimation_floor.py ``position_floor_by_axis``;
+    the sensors `quadsil vehicle` flies ``airframe`` with): what :func:`sensor_floor` scales,
+    and the costly part of it."""
     from quadsil.vehicle.flight_vehicle import FlightVehicleConfig, flight_airframe
-    from quadsil.vehicle.sensors.estimation_floor import iae_floor_by_axis
+    from quadsil.vehicle.sensors.estimation_floor import position_floor_by_axis
 
     v = FlightVehicleConfig(airframe=flight_airframe(airframe))
-    return iae_floor_by_axis(v.imu, v.gps, v.baro, v.home.alt_amsl_m, duration_s)
+    return position_floor_by_axis(v.imu, v.gps, v.baro, v.home.alt_amsl_m)
+
+
+def sensor_floor(airframe: str, duration_s: float,
+                 sigmas: dict[str, float] | None = None) -> dict[str, float]:
+    """The ``floor`` column: per position axis, ``T E|n|`` of the best position estimate the
+    vehicle's sensors allow (:func:`sensor_floor_sigmas`, or ``sigmas`` when computed
+    already). Any estimator's error ``n`` makes IAE(estimate - ref) + IAE(truth - ref) at
+    least this, so an axis whose offline IAE is near or below it has a SIL/offline ratio set
+    by the sensors' noise and the seed (figures: bench/README.md)."""
+    from quadsil.vehicle.sensors.estimation_floor import iae_floor
+
+    sigmas = sigmas if sigmas is not None else sensor_floor_sigmas(airframe)
+    return {axis: iae_floor(sigma, duration_s) for axis, sigma in sigmas.items()}
 
 
 def run_title(run_dir: Path) -> str:

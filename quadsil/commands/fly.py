@@ -181,6 +181,8 @@ class _Plan:
     node_cfg: Any
     run_dir: Any
     controller: Any  # the checked --controller (runtime/controller_options.py)
+    #: the airframe whose sensors' floor the report shows (None: --estimator truth, no floor)
+    floor_airframe: str | None
 
 
 @dataclasses.dataclass
@@ -242,7 +244,7 @@ class _OfflineRuns:
         else:
             self.late.go()
 
-    def result(self) -> tuple[Any, Any, str | None]:
+    def result(self) -> tuple[Any, Any, str | None, dict | None]:
         return first_result([self.early, self.late])
 
     def cancel(self) -> None:
@@ -373,7 +375,8 @@ def _prepare(args: argparse.Namespace) -> _Plan:
         "autopilot_params": args.params,
     })  # fmt: skip
     return _Plan(speed, signing_key, offline_cfg, flight_cfg, start_at_s, vehicle_disturbance,
-                 out, node_cfg, run_dir, ctl)
+                 out, node_cfg, run_dir, ctl,
+                 args.airframe if args.estimator == "ekf" else None)
 
 
 class _Flight:
@@ -636,7 +639,8 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _O
         flight.plotting_import.join()
     with shown:  # this process draws the figure that needs no offline run meanwhile
         plots.first()
-        offline, paper, skip = runs.result() if skip is None else (None, None, skip)
+        offline, paper, skip, sigmas = (runs.result() if skip is None
+                                        else (None, None, skip, None))
     summary = {
         "mission": args.mission,
         "controller": ctl.spec,
@@ -654,14 +658,24 @@ def _compare(args: argparse.Namespace, plan: _Plan, flight: _Flight, outcome: _O
         "offline_status": offline.status if offline else f"not run ({skip})",
         "paper": paper.axes if paper else None,
         # the sensors' floor where the autopilot estimates from them (not --estimator truth)
-        "sensor_floor": (sensor_floor(args.airframe, result.sim_s)
-                         if result and args.estimator == "ekf" and result.sim_s > 0 else None),
+        "sensor_floor": (sensor_floor(args.airframe, result.sim_s, sigmas)
+                         if result and plan.floor_airframe and result.sim_s > 0 else None),
     }
     return summary, offline
 
 
-def _fly_offline(plan: _Plan) -> tuple[Any, Any, str | None]:
-    """The offline runs of the comparison: (flight model's, paper model's, why not run)."""
+def _fly_offline(plan: _Plan) -> tuple[Any, Any, str | None, dict | None]:
+    """The offline runs of the comparison: (flight model's, paper model's, why not run), and
+    the sensors' floor per axis before its scaling to the flight's duration
+    (analysis/fly_report.py ``sensor_floor_sigmas``; None without one)."""
+    from quadsil.analysis.fly_report import sensor_floor_sigmas
+
+    sigmas = sensor_floor_sigmas(plan.floor_airframe) if plan.floor_airframe else None
+    return (*_offline_runs(plan), sigmas)
+
+
+def _offline_runs(plan: _Plan) -> tuple[Any, Any, str | None]:
+    """(flight model's offline run, paper model's, why they were not run)."""
     from quadsil.sim.flight_runner import run_flight
     from quadsil.sim.runner import run_offline
 

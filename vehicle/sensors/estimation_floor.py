@@ -85,6 +85,17 @@ def iae_floor(sigma_m: float, duration_s: float) -> float:
     return duration_s * math.sqrt(2.0 / math.pi) * sigma_m
 
 
+def position_floor_by_axis(
+    imu: ImuParams, gps: GpsParams, baro: BaroParams | None, alt_amsl_m: float,
+) -> dict[str, float]:
+    """:func:`position_error_floor` of each position axis (m): x and y share the horizontal
+    one, z has the vertical one (with the barometer). The costly part of the floor (a
+    settling filter of many steps); :func:`iae_floor` scales it to a flight's duration."""
+    h = position_error_floor(imu, gps, None, alt_amsl_m)
+    v = position_error_floor(imu, gps, baro, alt_amsl_m, vertical=True)
+    return {"x": h, "y": h, "z": v}
+
+
 def iae_floor_by_axis(
     imu: ImuParams, gps: GpsParams, baro: BaroParams | None, alt_amsl_m: float,
     duration_s: float,
@@ -94,9 +105,9 @@ def iae_floor_by_axis(
     fly``. ``quadsil fly`` and its five-mission test allow this much on top of 1.5x the
     offline IAE (tests/test_fly_missions.py): an axis whose offline error is near or below
     it has a SIL/offline ratio set by the sensors' noise and the seed, not by the loop."""
-    h = iae_floor(position_error_floor(imu, gps, None, alt_amsl_m), duration_s)
-    v = iae_floor(position_error_floor(imu, gps, baro, alt_amsl_m, vertical=True), duration_s)
-    return {"x": h, "y": h, "z": v}
+    sigmas = position_floor_by_axis(imu, gps, baro, alt_amsl_m)
+    return {axis: iae_floor(sigma, duration_s) for axis, sigma in sigmas.items()}
 
 
-__all__ = ["baro_height_noise_m", "iae_floor", "iae_floor_by_axis", "position_error_floor"]
+__all__ = ["baro_height_noise_m", "iae_floor", "iae_floor_by_axis", "position_error_floor",
+           "position_floor_by_axis"]
