@@ -117,7 +117,7 @@ class FlightSetpointLaw:
     ) -> None:
         self.controller = controller
         #: the controller's update is PaperController's own (its ``sample`` takes the arrays)
-        self._paper_update = type(controller).update is PaperController.update
+        self.paper_update = type(controller).update is PaperController.update
         self.vehicle = vehicle
         self.thrust_normalised = thrust_normalised
         self.liftoff_height_m = liftoff_height_m
@@ -134,7 +134,7 @@ class FlightSetpointLaw:
         """The setpoint for sample (t, x12, ref12); ControllerError if the controller
         misbehaves (control/plugin.py ``checked_update``)."""
         ctl = self.controller
-        if self._paper_update:  # the paper's laws: straight from the arrays, no State/Reference
+        if self.paper_update:  # the paper's laws: straight from the arrays, no State/Reference
             command = check_command(controller_name(ctl),
                                     checked_call(ctl, "update", t, ctl.sample, t, x12, ref12), t)
         else:

@@ -2,8 +2,8 @@
 
 ``fast_odometry`` decodes the 250 Hz ODOMETRY without pymavlink's byte-by-byte parser; the
 setpoint is packed with ``struct`` and framed by ``mavlink_v2.frame_payload_v2`` instead of
-``MAVLink.send``; CSV rows are
-compiled (``csv_row_g9``, Python's %-format where it refuses); the state conversion is
+``MAVLink.send``; CSV rows are filled (``fill_log_row``) and formatted (``csv_row_g9``,
+Python's %-format where it refuses) compiled; the state conversion is
 compiled (``odometry_state12``). Each is checked against the
 general path it replaces, and the fast decoder must refuse (None: pymavlink then parses it)
 anything but one good unsigned ODOMETRY frame.
@@ -23,7 +23,17 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
 from quadsil.bridge.offboard.csv_row_text import csv_row_g9, row_buffer
-from quadsil.bridge.offboard.logs import CsvLog
+from quadsil.bridge.offboard.logs import (
+    NAN_AXES,
+    NAN_CONTROLLER_STATE,
+    NAN_INPUTS,
+    NAN_OBSERVER_STATE,
+    NAN_SETPOINT,
+    CsvLog,
+    fill_log_row,
+    log_columns,
+    log_row,
+)
 from quadsil.bridge.offboard.odometry import (
     fast_odometry,
     interpreted_odometry_state12,
@@ -269,3 +279,38 @@ def test_csv_log_writes_the_same_bytes_on_either_path(tmp_path):
 def test_fast_path_only_without_signing(signed):
     node = OffboardNode(NodeConfig(instance=9), signing_key=bytes(32) if signed else None)
     assert node._fast_path is (not signed)
+
+
+def test_a_compiled_row_is_the_row_of_log_row(tmp_path):
+    """``fill_log_row`` + ``CsvLog.add_array`` write the bytes ``log_row`` + ``CsvLog.add``
+    write, with a controller output and without one (its columns NaN); values that do not
+    fill the row are refused, the row untouched."""
+    from quadsil.control.discrete import DiscreteOutput
+    from quadsil.control.laws import N_CONTROLLER_STATES, N_OBSERVER_STATES
+
+    rng = np.random.default_rng(5)
+    cols = log_columns()
+    out = DiscreteOutput(t=1.25, thrust_n=14.7, phi_des_rad=0.01, theta_des_rad=-0.02,
+                         psi_des_rad=0.3, d_hat=rng.normal(size=6), u=rng.normal(size=6),
+                         controller_state=rng.normal(size=N_CONTROLLER_STATES),
+                         observer_state=rng.normal(size=N_OBSERVER_STATES))  # fmt: skip
+    r, x12, d = rng.normal(size=12), rng.normal(size=12), rng.normal(size=6)
+    err, att, q = (0.1, -0.2, 0.03, -0.004), (0.01, -0.02, 0.3), (0.9, 0.1, -0.2, 0.3)
+    general, compiled = CsvLog(tmp_path / "a.csv", cols), CsvLog(tmp_path / "b.csv", cols)
+    row = np.empty(len(cols))
+    for phase, o in ((3, out), (4, None)):
+        general.add(log_row(1.25, 15_254_000, phase, r, x12, err, d, o, 0.62, q, att))
+        sp, arrays = ((NAN_SETPOINT, (NAN_INPUTS, NAN_AXES, NAN_CONTROLLER_STATE,
+                                      NAN_OBSERVER_STATE)) if o is None
+                      else ((o.thrust_n, 0.62, *att, *q),
+                            (o.u, o.d_hat, o.controller_state, o.observer_state)))  # fmt: skip
+        u, d_hat, cs, ob = arrays
+        assert fill_log_row(row, 1.25, 15_254_000, phase, r, x12, err, sp, u, d_hat, d, cs, ob)
+        compiled.add_array(row)
+    general.close()
+    compiled.close()
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+    before = row.copy()
+    assert not fill_log_row(row, 1.25, 15_254_000, 3, r, x12, err, NAN_SETPOINT, NAN_INPUTS,
+                            np.zeros(3), d, NAN_CONTROLLER_STATE, NAN_OBSERVER_STATE)
+    assert np.array_equal(row, before, equal_nan=True)

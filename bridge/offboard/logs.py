@@ -19,6 +19,7 @@ import struct
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from quadsil.bridge.offboard.csv_row_text import csv_row_g9, row_buffer
@@ -163,11 +164,71 @@ class CsvLog(_LogFile):
         if self.rows % self._flush_every == 0:
             self._flush()
 
+    def add_array(self, row: np.ndarray) -> None:
+        """A row already in a float64 array of the log's width (:func:`fill_log_row`): the
+        bytes :meth:`add` writes for its values."""
+        if self.error is not None:
+            return
+        n = csv_row_g9(row, self._text)
+        if n > 0:
+            self._put(self._text_view[:n])
+        else:
+            self._put(self._python_text(row.tolist()).encode())
+        self.rows += 1
+        if self.rows % self._flush_every == 0:
+            self._flush()
+
     def _python_text(self, values) -> str:
         try:  # one %-format of the whole row
             return self._row_format % tuple(values)
         except TypeError:  # a row of another length or non-numbers
             return ",".join(f"{float(v):.9g}" for v in values) + "\n"
+
+
+#: The columns :func:`fill_log_row` leaves NaN without a controller output (module doc):
+#: the setpoint (9), inputs, d_hat, controller and observer states.
+NAN_SETPOINT = (math.nan,) * 9
+NAN_INPUTS = np.full(6, math.nan)
+NAN_AXES = np.full(len(AXIS_NAMES), math.nan)
+NAN_CONTROLLER_STATE = np.full(N_CONTROLLER_STATES, math.nan)
+NAN_OBSERVER_STATE = np.full(N_OBSERVER_STATES, math.nan)
+
+
+@numba.njit(cache=True, inline="always")
+def _put(row: np.ndarray, k: int, values: np.ndarray) -> int:
+    for v in values:
+        row[k] = v
+        k += 1
+    return k
+
+
+@numba.njit(cache=True)
+def fill_log_row(row: np.ndarray, t_s: float, time_usec: int, phase: int, r: np.ndarray,
+                 x12: np.ndarray, err: tuple, setpoint: tuple, u: np.ndarray,
+                 d_hat: np.ndarray, d: np.ndarray, cs: np.ndarray, ob: np.ndarray) -> bool:
+    """:func:`log_row`'s values in the float64 ``row`` in one compiled call: ``setpoint`` is
+    (thrust N, normalised thrust, roll, pitch, yaw, qw, qx, qy, qz), the ``NAN_*`` constants
+    stand for a missing controller output. False (``row`` untouched) when the values do not
+    fill the row exactly (a plug-in's estimate of another length): :func:`log_row` then."""
+    n = (3 + r.shape[0] + x12.shape[0] + len(err) + len(setpoint) + u.shape[0] + d_hat.shape[0]
+         + d.shape[0] + cs.shape[0] + ob.shape[0])
+    if n != row.shape[0]:
+        return False
+    row[0], row[1], row[2] = t_s, time_usec, phase
+    k = _put(row, 3, r)
+    k = _put(row, k, x12)
+    for v in err:
+        row[k] = v
+        k += 1
+    for v in setpoint:
+        row[k] = v
+        k += 1
+    k = _put(row, k, u)
+    k = _put(row, k, d_hat)
+    k = _put(row, k, d)
+    k = _put(row, k, cs)
+    _put(row, k, ob)
+    return True
 
 
 def log_row(t_s: float, time_usec: int, phase: int, r, x12: np.ndarray, err, d,
@@ -191,4 +252,4 @@ def log_row(t_s: float, time_usec: int, phase: int, r, x12: np.ndarray, err, d,
     return row
 
 
-__all__ = ["CsvLog", "Tlog", "log_columns", "log_row"]
+__all__ = ["CsvLog", "Tlog", "fill_log_row", "log_columns", "log_row"]

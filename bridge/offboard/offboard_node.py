@@ -39,7 +39,18 @@ from quadsil.bridge.offboard.attitude_target import attitude_target_frame, attit
 from quadsil.bridge.offboard.controller_budget import UpdateBudget
 from quadsil.bridge.offboard.csv_row_text import load_csv_row_g9
 from quadsil.bridge.offboard.lockstep_proof import PingProof
-from quadsil.bridge.offboard.logs import CsvLog, Tlog, log_columns, log_row
+from quadsil.bridge.offboard.logs import (
+    NAN_AXES,
+    NAN_CONTROLLER_STATE,
+    NAN_INPUTS,
+    NAN_OBSERVER_STATE,
+    NAN_SETPOINT,
+    CsvLog,
+    Tlog,
+    fill_log_row,
+    log_columns,
+    log_row,
+)
 from quadsil.bridge.offboard.odometry import (
     StateSample,
     fast_odometry,
@@ -77,7 +88,6 @@ from quadsil.control.registry import (
 )
 from quadsil.missions.references import Reference
 from quadsil.model.paper_model import (
-    AXIS_NAMES,
     N_STATE,
     S_PHI,
     S_PSI,
@@ -318,6 +328,10 @@ class OffboardNode:
         odometry_state12(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True,
                          np.zeros(N_STATE))
         load_csv_row_g9()
+        self._row = np.empty(len(log_columns()))  # one CSV row, filled by fill_log_row
+        fill_log_row(self._row, 0.0, 0, 0, self.reference.vector(0.0), np.zeros(N_STATE),
+                     (0.0,) * 4, NAN_SETPOINT, NAN_INPUTS, NAN_AXES, NAN_AXES,
+                     NAN_CONTROLLER_STATE, NAN_OBSERVER_STATE)  # fmt: skip
         self.port = api_remote_port(config.instance)
         self.sock: socket.socket | None = None
         self.mav = M.MAVLink(_SocketSink(self), SYSTEM_ID, COMPONENT_ID)
@@ -717,7 +731,7 @@ class OffboardNode:
     def _disturbance_at(self, time_usec: int) -> np.ndarray:
         spec = self.cfg.disturbance
         if spec is None:
-            return np.full(len(AXIS_NAMES), math.nan)
+            return NAN_AXES
         return spec.at(time_usec * 1e-6)
 
     def _log_row(self, sample: StateSample, r, out: DiscreteOutput | None, thrust=math.nan,
@@ -729,8 +743,21 @@ class OffboardNode:
             r = self.reference.vector(min(t, self.cfg.duration))
         if err is None:
             err = tracking_errors(sample.x12, r)
-        self.csv.add(log_row(t, sample.time_usec, int(self.phase), r, sample.x12, err,
-                             self._disturbance_at(sample.time_usec), out, thrust, q, att))
+        d = self._disturbance_at(sample.time_usec)
+        if out is None:
+            sp, u, d_hat = NAN_SETPOINT, NAN_INPUTS, NAN_AXES
+            cs, ob = NAN_CONTROLLER_STATE, NAN_OBSERVER_STATE
+        else:
+            sp = (out.thrust_n, thrust, *att, *q)
+            u, d_hat, cs, ob = out.u, out.d_hat, out.controller_state, out.observer_state
+            if not self.law.paper_update:  # a plug-in's: as fresh float64 arrays (one type)
+                u, d_hat, cs, ob = (np.array(a, dtype=float) for a in (u, d_hat, cs, ob))
+        if fill_log_row(self._row, t, sample.time_usec, int(self.phase), r, sample.x12, err,
+                        sp, u, d_hat, d, cs, ob):
+            self.csv.add_array(self._row)
+        else:  # values that do not fill the row: the general path
+            self.csv.add(log_row(t, sample.time_usec, int(self.phase), r, sample.x12, err, d,
+                                 out, thrust, q, att))
 
     # ------------------------------------------------------------------ waiting
     def wait_for(self, cond: Callable[[], bool], wall_timeout_s: float | None,
