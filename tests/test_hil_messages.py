@@ -130,3 +130,26 @@ def test_compiled_packers_equal_pymavlink_send():
                                             bits)
         assert buf[:end].tobytes() == sink.frames[-1], k
         seq = (seq + 1) & 0xFF
+
+
+def test_actuator_frames_equal_pymavlink_send():
+    """The autopilot's compiled HIL_ACTUATOR_CONTROLS (hil_codec.HilEncoder) against
+    pymavlink's message for the controls send_actuators used to build: four motors clamped
+    with Python's min/max (NaN and -0.0 to 0, beyond 1 to 1), twelve zeros, all zero when
+    disarmed; the sequence number wraps."""
+    from quadsil.bridge.simulator_link.hil_codec import HilEncoder
+
+    enc = HilEncoder(8)
+    ref = mavlink2.MAVLink(None, srcSystem=8, srcComponent=1)
+    rng = np.random.default_rng(1)
+    cases = [(0.5, 0.6, 0.7, 0.8), (math.nan, -0.0, 1.5, math.inf),
+             (-math.inf, 0.0, 1.0, 1e-300)] + [tuple(rng.uniform(-0.5, 1.5, 4)) for _ in range(5)]
+    for k in range(600):
+        motors, armed = cases[k % len(cases)], k % 3 != 0
+        mode = 129 if armed else 1
+        controls = ([min(1.0, max(0.0, float(u))) for u in motors] + [0.0] * 12 if armed
+                    else [0.0] * 16)  # fmt: skip
+        expected = mavlink2.MAVLink_hil_actuator_controls_message(
+            4000 * k + 17, controls, mode, 1).pack(ref)
+        ref.seq = (ref.seq + 1) & 0xFF  # what send() does after pack()
+        assert bytes(enc.actuator_frame(4000 * k + 17, motors, armed, mode, 1)) == expected

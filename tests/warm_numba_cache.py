@@ -3,7 +3,7 @@ starts this at low priority at the session's start and stops it at its end).
 
 A fresh clone compiles every kernel once, on first use: the offline kernels of the three
 models, the batch kernel of campaigns, the offboard node's controller and observer, the
-vehicle's disturbance kernel, rigid-body and air steps, the HIL packers, the autopilot's
+vehicle's disturbance kernel, rigid-body and air steps, both ends' HIL packers, the autopilot's
 flight-core kernels. Serially, inside the tests that first need them, that is minutes of one
 core; here it runs on the other core while the unit tests run. It calls what the commands call
 (so the same signatures are compiled); it binds no port. With a warm cache it only loads the
@@ -42,6 +42,9 @@ def warm(out: Path) -> None:
     from quadsil.bridge.simulator_link.hil_messages import HilEncoder
 
     HilEncoder(vehicle, 1)
+    from quadsil.bridge.simulator_link.hil_codec import HilEncoder as AutopilotHilEncoder
+
+    AutopilotHilEncoder(1)  # the autopilot's HIL_ACTUATOR_CONTROLS packer
     main(["montecarlo", "circle", "-n", "2", "--duration", "0.1", "--workers", "1", "--out",
           str(out / "campaign")])
     # the offboard node quadsil fly builds while its processes start (no socket here)

@@ -67,7 +67,6 @@ class HilClient:
         self.bad_frames = 0
         self._bad_logged = 0.0
         self.sent_actuators = 0
-        self._zeros12 = [0.0] * 12
 
     def _new_mav(self) -> mavlink2.MAVLink:
         mav = mavlink2.MAVLink(None, srcSystem=self.system_id, srcComponent=1)
@@ -205,16 +204,10 @@ class HilClient:
             )
 
     def send_actuators(self, time_usec: int, motors, armed: bool) -> None:
-        """HIL_ACTUATOR_CONTROLS answering the sensor step at ``time_usec``."""
-        if armed:
-            controls = [min(1.0, max(0.0, float(u))) for u in motors] + self._zeros12
-            mode = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_SAFETY_ARMED
-        else:
-            controls = [0.0] * 16
-            mode = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        self._send_bytes(
-            self._enc.actuator_controls(
-                int(time_usec), controls[:16], mode, HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
-            )
-        )
+        """HIL_ACTUATOR_CONTROLS answering the sensor step at ``time_usec``: the four
+        ``motors`` (each clamped to [0, 1]) when ``armed``, else zero controls."""
+        mode = (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_SAFETY_ARMED if armed
+                else MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)  # fmt: skip
+        self._send_bytes(self._enc.actuator_frame(int(time_usec), tuple(motors), bool(armed),
+                                                  mode, HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP))
         self.sent_actuators += 1

@@ -7,7 +7,8 @@ frame, checks the CRC (:func:`quadsil.bridge.mavlink.mavlink_v2.mavlink_crc` wit
 CRC extras) and unpacks with pymavlink's ``struct`` layouts (MAVLink 2 truncates trailing
 zeros, so payloads are zero-padded first). Other valid frames are skipped; invalid bytes (bad
 CRC, unknown ids, MAVLink 1) are counted and skipped one byte at a time until in sync again.
-Frames are packed by :func:`quadsil.bridge.mavlink.mavlink_v2.frame_payload_v2`.
+HIL_ACTUATOR_CONTROLS is packed by compiled code
+(:func:`quadsil.bridge.simulator_link.hil_pack.pack_hil_actuator_controls`).
 """
 
 from __future__ import annotations
@@ -15,9 +16,15 @@ from __future__ import annotations
 import struct
 from collections import namedtuple
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.bridge.mavlink.mavlink_v2 import frame_payload_v2, mavlink_crc
+from quadsil.bridge.mavlink.mavlink_v2 import mavlink_crc
+from quadsil.bridge.simulator_link.hil_pack import (
+    ACTUATORS_FRAME,
+    float32_scratch,
+    pack_hil_actuator_controls,
+)
 
 STX_V2 = 0xFD
 HEADER_LEN = 10  # STX, len, incompat, compat, seq, sysid, compid, msgid x3
@@ -125,19 +132,27 @@ class HilParser:
         return out
 
 
-_ACT = mavlink2.MAVLink_hil_actuator_controls_message
-_ACT_STRUCT = _ACT.unpacker
-_ACT_ID = mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
-
-
 class HilEncoder:
-    """Packs HIL_ACTUATOR_CONTROLS frames (MAVLink 2, unsigned) for one system id."""
+    """Packs HIL_ACTUATOR_CONTROLS frames (MAVLink 2, unsigned) for one system id, compiled
+    into one buffer (``hil_pack.pack_hil_actuator_controls``: the bytes of pymavlink's
+    ``send``); the packer is loaded when the encoder is built."""
 
     def __init__(self, system_id: int, component_id: int = 1) -> None:
-        self.mav = mavlink2.MAVLink(
-            None, srcSystem=system_id & 0xFF, srcComponent=component_id & 0xFF
-        )
+        self.system_id, self.component_id = system_id & 0xFF, component_id & 0xFF
+        self.seq = 0
+        self._buf = np.zeros(ACTUATORS_FRAME, np.uint8)
+        self._view = memoryview(self._buf)
+        self._bits = float32_scratch()
+        # the compiled packer loaded (or compiled) now, not at the first step
+        pack_hil_actuator_controls(self._buf, 0, 0, 0, 0, 0, (0.0,) * 4, False, 0, 0,
+                                   self._bits)
 
-    def actuator_controls(self, time_usec: int, controls, mode: int, flags: int) -> bytes:
-        payload = _ACT_STRUCT.pack(time_usec, flags, *controls, mode)
-        return frame_payload_v2(self.mav, _ACT_ID, _ACT.crc_extra, payload)
+    def actuator_frame(self, time_usec: int, motors: tuple[float, float, float, float],
+                       armed: bool, mode: int, flags: int) -> memoryview:
+        """The frame answering ``time_usec``: controls 1..4 ``motors`` clamped to [0, 1]
+        when ``armed``, else all zero; valid until the next call."""
+        end = pack_hil_actuator_controls(self._buf, 0, self.seq, self.system_id,
+                                         self.component_id, time_usec, motors, armed, mode,
+                                         flags, self._bits)  # fmt: skip
+        self.seq = (self.seq + 1) & 0xFF
+        return self._view[:end]

@@ -1,5 +1,6 @@
-"""The vehicle's two 250 Hz HIL frames, HIL_SENSOR and HIL_STATE_QUATERNION, packed by
-compiled code straight into a preallocated byte buffer (numba).
+"""The simulator link's 250 Hz HIL frames packed by compiled code straight into a
+preallocated byte buffer (numba): the vehicle's HIL_SENSOR and HIL_STATE_QUATERNION, and the
+autopilot's HIL_ACTUATOR_CONTROLS (its codec: :mod:`~quadsil.bridge.simulator_link.hil_codec`).
 
 Each packer converts frames with the scalar conversions of ``quadsil.bridge.frames``
 (compiled from their one source), rounds and clamps the integer fields as
@@ -25,8 +26,12 @@ _SENSOR_ID = mavlink2.MAVLink_hil_sensor_message.id
 _SENSOR_CRC_EXTRA = mavlink2.MAVLink_hil_sensor_message.crc_extra
 _STATE_Q_ID = mavlink2.MAVLink_hil_state_quaternion_message.id
 _STATE_Q_CRC_EXTRA = mavlink2.MAVLink_hil_state_quaternion_message.crc_extra
-#: Bytes of the longest frame packed here (10 header + 65 payload + 2 CRC).
+_ACTUATORS_ID = mavlink2.MAVLink_hil_actuator_controls_message.id
+_ACTUATORS_CRC_EXTRA = mavlink2.MAVLink_hil_actuator_controls_message.crc_extra
+#: Bytes of the vehicle's longest frame (10 header + 65 payload + 2 CRC).
 MAX_FRAME = 77
+#: Bytes of a HIL_ACTUATOR_CONTROLS frame (10 header + 81 payload + 2 CRC).
+ACTUATORS_FRAME = 93
 
 _enu_to_ned = numba.njit(cache=True)(enu_to_ned_xyz)
 _flu_to_frd = numba.njit(cache=True)(flu_to_frd_xyz)
@@ -140,6 +145,32 @@ def pack_hil_state_quaternion(buf, pos, seq, system_id, component_id, time_usec,
     _put_uint(buf, p + 62, _rint(ad * 1000.0, -i16, i16), 2)
     return _frame(buf, pos, 64, seq, system_id, component_id, _STATE_Q_ID,
                   _STATE_Q_CRC_EXTRA)  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _unit(u: float) -> float:
+    """``min(1.0, max(0.0, u))`` as Python evaluates it: NaN and -0.0 give 0.0."""
+    v = u if u > 0.0 else 0.0
+    return v if v < 1.0 else 1.0
+
+
+@numba.njit(cache=True)
+def pack_hil_actuator_controls(buf, pos, seq, system_id, component_id, time_usec, motors,
+                               armed, mode, flags, bits):  # fmt: skip
+    """HIL_ACTUATOR_CONTROLS (id 93) at ``buf[pos:]``: controls 1..4 the ``motors`` (a
+    4-tuple) clamped to [0, 1] when ``armed``, else zero, controls 5..16 zero; returns the end
+    of the frame."""
+    p = pos + 10
+    for k in range(81):
+        buf[p + k] = 0
+    _put_uint(buf, p, time_usec, 8)
+    _put_uint(buf, p + 8, flags, 8)
+    if armed:
+        for k in range(4):
+            _put_f32(buf, p + 16 + 4 * k, _unit(motors[k]), bits)
+    buf[p + 80] = mode
+    return _frame(buf, pos, 81, seq, system_id, component_id, _ACTUATORS_ID,
+                  _ACTUATORS_CRC_EXTRA)  # fmt: skip
 
 
 def float32_scratch() -> np.ndarray:
