@@ -62,6 +62,12 @@ def test_a_forked_vehicle_shows_its_command_line_and_stops_by_pid(tmp_path):
         assert "quadsil vehicle:" in log.read_text()
         shown = process_argv(psutil.Process(proc.pid))
         assert shown == [sys.executable, "-m", "quadsil", *argv]
+        # what bench swarm reads to tell a vehicle's CPU from an autopilot's
+        from quadsil.benchmarks.swarm import _kind
+
+        assert _kind(psutil.Process(proc.pid).cmdline()) == "vehicle"
+        assert _kind([sys.executable, "-m", "quadsil", "autopilot", "--instance", "3"]) == \
+            "autopilot"
     finally:
         proc.terminate()
         code = proc.wait(30)

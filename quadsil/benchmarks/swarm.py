@@ -156,8 +156,10 @@ def _cpu_s(procs: list[psutil.Process]) -> dict[int, float]:
 
 
 def _kind(cmdline: list[str]) -> str:
-    """'vehicle' for a vehicle process (quadsil vehicle, swarm_host vehicles), else 'autopilot'."""
-    return "vehicle" if {"vehicle", "vehicles"} & set(cmdline) else "autopilot"
+    """'vehicle' for a vehicle process (quadsil vehicle, swarm_host vehicles), else 'autopilot';
+    ``cmdline`` as psutil gives it, also one title string (the processes ``quadsil up`` forks
+    set their command line with setproctitle: quadsil/runtime/forked_command.py)."""
+    return "vehicle" if {"vehicle", "vehicles"} & set(" ".join(cmdline).split()) else "autopilot"
 
 
 def _stop(proc: subprocess.Popen) -> None:
