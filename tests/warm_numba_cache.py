@@ -43,10 +43,8 @@ def warm(out: Path) -> None:
 
     HilEncoder(vehicle, 1)
     from quadsil.bridge.simulator_link.hil_codec import HilEncoder as AutopilotHilEncoder
-    from quadsil.bridge.simulator_link.hil_codec import HilParser
 
     AutopilotHilEncoder(1)  # the autopilot's HIL_ACTUATOR_CONTROLS packer
-    HilParser()  # and its frame scan
     main(["montecarlo", "circle", "-n", "2", "--duration", "0.1", "--workers", "1", "--out",
           str(out / "campaign")])
     # the offboard node quadsil fly builds while its processes start (no socket here)

@@ -3,10 +3,10 @@ HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION and packs HIL_ACTUATOR_CONTROLS (th
 end's codec is :mod:`~quadsil.bridge.simulator_link.hil_messages`, the other direction).
 
 :class:`HilParser` frames the TCP byte stream itself without a pymavlink message object per
-frame (compiled: :mod:`~quadsil.bridge.simulator_link.hil_scan`, the CRC with pymavlink's CRC
-extras) and unpacks with pymavlink's ``struct`` layouts (MAVLink 2 truncates trailing zeros,
-so payloads are zero-padded first). Other valid frames are skipped; invalid bytes (bad CRC,
-unknown ids, MAVLink 1) are counted and skipped one byte at a time until in sync again.
+frame, checks the CRC (:func:`quadsil.bridge.mavlink.mavlink_v2.mavlink_crc` with pymavlink's
+CRC extras) and unpacks with pymavlink's ``struct`` layouts (MAVLink 2 truncates trailing
+zeros, so payloads are zero-padded first). Other valid frames are skipped; invalid bytes (bad
+CRC, unknown ids, MAVLink 1) are counted and skipped one byte at a time until in sync again.
 HIL_ACTUATOR_CONTROLS is packed by compiled code
 (:func:`quadsil.bridge.simulator_link.hil_pack.pack_hil_actuator_controls`).
 """
@@ -19,13 +19,17 @@ from collections import namedtuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from quadsil.bridge.mavlink.mavlink_v2 import mavlink_crc
 from quadsil.bridge.simulator_link.hil_pack import (
     ACTUATORS_FRAME,
     float32_scratch,
     pack_hil_actuator_controls,
 )
-from quadsil.bridge.simulator_link.hil_scan import ERRORS, crc_extras, scan_frames
 
+STX_V2 = 0xFD
+HEADER_LEN = 10  # STX, len, incompat, compat, seq, sysid, compid, msgid x3
+SIGNATURE_LEN = 13
+IFLAG_SIGNED = 0x01
 
 class _Decoder:
     """Unpacks one message type into a light message object: a named tuple with the MAVLink
@@ -71,9 +75,7 @@ DECODERS = {
 
 
 class HilParser:
-    """Incremental MAVLink 2 parser for the HIL link (see module doc): the frames found and
-    checked by one compiled call (:func:`~quadsil.bridge.simulator_link.hil_scan.scan_frames`),
-    the wanted ones unpacked here."""
+    """Incremental MAVLink 2 parser for the HIL link (see module doc)."""
 
     def __init__(self, wanted: set[int] | None = None) -> None:
         self.buf = bytearray()
@@ -81,45 +83,53 @@ class HilParser:
         self.bad_bytes = 0
         self.bad_frames = 0
         self.last_error = ""
-        self._frames = np.zeros((_FRAMES_PER_SCAN, 3), np.int64)
-        scan_frames(np.zeros(0, np.uint8), 0, _CRC_EXTRA, self._frames)  # loaded now
 
     def feed(self, data: bytes) -> list:
         buf = self.buf
         buf += data
         out: list = []
-        at = 0
-        view = np.frombuffer(buf, np.uint8)
-        try:
-            while True:
-                count, at, bad_bytes, bad_frames, error = scan_frames(view, at, _CRC_EXTRA,
-                                                                      self._frames)
-                self.bad_bytes += bad_bytes
-                self.bad_frames += bad_frames
-                if error:
-                    self.last_error = ERRORS[error]
-                for msgid, start, plen in self._frames[:count].tolist():
-                    dec = DECODERS.get(msgid)
-                    if dec is not None and msgid in self.wanted:
-                        try:
-                            out.append(dec.decode(bytes(buf[start : start + plen])))
-                        except struct.error as exc:
-                            self.bad_frames += 1
-                            self.last_error = f"cannot unpack {dec.type}: {exc}"
-                if count < _FRAMES_PER_SCAN:
-                    break
-        finally:
-            del view  # the buffer's export released: it can shrink
-        del buf[:at]
+        i = 0
+        n = len(buf)
+        crc_map = mavlink2.mavlink_map
+        while True:
+            j = buf.find(STX_V2, i)
+            if j < 0:
+                self.bad_bytes += n - i
+                i = n
+                break
+            if j > i:
+                self.bad_bytes += j - i
+                self.last_error = "bytes outside a MAVLink 2 frame"
+            i = j
+            if n - i < HEADER_LEN + 2:
+                break
+            plen = buf[i + 1]
+            total = HEADER_LEN + plen + 2 + (SIGNATURE_LEN if buf[i + 2] & IFLAG_SIGNED else 0)
+            if n - i < total:
+                break
+            msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+            dec = DECODERS.get(msgid)
+            cls = crc_map.get(msgid) if dec is None else None
+            extra = dec.crc_extra if dec is not None else (cls.crc_extra if cls else None)
+            end = i + HEADER_LEN + plen
+            crc = buf[end] | (buf[end + 1] << 8)
+            if extra is None or mavlink_crc(buf[i + 1 : end], extra) != crc:
+                self.bad_frames += 1
+                self.last_error = "unknown message id" if extra is None else "bad CRC"
+                i += 1
+                continue
+            if dec is not None and msgid in self.wanted:
+                try:
+                    out.append(dec.decode(bytes(buf[i + HEADER_LEN : end])))
+                except struct.error as exc:
+                    self.bad_frames += 1
+                    self.last_error = f"cannot unpack {dec.type}: {exc}"
+            i += total
+        del buf[:i]
         if len(buf) > 1 << 16:  # never hold on to an unbounded tail
             self.bad_bytes += len(buf)
             buf.clear()
         return out
-
-
-#: Frames one call of the scan reports at most (a feed with more calls it again).
-_FRAMES_PER_SCAN = 64
-_CRC_EXTRA = crc_extras()
 
 
 class HilEncoder:

@@ -63,19 +63,6 @@ def _put_f32(buf: np.ndarray, at: int, value: float, bits: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
-def crc_mcrf4xx(buf: np.ndarray, start: int, end: int, crc_extra: int) -> int:
-    """MAVLink's CRC-16/MCRF4XX of ``buf[start:end]`` (a frame's header and payload) followed
-    by the message's CRC extra (:func:`quadsil.bridge.mavlink.mavlink_v2.mavlink_crc`)."""
-    crc = 0xFFFF
-    for i in range(start, end + 1):
-        b = buf[i] if i < end else crc_extra
-        tmp = (b ^ (crc & 0xFF)) & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return crc
-
-
-@numba.njit(cache=True)
 def _frame(buf: np.ndarray, pos: int, payload_len: int, seq: int, system_id: int,
            component_id: int, msgid: int, crc_extra: int) -> int:
     """Frame the payload already written at ``buf[pos + 10:]``: trim trailing zeros (keep
@@ -92,8 +79,13 @@ def _frame(buf: np.ndarray, pos: int, payload_len: int, seq: int, system_id: int
     buf[pos + 5] = system_id
     buf[pos + 6] = component_id
     _put_uint(buf, pos + 7, msgid, 3)
+    crc = 0xFFFF
     end = start + n
-    crc = crc_mcrf4xx(buf, pos + 1, end, crc_extra)
+    for i in range(pos + 1, end + 1):
+        b = buf[i] if i < end else crc_extra
+        tmp = (b ^ (crc & 0xFF)) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
     buf[end] = crc & 0xFF
     buf[end + 1] = crc >> 8
     return end + 2

@@ -1,7 +1,6 @@
-"""The autopilot's HIL stream parser (bridge/simulator_link/hil_codec.py ``HilParser``, its
-frames found by the compiled ``hil_scan.scan_frames``): on a fuzzed stream fed in random
-pieces it gives pymavlink's messages for every good frame it wants, and counts stray bytes
-and bad frames as its documentation says."""
+"""The autopilot's HIL stream parser (bridge/simulator_link/hil_codec.py ``HilParser``): on a
+fuzzed stream fed in random pieces it gives pymavlink's messages for every good frame it
+wants, and counts stray bytes and bad frames as its documentation says."""
 
 from __future__ import annotations
 
@@ -9,7 +8,6 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge.simulator_link.hil_codec import HilParser
-from quadsil.bridge.simulator_link.hil_scan import crc_extras, scan_frames
 
 M = mavlink2
 SENSOR, GPS, TRUTH = (M.MAVLINK_MSG_ID_HIL_SENSOR, M.MAVLINK_MSG_ID_HIL_GPS,
@@ -85,20 +83,3 @@ def test_stray_bytes_bad_frames_and_a_partial_frame_are_counted():
 
     assert bytes(parser.buf) == frame[:20]  # the partial frame waits for its rest
     assert [m.time_usec for m in parser.feed(frame[20:])] == [7]
-
-
-def test_the_compiled_scan_is_its_interpreted_source():
-    rng = np.random.default_rng(3)
-    mav = M.MAVLink(None, 1, 1)
-    stream = b"".join(_good(mav, rng) + _bad(mav, rng) for _ in range(200))
-    buf, table = np.frombuffer(stream, np.uint8), crc_extras()
-    compiled, interpreted = np.zeros((8, 3), np.int64), np.zeros((8, 3), np.int64)
-    at = 0
-    while at < len(stream):
-        a = scan_frames(buf, at, table, compiled)
-        b = scan_frames.py_func(buf, at, table, interpreted)
-        assert a == b and np.array_equal(compiled[: a[0]], interpreted[: b[0]])
-        if a[1] == at:
-            break
-        at = a[1]
-    assert at == len(stream) or len(stream) - at < 300
