@@ -546,3 +546,52 @@ def test_new_autopilot_while_armed_rejoins_in_lockstep(caplog):
         assert srv.stats.steps > 130 and srv.stats.held_boot_steps > 10
         sock.close()
     assert any("did not answer within 0.8 s" in r.getMessage() for r in caplog.records)
+
+
+def _interval_request(mav, interval_us: float) -> bytes:
+    return mav.command_long_encode(1, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                   float(mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION),
+                                   interval_us, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav)
+
+
+def _answered_steps(sock, mav, peer: HilPeer, n: int) -> list[list[str]]:
+    """Answer the next ``n`` HIL_SENSORs; per step, the types of the messages that came with
+    its sensors (the server writes a step in one send)."""
+    steps: list[list[str]] = []
+    pending: list[str] = []
+    while len(steps) < n:
+        assert select.select([sock], [], [], 5.0)[0], "no step within 5 s"
+        for m in mav.parse_buffer(sock.recv(65536)) or []:
+            if m.get_type() == "HIL_SENSOR" and pending:
+                steps.append(pending)
+                pending = []
+            pending.append(m.get_type())
+            if m.get_type() == "HIL_SENSOR":
+                sock.sendall(peer.answer(m))
+    return steps
+
+
+def test_the_truth_stops_and_starts_at_the_peers_interval_request():
+    """HIL_STATE_QUATERNION goes with every step until the autopilot asks for interval -1
+    (the embedded autopilot with its EKF: it reads no truth), again after any other interval
+    (PX4 asks for 5000 us), and from the start on every new connection."""
+    with serving(mode=ClockMode.LOCKSTEP) as srv:
+        peer, mav = HilPeer(srv.port), mavlink2.MAVLink(None, 1, 1)
+        sock = socket.create_connection(("127.0.0.1", srv.port))
+        first = _answered_steps(sock, mav, peer, 3)
+        assert all("HIL_STATE_QUATERNION" in s for s in first)
+        sock.sendall(_interval_request(mav, -1.0))
+        off = _answered_steps(sock, mav, peer, 10)[2:]  # the request read within two steps
+        assert off and not any("HIL_STATE_QUATERNION" in s for s in off)
+        assert all("HIL_SENSOR" in s for s in off)
+        sock.sendall(_interval_request(mav, 5000.0))
+        on = _answered_steps(sock, mav, peer, 10)[2:]
+        assert all("HIL_STATE_QUATERNION" in s for s in on)
+        sock.sendall(_interval_request(mav, -1.0))
+        _answered_steps(sock, mav, peer, 3)
+        sock.close()
+        wait_until(lambda: srv.stats.connections >= 1)
+        again = socket.create_connection(("127.0.0.1", srv.port))
+        fresh = _answered_steps(again, mavlink2.MAVLink(None, 1, 1), peer, 3)
+        assert all("HIL_STATE_QUATERNION" in s for s in fresh)
+        again.close()

@@ -59,6 +59,7 @@ class HilClient:
         self.sock: socket.socket | None = None
         self._mav = self._new_mav()
         wanted = {mavlink2.MAVLINK_MSG_ID_HIL_SENSOR, mavlink2.MAVLINK_MSG_ID_HIL_GPS}
+        self._want_groundtruth = want_groundtruth
         if want_groundtruth:
             wanted.add(mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION)
         self._wanted = wanted
@@ -108,7 +109,8 @@ class HilClient:
                 mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
                 0,
                 float(mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION),
-                float(HIL_STATE_QUATERNION_INTERVAL_US),
+                # as PX4 asks for the truth; -1 (MAVLink: off) where nothing here reads it
+                float(HIL_STATE_QUATERNION_INTERVAL_US if self._want_groundtruth else -1),
                 0.0,
                 0.0,
                 0.0,

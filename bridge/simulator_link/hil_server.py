@@ -2,8 +2,9 @@
 
 It is the vehicle end PX4 src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp
 connects to (docs/hil-step.md): TCP server, TCP_NODELAY, MAVLink 2. Every step it sends
-HIL_SENSOR, HIL_GPS when a fix is due, HIL_STATE_QUATERNION (truth) and a 1 Hz HEARTBEAT, with
-``time_usec`` the simulated clock; it takes HIL_ACTUATOR_CONTROLS (armed = mode & 128,
+HIL_SENSOR, HIL_GPS when a fix is due, HIL_STATE_QUATERNION (truth; until the peer turns it
+off with SET_MESSAGE_INTERVAL -1) and a 1 Hz HEARTBEAT, with ``time_usec`` the simulated
+clock; it takes HIL_ACTUATOR_CONTROLS (armed = mode & 128,
 controls[0..3] -> motors 1..4 clamped to [0, 1], non-finite ones ignored). On disconnect it
 accepts the next autopilot; the vehicle keeps its state and time.
 
@@ -64,6 +65,7 @@ DEFAULT_LOCKSTEP_UTC_START_USEC = 1_767_225_600_000_000
 
 MSG_HEARTBEAT = mavlink2.MAVLINK_MSG_ID_HEARTBEAT
 MSG_COMMAND_LONG = mavlink2.MAVLINK_MSG_ID_COMMAND_LONG
+MSG_HIL_STATE_QUATERNION = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 MSG_HIL_ACTUATOR_CONTROLS = mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 MSG_BAD_DATA = mavlink2.MAVLINK_MSG_ID_BAD_DATA
 MSG_UNKNOWN = mavlink2.MAVLINK_MSG_ID_UNKNOWN
@@ -368,6 +370,8 @@ class HilServer:
         self._last_answer_wall = 0.0
         self._answers_this_link = 0
         self._next_heartbeat_us = 0
+        #: HIL_STATE_QUATERNION goes every step until the peer turns it off (_on_command_long)
+        self.truth_wanted = True
 
     def _use_kernel_timeouts(self, conn: socket.socket) -> None:
         """Lockstep: a blocking socket whose timeouts the kernel keeps (SO_SNDTIMEO
@@ -444,10 +448,24 @@ class HilServer:
         elif mid == MSG_HEARTBEAT:
             pass
         elif mid == MSG_COMMAND_LONG:
-            # PX4 asks SET_MESSAGE_INTERVAL(HIL_STATE_QUATERNION, 5000 us); truth goes every step.
-            log.debug("HIL link: COMMAND_LONG %d ignored", m.command)
+            self._on_command_long(m)
         else:
             self.stats.other_messages += 1
+
+    def _on_command_long(self, m) -> None:
+        """SET_MESSAGE_INTERVAL for HIL_STATE_QUATERNION: a negative interval (MAVLink: off)
+        stops the truth on this link (the embedded autopilot with its EKF reads none), any
+        other interval starts it again, every step (PX4 asks for 5000 us at connect); other
+        commands are ignored."""
+        if (m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+                and m.param1 == MSG_HIL_STATE_QUATERNION and math.isfinite(m.param2)):
+            wanted = m.param2 >= 0
+            if wanted != self.truth_wanted:
+                log.info("HIL link: HIL_STATE_QUATERNION %s (asked by the autopilot)",
+                         "on" if wanted else "off")
+            self.truth_wanted = wanted
+        else:
+            log.debug("HIL link: COMMAND_LONG %d ignored", m.command)
 
     def _on_actuators(self, t: int, controls, mode: int) -> None:
         n = len(self.commands)
@@ -542,7 +560,7 @@ class HilServer:
         enc.sensor(t_us, frame)
         if frame.gps is not None:
             enc.gps(self.utc_start_usec + vehicle.time_us, frame)
-        if self.config.groundtruth:
+        if self.config.groundtruth and self.truth_wanted:
             enc.groundtruth(t_us)
         if vehicle.time_us >= self._next_heartbeat_us:
             enc.heartbeat()
