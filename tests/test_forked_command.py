@@ -5,6 +5,7 @@ exit handlers, and one never given a command ends at once."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -132,3 +133,28 @@ def test_a_child_never_given_its_command_ends_at_once():
     assert child.returncode == NOT_STARTED and time.monotonic() - t < 10
     with pytest.raises(ChildProcessError):
         os.waitpid(child.pid, os.WNOHANG)
+
+
+def test_the_children_inherit_their_commands_kernels_loaded_before_the_fork():
+    """``fork_waiting`` loads the kernels of the commands its children will run (the
+    vehicle's HIL packer, the autopilot's actuator packer and estimator) before forking: a
+    child that asks for them finds them loaded (no cache read, no compile of its own)."""
+    script = """
+import sys
+from quadsil.autopilot.flight.estimator_step import attitude_and_predict
+from quadsil.bridge.simulator_link.hil_pack import pack_hil_actuator_controls, pack_hil_sensor
+from quadsil.runtime.forked import Forked
+from quadsil.runtime.forked_command import fork_waiting
+kernels = (pack_hil_sensor, pack_hil_actuator_controls, attitude_and_predict)
+before = [len(k.signatures) for k in kernels]
+children = fork_waiting(["vehicle", "autopilot"], commands=["vehicle", "autopilot"])
+in_child = Forked(lambda: [len(k.signatures) for k in kernels]).result()
+for child in children.values():
+    child.cancel()
+print(json.dumps([before, in_child, sorted(children)]))
+"""
+    out = subprocess.run([sys.executable, "-c", "import json\n" + script], capture_output=True,
+                         text=True, timeout=300, check=True).stdout
+    before, in_child, names = json.loads(out.splitlines()[-1])
+    assert before == [0, 0, 0] and min(in_child) >= 1
+    assert names == ["autopilot", "vehicle"]

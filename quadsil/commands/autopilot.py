@@ -35,6 +35,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def load_kernels() -> None:
+    """The compiled kernels an autopilot loads when it is built (estimator, attitude and rate
+    control, allocation, the HIL_ACTUATOR_CONTROLS packer), loaded into this process: a parent
+    about to fork the copies that run ``quadsil autopilot`` (runtime/forked_command.py) lets
+    them inherit the loaded code instead of each loading its own."""
+    from quadsil.autopilot.flight.core import FlightCore
+    from quadsil.bridge.simulator_link.hil_codec import HilEncoder
+
+    FlightCore(None)
+    HilEncoder(1)
+
+
 def run(args: argparse.Namespace) -> int:
     ap = build_autopilot(args)
     zs = zp = None

@@ -203,9 +203,10 @@ def run(args: argparse.Namespace) -> int:
     gc.freeze()  # what exists now stays out of every collection: no page copied for it
     offline_runs = _OfflineRuns(plan)  # forked now, before any thread runs
     # The vehicle and the autopilot: copies of this process too, forked before any socket or
-    # thread, that skip the interpreter's start-up; forked after the comparison's copy, they
-    # close the pipe ends they inherit from it (forked_command.py)
-    children = fork_waiting(process_names(args))
+    # thread, that skip the interpreter's start-up and inherit their kernels loaded here;
+    # forked after the comparison's copies, they close the pipe ends they inherit from them
+    # (forked_command.py)
+    children = fork_waiting(process_names(args), commands=process_names(args))
     try:
         _check_zenoh_peer(args, plan)  # a session opened: only now, after the forks
         flight = _Flight(args, plan, on_mission_done=offline_runs.mission_done,

@@ -36,6 +36,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def load_kernels() -> None:
+    """The compiled kernels a vehicle loads when it is built (physics, sensors, disturbance,
+    HIL packers; the same code for every airframe), loaded into this process: a parent about
+    to fork the copies that run ``quadsil vehicle`` (runtime/forked_command.py) lets them
+    inherit the loaded code instead of each loading its own."""
+    from quadsil.bridge.simulator_link.hil_messages import HilEncoder
+    from quadsil.vehicle.disturbances import parse_disturbance_spec
+    from quadsil.vehicle.flight_vehicle import FlightVehicle, FlightVehicleConfig, flight_airframe
+
+    spec = parse_disturbance_spec("paper")
+    spec.at(1.0)
+    HilEncoder(FlightVehicle(FlightVehicleConfig(airframe=flight_airframe("iris")),
+                             disturbance=spec), 1)
+
+
 def run(args: argparse.Namespace) -> int:
     check_vehicle_args(args)
     session = open_zenoh(args.zenoh, args)

@@ -23,6 +23,8 @@ from __future__ import annotations
 import atexit
 import contextlib
 import gc
+import importlib
+import importlib.util
 import logging
 import os
 import pickle
@@ -132,28 +134,34 @@ def start_command(cmd: list[str], log_path: Path | None, forked: ForkedCommand |
 
 def fork_commands(cmds: list[tuple[str, list[str]]]) -> dict[str, ForkedCommand]:
     """A waiting child for each named ``python -m quadsil`` command of ``cmds`` (others, e.g.
-    a swarm host's module, start anew), its command's module imported here first so that
-    every child has it; none where :func:`can_fork` says no."""
-    import importlib  # noqa: PLC0415
-
+    a swarm host's module, start anew), its command's module imported and its kernels loaded
+    here first (:func:`fork_waiting`) so that every child has them; none where
+    :func:`can_fork` says no."""
     wanted = {name: cmd for name, cmd in cmds
               if cmd[:3] == [sys.executable, "-m", "quadsil"]}  # fmt: skip
     if not wanted or not can_fork():
         return {}
+    commands = []
     for cmd in wanted.values():
         command = next((a for a in cmd[3:] if not a.startswith("-")), None)
-        if command is not None:
-            with contextlib.suppress(ImportError):
-                importlib.import_module(f"quadsil.commands.{command}")
-    return fork_waiting(list(wanted))
+        if command is not None and importlib.util.find_spec(f"quadsil.commands.{command}"):
+            commands.append(command)
+    return fork_waiting(list(wanted), commands)
 
 
-def fork_waiting(names: list[str]) -> dict[str, ForkedCommand]:
-    """A waiting child per name, this process's objects frozen out of its collections first
-    (they would otherwise copy every page the children share); none where :func:`can_fork`
-    says no."""
+def fork_waiting(names: list[str], commands: list[str] | None = None) -> dict[str, ForkedCommand]:
+    """A waiting child per name; first the compiled kernels of the quadsil ``commands`` the
+    children will run loaded here (each command module's ``load_kernels``, where it has one),
+    so that every child has them loaded, then this process's objects frozen out of its
+    collections (they would otherwise copy every page the children share); none where
+    :func:`can_fork` says no."""
     if not can_fork():
         return {}
+    for command in dict.fromkeys(commands or []):
+        load = getattr(importlib.import_module(f"quadsil.commands.{command}"), "load_kernels",
+                       None)  # fmt: skip
+        if load is not None:
+            load()
     gc.freeze()
     return {name: ForkedCommand() for name in names}
 
