@@ -188,7 +188,7 @@ class CsvLog(_LogFile):
 #: The columns :func:`fill_log_row` leaves NaN without a controller output (module doc):
 #: the setpoint (9), inputs, d_hat, controller and observer states.
 NAN_SETPOINT = (math.nan,) * 9
-NAN_INPUTS = np.full(6, math.nan)
+NAN_INPUTS = np.full(len(INPUT_NAMES), math.nan)
 NAN_AXES = np.full(len(AXIS_NAMES), math.nan)
 NAN_CONTROLLER_STATE = np.full(N_CONTROLLER_STATES, math.nan)
 NAN_OBSERVER_STATE = np.full(N_OBSERVER_STATES, math.nan)

@@ -750,8 +750,8 @@ class OffboardNode:
         else:
             sp = (out.thrust_n, thrust, *att, *q)
             u, d_hat, cs, ob = out.u, out.d_hat, out.controller_state, out.observer_state
-            if not self.law.paper_update:  # a plug-in's: as fresh float64 arrays (one type)
-                u, d_hat, cs, ob = (np.array(a, dtype=float) for a in (u, d_hat, cs, ob))
+            if not self.law.paper_update:  # a plug-in's: as fresh flat float64 arrays
+                u, d_hat, cs, ob = (np.array(a, dtype=float).ravel() for a in (u, d_hat, cs, ob))
         if fill_log_row(self._row, t, sample.time_usec, int(self.phase), r, sample.x12, err,
                         sp, u, d_hat, d, cs, ob):
             self.csv.add_array(self._row)
