@@ -60,7 +60,31 @@ def test_estimator_accuracy_at_hover():
     assert worst["v"] < 0.2, worst
 
 
+def _views_agree(ap) -> None:
+    """The 50 Hz streams packed from the core's stream_view() are the bytes packed from its
+    whole snapshot (autopilot/mavlink/endpoint.py sends the cheaper view's)."""
+    from quadsil.autopilot.mavlink.streams import VIEW_STREAMS, StreamBuilder
+
+    builder = StreamBuilder(uid_base=1, unix_epoch_start_usec=0)
+    snap, view = ap.core.snapshot(), ap.core.stream_view()
+    for msg_id in VIEW_STREAMS:
+        pack = builder.packer(msg_id)
+        assert pack(view) == pack(snap), msg_id
+
+
+def _checking_views(scenario):
+    def checked(ap):
+        for _ in scenario(ap):
+            _views_agree(ap)
+            yield
+
+    return checked
+
+
 def test_takeoff_hold_land_auto_disarm():
+    """Take-off to 2.5 m, a 15 s hold, a landing and the auto-disarm after COM_DISARM_LAND;
+    on every step of it the 50 Hz streams packed from the core's stream view equal those
+    packed from its snapshot (on the ground before home, taking off, holding, landing)."""
     rec = {"alt": [], "texts": []}
 
     def scenario(ap):
@@ -77,7 +101,7 @@ def test_takeoff_hold_land_auto_disarm():
         assert 1.5e6 < c.time_usec - t_landed < 2.6e6  # COM_DISARM_LAND 2 s
         rec["texts"] = [t for _, t in c.pop_statustext()]
 
-    run_scenario(scenario)
+    run_scenario(_checking_views(scenario))
     assert min(rec["alt"]) > 2.2 and max(rec["alt"]) < 2.8, (min(rec["alt"]), max(rec["alt"]))
     assert "Disarmed by landing" in rec["texts"]
 

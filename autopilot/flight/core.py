@@ -104,6 +104,33 @@ class OdometryView(NamedTuple):
     vel_ned_m_s: Vec3
 
 
+class StreamView(NamedTuple):
+    """The fields of :class:`Snapshot` the frequent telemetry streams read (the packers of
+    :data:`quadsil.autopilot.mavlink.streams.VIEW_STREAMS`: PX4's 50 Hz GCS-link streams),
+    with the same names and values (:meth:`FlightCore.stream_view`)."""
+
+    time_usec: int
+    q_ned_frd: Quat
+    rate_frd_rad_s: Vec3
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    local_position_valid: bool
+    global_position_valid: bool
+    pos_ned_m: Vec3
+    vel_ned_m_s: Vec3
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    alt_rel_m: float
+    actuator_outputs: tuple[float, ...]
+    thrust_setpoint: float
+    q_setpoint_ned_frd: Quat
+    rate_setpoint_frd_rad_s: Vec3
+    pos_setpoint_ned_m: Vec3
+    vel_setpoint_ned_m_s: Vec3
+
+
 class AttitudeControllerKind(enum.Enum):
     PX4 = "px4"
     RFBL = "rfbl"
@@ -539,6 +566,30 @@ class FlightCore:
         return OdometryView(self.time_usec, com.armed, int(com.mode), est.local_valid, est.q,
                             est.rate_frd, est.pos_ned, est.vel_ned)  # fmt: skip
 
+    def _position_setpoints(self) -> tuple[Vec3, Vec3]:
+        """The position and velocity setpoints the streams report (NaN without a position
+        setpoint)."""
+        if self.nav.kind == SetpointKind.POSITION:
+            return tuple(self.nav.sp.pos), self.posctl.vel_sp
+        return (NAN, NAN, NAN), (NAN, NAN, NAN)
+
+    def _alt_rel_m(self) -> float:
+        """Altitude above home (0 before home is set)."""
+        h = self.home
+        return (self.est.alt_amsl_m - h.alt_amsl_m) if h.valid else 0.0
+
+    def stream_view(self) -> StreamView:
+        """What :meth:`snapshot` would say to the frequent streams (:class:`StreamView`),
+        without building the whole Snapshot: PX4's GCS link streams seven of them at 50 Hz,
+        most polls nothing else."""
+        est = self.est
+        pos_sp, vel_sp = self._position_setpoints()
+        return StreamView(self.time_usec, est.q, est.rate_frd, est.roll, est.pitch, est.yaw,
+                          est.local_valid, est.global_valid, est.pos_ned, est.vel_ned,
+                          est.lat_deg, est.lon_deg, est.alt_amsl_m, self._alt_rel_m(),
+                          self.motors, self.thrust_sp, self.q_sp, self.rate_sp, pos_sp,
+                          vel_sp)  # fmt: skip
+
     def snapshot(self) -> Snapshot:
         est = self.est
         com = self.commander
@@ -549,10 +600,7 @@ class FlightCore:
         status = MAV_STATE_STANDBY
         if com.armed:
             status = MAV_STATE_CRITICAL if failsafe else MAV_STATE_ACTIVE
-        sp = self.nav.sp
-        kind = self.nav.kind
-        pos_sp = tuple(sp.pos) if kind == SetpointKind.POSITION else (NAN, NAN, NAN)
-        vel_sp = self.posctl.vel_sp if kind == SetpointKind.POSITION else (NAN, NAN, NAN)
+        pos_sp, vel_sp = self._position_setpoints()
         return Snapshot(
             time_usec=self.time_usec,
             armed=com.armed,
@@ -570,7 +618,7 @@ class FlightCore:
             lat_deg=est.lat_deg,
             lon_deg=est.lon_deg,
             alt_amsl_m=est.alt_amsl_m,
-            alt_rel_m=(est.alt_amsl_m - h.alt_amsl_m) if h.valid else 0.0,
+            alt_rel_m=self._alt_rel_m(),
             local_position_valid=est.local_valid,
             global_position_valid=est.global_valid,
             home_valid=h.valid,

@@ -49,6 +49,7 @@ from quadsil.autopilot.mavlink.receiver import Receiver
 from quadsil.autopilot.mavlink.streams import (
     MSG_ID,
     ON_CHANGE,
+    VIEW_STREAMS,
     LinkMode,
     StreamBuilder,
 )
@@ -171,6 +172,9 @@ class MavlinkEndpoint:
         #: the core's ``odometry_view()`` of this poll, when it has one (FlightCore does)
         self._odo_view: Any = None
         self._odo_view_fn = getattr(core, "odometry_view", None)
+        #: the core's ``stream_view()`` of this poll, when it has one (FlightCore does)
+        self._stream_view: Any = None
+        self._stream_view_fn = getattr(core, "stream_view", None)
         self._built: dict[int, Any] = {}
         self._payloads: dict[int, Any] = {}
         self._statustexts: deque[tuple[int, str]] = deque()
@@ -321,11 +325,13 @@ class MavlinkEndpoint:
         """Fetch the core's snapshot anew at its next use (the core's state changed)."""
         self._snap = None
         self._odo_view = None
+        self._stream_view = None
 
     def forget_poll_state(self) -> None:
         """Forget the snapshot and the stream messages built from it this poll."""
         self._snap = None
         self._odo_view = None
+        self._stream_view = None
         self._built = {}  # stream messages built this poll, shared by links
         self._payloads = {}  # stream payloads packed this poll, likewise
 
@@ -337,6 +343,16 @@ class MavlinkEndpoint:
             if self._odo_view is None:
                 self._odo_view = self._odo_view_fn()
             return self._odo_view
+        return self.snapshot()
+
+    def _view_source(self) -> Any:
+        """What the :data:`VIEW_STREAMS` packers read: this poll's snapshot if one was built,
+        else the core's cheaper ``stream_view()`` (the same fields and values) when it offers
+        one."""
+        if self._snap is None and self._stream_view_fn is not None:
+            if self._stream_view is None:
+                self._stream_view = self._stream_view_fn()
+            return self._stream_view
         return self.snapshot()
 
     # ================================================================== missions
@@ -381,7 +397,9 @@ class MavlinkEndpoint:
         if packer is not None and not ls.link.signed:
             payload = self._payloads.get(msg_id, _UNBUILT)
             if payload is _UNBUILT:
-                source = self._odometry_source() if msg_id == _ODOMETRY_ID else self.snapshot()
+                source = (self._odometry_source() if msg_id == _ODOMETRY_ID
+                          else self._view_source() if msg_id in VIEW_STREAMS
+                          else self.snapshot())  # fmt: skip
                 try:
                     payload = self._payloads[msg_id] = packer(source)
                 except Exception:  # e.g. a value struct cannot pack: the message path reports

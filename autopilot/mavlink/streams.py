@@ -72,6 +72,12 @@ _ID = {
     ]
 }
 
+#: The streams whose packers read only the fields of the flight core's ``stream_view()``
+#: (autopilot/flight/core.py StreamView): PX4 SITL's 50 Hz GCS-link streams.
+VIEW_STREAMS = frozenset(_ID[name] for name in (
+    "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+    "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "SERVO_OUTPUT_RAW"))
+
 #: Default stream rates (Hz) per link mode; 0 = available on request only.
 #: GPS_RAW_INT is "on every update" on onboard links in PX4; we send it at 10 Hz.
 DEFAULT_RATES_HZ: dict[LinkMode, dict[int, float]] = {
