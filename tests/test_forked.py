@@ -94,6 +94,7 @@ def _sleep_then(seconds: float, value: str) -> str:
     return value
 
 
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux's")
 def test_an_idle_child_runs_on_sched_idle_and_this_process_does_not():
     policy, pid = Forked(_policy_and_pid, idle=True).result()
     assert pid != os.getpid() and policy == os.SCHED_IDLE
