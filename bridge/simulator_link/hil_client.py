@@ -210,6 +210,8 @@ class HilClient:
         ``motors`` (each clamped to [0, 1]) when ``armed``, else zero controls."""
         mode = (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_SAFETY_ARMED if armed
                 else MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)  # fmt: skip
-        self._send_bytes(self._enc.actuator_frame(int(time_usec), tuple(motors), bool(armed),
-                                                  mode, HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP))
+        m0, m1, m2, m3 = motors  # floats, so the packer has one signature
+        self._send_bytes(self._enc.actuator_frame(
+            int(time_usec), (float(m0), float(m1), float(m2), float(m3)), bool(armed), mode,
+            HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP))  # fmt: skip
         self.sent_actuators += 1
