@@ -29,7 +29,6 @@ from quadsil.control.laws import (
 from quadsil.control.nhdo import NhdoGains
 from quadsil.control.options import ControlOptions
 from quadsil.control.plugin import (
-    MAX_STEP_S,
     Command,
     ContinuousController,
     Reference,
@@ -129,11 +128,7 @@ class PaperController(ContinuousController):
         through that ``update``."""
         if type(self).derivative is not PaperController.derivative:
             return super().update(t_s, State.from_x12(x12), Reference.from_r12(r12))
-        h, t_prev = 0.0, self._t_prev
-        if t_prev is not None and t_s - t_prev > 0.0:
-            h = min(t_s - t_prev, MAX_STEP_S)
-        if t_prev is None or t_s > t_prev:
-            self._t_prev = t_s
+        h = self.euler_interval(t_s)
         r = np.ascontiguousarray(r12, dtype=float)
         law = self.law
         law.euler_and_evaluate(h, np.ascontiguousarray(x12, dtype=float), r, self.z,

@@ -224,13 +224,22 @@ class ContinuousController(Controller):
         self._zdot = np.zeros_like(self.z)
         self._t_prev: float | None = None
 
-    def update(self, t_s: float, state: State, ref: Reference) -> Command:
-        if self._t_prev is not None:
-            dt = t_s - self._t_prev
-            if dt > 0.0:
-                self.z += min(dt, MAX_STEP_S) * self._zdot
-        if self._t_prev is None or t_s > self._t_prev:
+    def euler_interval(self, t_s: float) -> float:
+        """The Euler step (s) that advances ``z`` from the previous sample to ``t_s``: the
+        interval, capped at ``MAX_STEP_S``, 0 for the first sample and for a repeated or older
+        ``t_s``; ``t_s`` becomes the previous sample when it is newer."""
+        t_prev = self._t_prev
+        h = 0.0
+        if t_prev is not None and t_s - t_prev > 0.0:
+            h = min(t_s - t_prev, MAX_STEP_S)
+        if t_prev is None or t_s > t_prev:
             self._t_prev = t_s
+        return h
+
+    def update(self, t_s: float, state: State, ref: Reference) -> Command:
+        h = self.euler_interval(t_s)
+        if h > 0.0:
+            self.z += h * self._zdot
         command, zdot = self.derivative(t_s, state, ref, self.z)
         self._zdot = np.asarray(zdot, dtype=float)
         return command

@@ -590,8 +590,8 @@ def test_the_truth_stops_and_starts_at_the_peers_interval_request():
         sock.sendall(_interval_request(mav, -1.0))
         _answered_steps(sock, mav, peer, 3)
         sock.close()
-        wait_until(lambda: srv.stats.connections >= 1)
         again = socket.create_connection(("127.0.0.1", srv.port))
         fresh = _answered_steps(again, mavlink2.MAVLink(None, 1, 1), peer, 3)
+        assert srv.stats.connections == 2  # a new link, not the old one's steps
         assert all("HIL_STATE_QUATERNION" in s for s in fresh)
         again.close()

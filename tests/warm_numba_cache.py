@@ -22,29 +22,14 @@ def warm(out: Path) -> None:
     """In the order the test files (alphabetical) first need them: the vehicle's kernels
     (test_autopilot_*), the batch kernel (test_batch_*), the node's (test_controller_*,
     test_fly*), the offline models (test_cli_*, test_compare, ...)."""
-    from quadsil.autopilot.flight.core import FlightCore
     from quadsil.cli import build_parser, main
+    from quadsil.commands import autopilot, vehicle
 
-    # the vehicle's disturbance kernel and compiled rigid-body step (loaded when it is built)
-    from quadsil.vehicle.disturbances import parse_disturbance_spec
-    from quadsil.vehicle.flight_vehicle import (
-        FlightVehicle,
-        FlightVehicleConfig,
-        flight_airframe,
-    )
-
-    spec = parse_disturbance_spec("paper")
-    FlightCore(None)  # the autopilot's estimator, attitude control and allocation kernels
-    spec.at(1.0)
-    vehicle = FlightVehicle(FlightVehicleConfig(airframe=flight_airframe("iris")),
-                            disturbance=spec)
-    # the HIL server's compiled packers (loaded when its encoder is built)
-    from quadsil.bridge.simulator_link.hil_messages import HilEncoder
-
-    HilEncoder(vehicle, 1)
-    from quadsil.bridge.simulator_link.hil_codec import HilEncoder as AutopilotHilEncoder
-
-    AutopilotHilEncoder(1)  # the autopilot's HIL_ACTUATOR_CONTROLS packer
+    # what a vehicle and an autopilot load when they are built (the kernels quadsil fly loads
+    # before it forks them): disturbance, rigid-body and air steps, HIL packers; estimator,
+    # attitude control, allocation, the actuator packer
+    vehicle.load_kernels()
+    autopilot.load_kernels()
     main(["montecarlo", "circle", "-n", "2", "--duration", "0.1", "--workers", "1", "--out",
           str(out / "campaign")])
     # the offboard node quadsil fly builds while its processes start (no socket here)
