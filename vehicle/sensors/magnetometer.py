@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadsil.vehicle.sensors.noise import NormalBlock
+from quadsil.vehicle.sensors.wmm_import import import_wmm
 
 #: PX4's default SITL home (PX4-SITL_gazebo-classic ``include/common.h``).
 PX4_HOME_LAT_DEG, PX4_HOME_LON_DEG, PX4_HOME_ALT_M = 47.397742, 8.545594, 488.0
@@ -42,9 +43,9 @@ class MagParams:
 
 
 def load_field_model() -> None:
-    """Import the World Magnetic Model's package (most of its cost is its geoid grid), so
-    that the first :func:`earth_field_ned_gauss` costs only its arithmetic."""
-    import wmm  # noqa: F401
+    """Import the World Magnetic Model's package (without its geoid grid, :mod:`.wmm_import`),
+    so that the first :func:`earth_field_ned_gauss` costs only its arithmetic."""
+    import_wmm()
 
 
 @functools.lru_cache(maxsize=64)
@@ -56,7 +57,7 @@ def earth_field_ned_gauss(
     ``alt_m`` is the height above the WGS84 ellipsoid (m). Raises ValueError outside the
     model's dates or for an impossible latitude/longitude.
     """
-    from wmm import wmm_calc  # NOAA's WMM2025 (PyPI wmm-calculator)
+    wmm_calc = import_wmm().wmm_calc  # NOAA's WMM2025 (PyPI wmm-calculator)
 
     if not (-90.0 <= lat_deg <= 90.0 and -180.0 <= lon_deg <= 360.0 and math.isfinite(alt_m)):
         raise ValueError(f"no magnetic field for latitude {lat_deg}, longitude {lon_deg}, "
