@@ -6,9 +6,12 @@ reports, per run and as best and median: ``wall_s`` (the flight phase as the nod
 it; target :data:`TARGET_WALL_S` for the 20 s circle), ``sim_s`` and ``rtf``; ``startup_s``,
 split into ``connect_s`` and ``premission_s`` from the stamps of the run's link.tlog, and
 ``after_s``; the CPU seconds of each process during the flight phase and per 4 ms step
-(psutil); ``host_loop_s`` (the host's speed just before the run,
-``benchmarks.common.host_loop_s``) and ``wall_per_loop`` = wall_s / host_loop_s, the figure
-to compare between hours when the host's speed changes.
+(psutil); of each process's main thread (the one that steps), the time it waited on the
+run queue, runnable but not running, and its involuntary context switches (preempted), per
+step (``<process>_runq_us_per_step``, ``<process>_preempted_per_step``; Linux's
+/proc/PID/schedstat and /proc/PID/status, absent elsewhere); ``host_loop_s`` (the host's
+speed just before the run, ``benchmarks.common.host_loop_s``) and ``wall_per_loop`` =
+wall_s / host_loop_s, the figure to compare between hours when the host's speed changes.
 
 Extra ``quadsil fly`` options go in ``--fly-args`` (``--fly-args=--no-zenoh``, with the
 ``=``). ``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
@@ -94,7 +97,8 @@ def tlog_odometry(path: Path) -> tuple[int | None, list[tuple[int, int]]]:
 
 
 class _CpuSampler(threading.Thread):
-    """Samples user+system CPU of the fly process and its children every SAMPLE_S."""
+    """Samples user+system CPU of the fly process and its children every SAMPLE_S, and their
+    main threads' scheduler counters (:func:`_add_sched`)."""
 
     def __init__(self, pid: int) -> None:
         super().__init__(daemon=True)
@@ -124,11 +128,13 @@ class _CpuSampler(threading.Thread):
             try:
                 t = self.root.cpu_times()
                 cpu["fly"] = t.user + t.system
+                _add_sched(cpu, "fly", self.root.pid)
                 for child in self.root.children(recursive=True):
                     name = self._kind(child)
                     if name is not None:
                         ct = child.cpu_times()
                         cpu[name] = ct.user + ct.system
+                        _add_sched(cpu, name, child.pid)
             except psutil.Error:
                 pass
             if cpu:
@@ -140,7 +146,8 @@ class _CpuSampler(threading.Thread):
         self.join(5.0)
 
     def cpu_at(self, name: str, when: float) -> float | None:
-        """The process's CPU seconds at Unix time ``when`` (linear between samples)."""
+        """Counter ``name`` (a process's CPU seconds, or its main thread's ``:runq`` wait and
+        ``:preempted`` count) at Unix time ``when`` (linear between samples)."""
         pts = [(t, c[name]) for t, c in self.samples if name in c]
         if len(pts) < 2 or when < pts[0][0] or when > pts[-1][0]:
             return None
@@ -148,6 +155,25 @@ class _CpuSampler(threading.Thread):
             if t0 <= when <= t1:
                 return c0 if t1 == t0 else c0 + (c1 - c0) * (when - t0) / (t1 - t0)
         return None
+
+
+def _add_sched(out: dict[str, float], name: str, pid: int) -> None:
+    """The run-queue wait (s) and involuntary context switches of process ``pid``'s main
+    thread so far, as ``<name>:runq`` and ``<name>:preempted`` (nothing where Linux's
+    schedstat is off or the process is gone)."""
+    try:
+        with open(f"/proc/{pid}/schedstat") as fh:
+            fields = fh.read().split()
+        with open(f"/proc/{pid}/status") as fh:
+            status = fh.read()
+    except OSError:
+        return
+    key = "nonvoluntary_ctxt_switches:"
+    at = status.find(key)
+    if len(fields) < 2 or at < 0:
+        return
+    out[f"{name}:runq"] = int(fields[1]) * 1e-9
+    out[f"{name}:preempted"] = float(status[at + len(key):].split(None, 1)[0])
 
 
 def _free_instance() -> int | None:
@@ -228,6 +254,13 @@ def measure_once(args: argparse.Namespace, work: Path, k: int) -> dict:
             if c0 is not None and c1 is not None:
                 fig[f"{name}_cpu_s"] = c1 - c0
                 fig[f"{name}_cpu_us_per_step"] = (c1 - c0) / steps * 1e6
+            w0, w1 = sampler.cpu_at(f"{name}:runq", start), sampler.cpu_at(f"{name}:runq", end)
+            if w0 is not None and w1 is not None:
+                fig[f"{name}_runq_us_per_step"] = (w1 - w0) / steps * 1e6
+            p0 = sampler.cpu_at(f"{name}:preempted", start)
+            p1 = sampler.cpu_at(f"{name}:preempted", end)
+            if p0 is not None and p1 is not None:
+                fig[f"{name}_preempted_per_step"] = (p1 - p0) / steps
     return fig
 
 
@@ -274,6 +307,12 @@ def run(args: argparse.Namespace) -> int:
            if f"{n}_cpu_us_per_step" in median]
     if cpu:
         print("cpu per 4 ms step in flight (median, us): " + ", ".join(cpu))
+    runq = [f"{n} {median[f'{n}_runq_us_per_step']:.0f} us, preempted "
+            f"{median.get(f'{n}_preempted_per_step', float('nan')):.2f}" for n in _PROCESSES
+            if f"{n}_runq_us_per_step" in median]
+    if runq:
+        print("main thread waiting on the run queue per step in flight (median): "
+              + "; ".join(runq))
     print(f"host: a 3 M-iteration Python loop took {median['host_loop_s']:.3f} s before a run "
           f"(median; about 0.075 s at this host's usual speed); flight wall / loop "
           f"{median['wall_per_loop']:.1f} (median), {best['wall_per_loop']:.1f} (best)")
