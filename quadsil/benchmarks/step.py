@@ -6,8 +6,9 @@ encoding (HIL_SENSOR + HIL_STATE_QUATERNION), the autopilot's parse of those fra
 compiled per-step arithmetic (estimator, attitude control, allocation), the node's ODOMETRY
 decode and state conversion, CSV row and controller evaluation, and a MAVLink CRC. Each is
 the median over ``--repeat`` blocks of ``--calls`` calls, in microseconds and per millisecond
-of the host loop (``host_loop_s``, quadsil/benchmarks/common.py). Twelve have their baseline
-in the same process (``PAIRS``): the vehicle's step through its compiled air step
+of the host loop (``host_loop_s``, quadsil/benchmarks/common.py). Thirteen have their baseline
+in the same process (``PAIRS``): the vehicle's log row packed into its chunk against numpy's
+assignment of it, the vehicle's step through its compiled air step
 (vehicle/air_step.py) against the same step through the chain step by step (the path of a
 vehicle with an external wrench, here a zero one), the compiled HIL packers against
 pymavlink's ``send`` of the same frames, the compiled RK4 step and the three autopilot kernels
@@ -24,6 +25,7 @@ import argparse
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 from quadsil.benchmarks.common import add_json_option, host_loop_s, write_json_atomic
 
@@ -128,7 +130,45 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
         "pymavlink x25crc (the same)": (x25, None),
         **contact,
     }
-    return {**cases, **_autopilot_cases(), **_stream_cases(), **_node_cases()}
+    return {**cases, **_autopilot_cases(), **_stream_cases(), **_node_cases(),
+            **_log_row_cases()}
+
+
+def _log_row_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
+    """One row of the vehicle's steps log (30 numbers from the state, the IMU and the
+    commands, as ``RunRecorder`` gives them): packed into the chunk's array
+    (runtime/vehicle_run.py ``_Table.add``), and numpy's assignment of the row, its old path.
+    Every block starts at the chunk's first row; the chunk never fills."""
+    import tempfile
+
+    import numpy as np
+
+    from quadsil.runtime.vehicle_run import STEP_COLUMNS, _Table
+
+    rows = 1 << 16
+    work = tempfile.TemporaryDirectory(prefix="quadsil-bench-step-")
+    table = _Table(Path(work.name), "steps", STEP_COLUMNS, rows)
+    buf = np.zeros((rows, len(STEP_COLUMNS)))
+    x = [0.1, -0.2, 2.0, 0.5, -0.1, 0.02, 0.999, 0.01, -0.02, 0.03, 0.1, -0.2, 0.3]
+    w = np.array([900.0, 910.0, 905.0, 903.0])
+    a, g, c = (0.1, -0.2, 9.8), (0.01, -0.02, 0.003), [0.55, 0.56, 0.55, 0.54]
+    at = [0]
+
+    def row() -> tuple:
+        wl = w.tolist()
+        return (15_004_000, *x, wl[0], wl[1], wl[2], wl[3], 0, *a, *g, c[0], c[1], c[2], c[3],
+                1.0)
+
+    def assign() -> None:
+        buf[at[0]] = row()
+        at[0] += 1
+
+    def restart() -> None:
+        table.n = at[0] = 0
+        table.out_dir = Path(work.name)  # (the folder lives as long as this case)
+
+    packed, assigned = PAIRS["log row"]
+    return {packed: (lambda: table.add(row()), restart), assigned: (assign, restart)}
 
 
 def _node_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
@@ -241,6 +281,7 @@ PAIRS = {
     "CSV row": ("node: CSV row of 100, compiled", "node: CSV row of 100, Python %-format"),
     "law evaluate": ("node: RFBL+NHDO evaluate, one call",
                      "node: RFBL+NHDO evaluate, kernel by kernel"),
+    "log row": ("vehicle: log row of 30, packed", "vehicle: log row of 30, numpy assignment"),
 }
 
 

@@ -18,6 +18,7 @@ import json
 import logging
 import math
 import os
+import struct
 import sys
 import time
 from collections.abc import Callable
@@ -50,19 +51,25 @@ VEHICLE_ONLY_RATES = {"state": 0.0, "status": 0.0, "reference": 0.0, "setpoint":
 
 
 class _Table:
-    """Rows buffered in a preallocated array, written as numbered npz chunks."""
+    """Rows buffered in a preallocated array, written as numbered npz chunks. A row goes in
+    by ``struct``'s packing of its values as float64 straight into the array's memory: the
+    doubles numpy's assignment of the row stores, at about half its cost."""
 
     def __init__(self, out_dir: Path, name: str, columns: tuple[str, ...], rows: int) -> None:
         self.out_dir, self.name, self.columns = out_dir, name, columns
         self.buf = np.zeros((rows, len(columns)))
+        self._bytes = memoryview(self.buf).cast("B")
+        row_format = struct.Struct(f"={len(columns)}d")  # native, as the array
+        self._pack_into, self._row_size = row_format.pack_into, row_format.size
         self.n = 0
         self.chunk = 0
         self.error: str | None = None  # set once a chunk could not be written
 
     def add(self, row) -> None:
+        """One row: a sequence of ``len(columns)`` numbers."""
         if self.error is not None:
             return
-        self.buf[self.n] = row
+        self._pack_into(self._bytes, self.n * self._row_size, *row)
         self.n += 1
         if self.n == len(self.buf):
             self.flush()
