@@ -53,7 +53,7 @@ VEHICLE_ONLY_RATES = {"state": 0.0, "status": 0.0, "reference": 0.0, "setpoint":
 class _Table:
     """Rows buffered in a preallocated array, written as numbered npz chunks. A row goes in
     by ``struct``'s packing of its values as float64 straight into the array's memory: the
-    doubles numpy's assignment of the row stores, at about half its cost."""
+    doubles numpy's assignment of the row stores, for less (``quadsil bench step``)."""
 
     def __init__(self, out_dir: Path, name: str, columns: tuple[str, ...], rows: int) -> None:
         self.out_dir, self.name, self.columns = out_dir, name, columns
