@@ -19,6 +19,7 @@ from quadsil.autopilot.flight.estimator_step import (
     kf_update,
     output_predictor,
 )
+from quadsil.autopilot.flight.rate_control import rate_torque
 from quadsil.model.quaternion import py_pow, qnormalize
 
 N = 300
@@ -60,6 +61,28 @@ def test_estimator_kernels_match_their_source():
         h = np.array([-1.0, 0.0, 0.0, 1.0]) if k % 2 else np.array([0.0, 1.0, 0.0, 0.0])
         (_, a1), (_, a2) = _twice(kf_update, (p, xv, h), g(0, 3), g(0, 3), 0.04)
         assert all(_same(u, v) for u, v in zip(a1, a2, strict=True))
+
+
+def test_rate_control_matches_its_source():
+    rng = random.Random(4)
+    gains = np.array([[0.15, 0.15, 0.2], [0.2, 0.2, 0.1], [0.003, 0.003, 0.0],
+                      [1.0, 1.0, 1.0], [0.0, 0.01, 0.0], [0.3, 0.3, 0.3]])  # fmt: skip
+    state = np.zeros(10)
+    integrated = False
+    for k in range(N):
+        g = rng.gauss
+        # large errors too (the attenuation's pow), saturation both ways, on the ground, dt 0
+        scale = 10.0 if k % 9 == 0 else 1.0
+        rates = [g(0, scale) for _ in range(6)]
+        sat = [rng.random() < 0.2 for _ in range(6)]
+        dt = 0.0 if k % 17 == 0 else rng.uniform(0.001, 0.01)
+        landed = k % 13 == 0
+        (t1, (s1,)), (t2, (s2,)) = _twice(rate_torque, (state,), gains, 30.0, *rates, dt,
+                                          landed, *sat)
+        assert _same(t1, t2) and _same(s1, s2)
+        integrated = integrated or bool(np.any(s1[:3] != state[:3]))
+        state = s1
+    assert integrated and state[9] == 1.0  # the integrator and the filter ran
 
 
 def test_attitude_control_and_allocation_match_their_source():

@@ -213,9 +213,11 @@ def _read_into(target: object, table: _ParamTable, p: _Params) -> None:
 
 def _load_kernels() -> None:
     """Compile the core's numba kernels, or load them from the cache, before the first step
-    (estimator, attitude control, allocation; about 0.3 s from the cache, seconds to compile)."""
+    (estimator, attitude and rate control, allocation; about 0.3 s from the cache, seconds to
+    compile)."""
     estimator_step.load()
     AttitudeControl().update(Q_IDENTITY, Q_IDENTITY, 0.0)
+    RateControl().update((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.004, True)
     Allocation().allocate((0.0, 0.0, 0.0), 0.5)
 
 

@@ -3,15 +3,15 @@
 What one 4 ms step of ``quadsil fly`` runs in each of its processes, without sockets: the
 vehicle's physics step (iris, the paper's disturbance, in the air at hover) and its HIL
 encoding (HIL_SENSOR + HIL_STATE_QUATERNION), the autopilot's parse of those frames and its
-compiled per-step arithmetic (estimator, attitude control, allocation), the node's ODOMETRY
+compiled per-step arithmetic (estimator, attitude and rate control, allocation), the node's ODOMETRY
 decode and state conversion, CSV row and controller evaluation, and a MAVLink CRC. Each is
 the median over ``--repeat`` blocks of ``--calls`` calls, in microseconds and per millisecond
-of the host loop (``host_loop_s``, quadsil/benchmarks/common.py). Thirteen have their baseline
+of the host loop (``host_loop_s``, quadsil/benchmarks/common.py). Fourteen have their baseline
 in the same process (``PAIRS``): the vehicle's log row packed into its chunk against numpy's
 assignment of it, the vehicle's step through its compiled air step
 (vehicle/air_step.py) against the same step through the chain step by step (the path of a
 vehicle with an external wrench, here a zero one), the compiled HIL packers against
-pymavlink's ``send`` of the same frames, the compiled RK4 step and the three autopilot kernels
+pymavlink's ``send`` of the same frames, the compiled RK4 step and the four autopilot kernels
 against their interpreted source (``.py_func``), the ground contact step against the
 interpreted RK4 over its wrench's interpreted source, ``mavlink_crc`` against pymavlink's
 ``x25crc``, the HIGHRES_IMU packer against pymavlink's message, and the node's three
@@ -273,6 +273,8 @@ PAIRS = {
     "estimator": ("autopilot: estimator step, compiled", "autopilot: estimator step, interpreted"),
     "attitude": ("autopilot: attitude control, compiled",
                  "autopilot: attitude control, interpreted"),
+    "rate control": ("autopilot: rate control, compiled",
+                     "autopilot: rate control, interpreted"),
     "allocation": ("autopilot: allocation, compiled", "autopilot: allocation, interpreted"),
     "mavlink_crc": ("mavlink_crc (one HIL_SENSOR)", "pymavlink x25crc (the same)"),
     "HIGHRES_IMU": ("autopilot: HIGHRES_IMU payload, packed",
@@ -292,6 +294,7 @@ def _autopilot_cases() -> dict[str, tuple[Callable[[], object], Callable[[], Non
     from quadsil.autopilot.flight.attitude_control import rate_setpoint
     from quadsil.autopilot.flight.control_allocator import RotorGeometry, allocate, mix_matrix
     from quadsil.autopilot.flight.estimator_step import attitude_and_predict
+    from quadsil.autopilot.flight.rate_control import RateControl, rate_torque
 
     att, xh, xv = np.zeros(9), np.zeros((3, 2)), np.zeros((4, 1))
     est_args = (att, xh, xv, True, 0.004, 0.999, 0.01, -0.02, 0.03, 0.1, -0.2, -9.8, 0.01,
@@ -300,9 +303,13 @@ def _autopilot_cases() -> dict[str, tuple[Callable[[], object], Callable[[], Non
     att_args = (0.999, 0.01, -0.02, 0.03, 0.998, 0.03, -0.01, 0.05, 0.1, 6.5, 6.5, 2.8, 0.4,
                 3.84, 3.84, 3.49)  # fmt: skip
     alloc_args = (np.ascontiguousarray(mix_matrix(RotorGeometry())), 0.05, -0.08, 0.02, 0.62)
+    rc = RateControl()
+    rate_args = (rc.state, rc._gains_array(), 30.0, 0.01, -0.02, 0.03, 0.05, 0.01, -0.02,
+                 0.004, False, False, False, False, False, False, False)  # fmt: skip
     cases: dict[str, tuple[Callable[[], object], Callable[[], None] | None]] = {}
     for key, fn, args in (("estimator", attitude_and_predict, est_args),
                           ("attitude", rate_setpoint, att_args),
+                          ("rate control", rate_torque, rate_args),
                           ("allocation", allocate, alloc_args)):  # fmt: skip
         compiled, interpreted = PAIRS[key]
         cases[compiled] = (lambda f=fn, a=args: f(*a), None)
