@@ -228,10 +228,10 @@ class Autopilot:
         if temp is not None and not math.isfinite(temp):
             temp = None
         motors = core.on_sensor(t, acc, gyro, mag, baro, temp)
+        self.steps += 1  # counted before the answer goes out: whoever sees it sees the count
         if self.pace is not None:
             self.pace.hold(t)
         self.hil.send_actuators(t, motors, core.commander.armed)
-        self.steps += 1
         if self.defer_after_answer:
             self.after_answer_due = True
         else:
