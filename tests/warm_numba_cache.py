@@ -27,7 +27,7 @@ def warm(out: Path) -> None:
 
     # what a vehicle and an autopilot load when they are built (the kernels quadsil fly loads
     # before it forks them): disturbance, rigid-body and air steps, HIL packers; estimator,
-    # attitude control, allocation, the actuator packer
+    # attitude and rate control, allocation, the actuator packer
     vehicle.load_kernels()
     autopilot.load_kernels()
     main(["montecarlo", "circle", "-n", "2", "--duration", "0.1", "--workers", "1", "--out",

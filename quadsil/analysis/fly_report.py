@@ -47,10 +47,10 @@ def sensor_floor(airframe: str, duration_s: float,
     already). Any estimator's error ``n`` makes IAE(estimate - ref) + IAE(truth - ref) at
     least this, so an axis whose offline IAE is near or below it has a SIL/offline ratio set
     by the sensors' noise and the seed (figures: bench/README.md)."""
-    from quadsil.vehicle.sensors.estimation_floor import iae_floor
+    from quadsil.vehicle.sensors.estimation_floor import iae_floors
 
-    sigmas = sigmas if sigmas is not None else sensor_floor_sigmas(airframe)
-    return {axis: iae_floor(sigma, duration_s) for axis, sigma in sigmas.items()}
+    return iae_floors(sigmas if sigmas is not None else sensor_floor_sigmas(airframe),
+                      duration_s)
 
 
 def run_title(run_dir: Path) -> str:

@@ -1,5 +1,5 @@
 """Helpers shared by the benchmarks: the --json option (results written atomically), the
-work directory and the host's speed of the moment."""
+work directory, the host's speed of the moment and the words of a process's command line."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from pathlib import Path
 
 from quadsil.runtime.rundir import write_json_atomic
 
-__all__ = ["add_json_option", "host_loop_s", "work_directory", "write_json_atomic"]
+__all__ = ["add_json_option", "command_words", "host_loop_s", "work_directory",
+           "write_json_atomic"]
 
 #: Iterations of :func:`host_loop_s`'s loop (about 0.075 s on this project's 2-core host).
 HOST_LOOP_ITERATIONS = 3_000_000
@@ -45,3 +46,10 @@ def host_loop_s(iterations: int = HOST_LOOP_ITERATIONS, repeat: int = 3) -> floa
             total += i
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+def command_words(cmdline: list[str]) -> set[str]:
+    """The words of a process's command line as psutil gives it: its arguments, or the one
+    title string of a process ``quadsil fly`` or ``quadsil up`` forked (setproctitle,
+    quadsil/runtime/forked_command.py), which benchmarks tell a vehicle from an autopilot by."""
+    return set(" ".join(cmdline).split())

@@ -33,6 +33,7 @@ from pathlib import Path
 
 from quadsil.benchmarks.common import (
     add_json_option,
+    command_words,
     host_loop_s,
     work_directory,
     write_json_atomic,
@@ -111,7 +112,7 @@ class _CpuSampler(threading.Thread):
     @staticmethod
     def _kind(proc) -> str | None:
         try:
-            cmd = " ".join(proc.cmdline()).split()  # a title set by setproctitle: one string
+            cmd = command_words(proc.cmdline())
         except Exception:
             return None
         for name in ("autopilot", "vehicle"):

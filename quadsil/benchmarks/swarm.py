@@ -29,7 +29,7 @@ from pathlib import Path
 import psutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadsil.benchmarks.common import add_json_option, write_json_atomic
+from quadsil.benchmarks.common import add_json_option, command_words, write_json_atomic
 from quadsil.model.port_layout import api_local_port
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.per_process import parse_per_process, per_process_for
@@ -156,10 +156,9 @@ def _cpu_s(procs: list[psutil.Process]) -> dict[int, float]:
 
 
 def _kind(cmdline: list[str]) -> str:
-    """'vehicle' for a vehicle process (quadsil vehicle, swarm_host vehicles), else 'autopilot';
-    ``cmdline`` as psutil gives it, also one title string (the processes ``quadsil up`` forks
-    set their command line with setproctitle: quadsil/runtime/forked_command.py)."""
-    return "vehicle" if {"vehicle", "vehicles"} & set(" ".join(cmdline).split()) else "autopilot"
+    """'vehicle' for a vehicle process (quadsil vehicle, swarm_host vehicles), else 'autopilot'
+    (``cmdline`` as psutil gives it: :func:`~quadsil.benchmarks.common.command_words`)."""
+    return "vehicle" if {"vehicle", "vehicles"} & command_words(cmdline) else "autopilot"
 
 
 def _stop(proc: subprocess.Popen) -> None:

@@ -85,6 +85,11 @@ def iae_floor(sigma_m: float, duration_s: float) -> float:
     return duration_s * math.sqrt(2.0 / math.pi) * sigma_m
 
 
+def iae_floors(sigmas_m: dict[str, float], duration_s: float) -> dict[str, float]:
+    """:func:`iae_floor` of each axis's standard deviation (m) over ``duration_s``."""
+    return {axis: iae_floor(sigma, duration_s) for axis, sigma in sigmas_m.items()}
+
+
 def position_floor_by_axis(
     imu: ImuParams, gps: GpsParams, baro: BaroParams | None, alt_amsl_m: float,
 ) -> dict[str, float]:
@@ -105,9 +110,8 @@ def iae_floor_by_axis(
     fly``. ``quadsil fly`` and its five-mission test allow this much on top of 1.5x the
     offline IAE (tests/test_fly_missions.py): an axis whose offline error is near or below
     it has a SIL/offline ratio set by the sensors' noise and the seed, not by the loop."""
-    sigmas = position_floor_by_axis(imu, gps, baro, alt_amsl_m)
-    return {axis: iae_floor(sigma, duration_s) for axis, sigma in sigmas.items()}
+    return iae_floors(position_floor_by_axis(imu, gps, baro, alt_amsl_m), duration_s)
 
 
-__all__ = ["baro_height_noise_m", "iae_floor", "iae_floor_by_axis", "position_error_floor",
-           "position_floor_by_axis"]
+__all__ = ["baro_height_noise_m", "iae_floor", "iae_floor_by_axis", "iae_floors",
+           "position_error_floor", "position_floor_by_axis"]
