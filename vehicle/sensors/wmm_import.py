@@ -2,13 +2,12 @@
 
 NOAA's ``wmm`` package (PyPI wmm-calculator) imports ``geomaglib``, whose ``util`` imports
 ``geomaglib.geoid``: an EGM96 height grid written as one Python literal of about a million
-floats (8 MB of source, 35 MB in memory, about 50-150 ms to load), used only to turn a height
-above mean sea level into one above the ellipsoid (``setup_env(..., msl=True)``). quadsil asks
-for ellipsoid heights (``msl=False``), so :func:`import_wmm` puts a stand-in module under that
-name first: the grid is loaded from its own file the first time anything reads an attribute of
-it, and then it is the real module. Every process that builds a vehicle or an autopilot saves
-the time and the memory (bench/README.md); a ``geomaglib`` this does not know is imported as
-usual.
+floats, used only to turn a height above mean sea level into one above the ellipsoid
+(``setup_env(..., msl=True)``). quadsil asks for ellipsoid heights (``msl=False``), so
+:func:`import_wmm` puts a stand-in module under that name first: the grid is loaded from its
+own file the first time anything reads an attribute of it, and then it is the real module.
+Every process that builds a vehicle or an autopilot is spared its load time and memory (the
+figures: bench/README.md); a ``geomaglib`` imported before is left as it is.
 """
 
 from __future__ import annotations
