@@ -3,7 +3,9 @@
 * ``quadsil fly circle`` (vehicle, embedded autopilot and offboard node as the command starts
   them) publishes every topic of ``quadsil/v<i>/**``; a subscriber in the test process (not
   the publishers') receives each at its configured rate (+-5 %), with strictly increasing
-  simulated time and no gaps, and the events of the flight.
+  simulated time and no gaps (on a high-rate topic, sent with congestion control DROP, each
+  gap whole periods of its schedule and at most 1 % of its samples lost), and the events of
+  the flight.
 * ``quadsil up --vehicles 4 --missions zenoh`` and one script
   (missions/scripts/zenoh_circles.py) flying four circles concurrently, one autopilot killed
   mid-mission: three complete, the script's line for the fourth says failed and why.
@@ -124,7 +126,17 @@ def test_fly_circle_publishes_every_topic_at_its_rate(tmp_path):
         print(f"{topic}: {len(t)} messages over {t[-1] - t[0]:.2f} s simulated, {rate:.3f} Hz "
               f"(configured {hz:g}), gaps {dt.min() * 1e3:.1f}..{dt.max() * 1e3:.1f} ms")
         assert np.all(dt > 0), f"{topic}: simulated time not strictly increasing"
-        assert dt.max() <= 1.0 / hz + STEP_S + 1e-6, f"{topic}: a gap of {dt.max():.3f} s"
+        if ts.Topic(topic) in ts.HIGH_RATE_TOPICS:
+            # congestion control DROP: a link congested for a moment (a loaded machine) loses
+            # samples by design (docs/telemetry.md); those that come are on the schedule, and
+            # few are lost
+            periods = np.rint(dt * hz)
+            assert np.all(periods >= 1) and np.all(np.abs(dt - periods / hz) <= STEP_S + 1e-6), \
+                f"{topic}: off schedule"
+            lost = int(np.sum(periods - 1))
+            assert lost <= max(2, 0.01 * len(t)), f"{topic}: {lost} samples lost"
+        else:
+            assert dt.max() <= 1.0 / hz + STEP_S + 1e-6, f"{topic}: a gap of {dt.max():.3f} s"
         assert rate == pytest.approx(hz, rel=0.05), f"{topic}: {rate:.2f} Hz, want {hz:g}"
         if ts.Topic(topic) in MISSION_TOPICS:  # the whole mission, 5 s
             assert t[-1] - t[0] >= MISSION_S - 2.0 / hz, topic
