@@ -1,6 +1,7 @@
 """The autopilot's MAVLink link fast paths (for speed) give exactly what pymavlink gives.
 
-``udp_link.decode_v2`` decodes the offboard setpoints without pymavlink's byte-wise parser;
+``udp_link.decode_v2`` and ``set_attitude_target.decode_attitude_target`` decode the offboard
+setpoints without pymavlink's byte-wise parser;
 ``UdpLink.begin_batch``/``flush`` send one poll's frames as few datagrams; the offboard node
 cuts such datagrams into frames (``odometry.frames_v2``). Each is checked against the
 general path it stands in for.
@@ -9,15 +10,19 @@ general path it stands in for.
 from __future__ import annotations
 
 import socket
+import struct
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from quadsil.autopilot.mavlink.set_attitude_target import CRC_EXTRA, decode_attitude_target
 from quadsil.autopilot.mavlink.udp_link import (
     MAX_BATCH_BYTES,
     UdpLink,
     decode_v2,
 )
+from quadsil.bridge.mavlink.mavlink_v2 import mavlink_crc
 from quadsil.bridge.offboard.odometry import frames_v2
 from quadsil.bridge.offboard.offboard_node import NodeConfig, OffboardNode
 
@@ -113,40 +118,91 @@ def _same_message(fast, ref) -> None:
     assert vars(fast._header) == vars(ref._header)
 
 
-def test_decode_v2_builds_what_pymavlink_builds():
-    rng = np.random.default_rng(11)
+def _decoded_as_pymavlink(decode, msgs, check) -> int:
+    """Decode each message's frame with ``decode`` and with pymavlink; ``check(fast, ref)``;
+    the parsers' counters must agree. Returns how many were decoded."""
     sender = M.MAVLink(None, 255, 191)
-    for msg in _setpoints(rng, 400):
+    n = 0
+    for msg in msgs:
         frame = msg.pack(sender)
         sender.seq = (sender.seq + 1) % 256
         ref_parser, fast_parser = M.MAVLink(None), M.MAVLink(None)
         (ref,) = ref_parser.parse_buffer(frame)
-        fast = decode_v2(fast_parser, frame)
+        fast = decode(fast_parser, frame)
         assert fast is not None
-        _same_message(fast, ref)
+        check(fast, ref)
         assert fast_parser.total_packets_received == ref_parser.total_packets_received
         assert fast_parser.total_bytes_received == ref_parser.total_bytes_received
+        n += 1
+    return n
 
 
-def test_decode_v2_refuses_everything_else():
+def test_decode_v2_builds_what_pymavlink_builds():
+    rng = np.random.default_rng(11)
+    msgs = [m for m in _setpoints(rng, 400) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert _decoded_as_pymavlink(decode_v2, msgs, _same_message) == 200
+
+
+def _same_fields(fast, ref) -> None:
+    """The record's fields and message methods say what pymavlink's message says."""
+    assert repr(fast.to_dict()) == repr(ref.to_dict())  # repr: NaN, -0.0 and inf alike
+    for name in ref.get_fieldnames():
+        assert type(getattr(fast, name)) is type(getattr(ref, name)), name
+    assert (fast.get_type(), fast.get_msgId(), fast.get_srcSystem(), fast.get_srcComponent(),
+            fast.get_seq()) == (ref.get_type(), ref.get_msgId(), ref.get_srcSystem(),
+                                ref.get_srcComponent(), ref.get_seq())  # fmt: skip
+    assert bytes(fast.get_msgbuf()) == bytes(ref.get_msgbuf())
+    assert fast.thrust_body == (0.0, 0.0, 0.0)  # the bundled dialect sends no extension
+
+
+def test_attitude_target_record_says_what_pymavlink_says():
+    rng = np.random.default_rng(11)
+    msgs = [m for m in _setpoints(rng, 400) if m.get_type() == "SET_ATTITUDE_TARGET"]
+    msgs.append(M.MAVLink_set_attitude_target_message(
+        2**32 - 1, 255, 255, 255, [float("nan"), -0.0, float("inf"), 1e-45], -1e38, 0, 0, -0.0))
+    assert _decoded_as_pymavlink(decode_attitude_target, msgs, _same_fields) == 201
+
+
+def test_attitude_target_record_reads_thrust_body():
+    """The upstream extension (thrust_body[3], payload bytes 39-50) after pymavlink's 39."""
     sender = M.MAVLink(None, 255, 191)
-    msg = M.MAVLink_set_attitude_target_message(5, 1, 1, 7, [1.0, 0, 0, 0], 0, 0, 0, 0.5)
+    msg = M.MAVLink_set_attitude_target_message(5, 1, 1, 32 | 7, [1.0, 0, 0, 0], 0, 0, 0, 0.5)
+    base = bytes(msg.pack(sender))
+    ext = struct.pack("<3f", 0.25, -0.5, -0.75)
+    payload = base[10:-2] + bytes(39 - (len(base) - 12)) + ext
+    header = bytes((253, len(payload))) + base[2:10]
+    body = header[1:] + payload
+    frame = header + payload + struct.pack("<H", mavlink_crc(body, CRC_EXTRA))
+    m = decode_attitude_target(M.MAVLink(None), frame)
+    assert m is not None and m.thrust_body == (0.25, -0.5, -0.75) and m.thrust == 0.5
+    trimmed = frame[:-2][:-4] + frame[-2:]  # the last float cut: no longer a valid frame
+    assert decode_attitude_target(M.MAVLink(None), trimmed) is None
+
+
+@pytest.mark.parametrize("decode", [decode_v2, decode_attitude_target])
+def test_fast_decoders_refuse_everything_else(decode):
+    sender = M.MAVLink(None, 255, 191)
+    if decode is decode_v2:
+        msg = M.MAVLink_set_position_target_local_ned_message(5, 1, 1, 1, 0, *([0.5] * 11))
+    else:
+        msg = M.MAVLink_set_attitude_target_message(5, 1, 1, 7, [1.0, 0, 0, 0], 0, 0, 0, 0.5)
     frame = msg.pack(sender)
     parser = M.MAVLink(None)
-    assert decode_v2(parser, frame) is not None
+    assert decode(parser, frame) is not None
     bad = bytearray(frame)
     bad[15] ^= 0x21
-    assert decode_v2(parser, bytes(bad)) is None  # CRC
-    assert decode_v2(parser, frame[:-1]) is None and decode_v2(parser, frame + frame) is None
-    assert decode_v2(parser, M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(sender)) is None
+    assert decode(parser, bytes(bad)) is None  # CRC
+    assert decode(parser, frame[:-1]) is None and decode(parser, frame + frame) is None
+    assert decode(parser, M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(sender)) is None
     signer = M.MAVLink(None, 255, 191)
     signer.signing.secret_key = bytes(range(32))
     signer.signing.sign_outgoing = True
-    assert decode_v2(parser, msg.pack(signer)) is None  # signed: pymavlink checks it
+    assert decode(parser, msg.pack(signer)) is None  # signed: pymavlink checks it
     checking = M.MAVLink(None)
     checking.signing.secret_key = bytes(range(32))
-    assert decode_v2(checking, frame) is None  # a parser that checks signatures
-    assert decode_v2(parser, b"") is None and decode_v2(parser, bytes(40)) is None
+    assert decode(checking, frame) is None  # a parser that checks signatures
+    assert decode(parser, b"") is None and decode(parser, bytes(40)) is None
+    assert parser.total_packets_received == 1
 
 
 def _snapshots(rng: np.random.Generator, n: int):

@@ -15,6 +15,7 @@ import contextlib
 import enum
 import logging
 import math
+from math import isfinite
 from typing import NamedTuple
 
 from quadsil.autopilot.flight import estimator_step
@@ -794,13 +795,16 @@ class FlightCore:
         thrust: float | None,
     ) -> tuple[bool, str]:
         if q_ned_frd is not None:
-            if len(q_ned_frd) != 4 or not all(math.isfinite(v) for v in q_ned_frd):
+            if len(q_ned_frd) != 4:
                 return self._reject("Offboard attitude rejected: quaternion not finite")
-            n = math.sqrt(sum(v * v for v in q_ned_frd))
+            q0, q1, q2, q3 = q_ned_frd
+            if not (isfinite(q0) and isfinite(q1) and isfinite(q2) and isfinite(q3)):
+                return self._reject("Offboard attitude rejected: quaternion not finite")
+            n = math.sqrt(sum((q0 * q0, q1 * q1, q2 * q2, q3 * q3)))
             if not 0.9 < n < 1.1:
                 return self._reject("Offboard attitude rejected: quaternion not unit")
         for r in rate_frd_rad_s:
-            if r is not None and (not math.isfinite(r) or abs(r) > MAX_OFFBOARD_RATE_RAD_S):
+            if r is not None and (not isfinite(r) or abs(r) > MAX_OFFBOARD_RATE_RAD_S):
                 return self._reject("Offboard attitude rejected: body rate out of range")
         if thrust is not None and (not math.isfinite(thrust) or not 0.0 <= thrust <= 1.0):
             return self._reject("Offboard attitude rejected: thrust outside 0..1")
@@ -811,7 +815,7 @@ class FlightCore:
         self.commander.now = self.time_usec
         if q_ned_frd is not None:
             nav.off_kind = SetpointKind.ATTITUDE
-            nav.off_q = qnormalize(tuple(float(v) for v in q_ned_frd))
+            nav.off_q = qnormalize((float(q0), float(q1), float(q2), float(q3)))
             yr = rate_frd_rad_s[2]
             nav.off_yaw_rate = float(yr) if yr is not None else NAN
         else:

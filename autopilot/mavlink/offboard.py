@@ -24,6 +24,7 @@ import math
 import struct
 import time
 from collections.abc import Callable
+from math import isfinite
 from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -92,24 +93,29 @@ class OffboardSetpoints:
         thrust_body_set = bool(mask & 32)
         q = None
         if not ign_att:
-            qv = tuple(float(v) for v in msg.q)
-            if not all(math.isfinite(v) for v in qv):
+            qm = msg.q
+            q0, q1, q2, q3 = float(qm[0]), float(qm[1]), float(qm[2]), float(qm[3])
+            if not (isfinite(q0) and isfinite(q1) and isfinite(q2) and isfinite(q3)):
                 self.reject("Offboard: attitude quaternion not finite")
                 return
-            norm = math.sqrt(sum(v * v for v in qv))
+            norm = math.sqrt(sum((q0 * q0, q1 * q1, q2 * q2, q3 * q3)))
             if not 0.9 < norm < 1.1:
                 self.reject("Offboard: attitude quaternion not unit length")
                 return
-            q = (qv[0] / norm, qv[1] / norm, qv[2] / norm, qv[3] / norm)
-        rates: list[float | None] = []
-        for bit, v in ((1, msg.body_roll_rate), (2, msg.body_pitch_rate), (4, msg.body_yaw_rate)):
-            if mask & bit:
-                rates.append(None)
-                continue
-            if not math.isfinite(v) or abs(v) > MAX_RATE_RAD_S:
-                self.reject("Offboard: body rate not finite or out of range")
-                return
-            rates.append(float(v))
+            q = (q0 / norm, q1 / norm, q2 / norm, q3 / norm)
+        if mask & 7 == 7:  # no body rate (the usual attitude-and-thrust setpoint)
+            rates: list[float | None] = [None, None, None]
+        else:
+            rates = []
+            for bit, v in ((1, msg.body_roll_rate), (2, msg.body_pitch_rate),
+                           (4, msg.body_yaw_rate)):  # fmt: skip
+                if mask & bit:
+                    rates.append(None)
+                    continue
+                if not isfinite(v) or abs(v) > MAX_RATE_RAD_S:
+                    self.reject("Offboard: body rate not finite or out of range")
+                    return
+                rates.append(float(v))
         thrust: float | None = None
         if thrust_body_set:
             tb = _thrust_body(msg)
@@ -198,10 +204,13 @@ class OffboardSetpoints:
 
 
 def _thrust_body(msg: Any) -> tuple[float, float, float]:
-    """thrust_body[3] (upstream common.xml extension, payload bytes 39-50) from the frame.
-
-    pymavlink 2.4.50's bundled dialect lacks the field.
+    """thrust_body[3] (upstream common.xml extension, payload bytes 39-50): the message's own
+    field where it has one (:class:`~.set_attitude_target.AttitudeTarget`), else from the
+    frame (pymavlink 2.4.50's bundled dialect lacks the field).
     """
+    tb = getattr(msg, "thrust_body", None)
+    if tb is not None:
+        return (float(tb[0]), float(tb[1]), float(tb[2]))
     buf = bytes(msg.get_msgbuf())
     if len(buf) < 10 or buf[0] != 0xFD:
         return (0.0, 0.0, 0.0)

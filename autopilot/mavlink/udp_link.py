@@ -29,9 +29,10 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 # the framing the vehicle's HIL link uses too (one implementation)
+from quadsil.autopilot.mavlink.set_attitude_target import decode_attitude_target
 from quadsil.bridge.mavlink.mavlink_v2 import (
     frame_payload_v2,
-    mavlink_crc,
+    lone_frame_payload,
 )
 
 log = logging.getLogger(__name__)
@@ -113,13 +114,12 @@ def _decode_plan(cls: type) -> tuple:
     return cls, cls.crc_extra, cls.unpacker, plan
 
 
-#: Messages :func:`decode_v2` decodes: the offboard setpoints, up to 250 Hz in lockstep
-#: faster than real time (pymavlink's byte-wise parse of one costs ~15 us, this ~3 us).
+#: Messages :func:`decode_v2` decodes: SET_POSITION_TARGET_LOCAL_NED, an offboard setpoint up
+#: to 250 Hz in lockstep faster than real time (pymavlink's byte-wise parse of one costs ~15
+#: us, this ~3 us). SET_ATTITUDE_TARGET has a leaner record of its own (set_attitude_target.py).
 _FAST_DECODE = {
-    cls.id: _decode_plan(cls)
-    for cls in (mavlink2.MAVLink_set_attitude_target_message,
-                mavlink2.MAVLink_set_position_target_local_ned_message)
-}  # fmt: skip
+    cls.id: _decode_plan(cls) for cls in (mavlink2.MAVLink_set_position_target_local_ned_message,)
+}
 
 
 def decode_v2(parser: mavlink2.MAVLink, data: bytes) -> mavlink2.MAVLink_message | None:
@@ -132,22 +132,17 @@ def decode_v2(parser: mavlink2.MAVLink, data: bytes) -> mavlink2.MAVLink_message
     counted on ``parser`` as ``parse_char`` counts it; tests compare both.
     """
     n = len(data)
-    if n < 12 or data[0] != 253 or data[2] != 0 or n != data[1] + 12:
-        return None
-    if parser.signing.secret_key is not None:
+    if n < 12 or parser.signing.secret_key is not None:
         return None
     msgid = data[7] | (data[8] << 8) | (data[9] << 16)
     plan = _FAST_DECODE.get(msgid)
     if plan is None:
         return None
     cls, crc_extra, unpacker, fields = plan
-    crc = data[n - 2] | (data[n - 1] << 8)
-    if crc != mavlink_crc(data[1 : n - 2], crc_extra):
+    payload = lone_frame_payload(data, msgid, crc_extra, unpacker.size)
+    if payload is None:
         return None
-    size = unpacker.size
-    payload = bytes(data[10 : n - 2])
-    if len(payload) < size:
-        payload += bytes(size - len(payload))
+    crc = data[n - 2] | (data[n - 1] << 8)
     t = unpacker.unpack_from(payload)
     args = []
     for tip, length in fields:
@@ -451,7 +446,9 @@ class UdpLink:
                     del self._parsers[a]
             parser = self._new_mav()
             self._parsers[addr] = parser
-        m = decode_v2(parser, data) if self._signing_key is None else None
+        m = None
+        if self._signing_key is None:
+            m = decode_attitude_target(parser, data) or decode_v2(parser, data)
         if m is not None:  # an unsigned offboard setpoint alone in its datagram: fast
             self.stats.rx_messages += 1
             out.append((m, addr))

@@ -32,6 +32,23 @@ def mavlink_crc(data: bytes | bytearray | memoryview, crc_extra: int) -> int:
     return c.crc
 
 
+def lone_frame_payload(data: bytes | bytearray, msgid: int, crc_extra: int,
+                       size: int) -> bytes | bytearray | None:
+    """The payload of ``data``, zero-padded to ``size`` bytes (MAVLink 2 trims trailing
+    zeros), when ``data`` is exactly one unsigned MAVLink 2 frame of message ``msgid`` with a
+    good checksum under ``crc_extra``; else None (then pymavlink's parser has it)."""
+    n = len(data)
+    if (n < 12 or data[0] != 253 or data[2] != 0 or n != data[1] + 12
+            or (data[7] | (data[8] << 8) | (data[9] << 16)) != msgid):
+        return None
+    if data[n - 2] | (data[n - 1] << 8) != mavlink_crc(memoryview(data)[1 : n - 2], crc_extra):
+        return None
+    payload = data[10 : n - 2]
+    if len(payload) < size:
+        payload += bytes(size - len(payload))
+    return payload
+
+
 def frame_payload_v2(mav: mavlink2.MAVLink, msgid: int, crc_extra: int, payload: bytes) -> bytes:
     """A MAVLink 2 frame of message ``msgid`` around its packed payload, as ``mav.send``
     would make it (trailing zeros trimmed, mav's ids and sequence number, CRC extra); bumps

@@ -24,7 +24,7 @@ from numba.core.registry import CPUDispatcher
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge import frames
-from quadsil.bridge.mavlink.mavlink_v2 import mavlink_crc
+from quadsil.bridge.mavlink.mavlink_v2 import lone_frame_payload
 from quadsil.model.paper_model import (
     N_STATE,
     S_PHI,
@@ -165,17 +165,9 @@ def fast_odometry(data: bytes) -> FastOdometry | None:
     :mod:`quadsil.bridge.simulator_link.hil_codec`; MAVLink 2 drops trailing zero bytes of the
     payload, so it is padded back before unpacking.
     """
-    n = len(data)
-    if n < 12 or data[0] != 0xFD or data[2] != 0 or n != data[1] + 12:
+    payload = lone_frame_payload(data, _ODOMETRY_ID, _ODOMETRY.crc_extra, _ODOMETRY_SIZE)
+    if payload is None:
         return None
-    if (data[7] | (data[8] << 8) | (data[9] << 16)) != _ODOMETRY_ID:
-        return None
-    end = n - 2
-    if mavlink_crc(data[1:end], _ODOMETRY.crc_extra) != (data[end] | (data[end + 1] << 8)):
-        return None
-    payload = data[10:end]
-    if len(payload) < _ODOMETRY_SIZE:
-        payload = payload + bytes(_ODOMETRY_SIZE - len(payload))
     msg = FastOdometry()
     (msg.time_usec, msg.x, msg.y, msg.z, qw, qx, qy, qz, msg.vx, msg.vy, msg.vz,
      msg.rollspeed, msg.pitchspeed, msg.yawspeed) = _ODOMETRY_HEAD.unpack_from(payload)

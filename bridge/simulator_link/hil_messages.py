@@ -25,10 +25,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadsil.bridge.frames import FlatLocalTangentPlane, enu_to_ned_xyz
-from quadsil.bridge.mavlink.mavlink_v2 import (
-    CRC16,
-    mavlink_crc,
-)
+from quadsil.bridge.mavlink.mavlink_v2 import lone_frame_payload
 from quadsil.bridge.simulator_link.hil_pack import (
     MAX_FRAME,
     float32_scratch,
@@ -75,17 +72,10 @@ _ACTUATORS_LEN = _ACTUATORS.unpacker.size  # 81
 def decode_actuator_frame(data: bytes) -> tuple[int, tuple, int] | None:
     """(time_usec, controls[16], mode) if ``data`` is exactly one valid unsigned MAVLink 2
     HIL_ACTUATOR_CONTROLS frame, else None (then let pymavlink's parser have it)."""
-    n = len(data)
-    if n < 12 or data[0] != 253 or data[2] != 0 or n != 12 + data[1]:
+    payload = lone_frame_payload(data, _ACTUATORS.id, _ACTUATORS.crc_extra, _ACTUATORS_LEN)
+    if payload is None:
         return None
-    if data[7] != _ACTUATORS.id or data[8] != 0 or data[9] != 0:
-        return None
-    if CRC16.unpack_from(data, n - 2)[0] != mavlink_crc(data[1:-2], _ACTUATORS.crc_extra):
-        return None
-    payload = data[10:-2]
-    if len(payload) < _ACTUATORS_LEN:
-        payload = payload + bytes(_ACTUATORS_LEN - len(payload))
-    v = _ACTUATORS.unpacker.unpack(payload[:_ACTUATORS_LEN])
+    v = _ACTUATORS.unpacker.unpack_from(payload)
     return v[0], v[2:18], v[18]
 
 

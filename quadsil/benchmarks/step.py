@@ -6,7 +6,7 @@ encoding (HIL_SENSOR + HIL_STATE_QUATERNION), the autopilot's parse of those fra
 compiled per-step arithmetic (estimator, attitude and rate control, allocation), the node's ODOMETRY
 decode and state conversion, CSV row and controller evaluation, and a MAVLink CRC. Each is
 the median over ``--repeat`` blocks of ``--calls`` calls, in microseconds and per millisecond
-of the host loop (``host_loop_s``, quadsil/benchmarks/common.py). Fourteen have their baseline
+of the host loop (``host_loop_s``, quadsil/benchmarks/common.py). Fifteen have their baseline
 in the same process (``PAIRS``): the vehicle's log row packed into its chunk against numpy's
 assignment of it, the vehicle's step through its compiled air step
 (vehicle/air_step.py) against the same step through the chain step by step (the path of a
@@ -14,7 +14,8 @@ vehicle with an external wrench, here a zero one), the compiled HIL packers agai
 pymavlink's ``send`` of the same frames, the compiled RK4 step and the four autopilot kernels
 against their interpreted source (``.py_func``), the ground contact step against the
 interpreted RK4 over its wrench's interpreted source, ``mavlink_crc`` against pymavlink's
-``x25crc``, the HIGHRES_IMU packer against pymavlink's message, and the node's three
+``x25crc``, the HIGHRES_IMU packer against pymavlink's message, the SET_ATTITUDE_TARGET
+record against pymavlink's parse of the frame, and the node's three
 (``_node_cases``). In a flight each costs about twice its figure here: every step wakes the
 process up with its caches cold (bench/README.md).
 """
@@ -130,7 +131,8 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
         "pymavlink x25crc (the same)": (x25, None),
         **contact,
     }
-    return {**cases, **_autopilot_cases(), **_stream_cases(), **_node_cases(),
+    return {**cases, **_autopilot_cases(), **_stream_cases(), **_setpoint_cases(),
+            **_node_cases(),
             **_log_row_cases()}
 
 
@@ -226,6 +228,22 @@ def _stream_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] 
             built: (lambda: payload_of(sb.build(mid, snap)), None)}
 
 
+def _setpoint_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
+    """The node's SET_ATTITUDE_TARGET (one per ODOMETRY) as the autopilot's link reads it:
+    into its record (autopilot/mavlink/set_attitude_target.py), and by pymavlink's parser."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from quadsil.autopilot.mavlink.set_attitude_target import decode_attitude_target
+    from quadsil.bridge.offboard.attitude_target import attitude_target_frame
+
+    frame = attitude_target_frame(mavlink2.MAVLink(None, 255, 191), 15_004_000,
+                                  (0.998, 0.03, -0.01, 0.05), 0.62, 1, 1)
+    parser = mavlink2.MAVLink(None)
+    record, pymavlink = PAIRS["SET_ATTITUDE_TARGET"]
+    return {record: (lambda: decode_attitude_target(parser, frame), None),
+            pymavlink: (lambda: parser.parse_buffer(frame), None)}
+
+
 def _contact_cases(iris) -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
     """The ground contact step of a tilted, sliding touchdown (every block from the same
     state): compiled, and as ``RigidBody.step_with_wrench`` over the interpreted source of
@@ -279,6 +297,8 @@ PAIRS = {
     "mavlink_crc": ("mavlink_crc (one HIL_SENSOR)", "pymavlink x25crc (the same)"),
     "HIGHRES_IMU": ("autopilot: HIGHRES_IMU payload, packed",
                     "autopilot: HIGHRES_IMU via pymavlink"),
+    "SET_ATTITUDE_TARGET": ("autopilot: SET_ATTITUDE_TARGET record",
+                            "autopilot: SET_ATTITUDE_TARGET by pymavlink"),
     "ODOMETRY state": ("node: ODOMETRY state, compiled", "node: ODOMETRY state, interpreted"),
     "CSV row": ("node: CSV row of 100, compiled", "node: CSV row of 100, Python %-format"),
     "law evaluate": ("node: RFBL+NHDO evaluate, one call",
