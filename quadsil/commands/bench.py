@@ -12,7 +12,7 @@ import argparse
 from quadsil.commands import add_parsers
 
 BENCHMARKS = ("sim", "hil", "sil", "fly", "estimator", "batch", "swarm", "latency", "soak",
-              "plugin", "px4_lockstep", "step")
+              "plugin", "px4_lockstep", "step", "wake")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
