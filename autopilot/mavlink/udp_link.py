@@ -28,8 +28,9 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-# the framing the vehicle's HIL link uses too (one implementation)
 from quadsil.autopilot.mavlink.set_attitude_target import decode_attitude_target
+
+# the framing the vehicle's HIL link uses too (one implementation)
 from quadsil.bridge.mavlink.mavlink_v2 import (
     frame_payload_v2,
     lone_frame_payload,
