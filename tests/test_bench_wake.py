@@ -49,4 +49,5 @@ def test_the_command_writes_its_figures(tmp_path):
     data = json.loads(out.read_text())
     assert data["bounces"] == 300
     assert data["work_hot_us"] > 0.0 and data["bare"]["round_trip_us"] > 0.0
+    assert 0.0 < data["no_sleep_us"] < data["bare"]["round_trip_us"]
     assert data["woken_over_hot"] == data["work_woken_us"] / data["work_hot_us"]

@@ -3,7 +3,8 @@
 Every link of a lockstep step has the same shape: a process sends a datagram and sleeps in a
 blocking receive until the answer wakes it. Here two processes bounce one ODOMETRY frame over
 loopback UDP ``--bounces`` times and say what each side spends per bounce (thread CPU) and the
-wall time of a round trip: the cost of the exchange itself. Then the woken side also does the
+wall time of a round trip: the cost of the exchange itself, beside a send and a receive within
+one process where nothing sleeps (the system calls alone). Then the woken side also does the
 offboard node's work for the sample before it answers (ODOMETRY decode and state, the
 reference, the RFBL+NHDO setpoint and its SET_ATTITUDE_TARGET frame: what the node does before
 its answer leaves), and that work is timed in a hot loop in the same process too; their ratio
@@ -112,6 +113,22 @@ def bounce(frame: bytes, bounces: int, work: Callable[[bytes], bytes] | None) ->
     return {"sender_cpu_us": cpu, "woken_cpu_us": woken, "round_trip_us": wall}
 
 
+def no_sleep_us(frame: bytes, sends: int) -> float:
+    """Thread CPU of one send and one receive of ``frame`` within this process (the datagram
+    is there when it is read: the exchange's system calls without the sleep and the wake-up)."""
+    a, b = _udp(), _udp()
+    try:
+        addr = b.getsockname()
+        c0 = time.thread_time()
+        for _ in range(sends):
+            a.sendto(frame, addr)
+            b.recvfrom(2048)
+        return (time.thread_time() - c0) / sends * 1e6
+    finally:
+        a.close()
+        b.close()
+
+
 def _hot_us(frame: bytes, work: Callable[[bytes], bytes], calls: int) -> float:
     """Thread CPU per call of ``work(frame)`` called back to back (its caches warm)."""
     work(frame)
@@ -128,12 +145,14 @@ def run(args: argparse.Namespace) -> int:
     frame, work = node_sample_work()
     loop_s = host_loop_s()
     bare = bounce(frame, args.bounces, None)
+    unslept = no_sleep_us(frame, args.bounces)
     hot = _hot_us(frame, work, args.bounces)
     loaded = bounce(frame, args.bounces, work)
     woken_work = loaded["woken_cpu_us"] - bare["woken_cpu_us"]
     print(f"bare exchange: {bare['sender_cpu_us']:.1f} us CPU sender, "
           f"{bare['woken_cpu_us']:.1f} us CPU answering side per bounce; "
-          f"round trip {bare['round_trip_us']:.1f} us wall")
+          f"round trip {bare['round_trip_us']:.1f} us wall; a send and a receive in one "
+          f"process, without sleeping: {unslept:.1f} us CPU")
     print(f"with the node's work: answering side {loaded['woken_cpu_us']:.1f} us CPU per "
           f"bounce, round trip {loaded['round_trip_us']:.1f} us wall")
     print(f"the node's work: {hot:.1f} us in a hot loop, {woken_work:.1f} us when woken "
@@ -141,7 +160,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"host: a 3 M-iteration Python loop took {loop_s:.3f} s (about 0.075 s at this "
           "project's host's usual speed)")
     if args.json is not None:
-        write_json_atomic(args.json, {"bounces": args.bounces, "bare": bare, "work": loaded,
+        write_json_atomic(args.json, {"bounces": args.bounces, "bare": bare,
+                                      "no_sleep_us": unslept, "work": loaded,
                                       "work_hot_us": hot, "work_woken_us": woken_work,
                                       "woken_over_hot": woken_work / hot,
                                       "host_loop_s": loop_s})
