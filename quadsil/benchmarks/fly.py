@@ -15,6 +15,12 @@ wall_s / host_loop_s, the figure to compare between hours when the host's speed 
 
 Extra ``quadsil fly`` options go in ``--fly-args`` (``--fly-args=--no-zenoh``, with the
 ``=``). ``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
+
+``--against PYTHON`` compares two builds on a host whose speed moves within minutes: each
+repeat runs ``quadsil fly`` first with that interpreter (A: another quadsil installed, e.g. a
+baseline checkout's virtual environment), then with this one (B), and the report adds, per
+figure, the median over the pairs of B / A and in how many pairs B was lower (``"pairs"``,
+``"against"`` and ``"ratios"`` in the JSON; ``runs``, ``best`` and ``median`` are B's).
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import statistics
 import struct
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -58,6 +65,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="more quadsil fly options, one string (e.g. --fly-args=--no-zenoh)")
     p.add_argument("--keep", type=Path, default=None, metavar="DIR",
                    help="keep the run directories under DIR")
+    p.add_argument("--against", default=None, metavar="PYTHON",
+                   help="alternate each run with one by this interpreter (another quadsil "
+                   "installed) and report B/A per pair (module doc)")
     add_json_option(p)
     p.set_defaults(func=run)
 
@@ -197,19 +207,68 @@ def _free_instance() -> int | None:
     return None
 
 
-def measure_once(args: argparse.Namespace, work: Path, k: int) -> dict:
-    """One ``quadsil fly`` run; its figures (see the module doc)."""
+#: The figures ``--against`` compares, pair by pair (B / A).
+PAIRED = ("wall_s", "total_wall_s", "connect_s", "premission_s", "after_s",
+          "fly_cpu_us_per_step", "autopilot_cpu_us_per_step", "vehicle_cpu_us_per_step",
+          "cpu_us_per_step")
+
+
+def pair_ratios(pairs: list[tuple[dict, dict]]) -> dict[str, dict[str, float]]:
+    """Per figure of :data:`PAIRED` that both runs of a pair have: the median over the pairs
+    of B / A, and how many pairs had B lower and had both."""
+    out: dict[str, dict[str, float]] = {}
+    for key in PAIRED:
+        both = [(a[key], b[key]) for a, b in pairs
+                if isinstance(a.get(key), (int, float)) and isinstance(b.get(key), (int, float))
+                and a[key] > 0]  # fmt: skip
+        if both:
+            out[key] = {"median_ratio": statistics.median(b / a for a, b in both),
+                        "b_lower": sum(b < a for a, b in both), "pairs": len(both)}
+    return out
+
+
+def check_interpreter(python: str) -> str:
+    """Where ``python`` imports quadsil from, run outside any checkout (and that checkout's
+    commit when git knows it); UsageError if it cannot run quadsil."""
+    try:
+        done = subprocess.run([python, "-c", "import os, quadsil; "
+                               "print(os.path.dirname(os.path.abspath(quadsil.__file__)))"],
+                              capture_output=True, text=True, timeout=60,
+                              cwd=tempfile.gettempdir())  # fmt: skip
+    except OSError as exc:
+        raise UsageError(f"--against {python}: cannot run it ({exc.strerror}); give the python "
+                         "of a virtual environment with quadsil installed") from None
+    if done.returncode != 0:
+        raise UsageError(f"--against {python}: it cannot import quadsil; install quadsil into "
+                         "that environment (pip install -e <checkout>)")
+    where = done.stdout.strip()
+    try:
+        commit = subprocess.run(["git", "-C", where, "describe", "--always", "--dirty"],
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+    except OSError:
+        commit = ""
+    return f"{where} ({commit})" if commit else where
+
+
+def measure_once(args: argparse.Namespace, work: Path, k: int,
+                 python: str | None = None) -> dict:
+    """One ``quadsil fly`` run, by this interpreter or by ``python`` (then from ``work``, so
+    that a checkout in the current directory does not shadow what ``python`` has installed);
+    its figures (see the module doc)."""
+    work = work.resolve()
     out = work / f"run{k}"
     summary = work / f"run{k}.json"
-    cmd = [sys.executable, "-m", "quadsil", "fly", args.mission, "--speed", "max", "--no-plot",
-           "--instance", str(args.instance), "--out", str(out), "--json", str(summary)]
+    cmd = [python or sys.executable, "-m", "quadsil", "fly", args.mission, "--speed", "max",
+           "--no-plot", "--instance", str(args.instance), "--out", str(out), "--json",
+           str(summary)]  # fmt: skip
     if args.duration is not None:
         cmd += ["--duration", f"{args.duration:g}"]
     cmd += shlex.split(args.fly_args)
     loop_s = host_loop_s()
     launch = time.time()
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            cwd=work if python is not None else None)
     sampler = _CpuSampler(proc.pid)
     sampler.start()
     try:
@@ -262,6 +321,9 @@ def measure_once(args: argparse.Namespace, work: Path, k: int) -> dict:
             p1 = sampler.cpu_at(f"{name}:preempted", end)
             if p0 is not None and p1 is not None:
                 fig[f"{name}_preempted_per_step"] = (p1 - p0) / steps
+        per_step = [fig.get(f"{name}_cpu_us_per_step") for name in _PROCESSES]
+        if all(v is not None for v in per_step):
+            fig["cpu_us_per_step"] = sum(per_step)
     return fig
 
 
@@ -285,17 +347,27 @@ def run(args: argparse.Namespace) -> int:
         if args.instance is None:
             raise UsageError("no free vehicle instance (ports 4560+i, 18570+i, 14580+i, "
                              "14540+i in use)")
+    against = None
+    if args.against is not None:
+        against = check_interpreter(args.against)
+        print(f"A: {args.against} runs quadsil from {against}; B: this one", flush=True)
     work, tmp = work_directory(args.keep, "quadsil-bench-fly-")
-    runs = []
+    runs: list[dict] = []
+    pairs: list[tuple[dict, dict]] = []
     try:
         for k in range(args.repeat):
             try:
-                fig = measure_once(args, work, k)
+                if args.against is not None:
+                    fig_a = measure_once(args, work, 2 * k + 1, args.against)
+                    print(_line(f"run {k + 1} A", fig_a), flush=True)
+                fig = measure_once(args, work, 2 * k)
             except RuntimeError as exc:
                 print(f"bench fly: run {k + 1}: {exc}", file=sys.stderr)
                 return 1
             runs.append(fig)
-            print(_line(f"run {k + 1}", fig), flush=True)
+            if args.against is not None:
+                pairs.append((fig_a, fig))
+            print(_line(f"run {k + 1}" + (" B" if pairs else ""), fig), flush=True)
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -326,12 +398,23 @@ def run(args: argparse.Namespace) -> int:
         judged = f"not judged: this run flew {flown} {args.mission}"
     print(f"target: the 20 s circle in <= {TARGET_WALL_S:g} s wall; {judged} "
           f"(load average {load:.1f} on {os.cpu_count()} cpus)")
+    ratios = pair_ratios(pairs) if pairs else {}
+    if ratios:
+        a_median = _stats([a for a, _ in pairs], lambda key, v: statistics.median(v))
+        print(_line("A median", a_median))
+        print("B / A, median over the pairs (B lower in): " + ", ".join(
+            f"{key} {r['median_ratio']:.3f} ({r['b_lower']} of {r['pairs']})"
+            for key, r in ratios.items()))
     if args.json:
-        write_json_atomic(args.json, {
+        doc = {
             "mission": args.mission, "duration_s": args.duration, "fly_args": args.fly_args,
             "runs": runs, "best": best, "median": median, "target_wall_s": TARGET_WALL_S,
             "load_average_1min": load, "cpus": os.cpu_count(),
-        })  # fmt: skip
+        }  # fmt: skip
+        if pairs:
+            doc.update(against={"python": args.against, "quadsil": against},
+                       pairs=[{"a": a, "b": b} for a, b in pairs], ratios=ratios)
+        write_json_atomic(args.json, doc)
     return 0
 
 
