@@ -43,7 +43,7 @@ def test_runs_alternate_and_pairs_are_reported(tmp_path):
         capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     lines = [line.split(":")[0] for line in done.stdout.splitlines() if line.startswith("run ")]
-    assert lines == ["run 1 A", "run 1 B", "run 2 A", "run 2 B"]
+    assert lines == ["run 1 A", "run 1 B", "run 2 B", "run 2 A"]  # the order alternates
     data = json.loads(out.read_text())
     assert len(data["pairs"]) == 2 and data["runs"] == [p["b"] for p in data["pairs"]]
     assert data["against"]["python"] == sys.executable

@@ -17,10 +17,12 @@ Extra ``quadsil fly`` options go in ``--fly-args`` (``--fly-args=--no-zenoh``, w
 ``=``). ``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
 
 ``--against PYTHON`` compares two builds on a host whose speed moves within minutes: each
-repeat runs ``quadsil fly`` first with that interpreter (A: another quadsil installed, e.g. a
-baseline checkout's virtual environment), then with this one (B), and the report adds, per
-figure, the median over the pairs of B / A and in how many pairs B was lower (``"pairs"``,
-``"against"`` and ``"ratios"`` in the JSON; ``runs``, ``best`` and ``median`` are B's).
+repeat runs ``quadsil fly`` with that interpreter (A: another quadsil installed, e.g. a
+baseline checkout's virtual environment) and with this one (B), A first in the first pair, B
+first in the next, and so on (the second of two runs tends to be the quicker, with the same
+code on both sides: bench/README.md), and the report adds, per figure, the median over the pairs of
+B / A and in how many pairs B was lower (``"pairs"``, ``"against"`` and ``"ratios"`` in the
+JSON; ``runs``, ``best`` and ``median`` are B's). Use an even ``--repeat``.
 """
 
 from __future__ import annotations
@@ -357,17 +359,21 @@ def run(args: argparse.Namespace) -> int:
     try:
         for k in range(args.repeat):
             try:
-                if args.against is not None:
-                    fig_a = measure_once(args, work, 2 * k + 1, args.against)
-                    print(_line(f"run {k + 1} A", fig_a), flush=True)
-                fig = measure_once(args, work, 2 * k)
+                if args.against is None:
+                    fig = measure_once(args, work, k)
+                    print(_line(f"run {k + 1}", fig), flush=True)
+                else:  # A first in odd pairs, B first in even ones: the order's bias cancels
+                    figs = {}
+                    for side in ("AB" if k % 2 == 0 else "BA"):
+                        python = args.against if side == "A" else None
+                        figs[side] = measure_once(args, work, 2 * k + (side == "A"), python)
+                        print(_line(f"run {k + 1} {side}", figs[side]), flush=True)
+                    fig = figs["B"]
+                    pairs.append((figs["A"], fig))
             except RuntimeError as exc:
                 print(f"bench fly: run {k + 1}: {exc}", file=sys.stderr)
                 return 1
             runs.append(fig)
-            if args.against is not None:
-                pairs.append((fig_a, fig))
-            print(_line(f"run {k + 1}" + (" B" if pairs else ""), fig), flush=True)
     finally:
         if tmp is not None:
             tmp.cleanup()
