@@ -19,8 +19,8 @@ Extra ``quadsil fly`` options go in ``--fly-args`` (``--fly-args=--no-zenoh``, w
 ``--against PYTHON`` compares two builds on a host whose speed moves within minutes: each
 repeat runs ``quadsil fly`` with that interpreter (A: another quadsil installed, e.g. a
 baseline checkout's virtual environment) and with this one (B), A first in the first pair, B
-first in the next, and so on (the second of two runs tends to be the quicker, with the same
-code on both sides: bench/README.md), and the report adds, per figure, the median over the pairs of
+first in the next, and so on (a drift of the host's speed over the runs, or an edge of going
+second, falls on both), and the report adds, per figure, the median over the pairs of
 B / A and in how many pairs B was lower (``"pairs"``, ``"against"`` and ``"ratios"`` in the
 JSON; ``runs``, ``best`` and ``median`` are B's). Use an even ``--repeat``.
 """
