@@ -1,28 +1,21 @@
 """``quadsil bench fly``: the wall time of ``quadsil fly <mission> --speed max``.
 
-Runs the real command (``python -m quadsil fly <mission> --speed max --no-plot``: vehicle,
-embedded autopilot with the offboard lockstep and the offboard node) ``--repeat`` times and
-reports, per run and as best and median: ``wall_s`` (the flight phase as the node measures
-it; target :data:`TARGET_WALL_S` for the 20 s circle), ``sim_s`` and ``rtf``; ``startup_s``,
-split into ``connect_s`` and ``premission_s`` from the stamps of the run's link.tlog, and
-``after_s``; the CPU seconds of each process during the flight phase and per 4 ms step
-(psutil); of each process's main thread (the one that steps), the time it waited on the
-run queue, runnable but not running, and its involuntary context switches (preempted), per
-step (``<process>_runq_us_per_step``, ``<process>_preempted_per_step``; Linux's
-/proc/PID/schedstat and /proc/PID/status, absent elsewhere); ``host_loop_s`` (the host's
-speed just before the run, ``benchmarks.common.host_loop_s``) and ``wall_per_loop`` =
-wall_s / host_loop_s, the figure to compare between hours when the host's speed changes.
-
-Extra ``quadsil fly`` options go in ``--fly-args`` (``--fly-args=--no-zenoh``, with the
-``=``). ``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
+Runs the real command (``python -m quadsil fly <mission> --speed max --no-plot``)
+``--repeat`` times and reports per run, best and median: ``wall_s`` (the flight phase as the
+node measures it; target :data:`TARGET_WALL_S` for the 20 s circle), ``sim_s``, ``rtf``;
+``startup_s`` (``connect_s`` + ``premission_s``, from the run's link.tlog) and ``after_s``;
+each process's CPU per 4 ms step in flight (psutil) and their sum; each main thread's wait on
+the run queue and involuntary switches per step (Linux's /proc/PID/schedstat and status);
+``host_loop_s`` (the host's speed before the run) and ``wall_per_loop`` = wall_s / host_loop_s.
+Extra ``quadsil fly`` options go in ``--fly-args`` (with the ``=``: ``--fly-args=--no-zenoh``);
+``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
 
 ``--against PYTHON`` compares two builds on a host whose speed moves within minutes: each
 repeat runs ``quadsil fly`` with that interpreter (A: another quadsil installed, e.g. a
-baseline checkout's virtual environment) and with this one (B), A first in the first pair, B
-first in the next, and so on (a drift of the host's speed over the runs, or an edge of going
-second, falls on both), and the report adds, per figure, the median over the pairs of
-B / A and in how many pairs B was lower (``"pairs"``, ``"against"`` and ``"ratios"`` in the
-JSON; ``runs``, ``best`` and ``median`` are B's). Use an even ``--repeat``.
+baseline checkout's venv) and with this one (B), A and B going first in turn so that a drift
+of the host's speed or an edge of going second falls on both; the report adds per figure the
+median over the pairs of B / A and in how many pairs B was lower (``"pairs"``, ``"against"``,
+``"ratios"`` in the JSON; ``runs``, ``best`` and ``median`` are B's). Use an even ``--repeat``.
 """
 
 from __future__ import annotations
