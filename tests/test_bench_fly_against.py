@@ -5,12 +5,13 @@ run quadsil is one line naming the fix."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
 import pytest
 
-from quadsil.benchmarks.fly import check_interpreter, pair_ratios
+from quadsil.benchmarks.fly import check_interpreter, interpreter_path, pair_ratios
 from quadsil.runtime.errors import UsageError
 
 
@@ -33,6 +34,18 @@ def test_an_interpreter_without_quadsil_is_a_usage_error(tmp_path):
     with pytest.raises(UsageError, match="cannot import quadsil"):
         check_interpreter(str(bare / "bin" / "python"))
     assert check_interpreter(sys.executable)  # this one runs quadsil
+
+
+def test_a_relative_or_bare_interpreter_is_made_absolute(tmp_path, monkeypatch):
+    """A's runs start in their work directory: ``--against ../venv/bin/python`` must still
+    name the same file there."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bin").mkdir()
+    assert interpreter_path("bin/python") == str(tmp_path / "bin" / "python")
+    name = os.path.basename(sys.executable)
+    monkeypatch.setenv("PATH", os.path.dirname(sys.executable))
+    assert interpreter_path(name) == sys.executable
+    assert check_interpreter(interpreter_path(os.path.relpath(sys.executable)))
 
 
 def test_runs_alternate_and_pairs_are_reported(tmp_path):

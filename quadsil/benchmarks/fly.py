@@ -24,6 +24,7 @@ import argparse
 import json
 import os
 import shlex
+import shutil
 import statistics
 import struct
 import subprocess
@@ -222,6 +223,14 @@ def pair_ratios(pairs: list[tuple[dict, dict]]) -> dict[str, dict[str, float]]:
     return out
 
 
+def interpreter_path(python: str) -> str:
+    """``python`` as an absolute path (a relative one from the current directory, a bare name
+    from PATH): A's runs start in their work directory."""
+    if os.sep in python:
+        return os.path.abspath(python)
+    return shutil.which(python) or python
+
+
 def check_interpreter(python: str) -> str:
     """Where ``python`` imports quadsil from, run outside any checkout (and that checkout's
     commit when git knows it); UsageError if it cannot run quadsil."""
@@ -344,6 +353,7 @@ def run(args: argparse.Namespace) -> int:
                              "14540+i in use)")
     against = None
     if args.against is not None:
+        args.against = interpreter_path(args.against)
         against = check_interpreter(args.against)
         print(f"A: {args.against} runs quadsil from {against}; B: this one", flush=True)
     work, tmp = work_directory(args.keep, "quadsil-bench-fly-")
