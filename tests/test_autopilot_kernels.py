@@ -85,6 +85,17 @@ def test_rate_control_matches_its_source():
     assert integrated and state[9] == 1.0  # the integrator and the filter ran
 
 
+def test_rate_control_sees_gains_changed_in_place():
+    """Gains set as lists and then changed in place reach the compiled step."""
+    from quadsil.autopilot.flight.rate_control import RateControl, RateGains
+
+    rc = RateControl(RateGains(p=[0.15, 0.15, 0.2], d=[0.0, 0.0, 0.0]))
+    first = rc.update((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.004, True)
+    rc.gains.p[0] = 0.3
+    rc.reset()
+    assert rc.update((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.004, True)[0] == 2 * first[0]
+
+
 def test_attitude_control_and_allocation_match_their_source():
     rng = random.Random(2)
     mix = np.ascontiguousarray(mix_matrix(RotorGeometry()))

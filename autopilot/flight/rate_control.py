@@ -101,12 +101,13 @@ class RateControl:
         return self.state[_INTEGRAL:_INTEGRAL + 3].tolist()
 
     def _gains_array(self) -> np.ndarray:
-        """:attr:`gains` as the compiled step reads them, rebuilt when they were changed."""
+        """:attr:`gains` as the compiled step reads them, rebuilt when they were changed (the
+        values are kept as tuples: a gain list changed in place is seen as a change)."""
         g = self.gains
         now = (g.p, g.i, g.d, g.k, g.ff, g.int_lim)
         if now != self._gains_of:
             self._gains[:] = now
-            self._gains_of = now
+            self._gains_of = tuple(tuple(v) for v in now)
         return self._gains
 
     def update(

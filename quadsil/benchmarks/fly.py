@@ -356,6 +356,9 @@ def run(args: argparse.Namespace) -> int:
         args.against = interpreter_path(args.against)
         against = check_interpreter(args.against)
         print(f"A: {args.against} runs quadsil from {against}; B: this one", flush=True)
+        if args.repeat % 2:
+            print(f"bench fly: --repeat {args.repeat} is odd: A goes first once more than B "
+                  "(an even number balances the order)", file=sys.stderr)
     work, tmp = work_directory(args.keep, "quadsil-bench-fly-")
     runs: list[dict] = []
     pairs: list[tuple[dict, dict]] = []

@@ -132,15 +132,15 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
         **contact,
     }
     return {**cases, **_autopilot_cases(), **_stream_cases(), **_setpoint_cases(),
-            **_node_cases(),
-            **_log_row_cases()}
+            **_node_cases(), **_log_row_cases()}
 
 
 def _log_row_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
     """One row of the vehicle's steps log (30 numbers from the state, the IMU and the
     commands, as ``RunRecorder`` gives them): packed into the chunk's array
     (runtime/vehicle_run.py ``_Table.add``), and numpy's assignment of the row, its old path.
-    Every block starts at the chunk's first row; the chunk never fills."""
+    Every block starts at the chunk's first row; the chunk never fills, so nothing is
+    written."""
     import tempfile
 
     import numpy as np
@@ -148,8 +148,7 @@ def _log_row_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None]
     from quadsil.runtime.vehicle_run import STEP_COLUMNS, _Table
 
     rows = 1 << 16
-    work = tempfile.TemporaryDirectory(prefix="quadsil-bench-step-")
-    table = _Table(Path(work.name), "steps", STEP_COLUMNS, rows)
+    table = _Table(Path(tempfile.gettempdir()), "steps", STEP_COLUMNS, rows)
     buf = np.zeros((rows, len(STEP_COLUMNS)))
     x = [0.1, -0.2, 2.0, 0.5, -0.1, 0.02, 0.999, 0.01, -0.02, 0.03, 0.1, -0.2, 0.3]
     w = np.array([900.0, 910.0, 905.0, 903.0])
@@ -167,7 +166,6 @@ def _log_row_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None]
 
     def restart() -> None:
         table.n = at[0] = 0
-        table.out_dir = Path(work.name)  # (the folder lives as long as this case)
 
     packed, assigned = PAIRS["log row"]
     return {packed: (lambda: table.add(row()), restart), assigned: (assign, restart)}

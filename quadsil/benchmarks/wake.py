@@ -103,14 +103,14 @@ def bounce(frame: bytes, bounces: int, work: Callable[[bytes], bytes] | None) ->
             here.recvfrom(2048)
         wall = (time.perf_counter() - t0) / bounces * 1e6
         cpu = (time.thread_time() - c0) / bounces * 1e6
-        woken = float(os.read(report_r, 64).decode())
+        report = os.read(report_r, 64)
     finally:
         os.close(report_r)
         here.close()
         _, status = os.waitpid(pid, 0)
-    if status != 0:
+    if status != 0 or not report:
         raise RuntimeError("the answering process failed")
-    return {"sender_cpu_us": cpu, "woken_cpu_us": woken, "round_trip_us": wall}
+    return {"sender_cpu_us": cpu, "woken_cpu_us": float(report), "round_trip_us": wall}
 
 
 def no_sleep_us(frame: bytes, sends: int) -> float:
