@@ -60,6 +60,7 @@ from quadsil.bridge.offboard.odometry import (
 )
 from quadsil.bridge.offboard.status import FlightAbortError, FlightStatus
 from quadsil.bridge.simulator_link.lockstep_participant import LockstepParticipant
+from quadsil.bridge.socket_timeouts import set_kernel_timeouts
 from quadsil.control.builtin import BUILTIN_CLASSES, PaperController, PaperLawParams
 from quadsil.control.discrete import DiscreteOutput
 from quadsil.control.flight_setpoint import (
@@ -107,6 +108,9 @@ SYSTEM_ID = 255
 COMPONENT_ID = M.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 AUTOPILOT_COMPONENT = M.MAV_COMP_ID_AUTOPILOT1
 PREARM_BIT = M.MAV_SYS_STATUS_PREARM_CHECK
+#: The longest a receive or a send on the API link waits (s): the node's loop checks its
+#: timeouts and the outside abort at least this often.
+API_WAIT_S = 0.05
 
 
 def bind_api_port(host: str, port: int) -> socket.socket:
@@ -388,7 +392,7 @@ class OffboardNode:
         """Bind the API port (or take ``sock``, bound to it by :func:`bind_api_port`) and
         open the logs."""
         s = sock if sock is not None else bind_api_port(self.cfg.host, self.port)
-        s.settimeout(0.05)
+        set_kernel_timeouts(s, API_WAIT_S, API_WAIT_S)
         self.sock = s
         if self.cfg.tlog_path is not None:
             self.tlog = Tlog(self.cfg.tlog_path)

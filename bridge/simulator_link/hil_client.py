@@ -16,7 +16,6 @@ from __future__ import annotations
 import errno
 import logging
 import socket
-import struct
 import time
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -25,6 +24,7 @@ from quadsil.bridge.simulator_link.hil_codec import (
     HilEncoder,
     HilParser,
 )
+from quadsil.bridge.socket_timeouts import timeval
 from quadsil.model.port_layout import hil_port
 
 log = logging.getLogger(__name__)
@@ -34,12 +34,6 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP = 1
 HIL_STATE_QUATERNION_INTERVAL_US = 5000
 SEND_TIMEOUT_S = 1.0  # a simulator that takes nothing for this long counts as gone
-
-
-def _timeval(seconds: float) -> bytes:
-    """A struct timeval for SO_RCVTIMEO / SO_SNDTIMEO (at least 1 us: 0 means forever)."""
-    usec = max(1, int(round(seconds * 1e6)))
-    return struct.pack("@ll", usec // 1_000_000, usec % 1_000_000)
 
 
 class HilClient:
@@ -91,7 +85,7 @@ class HilClient:
         # Blocking, with the receive timeout kept by the kernel (SO_RCVTIMEO, see poll) and a
         # send timeout of 1 s: a receive or a send is then one system call per step.
         s.settimeout(None)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, _timeval(SEND_TIMEOUT_S))
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, timeval(SEND_TIMEOUT_S))
         self._rcvtimeo = None
         self.sock = s
         self._mav = self._new_mav()
@@ -171,7 +165,7 @@ class HilClient:
         try:
             if timeout_s > 0.0:
                 if timeout_s != self._rcvtimeo:
-                    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(timeout_s))
+                    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, timeval(timeout_s))
                     self._rcvtimeo = timeout_s
                 data = s.recv(65536)
             else:

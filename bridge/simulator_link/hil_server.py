@@ -40,6 +40,7 @@ from quadsil.bridge.simulator_link.hil_messages import (
     HilEncoder,
     decode_actuator_frame,
 )
+from quadsil.bridge.socket_timeouts import timeval
 from quadsil.bridge.wall_pace import WallPace
 from quadsil.model.port_layout import hil_port
 from quadsil.vehicle.flight_vehicle import FlightVehicle, SensorFrame
@@ -69,12 +70,6 @@ MSG_HIL_STATE_QUATERNION = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 MSG_HIL_ACTUATOR_CONTROLS = mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 MSG_BAD_DATA = mavlink2.MAVLINK_MSG_ID_BAD_DATA
 MSG_UNKNOWN = mavlink2.MAVLINK_MSG_ID_UNKNOWN
-
-
-def _timeval(seconds: float) -> bytes:
-    """A struct timeval for SO_RCVTIMEO / SO_SNDTIMEO."""
-    sec = int(seconds)
-    return struct.pack("@ll", sec, int(round((seconds - sec) * 1e6)))
 
 
 class ClockMode(enum.Enum):
@@ -380,8 +375,8 @@ class HilServer:
         and the call, and each settimeout() between them an ioctl(): 6 calls per step."""
         try:
             conn.settimeout(None)
-            conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, _timeval(SEND_TIMEOUT_S))
-            conn.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(ANSWER_WAIT_S))
+            conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, timeval(SEND_TIMEOUT_S))
+            conn.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, timeval(ANSWER_WAIT_S))
         except OSError as exc:
             log.debug("kernel socket timeouts not available (%s)", exc)
             return

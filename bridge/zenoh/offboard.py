@@ -29,11 +29,13 @@ from typing import Any
 import numpy as np
 
 from quadsil.bridge.offboard.offboard_node import (
+    API_WAIT_S,
     FlightResult,
     NodeConfig,
     OffboardNode,
     Phase,
 )
+from quadsil.bridge.socket_timeouts import set_kernel_timeouts
 from quadsil.bridge.zenoh import telemetry_schema as ts
 from quadsil.bridge.zenoh.mission_service import (
     EXTERNAL,
@@ -435,7 +437,7 @@ class OffboardMissionService:
         except OSError:
             pass
         finally:
-            sock.settimeout(0.05)
+            set_kernel_timeouts(sock, API_WAIT_S, API_WAIT_S)
 
     def close(self) -> None:
         """Release the API link's port (after the flight thread ended)."""
