@@ -62,7 +62,8 @@ def test_estimator_accuracy_at_hover():
 
 def _views_agree(ap) -> None:
     """The 50 Hz streams packed from the core's stream_view() are the bytes packed from its
-    whole snapshot (autopilot/mavlink/endpoint.py sends the cheaper view's)."""
+    whole snapshot (autopilot/mavlink/endpoint.py sends the cheaper view's), and its
+    mission_view() says what the snapshot says of the mode and the mission."""
     from quadsil.autopilot.mavlink.streams import VIEW_STREAMS, StreamBuilder
 
     builder = StreamBuilder(uid_base=1, unix_epoch_start_usec=0)
@@ -70,6 +71,9 @@ def _views_agree(ap) -> None:
     for msg_id in VIEW_STREAMS:
         pack = builder.packer(msg_id)
         assert pack(view) == pack(snap), msg_id
+    mission = ap.core.mission_view()
+    for name in mission._fields:
+        assert getattr(mission, name) == getattr(snap, name), name
 
 
 def _checking_views(scenario):
@@ -183,6 +187,8 @@ def test_offboard_position_attitude_and_loss_failsafe():
 
 
 def test_square_mission_every_item_reached_then_return():
+    """A five-item square mission and the return; on every step the core's views (streams,
+    mission) agree with its snapshot."""
     from quadsil.autopilot.flight.core_api import MissionItem
     from quadsil.bridge.frames import ned_to_enu
 
@@ -218,7 +224,8 @@ def test_square_mission_every_item_reached_then_return():
         rec["final"] = c.est.pos_ned
         rec["pop"] = c.pop_mission_reached()
 
-    run_scenario(scenario, params={"RTL_RETURN_ALT": 5.0, "RTL_DESCEND_ALT": 5.0})
+    run_scenario(_checking_views(scenario),
+                 params={"RTL_RETURN_ALT": 5.0, "RTL_DESCEND_ALT": 5.0})  # fmt: skip
     assert rec["reached"] == [0, 1, 2, 3, 4, 5]
     assert rec["pop"] == [0, 1, 2, 3, 4, 5]
     expect = {1: (8, 0), 2: (8, 8), 3: (0, 8), 4: (0, 0)}

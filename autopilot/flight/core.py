@@ -105,6 +105,15 @@ class OdometryView(NamedTuple):
     vel_ned_m_s: Vec3
 
 
+class MissionView(NamedTuple):
+    """The fields of :class:`Snapshot` the endpoint's mission-progress check reads (20 times
+    a second), with the same names and values (:meth:`FlightCore.mission_view`)."""
+
+    custom_mode: int
+    mission_seq: int
+    mission_count: int
+
+
 class StreamView(NamedTuple):
     """The fields of :class:`Snapshot` the frequent telemetry streams read (the packers of
     :data:`quadsil.autopilot.mavlink.streams.VIEW_STREAMS`: PX4's 50 Hz GCS-link streams),
@@ -568,6 +577,12 @@ class FlightCore:
         com = self.commander
         return OdometryView(self.time_usec, com.armed, int(com.mode), est.local_valid, est.q,
                             est.rate_frd, est.pos_ned, est.vel_ned)  # fmt: skip
+
+    def mission_view(self) -> MissionView:
+        """What :meth:`snapshot` would say about the mode and the mission's progress, without
+        building the whole Snapshot (autopilot/mavlink/mission_progress.py checks it at
+        20 Hz)."""
+        return MissionView(int(self.commander.mode), self.nav.seq, len(self.nav.items))
 
     def _position_setpoints(self) -> tuple[Vec3, Vec3]:
         """The position and velocity setpoints the streams report (NaN without a position

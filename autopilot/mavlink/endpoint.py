@@ -175,6 +175,8 @@ class MavlinkEndpoint:
         #: the core's ``stream_view()`` of this poll, when it has one (FlightCore does)
         self._stream_view: Any = None
         self._stream_view_fn = getattr(core, "stream_view", None)
+        #: the core's ``mission_view()`` (FlightCore has it), read by the mission check
+        self._mission_view_fn = getattr(core, "mission_view", None)
         self._built: dict[int, Any] = {}
         self._payloads: dict[int, Any] = {}
         self._statustexts: deque[tuple[int, str]] = deque()
@@ -343,6 +345,14 @@ class MavlinkEndpoint:
             if self._odo_view is None:
                 self._odo_view = self._odo_view_fn()
             return self._odo_view
+        return self.snapshot()
+
+    def mission_source(self) -> Any:
+        """What the mission-progress check reads (mode, mission sequence and count): this
+        poll's snapshot if one was built, else the core's cheaper ``mission_view()`` (the same
+        fields and values) when it offers one."""
+        if self._snap is None and self._mission_view_fn is not None:
+            return self._mission_view_fn()
         return self.snapshot()
 
     def _view_source(self) -> Any:

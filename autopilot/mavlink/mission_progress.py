@@ -68,8 +68,9 @@ class MissionProgress:
         self._finished_count = None
 
     def poll(self, now_usec: int) -> None:
-        """MISSION_ITEM_REACHED (+ repeats) and MISSION_CURRENT on change; the snapshot is
-        only looked at when items were reached or every MISSION_CHECK_USEC."""
+        """MISSION_ITEM_REACHED (+ repeats) and MISSION_CURRENT on change; the mission's state
+        (the core's cheaper ``mission_view()`` where it has one) is only looked at when items
+        were reached or every MISSION_CHECK_USEC."""
         reached: list[int] = []
         pop = getattr(self.ep.core, "pop_mission_reached", None)
         if pop is not None:
@@ -81,7 +82,7 @@ class MissionProgress:
         if not reached and now_usec < self._next_mission_check_usec:
             return
         self._next_mission_check_usec = now_usec + MISSION_CHECK_USEC
-        snap = self.ep.snapshot()
+        snap = self.ep.mission_source()
         seq = snap.mission_seq
         if pop is None and (
             self._last_mission_seq is not None

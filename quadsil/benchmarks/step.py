@@ -1,23 +1,21 @@
 """``quadsil bench step``: the per-step hot functions of a lockstep flight, timed in one process.
 
-What one 4 ms step of ``quadsil fly`` runs in each of its processes, without sockets: the
-vehicle's physics step (iris, the paper's disturbance, in the air at hover) and its HIL
-encoding (HIL_SENSOR + HIL_STATE_QUATERNION), the autopilot's parse of those frames and its
-compiled per-step arithmetic (estimator, attitude and rate control, allocation), the node's ODOMETRY
-decode and state conversion, CSV row and controller evaluation, and a MAVLink CRC. Each is
-the median over ``--repeat`` blocks of ``--calls`` calls, in microseconds and per millisecond
-of the host loop (``host_loop_s``, quadsil/benchmarks/common.py). Fifteen have their baseline
-in the same process (``PAIRS``): the vehicle's log row packed into its chunk against numpy's
-assignment of it, the vehicle's step through its compiled air step
-(vehicle/air_step.py) against the same step through the chain step by step (the path of a
-vehicle with an external wrench, here a zero one), the compiled HIL packers against
-pymavlink's ``send`` of the same frames, the compiled RK4 step and the four autopilot kernels
-against their interpreted source (``.py_func``), the ground contact step against the
-interpreted RK4 over its wrench's interpreted source, ``mavlink_crc`` against pymavlink's
-``x25crc``, the HIGHRES_IMU packer against pymavlink's message, the SET_ATTITUDE_TARGET
-record against pymavlink's parse of the frame, and the node's three
-(``_node_cases``). In a flight each costs about twice its figure here: every step wakes the
-process up with its caches cold (bench/README.md).
+What one 4 ms step of ``quadsil fly`` runs in each of its processes: the vehicle's physics
+step (iris, the paper's disturbance, at hover) and HIL encoding, the autopilot's parse of those
+frames, its compiled kernels (estimator, attitude and rate control, allocation) and its
+flight-core step with and without its MAVLink endpoint's poll and streams (real UDP sockets of
+a free instance, ``_endpoint_cases``), the node's ODOMETRY decode and state, CSV row and
+controller evaluation, a MAVLink CRC, and one UDP datagram to a listener and to a closed port.
+Each is the median over ``--repeat`` blocks of ``--calls`` calls, in microseconds and per
+millisecond of the host loop (``host_loop_s``, quadsil/benchmarks/common.py). Fifteen have
+their baseline in the same process (``PAIRS``): the vehicle's log row packed against numpy's
+assignment, its step through the compiled air step (vehicle/air_step.py) against the chain
+step by step, the compiled HIL packers against pymavlink's ``send``, the compiled RK4 step and
+the four autopilot kernels against their interpreted source (``.py_func``), the ground contact
+step against its interpreted source, ``mavlink_crc`` against pymavlink's ``x25crc``, the
+HIGHRES_IMU packer against pymavlink's message, the SET_ATTITUDE_TARGET record against
+pymavlink's parse, and the node's three (``_node_cases``). In a flight each costs about twice
+its figure here: every step wakes the process up with its caches cold (bench/README.md).
 """
 
 from __future__ import annotations
@@ -132,7 +130,7 @@ def _cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]
         **contact,
     }
     return {**cases, **_autopilot_cases(), **_stream_cases(), **_setpoint_cases(),
-            **_node_cases(), **_log_row_cases()}
+            **_node_cases(), **_log_row_cases(), **_endpoint_cases()}
 
 
 def _log_row_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
@@ -333,6 +331,85 @@ def _autopilot_cases() -> dict[str, tuple[Callable[[], object], Callable[[], Non
         cases[compiled] = (lambda f=fn, a=args: f(*a), None)
         cases[interpreted] = (lambda f=fn.py_func, a=args: f(*a), None)
     return cases
+
+
+def _endpoint_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None] | None]]:
+    """The autopilot's flight-core step (a sample at rest) alone and followed by its MAVLink
+    endpoint's poll as in ``quadsil fly`` (offboard lockstep: the API link sends ODOMETRY on
+    every step with the node's other streams off; the GCS link streams PX4's defaults to UDP
+    14550, where nothing listens without a ground station), then without the GCS link's
+    streams, then without ODOMETRY too: the differences are what the streams cost. Real UDP
+    sockets of a free instance; the API link's datagrams go to a socket bound where the node
+    would be, emptied before each block. Last, one datagram sent to a listening socket and to
+    a port nothing listens on (the kernel answers that one with an ICMP error)."""
+    import socket
+
+    from quadsil.autopilot.flight.core import FlightCore
+    from quadsil.autopilot.flight.params import ParamStore
+    from quadsil.autopilot.mavlink.endpoint import MavlinkEndpoint
+    from quadsil.autopilot.mavlink.streams import DEFAULT_RATES_HZ, MSG_ID, LinkMode
+    from quadsil.benchmarks.fly import _free_instance
+    from quadsil.bridge.offboard.offboard_node import NodeConfig
+    from quadsil.model.port_layout import api_remote_port
+
+    instance = _free_instance()
+    if instance is None:
+        return {}
+    params = ParamStore(instance, None)  # not persisted: nothing written
+    core = FlightCore(params, instance)
+    endpoint = MavlinkEndpoint(core, params, instance, offboard_lockstep=True)
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    client.bind(("127.0.0.1", api_remote_port(instance)))
+    client.setblocking(False)
+    now = [1_000_000]
+
+    def core_step() -> None:
+        now[0] += 4000
+        core.on_sensor(now[0], (0.01, -0.02, -9.81), (0.001, 0.002, -0.001), (0.21, 0.01, 0.42),
+                       954.6, 20.0)  # fmt: skip
+
+    def step_and_poll() -> None:
+        core_step()
+        endpoint.poll(now[0])
+
+    for _ in range(100):
+        step_and_poll()
+    gcs_streams = DEFAULT_RATES_HZ[LinkMode.NORMAL]
+
+    def streams(gcs: bool, odometry: bool):
+        def before() -> None:
+            for msg_id in NodeConfig().disable_streams:
+                endpoint.set_message_interval(endpoint.api, msg_id, -1)
+            endpoint.set_message_interval(endpoint.api, MSG_ID["ODOMETRY"],
+                                          4000 if odometry else -1)
+            for msg_id in gcs_streams:
+                endpoint.set_message_interval(endpoint.gcs, msg_id, 0 if gcs else -1)
+            try:
+                while True:
+                    client.recv(65536)
+            except BlockingIOError:
+                pass
+        return before
+
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sender.bind(("127.0.0.1", 0))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gone:
+        gone.bind(("127.0.0.1", 0))
+        closed = gone.getsockname()  # free again once closed
+    datagram = bytes(250)
+
+    def drain() -> None:
+        streams(False, False)()
+
+    return {
+        "autopilot: flight core step": (core_step, None),
+        "autopilot: + endpoint poll (fly's streams)": (step_and_poll, streams(True, True)),
+        "autopilot: + poll without the GCS streams": (step_and_poll, streams(False, True)),
+        "autopilot: + poll without any stream": (step_and_poll, streams(False, False)),
+        "link: UDP datagram to a listener": (
+            lambda: sender.sendto(datagram, client.getsockname()), drain),
+        "link: UDP datagram to a closed port": (lambda: sender.sendto(datagram, closed), None),
+    }
 
 
 class _Discard:
