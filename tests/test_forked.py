@@ -51,8 +51,14 @@ def _on_sigint() -> object:
 def test_a_background_child_ignores_sigint_and_can_be_cancelled():
     import signal
 
-    assert Forked(_on_sigint, background=True).result() is signal.SIG_IGN
-    assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # not in this process
+    # Python's own handler here whatever this process inherited (a shell's background job
+    # starts with SIGINT ignored), so that the child is seen to change it
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        assert Forked(_on_sigint, background=True).result() is signal.SIG_IGN
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # not here
+    finally:
+        signal.signal(signal.SIGINT, previous)
     slow = Forked(__import__("time").sleep, 60.0, background=True)
     pid = slow._pid
     slow.cancel()
