@@ -40,7 +40,7 @@ from quadsil.bridge.simulator_link.hil_messages import (
     HilEncoder,
     decode_actuator_frame,
 )
-from quadsil.bridge.socket_timeouts import timeval
+from quadsil.bridge.socket_timeouts import set_kernel_timeouts
 from quadsil.bridge.wall_pace import WallPace
 from quadsil.model.port_layout import hil_port
 from quadsil.vehicle.flight_vehicle import FlightVehicle, SensorFrame
@@ -374,9 +374,7 @@ class HilServer:
         is one system call. With CPython's own timeouts every send and receive is a poll()
         and the call, and each settimeout() between them an ioctl(): 6 calls per step."""
         try:
-            conn.settimeout(None)
-            conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, timeval(SEND_TIMEOUT_S))
-            conn.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, timeval(ANSWER_WAIT_S))
+            set_kernel_timeouts(conn, ANSWER_WAIT_S, SEND_TIMEOUT_S)
         except OSError as exc:
             log.debug("kernel socket timeouts not available (%s)", exc)
             return

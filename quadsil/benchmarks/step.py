@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -354,6 +355,8 @@ def _endpoint_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None
 
     instance = _free_instance()
     if instance is None:
+        print("bench step: no free autopilot instance (ports 18570+i, 14580+i, 14540+i in "
+              "use): the endpoint rows are left out", file=sys.stderr)
         return {}
     params = ParamStore(instance, None)  # not persisted: nothing written
     core = FlightCore(params, instance)
@@ -384,12 +387,15 @@ def _endpoint_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None
                                           4000 if odometry else -1)
             for msg_id in gcs_streams:
                 endpoint.set_message_interval(endpoint.gcs, msg_id, 0 if gcs else -1)
-            try:
-                while True:
-                    client.recv(65536)
-            except BlockingIOError:
-                pass
+            empty_client()
         return before
+
+    def empty_client() -> None:
+        try:
+            while True:
+                client.recv(65536)
+        except BlockingIOError:
+            pass
 
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sender.bind(("127.0.0.1", 0))
@@ -397,17 +403,13 @@ def _endpoint_cases() -> dict[str, tuple[Callable[[], object], Callable[[], None
         gone.bind(("127.0.0.1", 0))
         closed = gone.getsockname()  # free again once closed
     datagram = bytes(250)
-
-    def drain() -> None:
-        streams(False, False)()
-
     return {
         "autopilot: flight core step": (core_step, None),
         "autopilot: + endpoint poll (fly's streams)": (step_and_poll, streams(True, True)),
         "autopilot: + poll without the GCS streams": (step_and_poll, streams(False, True)),
         "autopilot: + poll without any stream": (step_and_poll, streams(False, False)),
         "link: UDP datagram to a listener": (
-            lambda: sender.sendto(datagram, client.getsockname()), drain),
+            lambda: sender.sendto(datagram, client.getsockname()), empty_client),
         "link: UDP datagram to a closed port": (lambda: sender.sendto(datagram, closed), None),
     }
 

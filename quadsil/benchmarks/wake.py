@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 
 from quadsil.benchmarks.common import add_json_option, host_loop_s, write_json_atomic
+from quadsil.runtime.errors import UsageError
 
 #: Seconds a side waits for the other before it gives up (a dead peer must not hang the run).
 PEER_TIMEOUT_S = 10.0
@@ -140,7 +141,7 @@ def _hot_us(frame: bytes, work: Callable[[bytes], bytes], calls: int) -> float:
 
 def run(args: argparse.Namespace) -> int:
     if args.bounces < 1:
-        raise SystemExit("quadsil bench wake: --bounces must be at least 1")
+        raise UsageError("--bounces must be at least 1")
     print("building the offboard node (its compiled kernels load) ...", flush=True)
     frame, work = node_sample_work()
     loop_s = host_loop_s()
