@@ -1,6 +1,7 @@
-"""bench fly's scheduler counters (benchmarks/fly.py ``_add_sched``): two CPU-bound
-processes sharing one CPU each wait on the run queue and are preempted, which the counters
-show; a process that is gone gives none."""
+"""bench fly's CPU counters (benchmarks/cpu_sampler.py): two CPU-bound processes sharing one
+CPU each wait on the run queue and are preempted, which the counters show; a process that is
+gone gives none; the sampler finds the processes it is told to by kind below the root, counts
+their CPU, and stops walking the tree once it has them."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import time
 
 import pytest
 
-from quadsil.benchmarks.fly import _add_sched
+from quadsil.benchmarks.cpu_sampler import CpuSampler, descendants, sched_counters
 
 SPIN = "import time\nend = time.perf_counter() + {s}\nwhile time.perf_counter() < end: pass\n"
 
@@ -25,17 +26,9 @@ def test_two_spinners_on_one_cpu_wait_for_each_other():
     try:
         for p in procs:
             os.sched_setaffinity(p.pid, {cpu})
-        before = []
-        for p in procs:
-            out: dict[str, float] = {}
-            _add_sched(out, "x", p.pid)
-            before.append(out)
+        before = [sched_counters(p.pid) for p in procs]
         time.sleep(0.4)  # both spin on the one CPU meanwhile
-        after = []
-        for p in procs:
-            out = {}
-            _add_sched(out, "x", p.pid)
-            after.append(out)
+        after = [sched_counters(p.pid) for p in procs]
     finally:
         for p in procs:
             p.wait(timeout=30)
@@ -48,6 +41,39 @@ def test_two_spinners_on_one_cpu_wait_for_each_other():
 def test_a_process_that_is_gone_gives_nothing():
     p = subprocess.Popen([sys.executable, "-c", "pass"])
     p.wait(timeout=30)
-    out: dict[str, float] = {}
-    _add_sched(out, "x", p.pid)
-    assert out == {}
+    assert sched_counters(p.pid) == {}
+
+def test_the_sampler_finds_its_kinds_below_the_root_and_counts_their_cpu():
+    # root (a shell) -> a spinner named "autopilot" and a shell -> a sleeper named "vehicle"
+    spin = SPIN.format(s=3.0).replace("\n", "; ").replace("; while", "\nwhile")
+    script = (f"{sys.executable} -c '{spin}' autopilot & "
+              f"sh -c '{sys.executable} -c \"import time; time.sleep(3)\" vehicle; :' & wait")
+    root = subprocess.Popen(["sh", "-c", script])
+    try:
+        def kind(pid: int) -> str | None:
+            with open(f"/proc/{pid}/cmdline", "rb") as fh:
+                words = fh.read().split(b"\0")
+            return next((w.decode() for w in words if w in (b"autopilot", b"vehicle")), None)
+
+        sampler = CpuSampler(root.pid, "root", ("autopilot", "vehicle"), kind, 0.02)
+        walks = []
+        discover = sampler._discover
+        sampler._discover = lambda: (walks.append(1), discover())[1]
+        deadline = time.monotonic() + 10
+        while len(sampler._found) < 2 and time.monotonic() < deadline:
+            sampler.take()
+            time.sleep(0.02)
+        assert set(sampler._found) == {"autopilot", "vehicle"}
+        assert all(c.pid in descendants(root.pid) for c in sampler._found.values())
+        n_walks = len(walks)
+        sampler.samples.clear()
+        sampler.start()
+        time.sleep(1.0)
+        sampler.stop()
+        assert len(walks) == n_walks  # both found: no more walks of the tree
+        first, last = sampler.samples[0][1], sampler.samples[-1][1]
+        spent = {k: last[k] - first[k] for k in ("root", "autopilot", "vehicle")}
+        assert spent["autopilot"] > 0.5  # spun for the whole second, about 1 s
+        assert spent["vehicle"] < 0.2 and spent["root"] < 0.2  # asleep
+    finally:
+        root.wait(timeout=30)

@@ -4,9 +4,10 @@ Runs the real command (``python -m quadsil fly <mission> --speed max --no-plot``
 ``--repeat`` times and reports per run, best and median: ``wall_s`` (the flight phase as the
 node measures it; target :data:`TARGET_WALL_S` for the 20 s circle), ``sim_s``, ``rtf``;
 ``startup_s`` (``connect_s`` + ``premission_s``, from the run's link.tlog) and ``after_s``;
-each process's CPU per 4 ms step in flight (psutil) and their sum; each main thread's wait on
-the run queue and involuntary switches per step (Linux's /proc/PID/schedstat and status);
-``host_loop_s`` (the host's speed before the run) and ``wall_per_loop`` = wall_s / host_loop_s.
+each process's CPU per 4 ms step in flight and their sum; each main thread's wait on the run
+queue and involuntary switches per step (Linux's /proc files, cpu_sampler.py);
+``host_loop_s`` (the host's speed before the run) and ``wall_per_loop`` = wall_s / host_loop_s;
+``sampler_cpu_pct``, the sampler's own CPU over the command (% of one CPU).
 Extra ``quadsil fly`` options go in ``--fly-args`` (with the ``=``: ``--fly-args=--no-zenoh``);
 ``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
 
@@ -30,7 +31,6 @@ import struct
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -41,11 +41,12 @@ from quadsil.benchmarks.common import (
     work_directory,
     write_json_atomic,
 )
+from quadsil.benchmarks.cpu_sampler import CpuSampler
 from quadsil.runtime.errors import UsageError
 
 TARGET_WALL_S = 2.0  # the 20 s circle in at most 2 s of wall time
 STEP_S = 0.004  # one lockstep step (250 Hz)
-SAMPLE_S = 0.02  # psutil sampling period
+SAMPLE_S = 0.02  # CPU counters' sampling period (cpu_sampler.py)
 _ODOMETRY_ID = 331
 _PROCESSES = ("fly", "autopilot", "vehicle")
 
@@ -103,84 +104,29 @@ def tlog_odometry(path: Path) -> tuple[int | None, list[tuple[int, int]]]:
     return first, out
 
 
-class _CpuSampler(threading.Thread):
-    """Samples user+system CPU of the fly process and its children every SAMPLE_S, and their
-    main threads' scheduler counters (:func:`_add_sched`)."""
-
-    def __init__(self, pid: int) -> None:
-        super().__init__(daemon=True)
-        import psutil
-
-        self.root = psutil.Process(pid)
-        self.samples: list[tuple[float, dict[str, float]]] = []
-        self._halt = threading.Event()
-
-    @staticmethod
-    def _kind(proc) -> str | None:
-        try:
-            cmd = command_words(proc.cmdline())
-        except Exception:
-            return None
-        for name in ("autopilot", "vehicle"):
-            if name in cmd:
-                return name
-        return None
-
-    def run(self) -> None:
-        import psutil
-
-        while not self._halt.is_set():
-            now = time.time()
-            cpu: dict[str, float] = {}
-            try:
-                t = self.root.cpu_times()
-                cpu["fly"] = t.user + t.system
-                _add_sched(cpu, "fly", self.root.pid)
-                for child in self.root.children(recursive=True):
-                    name = self._kind(child)
-                    if name is not None:
-                        ct = child.cpu_times()
-                        cpu[name] = ct.user + ct.system
-                        _add_sched(cpu, name, child.pid)
-            except psutil.Error:
-                pass
-            if cpu:
-                self.samples.append((now, cpu))
-            self._halt.wait(SAMPLE_S)
-
-    def stop(self) -> None:
-        self._halt.set()
-        self.join(5.0)
-
-    def cpu_at(self, name: str, when: float) -> float | None:
-        """Counter ``name`` (a process's CPU seconds, or its main thread's ``:runq`` wait and
-        ``:preempted`` count) at Unix time ``when`` (linear between samples)."""
-        pts = [(t, c[name]) for t, c in self.samples if name in c]
-        if len(pts) < 2 or when < pts[0][0] or when > pts[-1][0]:
-            return None
-        for (t0, c0), (t1, c1) in zip(pts, pts[1:], strict=False):
-            if t0 <= when <= t1:
-                return c0 if t1 == t0 else c0 + (c1 - c0) * (when - t0) / (t1 - t0)
-        return None
-
-
-def _add_sched(out: dict[str, float], name: str, pid: int) -> None:
-    """The run-queue wait (s) and involuntary context switches of process ``pid``'s main
-    thread so far, as ``<name>:runq`` and ``<name>:preempted`` (nothing where Linux's
-    schedstat is off or the process is gone)."""
+def _kind(pid: int) -> str | None:
+    """"autopilot" or "vehicle" for a process ``quadsil fly`` started as one, else None."""
     try:
-        with open(f"/proc/{pid}/schedstat") as fh:
-            fields = fh.read().split()
-        with open(f"/proc/{pid}/status") as fh:
-            status = fh.read()
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            raw = fh.read()
     except OSError:
-        return
-    key = "nonvoluntary_ctxt_switches:"
-    at = status.find(key)
-    if len(fields) < 2 or at < 0:
-        return
-    out[f"{name}:runq"] = int(fields[1]) * 1e-9
-    out[f"{name}:preempted"] = float(status[at + len(key):].split(None, 1)[0])
+        return None
+    cmd = command_words(raw.replace(b"\0", b" ").decode(errors="replace").split())
+    return next((name for name in ("autopilot", "vehicle") if name in cmd), None)
+
+
+def cpu_at(samples: list[tuple[float, dict[str, float]]], name: str,
+           when: float) -> float | None:
+    """Counter ``name`` of :class:`CpuSampler` ``samples`` (a process's CPU seconds, or its
+    main thread's ``:runq`` wait and ``:preempted`` count) at Unix time ``when`` (linear
+    between samples)."""
+    pts = [(t, c[name]) for t, c in samples if name in c]
+    if len(pts) < 2 or when < pts[0][0] or when > pts[-1][0]:
+        return None
+    for (t0, c0), (t1, c1) in zip(pts, pts[1:], strict=False):
+        if t0 <= when <= t1:
+            return c0 if t1 == t0 else c0 + (c1 - c0) * (when - t0) / (t1 - t0)
+    return None
 
 
 def _free_instance() -> int | None:
@@ -273,7 +219,7 @@ def measure_once(args: argparse.Namespace, work: Path, k: int,
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True,
                             cwd=work if python is not None else None)
-    sampler = _CpuSampler(proc.pid)
+    sampler = CpuSampler(proc.pid, "fly", ("autopilot", "vehicle"), _kind, SAMPLE_S)
     sampler.start()
     try:
         _, err = proc.communicate(timeout=600)
@@ -303,6 +249,7 @@ def measure_once(args: argparse.Namespace, work: Path, k: int,
         "status": res.get("status"),
         "host_loop_s": loop_s,
         "wall_per_loop": res["wall_s"] / loop_s,
+        "sampler_cpu_pct": 100.0 * sampler.cpu_s / (exited - launch),
     }
     if first is not None and start is not None:
         fig["startup_s"] = start - launch
@@ -313,18 +260,19 @@ def measure_once(args: argparse.Namespace, work: Path, k: int,
         fig["after_s"] = exited - end
     steps = res["sim_s"] / STEP_S
     if start is not None and end is not None:
+        def change(counter: str) -> float | None:
+            c0 = cpu_at(sampler.samples, counter, start)
+            c1 = cpu_at(sampler.samples, counter, end)
+            return None if c0 is None or c1 is None else c1 - c0
+
         for name in _PROCESSES:
-            c0, c1 = sampler.cpu_at(name, start), sampler.cpu_at(name, end)
-            if c0 is not None and c1 is not None:
-                fig[f"{name}_cpu_s"] = c1 - c0
-                fig[f"{name}_cpu_us_per_step"] = (c1 - c0) / steps * 1e6
-            w0, w1 = sampler.cpu_at(f"{name}:runq", start), sampler.cpu_at(f"{name}:runq", end)
-            if w0 is not None and w1 is not None:
-                fig[f"{name}_runq_us_per_step"] = (w1 - w0) / steps * 1e6
-            p0 = sampler.cpu_at(f"{name}:preempted", start)
-            p1 = sampler.cpu_at(f"{name}:preempted", end)
-            if p0 is not None and p1 is not None:
-                fig[f"{name}_preempted_per_step"] = (p1 - p0) / steps
+            if (cpu_s := change(name)) is not None:
+                fig[f"{name}_cpu_s"] = cpu_s
+                fig[f"{name}_cpu_us_per_step"] = cpu_s / steps * 1e6
+            if (runq_s := change(f"{name}:runq")) is not None:
+                fig[f"{name}_runq_us_per_step"] = runq_s / steps * 1e6
+            if (preempted := change(f"{name}:preempted")) is not None:
+                fig[f"{name}_preempted_per_step"] = preempted / steps
         per_step = [fig.get(f"{name}_cpu_us_per_step") for name in _PROCESSES]
         if all(v is not None for v in per_step):
             fig["cpu_us_per_step"] = sum(per_step)
@@ -401,6 +349,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"host: a 3 M-iteration Python loop took {median['host_loop_s']:.3f} s before a run "
           f"(median; about 0.075 s at this host's usual speed); flight wall / loop "
           f"{median['wall_per_loop']:.1f} (median), {best['wall_per_loop']:.1f} (best)")
+    print(f"the CPU counters' sampler itself: {median['sampler_cpu_pct']:.1f} % of a cpu "
+          f"(median, over the whole command; {SAMPLE_S * 1e3:g} ms period)")
     load = os.getloadavg()[0]
     if args.mission == "circle" and args.duration in (None, 20.0):
         verdict = "meets" if best.get("wall_s", 1e9) <= TARGET_WALL_S else "misses"
