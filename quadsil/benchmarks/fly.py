@@ -2,12 +2,13 @@
 
 Runs the real command (``python -m quadsil fly <mission> --speed max --no-plot``)
 ``--repeat`` times and reports per run, best and median: ``wall_s`` (the flight phase as the
-node measures it; target :data:`TARGET_WALL_S` for the 20 s circle), ``sim_s``, ``rtf``;
-``startup_s`` (``connect_s`` + ``premission_s``, from the run's link.tlog) and ``after_s``;
+node measures it), ``sim_s``, ``rtf``; ``startup_s`` (``connect_s`` + ``premission_s``, from
+the run's link.tlog) and ``after_s``;
 each process's CPU per 4 ms step in flight and their sum; each main thread's wait on the run
 queue and involuntary switches per step (Linux's /proc files, cpu_sampler.py);
 ``host_loop_s`` (the host's speed before the run) and ``wall_per_loop`` = wall_s / host_loop_s;
-``sampler_cpu_pct``, the sampler's own CPU over the command (% of one CPU).
+``sampler_cpu_pct``, the sampler's own CPU (% of one CPU); for the 20 s circle, the medians
+against :data:`TARGET_WALL_S`, :data:`TARGET_TOTAL_WALL_S` and :data:`TARGET_CPU_US_PER_STEP`.
 Extra ``quadsil fly`` options go in ``--fly-args`` (with the ``=``: ``--fly-args=--no-zenoh``);
 ``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
 
@@ -44,7 +45,9 @@ from quadsil.benchmarks.common import (
 from quadsil.benchmarks.cpu_sampler import CpuSampler
 from quadsil.runtime.errors import UsageError
 
-TARGET_WALL_S = 2.0  # the 20 s circle in at most 2 s of wall time
+TARGET_WALL_S = 1.0  # the 20 s circle's flight in at most 1 s of wall time (20x), median
+TARGET_TOTAL_WALL_S = 4.0  # the whole command, warm cache, median
+TARGET_CPU_US_PER_STEP = 250.0  # the three processes' CPU per 4 ms step, summed, median
 STEP_S = 0.004  # one lockstep step (250 Hz)
 SAMPLE_S = 0.02  # CPU counters' sampling period (cpu_sampler.py)
 _ODOMETRY_ID = 331
@@ -353,13 +356,19 @@ def run(args: argparse.Namespace) -> int:
           f"(median, over the whole command; {SAMPLE_S * 1e3:g} ms period)")
     load = os.getloadavg()[0]
     if args.mission == "circle" and args.duration in (None, 20.0):
-        verdict = "meets" if best.get("wall_s", 1e9) <= TARGET_WALL_S else "misses"
-        judged = f"best run {verdict} it"
+        judged = "; ".join(
+            f"{what} <= {limit:g} {unit}: {median[key]:{fmt}} {unit}, "
+            + ("meets it" if median[key] <= limit else "misses it")
+            for what, key, limit, unit, fmt in (
+                ("flight", "wall_s", TARGET_WALL_S, "s", ".3f"),
+                ("whole command", "total_wall_s", TARGET_TOTAL_WALL_S, "s", ".2f"),
+                ("CPU per step", "cpu_us_per_step", TARGET_CPU_US_PER_STEP, "us", ".0f"))
+            if key in median)  # fmt: skip
     else:  # another flight's wall time says nothing of the 20 s circle's
         flown = f"{args.duration:g} s of the" if args.duration else "the whole"
         judged = f"not judged: this run flew {flown} {args.mission}"
-    print(f"target: the 20 s circle in <= {TARGET_WALL_S:g} s wall; {judged} "
-          f"(load average {load:.1f} on {os.cpu_count()} cpus)")
+    print(f"targets, 20 s circle, medians: {judged} (load average {load:.1f} on "
+          f"{os.cpu_count()} cpus)")
     ratios = pair_ratios(pairs) if pairs else {}
     if ratios:
         a_median = _stats([a for a, _ in pairs], lambda key, v: statistics.median(v))
@@ -371,6 +380,8 @@ def run(args: argparse.Namespace) -> int:
         doc = {
             "mission": args.mission, "duration_s": args.duration, "fly_args": args.fly_args,
             "runs": runs, "best": best, "median": median, "target_wall_s": TARGET_WALL_S,
+            "target_total_wall_s": TARGET_TOTAL_WALL_S,
+            "target_cpu_us_per_step": TARGET_CPU_US_PER_STEP,
             "load_average_1min": load, "cpus": os.cpu_count(),
         }  # fmt: skip
         if pairs:
