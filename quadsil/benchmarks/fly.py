@@ -3,9 +3,9 @@
 Runs the real command (``python -m quadsil fly <mission> --speed max --no-plot``)
 ``--repeat`` times and reports per run, best and median: ``wall_s`` (the flight phase as the
 node measures it), ``sim_s``, ``rtf``; ``startup_s`` (``connect_s`` + ``premission_s``, from
-the run's link.tlog) and ``after_s``;
-each process's CPU per 4 ms step in flight and their sum; each main thread's wait on the run
-queue and involuntary switches per step (Linux's /proc files, cpu_sampler.py);
+the run's link.tlog) and ``after_s``; each process's CPU per 4 ms step in flight and their
+sum; each main thread's wait on the run queue and involuntary switches per step (Linux's
+/proc files, cpu_sampler.py);
 ``host_loop_s`` (the host's speed before the run) and ``wall_per_loop`` = wall_s / host_loop_s;
 ``sampler_cpu_pct``, the sampler's own CPU (% of one CPU); for the 20 s circle, the medians
 against :data:`TARGET_WALL_S`, :data:`TARGET_TOTAL_WALL_S` and :data:`TARGET_CPU_US_PER_STEP`.
@@ -108,7 +108,7 @@ def tlog_odometry(path: Path) -> tuple[int | None, list[tuple[int, int]]]:
 
 
 def _kind(pid: int) -> str | None:
-    """"autopilot" or "vehicle" for a process ``quadsil fly`` started as one, else None."""
+    """The kind of a process ``quadsil fly`` started ("autopilot", "vehicle"), else None."""
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as fh:
             raw = fh.read()
