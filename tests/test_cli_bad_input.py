@@ -35,6 +35,8 @@ CASES = [
      ("--zenoh-connect", "only tcp and tls")),
     (["fly", "circle", "--controller", "lqr", "--controller-param", "nope=1", "--instance",
       "{i}", "--out", "{out}"], ("nope",)),
+    (["fly", "circle", "--autopilot", "px4", "--pin-cpus", "--instance", "{i}", "--out",
+      "{out}"], ("--pin-cpus", "taskset")),
     (["up", "--vehicles", "0"], ("--vehicles", "between 1 and")),
     (["up", "--speed", "0"], ("--speed", "positive")),
     (["up", "--controller", "nope", "--first-instance", "{i}"], ("unknown controller 'nope'",)),

@@ -251,15 +251,17 @@ def test_fly_max_speed_is_repeatable(tmp_path):
     message at a time (bridge/offboard/offboard_node.py ``_pump``) and the autopilot to apply each
     answer at the step after its sample, whatever the timing (autopilot/mavlink/offboard.py
     ``OffboardLockstep``). The second run names the built-in by its class through the
-    controller interface (``quadsil.control.builtin:Rfbl``): the same flight, bit for bit."""
+    controller interface (``quadsil.control.builtin:Rfbl``): the same flight, bit for bit; the
+    fourth pins the processes to CPUs for the mission (``--pin-cpus``): the same flight too."""
     i = _free_instance()
     runs = []
-    for k, (speed, controller) in enumerate((("max", "rfbl"),
-                                            ("max", "quadsil.control.builtin:Rfbl"),
-                                            ("5", "rfbl"))):
+    pin = len(os.sched_getaffinity(0)) >= 2 if hasattr(os, "sched_getaffinity") else False
+    cases = [("max", "rfbl", ()), ("max", "quadsil.control.builtin:Rfbl", ()), ("5", "rfbl", ())]
+    cases += [("max", "rfbl", ("--pin-cpus",))] if pin else []
+    for k, (speed, controller, more) in enumerate(cases):
         d = tmp_path / f"r{k}"
         proc = _start_fly(d, i, "circle", "--duration", "4", "--speed", speed, "--seed", "3",
-                          "--controller", controller)
+                          "--controller", controller, *more)
         out, err = _finish(proc, 180)
         assert proc.returncode == 0, f"{out}\n{err}"
         _wait_ports_released(i)
@@ -267,7 +269,12 @@ def test_fly_max_speed_is_repeatable(tmp_path):
         log = (d / "run" / "autopilot.log").read_text()
         assert "missed its answer" not in log, log
         # the autopilot held its steps for the node, and says so in the run's manifest
-        held = json.loads((d / "run" / "manifest.json").read_text())["lockstep_participants"]
+        manifest = json.loads((d / "run" / "manifest.json").read_text())
+        pinned = manifest["config"]["pin_cpus"]
+        assert (pinned is not None) == bool(more), pinned
+        if more:  # the vehicle and the autopilot on one CPU, the node on another
+            assert pinned["vehicle_autopilot"] != pinned["node"], pinned
+        held = manifest["lockstep_participants"]
         (client,) = held["participants"].values()
         assert client["name"] == "offboard client" and client["period_us"] == 4000, held
         assert held["joins"] == 1 and held["misses"] == 0 and client["holds"] > 0, held

@@ -17,7 +17,8 @@ repeat runs ``quadsil fly`` with that interpreter (A: another quadsil installed,
 baseline checkout's venv) and with this one (B), A and B going first in turn so that a drift
 of the host's speed or an edge of going second falls on both; the report adds per figure the
 median over the pairs of B / A and in how many pairs B was lower (``"pairs"``, ``"against"``,
-``"ratios"`` in the JSON; ``runs``, ``best`` and ``median`` are B's). Use an even ``--repeat``.
+``"ratios"`` in the JSON; ``runs``, ``best`` and ``median`` are B's); ``--against-fly-args
+ARGS`` pairs runs with other ``quadsil fly`` options (A) the same way. Use an even ``--repeat``.
 """
 
 from __future__ import annotations
@@ -68,6 +69,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--against", default=None, metavar="PYTHON",
                    help="alternate each run with one by this interpreter (another quadsil "
                    "installed) and report B/A per pair (module doc)")
+    p.add_argument("--against-fly-args", default=None, metavar="ARGS",
+                   help="alternate each run with one whose quadsil fly options are ARGS instead "
+                   "of --fly-args (A; by --against's interpreter if given), e.g. "
+                   "--fly-args=--pin-cpus --against-fly-args=")
     add_json_option(p)
     p.set_defaults(func=run)
 
@@ -204,10 +209,10 @@ def check_interpreter(python: str) -> str:
 
 
 def measure_once(args: argparse.Namespace, work: Path, k: int,
-                 python: str | None = None) -> dict:
+                 python: str | None = None, fly_args: str | None = None) -> dict:
     """One ``quadsil fly`` run, by this interpreter or by ``python`` (then from ``work``, so
-    that a checkout in the current directory does not shadow what ``python`` has installed);
-    its figures (see the module doc)."""
+    that a checkout in the current directory does not shadow what ``python`` has installed),
+    with ``fly_args`` (default ``--fly-args``); its figures (see the module doc)."""
     work = work.resolve()
     out = work / f"run{k}"
     summary = work / f"run{k}.json"
@@ -216,7 +221,7 @@ def measure_once(args: argparse.Namespace, work: Path, k: int,
            str(summary)]  # fmt: skip
     if args.duration is not None:
         cmd += ["--duration", f"{args.duration:g}"]
-    cmd += shlex.split(args.fly_args)
+    cmd += shlex.split(args.fly_args if fly_args is None else fly_args)
     loop_s = host_loop_s()
     launch = time.time()
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
@@ -303,27 +308,33 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError("no free vehicle instance (ports 4560+i, 18570+i, 14580+i, "
                              "14540+i in use)")
     against = None
+    paired = args.against is not None or args.against_fly_args is not None
     if args.against is not None:
         args.against = interpreter_path(args.against)
         against = check_interpreter(args.against)
         print(f"A: {args.against} runs quadsil from {against}; B: this one", flush=True)
-        if args.repeat % 2:
-            print(f"bench fly: --repeat {args.repeat} is odd: A goes first once more than B "
-                  "(an even number balances the order)", file=sys.stderr)
+    if args.against_fly_args is not None:
+        print(f"A: quadsil fly options {args.against_fly_args!r}; B: {args.fly_args!r}",
+              flush=True)
+    if paired and args.repeat % 2:
+        print(f"bench fly: --repeat {args.repeat} is odd: A goes first once more than B "
+              "(an even number balances the order)", file=sys.stderr)
     work, tmp = work_directory(args.keep, "quadsil-bench-fly-")
     runs: list[dict] = []
     pairs: list[tuple[dict, dict]] = []
     try:
         for k in range(args.repeat):
             try:
-                if args.against is None:
+                if not paired:
                     fig = measure_once(args, work, k)
                     print(_line(f"run {k + 1}", fig), flush=True)
                 else:  # A first in odd pairs, B first in even ones: the order's bias cancels
                     figs = {}
                     for side in ("AB" if k % 2 == 0 else "BA"):
-                        python = args.against if side == "A" else None
-                        figs[side] = measure_once(args, work, 2 * k + (side == "A"), python)
+                        a = side == "A"
+                        figs[side] = measure_once(args, work, 2 * k + a,
+                                                  args.against if a else None,
+                                                  args.against_fly_args if a else None)
                         print(_line(f"run {k + 1} {side}", figs[side]), flush=True)
                     fig = figs["B"]
                     pairs.append((figs["A"], fig))
@@ -385,7 +396,8 @@ def run(args: argparse.Namespace) -> int:
             "load_average_1min": load, "cpus": os.cpu_count(),
         }  # fmt: skip
         if pairs:
-            doc.update(against={"python": args.against, "quadsil": against},
+            doc.update(against={"python": args.against, "quadsil": against,
+                                "fly_args": args.against_fly_args},
                        pairs=[{"a": a, "b": b} for a, b in pairs], ratios=ratios)
         write_json_atomic(args.json, doc)
     return 0

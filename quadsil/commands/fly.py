@@ -39,6 +39,7 @@ from quadsil.analysis.fly_report import comparison_table, sensor_floor
 from quadsil.model.reference_layout import MISSION_NAMES
 from quadsil.runtime import fly_telemetry
 from quadsil.runtime.controller_options import add_controller_arguments, flight_controller
+from quadsil.runtime.cpu_pinning import MissionPlacement, fly_cpus
 from quadsil.runtime.errors import UsageError
 from quadsil.runtime.fly_processes import (
     CrashWatch,
@@ -117,6 +118,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "pre-arm checks to pass (SYS_STATUS pre-arm bit)")
     p.add_argument("--connect-timeout", type=float, default=60.0, metavar="S",
                    help="wall seconds to wait for the autopilot and a valid position")
+    p.add_argument("--pin-cpus", action="store_true",
+                   help="for the mission, the vehicle and the embedded autopilot on one CPU and "
+                        "the offboard node on another (quicker on a quiet host with two CPUs; "
+                        "leave it off when other work shares them; bench/README.md)")
     add_signing_argument(p)
     fly_telemetry.add_arguments(p, security=True)
     p.set_defaults(func=run)
@@ -292,6 +297,13 @@ def _prepare(args: argparse.Namespace) -> _Plan:
                                     or args.estimator != "ekf"):
         raise UsageError("--attitude-controller and --estimator choose the embedded "
                          "autopilot's loops; PX4 SITL flies its own (mc_att_control, EKF2)")
+    if args.pin_cpus:
+        if args.autopilot != "embedded":
+            raise UsageError("--pin-cpus places the embedded autopilot's processes; PX4 SITL "
+                             "runs threads of its own: pin a PX4 run with taskset instead")
+        pinned = fly_cpus(args.instance)  # UsageError with fewer than two CPUs, before anything
+    else:
+        pinned = None
     signing_key = signing_key_from(args)
     if signing_key is not None and args.autopilot != "embedded":
         raise UsageError("--signing-key works with the embedded autopilot only (PX4 SITL needs "
@@ -374,6 +386,8 @@ def _prepare(args: argparse.Namespace) -> _Plan:
         "seed": args.seed, "instance": args.instance, "observer_model": node_cfg.reading,
         "mission_start_autopilot_s": start_at_s, "vehicle_disturbance": vehicle_disturbance,
         "autopilot_params": args.params,
+        "pin_cpus": None if pinned is None else {"vehicle_autopilot": pinned[0],
+                                                 "node": pinned[1]},
     })  # fmt: skip
     return _Plan(speed, signing_key, offline_cfg, flight_cfg, start_at_s, vehicle_disturbance,
                  out, node_cfg, run_dir, ctl,
@@ -404,6 +418,8 @@ class _Flight:
         self.failure = ""
         self.lost: set[str] = set()
         self.wall0 = 0.0
+        self.placement = (MissionPlacement(fly_cpus(args.instance))
+                          if getattr(args, "pin_cpus", False) else None)
 
     def bind(self) -> None:
         """Bind the API port first: a busy port fails before anything starts (the node,
@@ -424,10 +440,23 @@ class _Flight:
         loaded (seconds on a first run), its logs opened."""
         self.node = self.tel.node(self.plan.node_cfg, signing_key=self.plan.signing_key)
         self.node.abort_check = self._abort_check
-        self.node.on_mission_done = self.on_mission_done
+        self.node.on_mission_done = self._mission_done
+        if self.placement is not None:
+            self.node.on_mission_start = self._mission_start
         sock, self.sock = self.sock, None
         self.node.open(sock)
         return self.node
+
+    def _mission_start(self) -> None:
+        """--pin-cpus: the vehicle and the autopilot together on one CPU, the node on another."""
+        self.placement.pin({name: p.pid for name, p in self.procs
+                            if name in ("vehicle", "autopilot")})
+
+    def _mission_done(self) -> None:
+        if self.placement is not None:
+            self.placement.release()  # landing and the offline comparison: any CPU
+        if self.on_mission_done is not None:
+            self.on_mission_done()
 
     def _abort_check(self) -> str | None:
         crash = self.crash_watch.poll()
@@ -496,6 +525,8 @@ class _Flight:
             self.failure = "interrupted"
         finally:
             self.stopping = True
+            if self.placement is not None:  # a mission cut short: its CPUs back as well
+                self.placement.release()
             if self.args.plot and not self.signals:
                 # matplotlib, imported while this thread waits for the processes to stop
                 self.plotting_import = threading.Thread(

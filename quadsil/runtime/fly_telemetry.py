@@ -91,9 +91,14 @@ def _flynode_class():
         #: Called once, in the step the mission's last sample is flown (``quadsil fly``
         #: starts its offline runs there).
         on_mission_done = None
+        #: Called once, in the step the mission's first sample is flown (``quadsil fly
+        #: --pin-cpus`` places its processes there).
+        on_mission_start = None
 
         def _mission_step(self, sample) -> None:
             first, done = self.t0_usec is None, self.mission_done
+            if first and self.on_mission_start is not None:
+                self.on_mission_start()
             super()._mission_step(sample)
             if first and self.t0_usec is not None and self.publisher is not None:
                 self.publisher.event(self._now(), "mission", f"{self.mission_name} running",
