@@ -1,6 +1,6 @@
-"""``quadsil bench fly --against PYTHON`` (benchmarks/fly.py): the runs alternate between the
-two interpreters, each pair's B / A is reported per figure, and an interpreter that cannot
-run quadsil is one line naming the fix."""
+"""``quadsil bench fly --against PYTHON`` and ``--against-fly-args`` (benchmarks/fly.py): the
+runs alternate between the two interpreters or option sets, each pair's B / A is reported per
+figure, and an interpreter that cannot run quadsil is one line naming the fix."""
 
 from __future__ import annotations
 
@@ -49,10 +49,15 @@ def test_a_relative_or_bare_interpreter_is_made_absolute(tmp_path, monkeypatch):
 
 
 def test_runs_alternate_and_pairs_are_reported(tmp_path):
+    """A: the same interpreter with other fly options (``--against-fly-args``; ``--pin-cpus``
+    where there are two CPUs), which A's runs, and only they, were flown with."""
     out = tmp_path / "fly.json"
+    two = hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) >= 2
+    a_args = "--no-zenoh --pin-cpus" if two else "--no-zenoh --seed 1"
     done = subprocess.run(
         [sys.executable, "-m", "quadsil", "bench", "fly", "--duration", "1", "--repeat", "2",
-         "--against", sys.executable, "--fly-args=--no-zenoh", "--json", str(out)],
+         "--against", sys.executable, "--fly-args=--no-zenoh", f"--against-fly-args={a_args}",
+         "--keep", str(tmp_path / "keep"), "--json", str(out)],
         capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     lines = [line.split(":")[0] for line in done.stdout.splitlines() if line.startswith("run ")]
@@ -60,6 +65,14 @@ def test_runs_alternate_and_pairs_are_reported(tmp_path):
     data = json.loads(out.read_text())
     assert len(data["pairs"]) == 2 and data["runs"] == [p["b"] for p in data["pairs"]]
     assert data["against"]["python"] == sys.executable
+    assert data["against"]["fly_args"] == a_args
+    for k in range(4):  # run directories 1 and 3 are A's (bench fly numbers them 2 k + A)
+        config = json.loads((tmp_path / "keep" / f"run{k}" / "manifest.json").read_text())
+        config = config["config"]
+        if k % 2:
+            assert (config["pin_cpus"] is not None) if two else config["seed"] == 1, config
+        else:
+            assert config["pin_cpus"] is None and config["seed"] == 0, config
     for key in ("wall_s", "cpu_us_per_step"):
         assert data["ratios"][key]["pairs"] == 2 and data["ratios"][key]["median_ratio"] > 0
     for pair in data["pairs"]:
