@@ -6,9 +6,8 @@ node measures it), ``sim_s``, ``rtf``; ``startup_s`` (``connect_s`` + ``premissi
 the run's link.tlog) and ``after_s``; each process's CPU per 4 ms step in flight and their
 sum; each main thread's wait on the run queue and involuntary switches per step (Linux's
 /proc files, cpu_sampler.py);
-``host_loop_s`` (the host's speed before the run) and ``wall_per_loop`` = wall_s / host_loop_s;
-``sampler_cpu_pct``, the sampler's own CPU (% of one CPU); for the 20 s circle, the medians
-against :data:`TARGET_WALL_S`, :data:`TARGET_TOTAL_WALL_S` and :data:`TARGET_CPU_US_PER_STEP`.
+``host_loop_s`` (the host's speed before the run), ``wall_per_loop`` = wall_s / host_loop_s,
+``sampler_cpu_pct`` (the sampler's own CPU); the circle's medians against the ``TARGET_*``.
 Extra ``quadsil fly`` options go in ``--fly-args`` (with the ``=``: ``--fly-args=--no-zenoh``);
 ``--json FILE`` writes ``{"runs": [...], "best": {...}, "median": {...}, ...}``.
 
