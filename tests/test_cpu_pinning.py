@@ -32,9 +32,14 @@ def test_one_cpu_is_refused_naming_the_fix():
 
 def test_a_one_cpu_process_is_refused_before_anything_starts(tmp_path):
     one = min(os.sched_getaffinity(0))
-    done = subprocess.run([sys.executable, "-m", "quadsil", "fly", "circle", "--pin-cpus",
-                           "--out", str(tmp_path / "run")], capture_output=True, text=True,
-                          timeout=120, preexec_fn=lambda: os.sched_setaffinity(0, {one}))
+    # as `taskset -c <one> quadsil fly ...` (no preexec_fn: this process may have threads)
+    start = ("import os, runpy, sys\n"
+             f"os.sched_setaffinity(0, {{{one}}})\n"
+             f"sys.argv = ['quadsil', 'fly', 'circle', '--pin-cpus', '--out', "
+             f"{str(tmp_path / 'run')!r}]\n"
+             "runpy.run_module('quadsil', run_name='__main__')\n")
+    done = subprocess.run([sys.executable, "-c", start], capture_output=True, text=True,
+                          timeout=120)
     assert done.returncode != 0
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "--pin-cpus needs two CPUs" in lines[0], done.stderr
