@@ -12,9 +12,24 @@ import time
 
 import pytest
 
-from quadsil.benchmarks.cpu_sampler import CpuSampler, descendants, sched_counters
+from quadsil.benchmarks.cpu_sampler import CpuSampler, ProcCounters, descendants
 
 SPIN = "import time\nend = time.perf_counter() + {s}\nwhile time.perf_counter() < end: pass\n"
+
+def sched_counters(pid: int) -> dict[str, float]:
+    """``x:runq`` and ``x:preempted`` of ``pid`` now (empty when it is gone)."""
+    out: dict[str, float] = {}
+    try:
+        counters = ProcCounters(pid)
+    except ProcessLookupError:
+        return out
+    try:
+        counters.read("x", out)
+    finally:
+        counters.close()
+    out.pop("x", None)
+    return out
+
 
 pytestmark = pytest.mark.skipif(not os.path.exists("/proc/self/schedstat"),
                                 reason="Linux's schedstat is not available here")
@@ -42,6 +57,7 @@ def test_a_process_that_is_gone_gives_nothing():
     p = subprocess.Popen([sys.executable, "-c", "pass"])
     p.wait(timeout=30)
     assert sched_counters(p.pid) == {}
+
 
 def test_the_sampler_finds_its_kinds_below_the_root_and_counts_their_cpu():
     # root (a shell) -> a spinner named "autopilot" and a shell -> a sleeper named "vehicle"

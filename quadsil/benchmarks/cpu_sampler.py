@@ -4,9 +4,9 @@ A process's user + system CPU (Linux's /proc/PID/stat, as psutil reads it) and i
 thread's run-queue wait and involuntary switches (/proc/PID/schedstat and status), each file
 kept open and re-read with ``pread``; the process tree is walked through /proc's ``children``
 lists only until the vehicle and the autopilot have been found. The sampler shares the two
-CPUs with the flight it measures, so it must cost next to nothing: walking the tree with psutil
-on every 20 ms sample (every process's stat file read to build the parent map) took about
-4.4 ms a sample, 18 % of a CPU, and made the flights it timed about a fifth slower.
+CPUs with the flight it measures, so it must cost next to nothing; a walk of the whole tree on
+every sample (psutil's reads every process's stat file) slowed the flights it timed
+(bench/README.md, "The sampler's own cost").
 """
 
 from __future__ import annotations
@@ -76,22 +76,6 @@ def add_sched(out: dict[str, float], name: str, schedstat: bytes | None,
         return
     out[f"{name}:runq"] = int(fields[1]) * 1e-9
     out[f"{name}:preempted"] = float(status[at + len(_PREEMPTED_KEY) :].split(None, 1)[0])
-
-
-def sched_counters(pid: int) -> dict[str, float]:
-    """The run-queue wait and involuntary switches of ``pid``'s main thread now, as
-    ``x:runq`` and ``x:preempted`` (empty when the process is gone or Linux keeps none)."""
-    out: dict[str, float] = {}
-    try:
-        counters = ProcCounters(pid)
-    except ProcessLookupError:
-        return out
-    try:
-        counters.read("x", out)
-    finally:
-        counters.close()
-    out.pop("x", None)
-    return out
 
 
 def child_pids(pid: int) -> list[int]:

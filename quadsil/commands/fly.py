@@ -188,6 +188,8 @@ class _Plan:
     controller: Any  # the checked --controller (runtime/controller_options.py)
     #: the airframe whose sensors' floor the report shows (None: --estimator truth, no floor)
     floor_airframe: str | None
+    #: --pin-cpus: (the vehicle's and autopilot's CPU, the node's CPU) for the mission
+    pinned_cpus: tuple[int, int] | None = None
 
 
 @dataclasses.dataclass
@@ -391,7 +393,7 @@ def _prepare(args: argparse.Namespace) -> _Plan:
     })  # fmt: skip
     return _Plan(speed, signing_key, offline_cfg, flight_cfg, start_at_s, vehicle_disturbance,
                  out, node_cfg, run_dir, ctl,
-                 args.airframe if args.estimator == "ekf" else None)
+                 args.airframe if args.estimator == "ekf" else None, pinned)
 
 
 class _Flight:
@@ -418,8 +420,8 @@ class _Flight:
         self.failure = ""
         self.lost: set[str] = set()
         self.wall0 = 0.0
-        self.placement = (MissionPlacement(fly_cpus(args.instance))
-                          if getattr(args, "pin_cpus", False) else None)
+        self.placement = (MissionPlacement(plan.pinned_cpus)
+                          if plan.pinned_cpus is not None else None)
 
     def bind(self) -> None:
         """Bind the API port first: a busy port fails before anything starts (the node,
